@@ -1,0 +1,45 @@
+"""quadblf: constrained nonlinear control of quadrotors.
+
+Implements Khadhraoui, Zouaoui & Saad, *Barrier Lyapunov function and adaptive
+backstepping-based control of a quadrotor UAV* (Robotica, 2023): the Parrot
+Mambo model (eq. 2-4), classical backstepping (section 4), adaptive
+backstepping (section 5) and BLF backstepping (section 6), with a fast
+compiled simulator.
+
+Quick start::
+
+    from quadblf import Backstepping, simulate
+    result = simulate(Backstepping())          # the paper scenario, 30 s
+    print(result.status, result.metrics()["rmse"])
+"""
+
+from .control import Backstepping, BacksteppingGains, Controller, OuterLoopSettings
+from .dynamics import PlantSettings
+from .errors import ConfigError
+from .parameters import MAMBO, VehicleParams
+from .references import Circle, Helix, Hover, Lemniscate, PaperTrajectory, Step
+from .simulation import SimResult, SimSettings, Status, simulate
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "MAMBO",
+    "Backstepping",
+    "BacksteppingGains",
+    "Circle",
+    "ConfigError",
+    "Controller",
+    "Helix",
+    "Hover",
+    "Lemniscate",
+    "OuterLoopSettings",
+    "PaperTrajectory",
+    "PlantSettings",
+    "SimResult",
+    "SimSettings",
+    "Status",
+    "Step",
+    "VehicleParams",
+    "__version__",
+    "simulate",
+]

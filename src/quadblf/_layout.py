@@ -1,0 +1,145 @@
+"""Index layout of the flat float64 vectors passed to the compiled kernels.
+
+The hot path (dynamics, control laws, RK4 step) is written as pure functions of
+NumPy arrays so that numba can compile it and one implementation serves single
+runs and batches. Structured settings (frozen dataclasses) are packed into flat
+vectors whose layout is defined here and nowhere else. Module-level integers are
+compile-time constants for numba.
+"""
+
+# --- plant vector P -------------------------------------------------------
+P_M = 0  # mass (kg)
+P_IX = 1  # inertia about body x (kg m^2)
+P_IY = 2
+P_IZ = 3
+P_G = 4  # gravity (m/s^2)
+P_L = 5  # arm length in eq. (3) (m)
+P_JR = 6  # rotor inertia (kg m^2)
+P_B = 7  # thrust coefficient (N / (rad/s)^2)
+P_D = 8  # drag-torque coefficient (N m / (rad/s)^2)
+P_WMIN = 9  # rotor speed limits (rad/s)
+P_WMAX = 10
+P_MODEL = 11  # 0: paper eq. (2)/(4); 1: full rigid body (body rates p, q, r)
+P_SAT = 12  # 1: rotor-speed saturation on
+P_TAU = 13  # motor time constant (s); 0: no motor lag
+P_FX = 14  # constant external force in the paper frame (N), used by wind models
+P_FY = 15
+P_FZ = 16
+NP = 24
+
+MODEL_PAPER = 0
+MODEL_RIGID_BODY = 1
+
+# --- plant state ----------------------------------------------------------
+# paper order (eq. 4): phi, phi', theta, theta', psi, psi', z, z', x, x', y, y'
+# (with MODEL_RIGID_BODY, slots 1, 3, 5 hold the body rates p, q, r)
+NX = 12
+NW = 4  # motor states (rotor speeds, rad/s), used with motor lag
+NXP = NX + NW
+
+# --- reference vector R and reference sample r ------------------------------
+R_KIND = 0
+NR = 24
+# sample r: [x, x', x'', x''', x'''', y (5), z (5), psi, psi', psi'']
+NREF = 18
+REF_X = 0
+REF_Y = 5
+REF_Z = 10
+REF_PSI = 15
+
+REF_HOVER = 0
+REF_STEP = 1
+REF_PAPER = 2
+REF_CIRCLE = 3
+REF_HELIX = 4
+REF_LEMNISCATE = 5
+
+# --- controller vector C ----------------------------------------------------
+C_KIND = 0
+C_DERIV = 1  # 0: command filter; 1: neglect derivatives of phi_d, theta_d
+C_WN = 2  # command filter natural frequency (rad/s)
+C_ZETA = 3  # command filter damping
+C_MAXTILT = 4  # max commanded tilt (rad)
+C_U1MIN = 5  # floor on U1 used as divisor in the position loop (N)
+C_NXC = 6  # number of controller states
+C_NOM = 7  # nominal vehicle model: m, Ix, Iy, Iz, g, l, Jr  (7 values)
+C_K = 14  # gains k1..k12 (12 values)
+C_EXTRA = 26  # controller-specific values
+NC = 96
+
+CTRL_BACKSTEPPING = 0
+CTRL_ADAPTIVE = 1
+CTRL_BLF = 2
+
+DERIV_FILTER = 0
+DERIV_NONE = 1
+
+# controller states: the command filter always occupies the first four
+XC_PHI_F = 0
+XC_DPHI_F = 1
+XC_THETA_F = 2
+XC_DTHETA_F = 3
+NXC_FILTER = 4
+NXC_MAX = 32
+
+# --- controller diagnostics ---------------------------------------------------
+DIAG_NAMES = (
+    "phi_c",
+    "theta_c",
+    "phi_d",
+    "phi_d_dot",
+    "phi_d_ddot",
+    "theta_d",
+    "theta_d_dot",
+    "theta_d_ddot",
+    "V_att",
+    "V_pos",
+    "thrust_guard",
+    "tilt_limited",
+    "V1",
+    "V2",
+    "margin_phi",
+    "margin_theta",
+    "margin_psi",
+    "margin_z",
+    "margin_x",
+    "margin_y",
+)
+ND = len(DIAG_NAMES)
+D_PHI_C = 0
+D_THETA_C = 1
+D_PHI_D = 2
+D_DPHI_D = 3
+D_DDPHI_D = 4
+D_THETA_D = 5
+D_DTHETA_D = 6
+D_DDTHETA_D = 7
+D_VATT = 8
+D_VPOS = 9
+D_GUARD = 10
+D_TILTLIM = 11
+D_V1 = 12
+D_V2 = 13
+D_MARGIN = 14  # six margins: phi, theta, psi, z, x, y
+
+# --- controller return codes -------------------------------------------------
+CODE_OK = 0
+CODE_BARRIER = 1  # an error reached its barrier; axis in the second return value
+
+# --- simulation status codes -------------------------------------------------
+ST_COMPLETED = 0
+ST_NONFINITE = 1
+ST_TILT = 2
+ST_BARRIER = 3
+
+# --- record row ------------------------------------------------------------------
+# t | x (12) | ref (18) | u_cmd (4) | u_applied (4) | w (4) | sat mask | diag (ND) | xc (nxc)
+REC_T = 0
+REC_X = 1
+REC_REF = REC_X + NX
+REC_UCMD = REC_REF + NREF
+REC_UAPP = REC_UCMD + 4
+REC_W = REC_UAPP + 4
+REC_SAT = REC_W + 4  # bit mask of rotors whose command is outside the speed limits
+REC_DIAG = REC_SAT + 1
+REC_XC = REC_DIAG + ND

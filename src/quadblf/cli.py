@@ -1,0 +1,142 @@
+"""Command-line interface: a thin layer over the library.
+
+Every input error prints one line to stderr and exits with status 2, before
+anything is written.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from .errors import ConfigError
+
+__all__ = ["main", "format_table"]
+
+
+def format_table(headers: Sequence[str], rows: Sequence[Sequence[Any]]) -> str:
+    """A plain-text table with right-aligned numeric columns."""
+
+    def fmt(v: Any) -> str:
+        if isinstance(v, float):
+            return f"{v:.4g}"
+        return "-" if v is None else str(v)
+
+    cells = [[fmt(v) for v in row] for row in rows]
+    widths = [max(len(h), *(len(r[i]) for r in cells)) for i, h in enumerate(headers)]
+    line = "  ".join(h.ljust(w) for h, w in zip(headers, widths, strict=True))
+    out = [line, "  ".join("-" * w for w in widths)]
+    for r in cells:
+        out.append("  ".join(c.rjust(w) for c, w in zip(r, widths, strict=True)))
+    return "\n".join(out)
+
+
+def _summary_text(metrics: dict[str, Any], name: str) -> str:
+    nan = float("nan")
+    rm = metrics.get("rmse", {})
+    mx = metrics.get("max_abs_error", {})
+    rows = [
+        [axis, unit, rm.get(axis), mx.get(axis)]
+        for axis, unit in (
+            ("x", "m"),
+            ("y", "m"),
+            ("z", "m"),
+            ("phi", "deg"),
+            ("theta", "deg"),
+            ("psi", "deg"),
+        )
+    ]
+    lines = [
+        f"{name}: {metrics['status']} ({metrics['message']})",
+        format_table(["axis", "unit", "rmse", "max |e|"], rows),
+        f"U1 peak {metrics.get('u1_peak', nan):.4g} N, final {metrics.get('u1_final', nan):.4g} N, "
+        f"steady {metrics.get('u1_steady', nan):.4g} N; "
+        f"convergence time ({metrics.get('convergence_tol', 0)} m): "
+        + (
+            f"{metrics['convergence_time']:.3f} s"
+            if metrics.get("convergence_time") is not None
+            else "not reached"
+        )
+        + f"; rotors out of range {100 * metrics.get('saturation_fraction', 0):.2f} % of the time",
+    ]
+    return "\n".join(lines)
+
+
+def _cmd_simulate(args: argparse.Namespace) -> int:
+    from .config import load_config
+    from .simulation import simulate
+
+    cfg = load_config(
+        args.config,
+        controller=args.controller,
+        trajectory=args.trajectory,
+        duration=args.duration,
+        dt=args.dt,
+    )
+    result = simulate(cfg.controller, **cfg.simulate_kwargs())
+    metrics = result.metrics()
+    out = Path(args.out)
+    result.save(out, metrics=metrics)
+    print(_summary_text(metrics, cfg.controller.name))
+    print(f"wrote {out / 'timeseries.csv'} and {out / 'metrics.json'}")
+    return 0
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with one-line errors (exit status 2), as for configuration errors."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        print(f"{self.prog}: error: {message}", file=sys.stderr)
+        sys.exit(2)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser (exposed for documentation and tests)."""
+    from .control import CONTROLLERS
+    from .references import REFERENCES
+
+    parser = _Parser(
+        prog="quadblf",
+        description="Backstepping, adaptive and barrier-Lyapunov control of a Parrot Mambo.",
+    )
+    sub = parser.add_subparsers(dest="command", required=True)
+    sim = sub.add_parser(
+        "simulate", help="simulate one closed-loop run and write its time series and metrics"
+    )
+    sim.add_argument(
+        "--controller", choices=sorted(CONTROLLERS), default=None, help="default: backstepping"
+    )
+    sim.add_argument(
+        "--trajectory", choices=sorted(REFERENCES), default=None, help="default: paper (eqs. 48-49)"
+    )
+    sim.add_argument("--duration", type=float, default=None, help="final time in s (default 30)")
+    sim.add_argument("--dt", type=float, default=None, help="RK4 step in s (default 0.001)")
+    sim.add_argument(
+        "--config", type=Path, default=None, help="TOML file with gains, parameters, reference, ..."
+    )
+    sim.add_argument(
+        "--out",
+        type=Path,
+        default=Path("quadblf-out"),
+        help="output folder (default ./quadblf-out)",
+    )
+    sim.set_defaults(func=_cmd_simulate)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``quadblf`` command. Returns the exit status."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args))
+    except ConfigError as exc:
+        print(f"quadblf: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

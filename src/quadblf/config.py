@@ -1,0 +1,186 @@
+"""Run configuration from TOML files (and CLI overrides).
+
+A configuration file may contain these tables, every key optional::
+
+    [controller]            # type = "backstepping" | ... ; controller-specific keys
+    type = "backstepping"
+
+    [gains]                 # k1 .. k12 of the chosen controller (paper defaults)
+    k7 = 2.7
+
+    [outer_loop]            # OuterLoopSettings
+    derivatives = "filter"  # or "none"
+    filter_omega = 50.0
+
+    [reference]             # type = paper | hover | step | circle | helix | lemniscate
+    type = "paper"
+    z = 1.0
+
+    [vehicle]               # the simulated plant (VehicleParams)
+    m = 0.063
+
+    [nominal]               # the controller's model; default: same as [vehicle]
+    m = 0.070
+
+    [plant]                 # PlantSettings
+    model = "paper"         # or "rigid_body"
+    rotor_saturation = false
+    motor_time_constant = 0.0
+
+    [simulation]            # SimSettings
+    duration = 30.0
+    dt = 0.001
+    controller_rate = 200.0 # Hz; omit for every step
+
+    [initial_state]         # paper-state names, e.g. phi = 0.1; default all 0
+    z = 0.0
+
+Unknown tables or keys, and out-of-range values, raise
+:class:`~quadblf.errors.ConfigError` naming the dotted key.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, fields
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .control import CONTROLLERS, Controller, OuterLoopSettings
+from .dynamics import PlantSettings
+from .errors import ConfigError, check_finite
+from .parameters import VehicleParams
+from .references import Reference, reference_from_dict
+from .simulation import STATE_NAMES, SimSettings
+
+__all__ = ["RunConfig", "load_config", "build_config", "TABLES"]
+
+TABLES = (
+    "controller",
+    "gains",
+    "outer_loop",
+    "reference",
+    "vehicle",
+    "nominal",
+    "plant",
+    "simulation",
+    "initial_state",
+)
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """Everything needed for one :func:`~quadblf.simulation.simulate` call."""
+
+    controller: Controller
+    reference: Reference
+    vehicle: VehicleParams
+    plant: PlantSettings
+    settings: SimSettings
+    x0: tuple[float, ...]
+
+    def simulate_kwargs(self) -> dict[str, Any]:
+        """Keyword arguments for :func:`quadblf.simulation.simulate`."""
+        return {
+            "reference": self.reference,
+            "vehicle": self.vehicle,
+            "plant": self.plant,
+            "settings": self.settings,
+            "x0": np.array(self.x0),
+        }
+
+
+def _table(data: dict[str, Any], name: str) -> dict[str, Any]:
+    value = data.get(name, {})
+    if not isinstance(value, dict):
+        raise ConfigError(name, value, "a table")
+    return dict(value)
+
+
+def _dataclass_from(cls: type, table: dict[str, Any], prefix: str) -> Any:
+    known = {f.name for f in fields(cls)}
+    for key, value in table.items():
+        if key not in known:
+            raise ConfigError(f"{prefix}.{key}", value, "a key among " + ", ".join(sorted(known)))
+    return cls(**table)
+
+
+def build_config(data: dict[str, Any], **overrides: Any) -> RunConfig:
+    """Build a :class:`RunConfig` from parsed TOML data and CLI overrides.
+
+    Parameters
+    ----------
+    data : dict
+        Parsed TOML (see module docstring).
+    **overrides
+        ``controller`` (name), ``trajectory`` (reference type), ``duration``,
+        ``dt`` (s); ``None`` values are ignored. Overrides win over the file.
+    """
+    for key, value in data.items():
+        if key not in TABLES:
+            raise ConfigError(key, value, "a table among " + ", ".join(TABLES))
+    ctrl = _table(data, "controller")
+    if overrides.get("controller") is not None:
+        ctrl["type"] = overrides["controller"]
+    ctrl_name = ctrl.pop("type", "backstepping")
+    if ctrl_name not in CONTROLLERS:
+        raise ConfigError("controller.type", ctrl_name, "one of " + ", ".join(CONTROLLERS))
+    cls = CONTROLLERS[ctrl_name]
+
+    vehicle = VehicleParams.from_dict(_table(data, "vehicle"), prefix="vehicle")
+    nominal_table = _table(data, "nominal")
+    nominal = VehicleParams.from_dict(nominal_table, prefix="nominal") if nominal_table else None
+    outer = _dataclass_from(OuterLoopSettings, _table(data, "outer_loop"), "outer_loop")
+    kwargs: dict[str, Any] = {"outer": outer, "nominal": nominal}
+    kwargs["gains"] = cls.gains_class().from_dict(_table(data, "gains"))
+    kwargs.update(cls.settings_from_dict(ctrl, prefix="controller"))
+    controller = cls(**kwargs)
+
+    ref_table = _table(data, "reference")
+    if overrides.get("trajectory") is not None:
+        ref_table["type"] = overrides["trajectory"]
+    reference = reference_from_dict(ref_table)
+
+    plant = _dataclass_from(PlantSettings, _table(data, "plant"), "plant")
+    sim = _table(data, "simulation")
+    for key in ("duration", "dt"):
+        if overrides.get(key) is not None:
+            sim[key] = overrides[key]
+    settings = _dataclass_from(SimSettings, sim, "simulation")
+
+    init = _table(data, "initial_state")
+    x0 = [0.0] * len(STATE_NAMES)
+    for key, value in init.items():
+        if key not in STATE_NAMES:
+            raise ConfigError(
+                f"initial_state.{key}", value, "a state among " + ", ".join(STATE_NAMES)
+            )
+        x0[STATE_NAMES.index(key)] = check_finite(f"initial_state.{key}", value)
+    if max(abs(x0[0]), abs(x0[2])) >= min(settings.tilt_limit, math.pi / 2):
+        raise ConfigError("initial_state.phi", x0[0], "|phi|, |theta| below simulation.tilt_limit")
+    return RunConfig(controller, reference, vehicle, plant, settings, tuple(x0))
+
+
+def load_config(path: str | Path | None, **overrides: Any) -> RunConfig:
+    """Read a TOML file (or none) and build a :class:`RunConfig`.
+
+    Raises
+    ------
+    ConfigError
+        On a missing/unreadable file, a TOML syntax error, or an invalid entry.
+    """
+    data: dict[str, Any] = {}
+    if path is not None:
+        p = Path(path)
+        try:
+            text = p.read_text(encoding="utf-8")
+        except OSError as exc:
+            raise ConfigError("config", str(p), f"a readable TOML file ({exc.strerror})") from None
+        try:
+            data = tomllib.loads(text)
+        except tomllib.TOMLDecodeError as exc:
+            raise ConfigError("config", str(p), f"valid TOML ({exc})") from None
+    return build_config(data, **overrides)

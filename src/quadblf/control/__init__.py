@@ -1,0 +1,24 @@
+"""Controllers: classical backstepping (section 4), adaptive (section 5), BLF (section 6).
+
+All share :class:`~quadblf.control.base.Controller` and the outer loop of
+:mod:`quadblf.control.outer` (eq. 45 and the command filter).
+"""
+
+from .backstepping import Backstepping, BacksteppingGains
+from .base import Controller, ControlOutput, Gains
+from .outer import OuterLoopSettings
+
+CONTROLLERS: dict[str, type[Controller]] = {
+    Backstepping.name: Backstepping,
+}
+"""Controller classes by their CLI/config name."""
+
+__all__ = [
+    "Backstepping",
+    "BacksteppingGains",
+    "CONTROLLERS",
+    "Controller",
+    "ControlOutput",
+    "Gains",
+    "OuterLoopSettings",
+]

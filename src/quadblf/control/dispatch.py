@@ -1,0 +1,39 @@
+"""Compiled dispatch from the controller vector's kind to its law.
+
+One function with a branch per controller keeps a single compiled simulator
+(and its on-disk cache) for all controllers.
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+from .. import _layout as L
+from .backstepping import backstepping_eval
+
+__all__ = ["controller_eval"]
+
+
+@numba.njit(cache=True, error_model="numpy")
+def controller_eval(
+    C: np.ndarray,
+    t: float,
+    x: np.ndarray,
+    xc: np.ndarray,
+    r: np.ndarray,
+    wr: float,
+    u_held: np.ndarray,
+    at_sample: bool,
+    u_out: np.ndarray,
+    xcdot: np.ndarray,
+    diag: np.ndarray,
+) -> tuple:
+    """Evaluate the controller selected by ``C[C_KIND]``; see ``backstepping_eval``."""
+    kind = int(C[L.C_KIND])
+    if kind == L.CTRL_BACKSTEPPING:
+        return backstepping_eval(C, t, x, xc, r, wr, u_held, at_sample, u_out, xcdot, diag)
+    # unknown kind: report through a non-finite command
+    for i in range(4):
+        u_out[i] = np.nan
+    return L.CODE_OK, -1, 0.0

@@ -1,0 +1,156 @@
+"""Shared outer loop: desired roll/pitch from the position loop, and the command filter.
+
+The position loop produces the virtual inputs ``U_x, U_y`` (``x'' = U_x U1/m``,
+``y'' = U_y U1/m``); eq. (45), corrected as in NOTES.md, turns them into desired
+roll and pitch. The attitude laws also need ``phi_d'`` and ``phi_d''`` (theta
+likewise), which the paper never says how to obtain (NOTES.md, "Derivatives of
+the desired angles"). The default here is a second-order command filter
+(Farrell et al., *Command Filtered Backstepping*, IEEE TAC 54(6), 2009)::
+
+    phi_f'' = wn^2 (phi_c - phi_f) - 2 zeta wn phi_f'
+
+whose states ``phi_f, phi_f'`` are integrated with the plant, so
+``(phi_d, phi_d', phi_d'') = (phi_f, phi_f', phi_f'')`` are exactly consistent.
+The alternative ``"none"`` uses the raw command with zero derivatives.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Literal
+
+import numba
+import numpy as np
+
+from .. import _layout as L
+from ..errors import check_choice, check_positive, check_range
+
+__all__ = ["OuterLoopSettings", "attitude_command", "filtered_attitude"]
+
+jit = numba.njit(cache=True, error_model="numpy")
+
+
+@dataclass(frozen=True)
+class OuterLoopSettings:
+    """How desired roll and pitch and their derivatives are produced.
+
+    Parameters
+    ----------
+    derivatives : {"filter", "none"}
+        ``"filter"`` (default): second-order command filter gives
+        ``phi_d, phi_d', phi_d''`` (theta likewise). ``"none"``: use the raw
+        eq. (45) angles and neglect their derivatives.
+    filter_omega : float
+        Command-filter natural frequency (rad/s). Default 50: an order of
+        magnitude above the paper's position-loop bandwidth (~2 rad/s) and
+        at the speed of its attitude loop (k1 = 55).
+    filter_zeta : float
+        Command-filter damping ratio. Default 1 (critically damped: the
+        filtered command does not overshoot).
+    max_tilt : float
+        Largest commanded roll or pitch (rad): the arguments of the two
+        ``asin`` of eq. (45) are kept within ``[-sin(max_tilt), sin(max_tilt)]``.
+        Default ``pi/3`` (60 deg); must lie in (0, pi/2). How often the limit
+        is active is recorded (diagnostic ``tilt_limited``).
+    thrust_floor : float
+        Smallest ``U1`` (N) used as the divisor in ``U_x = m (...) / U1`` (the
+        paper's eq. (45) needs ``U1 > 0``). ``U1`` itself is not changed.
+        Default 0.1 N (about 16 % of hover thrust). Activity recorded as
+        diagnostic ``thrust_guard``.
+    """
+
+    derivatives: Literal["filter", "none"] = "filter"
+    filter_omega: float = 50.0
+    filter_zeta: float = 1.0
+    max_tilt: float = math.pi / 3.0
+    thrust_floor: float = 0.1
+
+    def __post_init__(self) -> None:
+        check_choice("outer_loop.derivatives", self.derivatives, ("filter", "none"))
+        check_positive("outer_loop.filter_omega", self.filter_omega, "rad/s")
+        check_positive("outer_loop.filter_zeta", self.filter_zeta)
+        check_range(
+            "outer_loop.max_tilt",
+            self.max_tilt,
+            0.0,
+            math.pi / 2,
+            "rad",
+            low_open=True,
+            high_open=True,
+        )
+        check_positive("outer_loop.thrust_floor", self.thrust_floor, "N")
+
+    def pack_into(self, C: np.ndarray) -> None:
+        """Write into a controller vector."""
+        C[L.C_DERIV] = L.DERIV_FILTER if self.derivatives == "filter" else L.DERIV_NONE
+        C[L.C_WN] = self.filter_omega
+        C[L.C_ZETA] = self.filter_zeta
+        C[L.C_MAXTILT] = self.max_tilt
+        C[L.C_U1MIN] = self.thrust_floor
+
+
+@jit
+def _clip(v: float, lim: float) -> float:
+    if v > lim:
+        return lim
+    if v < -lim:
+        return -lim
+    return v
+
+
+@jit
+def attitude_command(ux: float, uy: float, psi_d: float, max_tilt: float) -> tuple:
+    """Eq. (45) as corrected in NOTES.md, with the asin arguments limited.
+
+    ``phi_d = asin(U_x s(psi_d) - U_y c(psi_d))``,
+    ``theta_d = asin((U_x c(psi_d) + U_y s(psi_d)) / c(phi_d))``; both follow
+    from ``U_x s(psi) - U_y c(psi) = s(phi)`` and ``U_x c(psi) + U_y s(psi) = c(phi) s(theta)``.
+
+    Returns
+    -------
+    phi_c, theta_c : float
+        Commanded roll and pitch (rad).
+    limited : float
+        1.0 if either argument was limited to ``sin(max_tilt)``, else 0.0.
+    """
+    smax = math.sin(max_tilt)
+    s = math.sin(psi_d)
+    c = math.cos(psi_d)
+    a1 = ux * s - uy * c
+    a1c = _clip(a1, smax)
+    phi_c = math.asin(a1c)
+    # NOTES.md: the paper prints (U_x s psi_d - U_y c psi_d)/c phi_d here
+    a2 = (ux * c + uy * s) / math.cos(phi_c)
+    a2c = _clip(a2, smax)
+    theta_c = math.asin(a2c)
+    limited = 1.0 if (a1c != a1 or a2c != a2) else 0.0
+    return phi_c, theta_c, limited
+
+
+@jit
+def filtered_attitude(
+    C: np.ndarray, xc: np.ndarray, phi_c: float, theta_c: float, xcdot: np.ndarray
+) -> tuple:
+    """Desired roll/pitch and derivatives from the command filter (or raw).
+
+    Returns ``(phi_d, phi_d', phi_d'', theta_d, theta_d', theta_d'')`` and
+    writes the filter-state derivatives into ``xcdot[0:4]``.
+    """
+    if C[L.C_DERIV] == L.DERIV_NONE:
+        for i in range(L.NXC_FILTER):
+            xcdot[i] = 0.0
+        return phi_c, 0.0, 0.0, theta_c, 0.0, 0.0
+    wn = C[L.C_WN]
+    zeta = C[L.C_ZETA]
+    pf = xc[L.XC_PHI_F]
+    dpf = xc[L.XC_DPHI_F]
+    tf = xc[L.XC_THETA_F]
+    dtf = xc[L.XC_DTHETA_F]
+    ddpf = wn * wn * (phi_c - pf) - 2.0 * zeta * wn * dpf
+    ddtf = wn * wn * (theta_c - tf) - 2.0 * zeta * wn * dtf
+    xcdot[L.XC_PHI_F] = dpf
+    xcdot[L.XC_DPHI_F] = ddpf
+    xcdot[L.XC_THETA_F] = dtf
+    xcdot[L.XC_DTHETA_F] = ddtf
+    return pf, dpf, ddpf, tf, dtf, ddtf

@@ -1,0 +1,214 @@
+"""Performance metrics of a run, as plain functions with keyword thresholds.
+
+Errors are ``desired - actual``. Positions are in m and angles in **degrees**
+where the paper's Table II reports them (``rmse``, ``max_abs_error``); the
+desired roll and pitch are the controller's (command-filter outputs).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from .errors import ConfigError
+from .simulation import AXES, SimResult
+
+__all__ = [
+    "ANGLE_AXES",
+    "rmse",
+    "max_abs_error",
+    "thrust_peak",
+    "thrust_final",
+    "thrust_steady",
+    "control_effort",
+    "saturation_fraction",
+    "convergence_time",
+    "guard_fractions",
+    "summary",
+]
+
+ANGLE_AXES = ("phi", "theta", "psi")
+
+
+def _window_mask(result: SimResult, window: tuple[float, float] | None) -> np.ndarray:
+    if window is None:
+        return np.ones(result.t.size, dtype=bool)
+    t0, t1 = window
+    if not (math.isfinite(t0) and math.isfinite(t1)) or t1 < t0:
+        raise ConfigError("window", window, "(t0, t1) with finite t0 <= t1 (s)")
+    mask = (result.t >= t0) & (result.t <= t1)
+    if not mask.any():
+        raise ConfigError(
+            "window", window, f"an interval that contains samples in [0, {result.t_end}]"
+        )
+    return mask
+
+
+def _scaled_error(result: SimResult, axis: str) -> np.ndarray:
+    e = result.tracking_error(axis)
+    return np.degrees(e) if axis in ANGLE_AXES else e
+
+
+def rmse(
+    result: SimResult, *, axes: tuple[str, ...] = AXES, window: tuple[float, float] | None = None
+) -> dict[str, float]:
+    """Root-mean-square tracking error per axis, as in Table II.
+
+    Parameters
+    ----------
+    result : SimResult
+    axes : tuple of str
+        Among ``x, y, z`` (m) and ``phi, theta, psi`` (deg).
+    window : (t0, t1), optional
+        Time interval (s); default the whole run.
+
+    Returns
+    -------
+    dict
+        Axis name to RMSE (m or deg).
+    """
+    mask = _window_mask(result, window)
+    return {a: float(np.sqrt(np.mean(_scaled_error(result, a)[mask] ** 2))) for a in axes}
+
+
+def max_abs_error(
+    result: SimResult, *, axes: tuple[str, ...] = AXES, window: tuple[float, float] | None = None
+) -> dict[str, float]:
+    """Largest absolute tracking error per axis (m or deg)."""
+    mask = _window_mask(result, window)
+    return {a: float(np.max(np.abs(_scaled_error(result, a)[mask]))) for a in axes}
+
+
+def thrust_peak(result: SimResult, *, window: tuple[float, float] | None = None) -> float:
+    """Largest commanded heave force U1 (N)."""
+    return float(np.max(result.u[_window_mask(result, window), 0]))
+
+
+def thrust_final(result: SimResult) -> float:
+    """Commanded U1 at the last sample (N)."""
+    return float(result.u[-1, 0])
+
+
+def thrust_steady(result: SimResult, *, last: float = 1.0) -> float:
+    """Mean commanded U1 over the final ``last`` seconds of the run (N)."""
+    if not last > 0:
+        raise ConfigError("last", last, "> 0 (s)")
+    mask = result.t >= result.t[-1] - last
+    return float(np.mean(result.u[mask, 0]))
+
+
+def control_effort(result: SimResult) -> float:
+    """``integral of ||u||^2 dt`` over the run for the commanded ``[U1..U4]``.
+
+    A rectangle rule, exact for the zero-order-held input when every step is
+    recorded (U1 in N dominates; torques in N m are orders smaller).
+    """
+    if result.t.size < 2:
+        return 0.0
+    dt = np.diff(result.t)
+    return float(np.sum(np.sum(result.u[:-1] ** 2, axis=1) * dt))
+
+
+def saturation_fraction(result: SimResult) -> float:
+    """Fraction of samples in which any rotor's commanded speed is outside its limits.
+
+    Counted whether or not saturation is applied to the plant, so it also
+    tells how far a paper (unsaturated) run is from what a Mambo could do.
+    """
+    return float(np.mean(result.rotor_out_of_range.any(axis=1)))
+
+
+def convergence_time(
+    result: SimResult,
+    *,
+    tol: float = 0.05,
+    axes: tuple[str, ...] = ("x", "y", "z"),
+    after: float = 0.0,
+) -> float | None:
+    """Time after which the position error norm stays below ``tol``.
+
+    Parameters
+    ----------
+    tol : float
+        Tolerance on ``||(e_x, e_y, e_z)||`` (m) over ``axes``.
+    axes : tuple of str
+        Position axes included.
+    after : float
+        Only consider samples with ``t >= after`` (s), e.g. the time of a
+        reference jump.
+
+    Returns
+    -------
+    float or None
+        The first time from which the error stays below ``tol`` to the end,
+        measured from ``t = 0``; ``None`` if it is above ``tol`` at the end.
+    """
+    if not tol > 0:
+        raise ConfigError("tol", tol, "> 0 (m)")
+    mask = result.t >= after
+    t = result.t[mask]
+    if t.size == 0:
+        return None
+    err = np.sqrt(sum(result.tracking_error(a)[mask] ** 2 for a in axes))
+    above = np.nonzero(err >= tol)[0]
+    if above.size == 0:
+        return float(t[0])
+    last = above[-1]
+    if last == t.size - 1:
+        return None
+    return float(t[last + 1])
+
+
+def guard_fractions(result: SimResult) -> dict[str, float]:
+    """Fraction of samples in which the thrust floor or the tilt-command limit acted."""
+    out: dict[str, float] = {}
+    for name in ("thrust_guard", "tilt_limited"):
+        if name in result.diagnostics:
+            out[name] = float(np.mean(result.diagnostics[name] > 0))
+    return out
+
+
+def summary(
+    result: SimResult,
+    *,
+    window: tuple[float, float] | None = None,
+    tol: float = 0.05,
+    steady_last: float = 1.0,
+) -> dict[str, Any]:
+    """All metrics of a run as plain data (the content of ``metrics.json``).
+
+    Keys: ``status``, ``message``, ``t_end``, ``event``, ``rmse`` and
+    ``max_abs_error`` (per axis; m and deg), ``u1_peak``, ``u1_min``,
+    ``u1_final``, ``u1_steady`` (mean over the last ``steady_last`` s),
+    ``control_effort``, ``saturation_fraction``, ``convergence_time``
+    (``tol`` m on the position error norm), guard fractions.
+    """
+    if result.t.size == 0:
+        return {
+            "status": result.status.value,
+            "message": result.message,
+            "t_end": result.t_end,
+            "event": result.event,
+            "samples": 0,
+        }
+    return {
+        "status": result.status.value,
+        "message": result.message,
+        "t_end": result.t_end,
+        "event": result.event,
+        "samples": int(result.t.size),
+        "rmse": rmse(result, window=window),
+        "rmse_units": {"x": "m", "y": "m", "z": "m", "phi": "deg", "theta": "deg", "psi": "deg"},
+        "max_abs_error": max_abs_error(result, window=window),
+        "u1_peak": thrust_peak(result, window=window),
+        "u1_min": float(np.min(result.u[_window_mask(result, window), 0])),
+        "u1_final": thrust_final(result),
+        "u1_steady": thrust_steady(result, last=steady_last),
+        "control_effort": control_effort(result),
+        "saturation_fraction": saturation_fraction(result),
+        "convergence_time": convergence_time(result, tol=tol),
+        "convergence_tol": tol,
+        **{f"{k}_fraction": v for k, v in guard_fractions(result).items()},
+    }

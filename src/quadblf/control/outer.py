@@ -42,9 +42,14 @@ class OuterLoopSettings:
         ``phi_d, phi_d', phi_d''`` (theta likewise). ``"none"``: use the raw
         eq. (45) angles and neglect their derivatives.
     filter_omega : float
-        Command-filter natural frequency (rad/s). Default 50: an order of
-        magnitude above the paper's position-loop bandwidth (~2 rad/s) and
-        at the speed of its attitude loop (k1 = 55).
+        Command-filter natural frequency (rad/s). Default 20: ten times the
+        paper's position-loop bandwidth (~2 rad/s), and slow enough for a
+        1 kHz zero-order-held attitude law to follow. Faster filters pass the
+        t = 3 s reference jump on as a large third derivative of ``phi_d``
+        that the held input cannot follow within a step: with 50 rad/s the
+        attitude Lyapunov function rises to 0.05 after the jump (6e-4 with
+        20 rad/s; both shrink as dt^2), while the position RMSE changes by
+        less than 1 %.
     filter_zeta : float
         Command-filter damping ratio. Default 1 (critically damped: the
         filtered command does not overshoot).
@@ -61,7 +66,7 @@ class OuterLoopSettings:
     """
 
     derivatives: Literal["filter", "none"] = "filter"
-    filter_omega: float = 50.0
+    filter_omega: float = 20.0
     filter_zeta: float = 1.0
     max_tilt: float = math.pi / 3.0
     thrust_floor: float = 0.1

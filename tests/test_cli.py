@@ -1,0 +1,100 @@
+"""The CLI end to end, in temporary folders."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from quadblf.cli import main
+
+REQUIRED = "t,x,y,z,phi,theta,psi,x_d,y_d,z_d,phi_d,theta_d,psi_d,U1,U2,U3,U4".split(",")
+
+
+def test_simulate_writes_timeseries_and_metrics(tmp_path, capsys):
+    out = tmp_path / "run"
+    rc = main(["simulate", "--controller", "backstepping", "--trajectory", "paper", "--duration", "6",
+               "--out", str(out)])
+    assert rc == 0
+    df = pd.read_csv(out / "timeseries.csv")
+    assert list(df.columns[: len(REQUIRED)]) == REQUIRED
+    assert len(df) == 6001 and df["t"].iloc[-1] == pytest.approx(6.0)
+    assert np.all(np.isfinite(df[REQUIRED].to_numpy()))
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["status"] == "completed"
+    assert set(m["rmse"]) == {"x", "y", "z", "phi", "theta", "psi"}
+    assert m["u1_peak"] >= m["u1_final"] > 0
+    # the metrics file agrees with the time series it sits beside
+    assert m["rmse"]["z"] == pytest.approx(np.sqrt(np.mean((df["z_d"] - df["z"]) ** 2)), rel=1e-6)
+    assert m["settings"]["controller"]["controller"] == "backstepping"
+    text = capsys.readouterr().out
+    assert "rmse" in text and "completed" in text
+
+
+def test_config_file_sets_gains_reference_and_dt(tmp_path):
+    cfg = tmp_path / "c.toml"
+    cfg.write_text(
+        '[gains]\nk7 = 3.0\n[reference]\ntype = "hover"\nposition = [0.0, 0.0, 0.5]\n'
+        "[simulation]\ndt = 0.002\nduration = 2.0\n[plant]\nrotor_saturation = true\n"
+        "[initial_state]\nz = 0.2\n"
+    )
+    out = tmp_path / "o"
+    assert main(["simulate", "--config", str(cfg), "--out", str(out)]) == 0
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["settings"]["controller"]["gains"]["k7"] == 3.0
+    assert m["settings"]["simulation"]["dt"] == 0.002
+    assert m["settings"]["plant"]["rotor_saturation"] is True
+    df = pd.read_csv(out / "timeseries.csv")
+    assert len(df) == 1001 and df["z"].iloc[0] == pytest.approx(0.2) and df["z_d"].iloc[0] == 0.5
+
+
+@pytest.mark.parametrize(
+    "toml, field",
+    [
+        ("[gains]\nk13 = 1.0\n", "gains.k13"),
+        ("[gains]\nk1 = -5.0\n", "gains.k1"),
+        ("[vehicle]\nm = 0.0\n", "vehicle.m"),
+        ("[vehicle]\nmass = 1.0\n", "vehicle.mass"),
+        ("[simulation]\ndt = -0.001\n", "simulation.dt"),
+        ("[reference]\ntype = \"spiral\"\n", "reference.type"),
+        ("[plant]\nmodel = \"exact\"\n", "plant.model"),
+        ("[wind]\nspeed = 3.0\n", "wind"),
+        ("[initial_state]\nq = 1.0\n", "initial_state.q"),
+        ("[outer_loop]\nmax_tilt = 2.0\n", "outer_loop.max_tilt"),
+        ("[controller]\ntype = \"pid\"\n", "controller.type"),
+        ("[controller]\ngamma = 1.0\n", "controller.gamma"),
+        ("gains = 3\n", "gains"),
+        ("[gains\n", "config"),
+    ],
+)
+def test_bad_config_one_line_error_exit_2_nothing_written(tmp_path, toml, field):
+    cfg = tmp_path / "bad.toml"
+    cfg.write_text(toml)
+    out = tmp_path / "out"
+    proc = subprocess.run(
+        [sys.executable, "-m", "quadblf", "simulate", "--config", str(cfg), "--out", str(out)],
+        capture_output=True, text=True,
+    )
+    assert proc.returncode == 2
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and field in lines[0], proc.stderr
+    assert not out.exists()
+
+
+def test_missing_config_and_bad_choice(tmp_path):
+    proc = subprocess.run([sys.executable, "-m", "quadblf", "simulate", "--config", str(tmp_path / "no.toml")],
+                          capture_output=True, text=True)
+    assert proc.returncode == 2 and len(proc.stderr.strip().splitlines()) == 1
+    proc = subprocess.run([sys.executable, "-m", "quadblf", "simulate", "--controller", "pid"],
+                          capture_output=True, text=True)
+    assert proc.returncode == 2 and len(proc.stderr.strip().splitlines()) == 1
+
+
+def test_console_script_installed():
+    from pathlib import Path
+
+    script = Path(sys.executable).parent / "quadblf"  # installed beside the interpreter
+    proc = subprocess.run([str(script), "--help"], capture_output=True, text=True)
+    assert proc.returncode == 0 and "simulate" in proc.stdout

@@ -1,0 +1,208 @@
+"""Closed-loop runs of classical backstepping: tracking, Lyapunov decrease, statuses."""
+
+import math
+
+import numpy as np
+import pytest
+
+from quadblf import _layout as L
+from quadblf.control import Backstepping, BacksteppingGains, OuterLoopSettings
+from quadblf.dynamics import PlantSettings
+from quadblf.errors import ConfigError
+from quadblf.metrics import convergence_time, rmse
+from quadblf.parameters import MAMBO
+from quadblf.references import Circle, Hover, PaperTrajectory
+from quadblf.simulation import STATE_NAMES, SimSettings, Status, simulate
+
+
+@pytest.fixture(scope="module")
+def paper_run():
+    return simulate(Backstepping(), PaperTrajectory())
+
+
+def test_paper_scenario_completes_and_tracks(paper_run):
+    r = paper_run
+    assert r.status is Status.COMPLETED and r.success
+    assert r.t[-1] == pytest.approx(30.0) and r.t.size == 30001
+    assert np.all(np.isfinite(r.x)) and np.all(np.isfinite(r.u))
+    e = rmse(r)
+    # measured (see docs/reproduction.md); bounds leave ~30 % headroom
+    assert e["x"] < 0.03 and e["y"] < 0.11 and e["z"] < 0.18
+    assert e["phi"] < 0.01 and e["theta"] < 0.002 and e["psi"] < 1e-3
+    # at the end the drone is on the reference
+    tail = r.t >= 25.0
+    for axis in ("x", "y", "z"):
+        assert np.max(np.abs(r.tracking_error(axis)[tail])) < 5e-3
+    # steady heave force is the weight
+    assert r.u[-1, 0] == pytest.approx(MAMBO.m * MAMBO.g, rel=1e-3)
+    ct = convergence_time(r, tol=0.05)
+    assert ct is not None and 3.0 < ct < 8.0
+
+
+def test_attitude_lyapunov_non_increasing_from_an_attitude_error():
+    """V_att = sum (e1^2 + e2^2)/2 over roll, pitch, yaw decreases along a smooth run."""
+    x0 = np.zeros(12)
+    x0[0], x0[2], x0[4] = 0.25, -0.2, 0.3
+    x0[1], x0[3] = -1.0, 0.5
+    x0[6] = 1.0
+    r = simulate(Backstepping(), Hover(position=(0.0, 0.0, 1.0)), x0=x0, settings=SimSettings(duration=3.0))
+    V = r.diagnostics["V_att"]
+    assert V[0] > 0.1
+    live = V[:-1] > 1e-10 * V[0]  # above the round-off/ZOH floor
+    assert live.sum() > 500
+    assert np.all(np.diff(V)[live] <= 1e-6 * V[:-1][live])
+
+
+def test_attitude_lyapunov_paper_scenario(paper_run):
+    """Paper run: V_att is zero before the jump; after it, it rises only by a zero-order-hold
+    term that vanishes as dt^2 (the law makes V' = -sum k e^2 for a continuous input)."""
+    r = paper_run
+    V = r.diagnostics["V_att"]
+    assert np.max(V[r.t < 3.0]) < 1e-20
+
+    def rise_after_jump(dt):
+        run = simulate(Backstepping(), settings=SimSettings(dt=dt, duration=6.0))
+        dV = np.diff(run.diagnostics["V_att"])
+        return np.sum(dV[run.t[:-1] > 3.0 + 1.5 * dt].clip(0.0))
+
+    r1, r2 = rise_after_jump(1e-3), rise_after_jump(5e-4)
+    assert 3.0 < r1 / r2 < 5.0
+    # once the filter transient is over (5 time constants), V decreases strictly until it
+    # reaches the ZOH floor (V' = -sum k e^2 is then of the size of the hold error)
+    seg = r.t > 3.0 + 5.0 / 20.0
+    Vs = V[seg]
+    live = Vs[:-1] > 1e-4 * np.max(V)
+    assert live.sum() > 100
+    assert np.all(np.diff(Vs)[live] < 0.0)
+
+
+def test_position_errors_decay_after_jump(paper_run):
+    r = paper_run
+    V = r.diagnostics["V_pos"]
+    after = r.t > 3.0
+    assert V[after][-1] < 1e-6 * np.max(V[after])
+
+
+def test_deterministic(paper_run):
+    again = simulate(Backstepping(), PaperTrajectory())
+    assert np.array_equal(again.x, paper_run.x) and np.array_equal(again.u, paper_run.u)
+
+
+def test_controller_at_200_hz_tracks_like_every_step(paper_run):
+    r = simulate(Backstepping(), settings=SimSettings(controller_rate=200.0))
+    assert r.success
+    # the command is held for 5 steps
+    u = r.u[:, 0]
+    assert np.all(u[1:5] == u[0]) and u[5] != u[4]
+    assert rmse(r)["z"] == pytest.approx(rmse(paper_run)["z"], rel=0.02)
+
+
+def test_rigid_body_plant_close_to_paper_model(paper_run):
+    r = simulate(Backstepping(), plant=PlantSettings(model="rigid_body"))
+    assert r.success
+    # small tilts: the near-hover simplification is good here
+    for axis in ("x", "y", "z"):
+        assert np.max(np.abs(r.state(axis) - paper_run.state(axis))) < 1e-3
+
+
+def test_rotor_saturation_limits_applied_thrust():
+    r = simulate(Backstepping(), plant=PlantSettings(rotor_saturation=True))
+    assert r.success
+    assert np.all(r.u_applied[:, 0] <= MAMBO.max_thrust + 1e-12)
+    assert np.all(np.abs(r.rotor_speeds) <= MAMBO.omega_max + 1e-9)
+    assert np.all(np.abs(r.rotor_speeds) >= MAMBO.omega_min - 1e-9)
+
+
+def test_motor_lag_small_tau_close_to_no_lag(paper_run):
+    r = simulate(Backstepping(), plant=PlantSettings(motor_time_constant=0.002))
+    assert r.success
+    assert np.max(np.abs(r.state("z") - paper_run.state("z"))) < 5e-3
+    # rotor speeds are states: they lag the command
+    assert not np.allclose(r.u_applied[:, 0], r.u[:, 0])
+
+
+def test_recording_decimation(paper_run):
+    r = simulate(Backstepping(), settings=SimSettings(record_every=10))
+    assert r.t.size == 3001
+    assert np.array_equal(r.x, paper_run.x[::10])
+
+
+def test_status_tilt_limit():
+    x0 = np.zeros(12)
+    x0[0], x0[1] = 1.2, 10.0  # rolling fast toward 90 deg, with a weak roll loop
+    weak = BacksteppingGains(k1=0.01, k2=0.01)
+    r = simulate(Backstepping(gains=weak), Hover(), x0=x0, settings=SimSettings(duration=2.0))
+    assert r.status is Status.TILT_LIMIT
+    assert r.event["quantity"] == "phi" and abs(r.event["value"]) >= r.settings["simulation"]["tilt_limit"]
+    assert 0 < r.t_end < 0.1
+    assert np.all(np.isfinite(r.x)) and r.t[-1] < r.t_end
+    assert "tilt limit" in r.message
+
+
+def test_status_non_finite():
+    # an absurd yaw gain with a coarse step makes RK4 diverge on the yaw channel
+    gains = BacksteppingGains(k5=1e5, k6=1e5)
+    r = simulate(Backstepping(gains=gains), Hover(yaw=0.5), settings=SimSettings(duration=2.0, dt=0.01))
+    assert r.status is Status.NONFINITE
+    assert r.event["quantity"] in (*STATE_NAMES, "U1", "U2", "U3", "U4")
+    assert np.all(np.isfinite(r.x)) and np.all(np.isfinite(r.u))
+    assert r.t_end < 2.0 and "non-finite" in r.message
+
+
+def test_circle_tracking():
+    r = simulate(Backstepping(), Circle(radius=0.5, omega=0.5), settings=SimSettings(duration=40.0))
+    assert r.success
+    late = r.t > 30
+    assert np.max(np.abs(r.tracking_error("x")[late])) < 0.01
+
+
+def test_filter_none_option_runs():
+    r = simulate(Backstepping(outer=OuterLoopSettings(derivatives="none")))
+    assert r.success
+    assert np.all(r.diagnostics["phi_d_dot"] == 0.0)
+    assert np.allclose(r.diagnostics["phi_d"], r.diagnostics["phi_c"])
+
+
+def test_filter_states_are_integrated_with_the_plant():
+    """With a 200 Hz controller the filter still moves at every 1 ms step (it is part of the
+    RK4 state), and phi_f' = phi_f_dot holds to integration accuracy."""
+    r = simulate(Backstepping(), settings=SimSettings(controller_rate=200.0, duration=5.0))
+    j = r.controller_state_names.index("phi_f")
+    phi_f, dphi_f = r.controller_states[:, j], r.controller_states[:, j + 1]
+    seg = ((r.t > 3.3) & (r.t < 4.0))[:-1]
+    inc = np.diff(phi_f)[seg]
+    assert np.all(inc != 0.0)  # changes between controller samples too
+    trap = (0.5 * (dphi_f[1:] + dphi_f[:-1]) * 1e-3)[seg]
+    assert np.max(np.abs(inc - trap)) < 1e-4 * np.max(np.abs(inc))
+
+
+@pytest.mark.parametrize(
+    "kwargs, field",
+    [
+        ({"duration": -1.0}, "simulation.duration"),
+        ({"dt": 0.0}, "simulation.dt"),
+        ({"dt": 0.5}, "simulation.dt"),
+        ({"controller_rate": 300.0}, "simulation.controller_rate"),
+        ({"controller_rate": 2000.0}, "simulation.controller_rate"),
+        ({"record_every": 0}, "simulation.record_every"),
+        ({"tilt_limit": 2.0}, "simulation.tilt_limit"),
+    ],
+)
+def test_bad_settings(kwargs, field):
+    with pytest.raises(ConfigError) as info:
+        SimSettings(**kwargs)
+    assert info.value.field == field
+
+
+def test_bad_initial_state():
+    with pytest.raises(ConfigError, match="x0"):
+        simulate(Backstepping(), x0=np.zeros(11))
+    x0 = np.zeros(12)
+    x0[3] = math.nan
+    with pytest.raises(ConfigError, match="x0"):
+        simulate(Backstepping(), x0=x0)
+
+
+def test_layout_consistency():
+    assert L.REC_XC == L.REC_DIAG + L.ND
+    assert len(set(L.DIAG_NAMES)) == L.ND

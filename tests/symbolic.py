@@ -41,3 +41,50 @@ def classical_law(F, G, k1, k2):
     # the derivation's own check: with this u, V' is exactly -k1 e1^2 - k2 e2^2
     assert sp.simplify(Vdot.subs(u, u_expr) - target) == 0
     return u_expr, {"x1": x1, "x2": x2, "yd": yd, "dyd": dyd, "ddyd": ddyd, "u": u}
+
+
+def adaptive_law(f0, regressors, k1, k2):
+    """Adaptive two-step design for ``x2' = f0 + sum_j a_j phi_j + b w``.
+
+    Unknowns ``a_j``, ``b`` are written ``a_hat_j + a_tilde_j``,
+    ``b_hat + b_tilde``; ``V = (e1^2 + e2^2)/2 + sum a_tilde^2/(2 g_j) +
+    b_tilde^2/(2 g_b)``. The updates are found by making the coefficient of
+    every unknown ``tilde`` vanish in ``V'``, then ``w`` by
+    ``V' = -k1 e1^2 - k2 e2^2``. Returns ``(w_expr, {name: update_expr}, symbols)``.
+    """
+    n = len(regressors)
+    x1, x2, yd, dyd, ddyd = sp.symbols("x1 x2 yd dyd ddyd", real=True)
+    w = sp.Symbol("w", real=True)
+    ah = sp.symbols(f"ah0:{n}", real=True)
+    at = sp.symbols(f"at0:{n}", real=True)
+    ga = sp.symbols(f"ga0:{n}", positive=True)
+    da = sp.symbols(f"da0:{n}", real=True)
+    bh, bt, gb, db = sp.symbols("bh bt gb db", real=True)
+    e1 = yd - x1
+    e2 = dyd + k1 * e1 - x2
+    x2dot = f0 + sum((ah[j] + at[j]) * regressors[j] for j in range(n)) + (bh + bt) * w
+    e1dot = dyd - x2
+    e2dot = ddyd + k1 * e1dot - x2dot
+    # d/dt of a_tilde^2 / (2 g) is -a_tilde a_hat' / g (true parameters constant)
+    Vdot = e1 * e1dot + e2 * e2dot - sum(at[j] * da[j] / ga[j] for j in range(n)) - bt * db / gb
+    Vdot = sp.expand(Vdot)
+    updates = {}
+    for j in range(n):
+        coeff = Vdot.coeff(at[j])
+        updates[f"a{j}"] = sp.solve(sp.Eq(coeff, 0), da[j])[0]
+    updates["b"] = sp.solve(sp.Eq(Vdot.coeff(bt), 0), db)[0]
+    subs = {da[j]: updates[f"a{j}"] for j in range(n)}
+    subs[db] = updates["b"]
+    Vd = sp.expand(Vdot.subs(subs))
+    # with the updates, no unknown remains in V'
+    assert all(Vd.coeff(s) == 0 for s in (*at, bt))
+    Vd = Vd.subs({s: 0 for s in (*at, bt)})
+    target = -k1 * e1**2 - k2 * e2**2
+    w_expr = sp.solve(sp.Eq(Vd, target), w)[0]
+    assert sp.simplify(Vd.subs(w, w_expr) - target) == 0
+    syms = {"x1": x1, "x2": x2, "yd": yd, "dyd": dyd, "ddyd": ddyd, "w": w, "bh": bh, "gb": gb}
+    syms.update({f"ah{j}": ah[j] for j in range(n)})
+    syms.update({f"ga{j}": ga[j] for j in range(n)})
+    updates = {k: v.subs(w, sp.Symbol("w_applied", real=True)) for k, v in updates.items()}
+    syms["w_applied"] = sp.Symbol("w_applied", real=True)
+    return w_expr, updates, syms

@@ -15,8 +15,19 @@ REQUIRED = "t,x,y,z,phi,theta,psi,x_d,y_d,z_d,phi_d,theta_d,psi_d,U1,U2,U3,U4".s
 
 def test_simulate_writes_timeseries_and_metrics(tmp_path, capsys):
     out = tmp_path / "run"
-    rc = main(["simulate", "--controller", "backstepping", "--trajectory", "paper", "--duration", "6",
-               "--out", str(out)])
+    rc = main(
+        [
+            "simulate",
+            "--controller",
+            "backstepping",
+            "--trajectory",
+            "paper",
+            "--duration",
+            "6",
+            "--out",
+            str(out),
+        ]
+    )
     assert rc == 0
     df = pd.read_csv(out / "timeseries.csv")
     assert list(df.columns[: len(REQUIRED)]) == REQUIRED
@@ -58,12 +69,12 @@ def test_config_file_sets_gains_reference_and_dt(tmp_path):
         ("[vehicle]\nm = 0.0\n", "vehicle.m"),
         ("[vehicle]\nmass = 1.0\n", "vehicle.mass"),
         ("[simulation]\ndt = -0.001\n", "simulation.dt"),
-        ("[reference]\ntype = \"spiral\"\n", "reference.type"),
-        ("[plant]\nmodel = \"exact\"\n", "plant.model"),
+        ('[reference]\ntype = "spiral"\n', "reference.type"),
+        ('[plant]\nmodel = "exact"\n', "plant.model"),
         ("[wind]\nspeed = 3.0\n", "wind"),
         ("[initial_state]\nq = 1.0\n", "initial_state.q"),
         ("[outer_loop]\nmax_tilt = 2.0\n", "outer_loop.max_tilt"),
-        ("[controller]\ntype = \"pid\"\n", "controller.type"),
+        ('[controller]\ntype = "pid"\n', "controller.type"),
         ("[controller]\ngamma = 1.0\n", "controller.gamma"),
         ("gains = 3\n", "gains"),
         ("[gains\n", "config"),
@@ -75,7 +86,8 @@ def test_bad_config_one_line_error_exit_2_nothing_written(tmp_path, toml, field)
     out = tmp_path / "out"
     proc = subprocess.run(
         [sys.executable, "-m", "quadblf", "simulate", "--config", str(cfg), "--out", str(out)],
-        capture_output=True, text=True,
+        capture_output=True,
+        text=True,
     )
     assert proc.returncode == 2
     lines = proc.stderr.strip().splitlines()
@@ -84,11 +96,17 @@ def test_bad_config_one_line_error_exit_2_nothing_written(tmp_path, toml, field)
 
 
 def test_missing_config_and_bad_choice(tmp_path):
-    proc = subprocess.run([sys.executable, "-m", "quadblf", "simulate", "--config", str(tmp_path / "no.toml")],
-                          capture_output=True, text=True)
+    proc = subprocess.run(
+        [sys.executable, "-m", "quadblf", "simulate", "--config", str(tmp_path / "no.toml")],
+        capture_output=True,
+        text=True,
+    )
     assert proc.returncode == 2 and len(proc.stderr.strip().splitlines()) == 1
-    proc = subprocess.run([sys.executable, "-m", "quadblf", "simulate", "--controller", "pid"],
-                          capture_output=True, text=True)
+    proc = subprocess.run(
+        [sys.executable, "-m", "quadblf", "simulate", "--controller", "pid"],
+        capture_output=True,
+        text=True,
+    )
     assert proc.returncode == 2 and len(proc.stderr.strip().splitlines()) == 1
 
 
@@ -98,3 +116,25 @@ def test_console_script_installed():
     script = Path(sys.executable).parent / "quadblf"  # installed beside the interpreter
     proc = subprocess.run([str(script), "--help"], capture_output=True, text=True)
     assert proc.returncode == 0 and "simulate" in proc.stdout
+
+
+def test_adaptive_from_cli_with_settings(tmp_path):
+    cfg = tmp_path / "a.toml"
+    cfg.write_text(
+        '[controller]\ntype = "adaptive"\ngamma = 0.1\nb_interval = [0.5, 2.0]\n[controller.gammas]\nb_z = 0.2\n'
+        "[gains]\nk1 = 55.0\nk2 = 45.0\nk3 = 52.0\nk4 = 47.0\nk5 = 2.0\nk6 = 1.9\nk9 = 2.8\nk10 = 1.3\n"
+        "k11 = 2.5\nk12 = 2.5\n[nominal]\nm = 0.05\n"
+    )
+    out = tmp_path / "o"
+    assert main(["simulate", "--config", str(cfg), "--duration", "3", "--out", str(out)]) == 0
+    df = pd.read_csv(out / "timeseries.csv")
+    for name in ("a1", "a3", "b1", "a4", "a6", "b2", "a7", "b3", "b_z", "b_x", "b_y"):
+        assert f"{name}_hat" in df.columns
+    assert df["b_z_hat"].iloc[0] == pytest.approx(1 / 0.05)
+    assert df["b_z_hat"].iloc[-1] != df["b_z_hat"].iloc[0]
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["settings"]["controller"]["gamma"] == 0.1
+    assert m["settings"]["controller"]["nominal"]["m"] == 0.05
+    bad = tmp_path / "b.toml"
+    bad.write_text('[controller]\ntype = "adaptive"\ngamma = -1.0\n')
+    assert main(["simulate", "--config", str(bad), "--out", str(tmp_path / "x")]) == 2

@@ -65,7 +65,9 @@ def test_thrust_above_hover_accelerates_up():
     assert dx[7] < 0  # up is -z
 
 
-@pytest.mark.parametrize("channel, row, inertia", [(1, 1, MAMBO.Ix), (2, 3, MAMBO.Iy), (3, 5, MAMBO.Iz)])
+@pytest.mark.parametrize(
+    "channel, row, inertia", [(1, 1, MAMBO.Ix), (2, 3, MAMBO.Iy), (3, 5, MAMBO.Iz)]
+)
 def test_torque_sign_and_size(channel, row, inertia):
     u = np.array([MAMBO.m * MAMBO.g, 0.0, 0.0, 0.0])
     u[channel] = 1e-4
@@ -146,7 +148,9 @@ def test_rigid_body_equals_paper_model_level_at_rest():
         x[6:] = rng.uniform(-3, 3, 6)
         u = random_inputs(1, rng)[0]
         wr = rng.uniform(-800, 800)
-        assert np.allclose(state_derivative(x, u, wr, MAMBO, rb), paper_dynamics(x, u, wr), rtol=1e-12, atol=1e-12)
+        assert np.allclose(
+            state_derivative(x, u, wr, MAMBO, rb), paper_dynamics(x, u, wr), rtol=1e-12, atol=1e-12
+        )
 
 
 def test_rigid_body_kinematics_against_rotation_matrix():
@@ -193,7 +197,9 @@ def test_saturation_clips_rotor_speeds():
     assert mask0 == 0b1111 and np.array_equal(u, u_cmd)
     # negative thrust: minimum speed with saturation
     mask = actuate(np.array([-1.0, 0, 0, 0]), P, w, u)
-    assert np.allclose(w, MAMBO.omega_min) and u[0] == pytest.approx(4 * MAMBO.b * MAMBO.omega_min**2)
+    assert np.allclose(w, MAMBO.omega_min) and u[0] == pytest.approx(
+        4 * MAMBO.b * MAMBO.omega_min**2
+    )
 
 
 def test_motor_lag_first_order():

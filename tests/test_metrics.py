@@ -21,12 +21,27 @@ def synthetic(n=1001, dt=0.01):
     u[:, 1] = 1e-3
     oor = np.zeros((n, 4), dtype=bool)
     oor[:100, 2] = True
-    diag = {"phi_d": np.zeros(n), "theta_d": np.zeros(n), "thrust_guard": np.zeros(n), "tilt_limited": np.zeros(n)}
+    diag = {
+        "phi_d": np.zeros(n),
+        "theta_d": np.zeros(n),
+        "thrust_guard": np.zeros(n),
+        "tilt_limited": np.zeros(n),
+    }
     diag["tilt_limited"][:50] = 1.0
     return SimResult(
-        t=t, x=x, reference=ref, u=u, u_applied=u, rotor_speeds=np.zeros((n, 4)), rotor_out_of_range=oor,
-        diagnostics=diag, controller_states=np.zeros((n, 0)), controller_state_names=(),
-        status=Status.COMPLETED, message="", t_end=float(t[-1]),
+        t=t,
+        x=x,
+        reference=ref,
+        u=u,
+        u_applied=u,
+        rotor_speeds=np.zeros((n, 4)),
+        rotor_out_of_range=oor,
+        diagnostics=diag,
+        controller_states=np.zeros((n, 0)),
+        controller_state_names=(),
+        status=Status.COMPLETED,
+        message="",
+        t_end=float(t[-1]),
     )
 
 
@@ -34,7 +49,9 @@ def test_rmse_units_and_values():
     r = synthetic()
     e = M.rmse(r)
     n_before = np.sum(r.t < 4.0)
-    assert e["x"] == pytest.approx(math.sqrt((n_before * 0.04 + (r.t.size - n_before) * 1e-4) / r.t.size))
+    assert e["x"] == pytest.approx(
+        math.sqrt((n_before * 0.04 + (r.t.size - n_before) * 1e-4) / r.t.size)
+    )
     assert e["z"] == pytest.approx(0.1)
     assert e["phi"] == pytest.approx(2.0)  # degrees
     assert e["theta"] == 0.0 and e["y"] == 0.0

@@ -100,4 +100,6 @@ def test_from_dict_rejects_unknown_keys():
 def test_frozen():
     with pytest.raises(AttributeError):
         MAMBO.m = 1.0  # type: ignore[misc]
-    assert np.allclose(MAMBO.nominal_vector(), [MAMBO.m, MAMBO.Ix, MAMBO.Iy, MAMBO.Iz, MAMBO.g, MAMBO.l, MAMBO.Jr])
+    assert np.allclose(
+        MAMBO.nominal_vector(), [MAMBO.m, MAMBO.Ix, MAMBO.Iy, MAMBO.Iz, MAMBO.g, MAMBO.l, MAMBO.Jr]
+    )

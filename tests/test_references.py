@@ -6,6 +6,7 @@ import pytest
 from quadblf.errors import ConfigError
 from quadblf.references import (
     REFERENCES,
+    AttitudeTrajectory,
     Circle,
     Helix,
     Hover,
@@ -107,9 +108,33 @@ def test_reference_from_dict():
         Circle(center=(0.0, 1.0))  # type: ignore[arg-type]
     with pytest.raises(ConfigError, match="reference.z"):
         PaperTrajectory(z=float("nan"))
-    assert set(REFERENCES) == {"hover", "step", "paper", "circle", "helix", "lemniscate"}
+    assert set(REFERENCES) == {
+        "hover",
+        "step",
+        "paper",
+        "circle",
+        "helix",
+        "lemniscate",
+        "attitude",
+    }
 
 
 @pytest.mark.parametrize("ref", REFS, ids=lambda r: r.name)
 def test_round_trip_through_dict(ref):
     assert reference_from_dict(ref.to_dict()) == ref
+
+
+def test_attitude_reference_derivatives():
+    ref = AttitudeTrajectory(
+        roll_amplitude=0.3, roll_omega=2.0, pitch_amplitude=0.1, pitch_omega=3.0
+    )
+    ts = np.array([0.3, 1.7, 5.2])
+    h = 1e-5
+    a = ref.evaluate(ts).attitude
+    num = fd(lambda t: ref.evaluate(t).attitude, ts, h)
+    assert np.allclose(num[:, [0, 1, 3, 4]], a[:, [1, 2, 4, 5]], atol=1e-7)
+    assert np.allclose(a[:, 0], 0.3 * np.sin(2.0 * ts))
+    with pytest.raises(ConfigError, match="reference.roll_amplitude"):
+        AttitudeTrajectory(roll_amplitude=2.0)
+    # position references carry no attitude signal
+    assert np.all(PaperTrajectory().evaluate(ts).attitude == 0.0)

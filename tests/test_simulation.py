@@ -45,7 +45,9 @@ def test_attitude_lyapunov_non_increasing_from_an_attitude_error():
     x0[0], x0[2], x0[4] = 0.25, -0.2, 0.3
     x0[1], x0[3] = -1.0, 0.5
     x0[6] = 1.0
-    r = simulate(Backstepping(), Hover(position=(0.0, 0.0, 1.0)), x0=x0, settings=SimSettings(duration=3.0))
+    r = simulate(
+        Backstepping(), Hover(position=(0.0, 0.0, 1.0)), x0=x0, settings=SimSettings(duration=3.0)
+    )
     V = r.diagnostics["V_att"]
     assert V[0] > 0.1
     live = V[:-1] > 1e-10 * V[0]  # above the round-off/ZOH floor
@@ -133,7 +135,10 @@ def test_status_tilt_limit():
     weak = BacksteppingGains(k1=0.01, k2=0.01)
     r = simulate(Backstepping(gains=weak), Hover(), x0=x0, settings=SimSettings(duration=2.0))
     assert r.status is Status.TILT_LIMIT
-    assert r.event["quantity"] == "phi" and abs(r.event["value"]) >= r.settings["simulation"]["tilt_limit"]
+    assert (
+        r.event["quantity"] == "phi"
+        and abs(r.event["value"]) >= r.settings["simulation"]["tilt_limit"]
+    )
     assert 0 < r.t_end < 0.1
     assert np.all(np.isfinite(r.x)) and r.t[-1] < r.t_end
     assert "tilt limit" in r.message
@@ -142,7 +147,9 @@ def test_status_tilt_limit():
 def test_status_non_finite():
     # an absurd yaw gain with a coarse step makes RK4 diverge on the yaw channel
     gains = BacksteppingGains(k5=1e5, k6=1e5)
-    r = simulate(Backstepping(gains=gains), Hover(yaw=0.5), settings=SimSettings(duration=2.0, dt=0.01))
+    r = simulate(
+        Backstepping(gains=gains), Hover(yaw=0.5), settings=SimSettings(duration=2.0, dt=0.01)
+    )
     assert r.status is Status.NONFINITE
     assert r.event["quantity"] in (*STATE_NAMES, "U1", "U2", "U3", "U4")
     assert np.all(np.isfinite(r.x)) and np.all(np.isfinite(r.u))

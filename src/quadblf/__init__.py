@@ -13,7 +13,14 @@ Quick start::
     print(result.status, result.metrics()["rmse"])
 """
 
-from .control import Backstepping, BacksteppingGains, Controller, OuterLoopSettings
+from .control import (
+    Adaptive,
+    AdaptiveGains,
+    Backstepping,
+    BacksteppingGains,
+    Controller,
+    OuterLoopSettings,
+)
 from .dynamics import PlantSettings
 from .errors import ConfigError
 from .parameters import MAMBO, VehicleParams
@@ -24,6 +31,8 @@ __version__ = "0.1.0"
 
 __all__ = [
     "MAMBO",
+    "Adaptive",
+    "AdaptiveGains",
     "Backstepping",
     "BacksteppingGains",
     "Circle",

@@ -41,11 +41,14 @@ NXP = NX + NW
 R_KIND = 0
 NR = 24
 # sample r: [x, x', x'', x''', x'''', y (5), z (5), psi, psi', psi'']
-NREF = 18
+# then [phi_r, phi_r', phi_r'', theta_r, theta_r', theta_r''] used when the attitude
+# reference comes from the reference itself (OuterLoopSettings.attitude_source)
+NREF = 24
 REF_X = 0
 REF_Y = 5
 REF_Z = 10
 REF_PSI = 15
+REF_ATT = 18
 
 REF_HOVER = 0
 REF_STEP = 1
@@ -53,6 +56,7 @@ REF_PAPER = 2
 REF_CIRCLE = 3
 REF_HELIX = 4
 REF_LEMNISCATE = 5
+REF_ATTITUDE = 6
 
 # --- controller vector C ----------------------------------------------------
 C_KIND = 0
@@ -64,7 +68,8 @@ C_U1MIN = 5  # floor on U1 used as divisor in the position loop (N)
 C_NXC = 6  # number of controller states
 C_NOM = 7  # nominal vehicle model: m, Ix, Iy, Iz, g, l, Jr  (7 values)
 C_K = 14  # gains k1..k12 (12 values)
-C_EXTRA = 26  # controller-specific values
+C_ATTSRC = 26  # 0: desired roll/pitch from the position loop; 1: from the reference
+C_EXTRA = 32  # controller-specific values
 NC = 96
 
 CTRL_BACKSTEPPING = 0
@@ -73,6 +78,9 @@ CTRL_BLF = 2
 
 DERIV_FILTER = 0
 DERIV_NONE = 1
+
+ATT_FROM_POSITION = 0
+ATT_FROM_REFERENCE = 1
 
 # controller states: the command filter always occupies the first four
 XC_PHI_F = 0

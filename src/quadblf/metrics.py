@@ -210,5 +210,6 @@ def summary(
         "saturation_fraction": saturation_fraction(result),
         "convergence_time": convergence_time(result, tol=tol),
         "convergence_tol": tol,
+        "projection_clips": result.projection_clips,
         **{f"{k}_fraction": v for k, v in guard_fractions(result).items()},
     }

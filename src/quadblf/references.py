@@ -33,6 +33,7 @@ __all__ = [
     "Circle",
     "Helix",
     "Lemniscate",
+    "AttitudeTrajectory",
     "REFERENCES",
     "reference_from_dict",
 ]
@@ -62,6 +63,15 @@ def _sin_axis(r: np.ndarray, k: int, offset: float, amp: float, w: float, arg: f
 
 
 @jit
+def _sin3(r: np.ndarray, k: int, amp: float, w: float, arg: float) -> None:
+    """``amp sin(arg)`` and its first two derivatives into ``r[k:k+3]``."""
+    s = math.sin(arg)
+    r[k] = amp * s
+    r[k + 1] = amp * w * math.cos(arg)
+    r[k + 2] = -amp * w * w * s
+
+
+@jit
 def _const_axis(r: np.ndarray, k: int, value: float) -> None:
     r[k] = value
     for j in range(1, 5):
@@ -76,6 +86,8 @@ def reference_kernel(R: np.ndarray, t: float, r: np.ndarray) -> None:
     """
     kind = int(R[L.R_KIND])
     _yaw(R, t, r)
+    for j in range(6):
+        r[L.REF_ATT + j] = 0.0
     if kind == L.REF_HOVER:
         _const_axis(r, L.REF_X, R[1])
         _const_axis(r, L.REF_Y, R[2])
@@ -119,6 +131,13 @@ def reference_kernel(R: np.ndarray, t: float, r: np.ndarray) -> None:
         _sin_axis(r, L.REF_X, R[1], a, w, arg)
         _sin_axis(r, L.REF_Y, R[2], 0.5 * a, 2.0 * w, 2.0 * arg)
         _const_axis(r, L.REF_Z, R[3])
+    elif kind == L.REF_ATTITUDE:
+        # hold a position; roll and pitch references A sin(w t + phase)
+        _const_axis(r, L.REF_X, R[1])
+        _const_axis(r, L.REF_Y, R[2])
+        _const_axis(r, L.REF_Z, R[3])
+        _sin3(r, L.REF_ATT, R[6], R[7], R[7] * t + R[8])
+        _sin3(r, L.REF_ATT + 3, R[9], R[10], R[10] * t + R[11])
     else:
         for j in range(L.NREF):
             r[j] = math.nan
@@ -135,6 +154,9 @@ class ReferenceSample:
         ``(x, y, z)`` and derivatives, SI units, z positive down.
     yaw, yaw_rate, yaw_acceleration : (n,)
         rad, rad/s, rad/s^2.
+    attitude : (n, 6)
+        ``[phi, phi', phi'', theta, theta', theta'']`` of an attitude reference
+        (zero for position references).
     """
 
     t: np.ndarray
@@ -146,6 +168,7 @@ class ReferenceSample:
     yaw: np.ndarray
     yaw_rate: np.ndarray
     yaw_acceleration: np.ndarray
+    attitude: np.ndarray
 
 
 @dataclass(frozen=True)
@@ -209,6 +232,7 @@ class Reference(ABC):
             yaw=out[:, L.REF_PSI],
             yaw_rate=out[:, L.REF_PSI + 1],
             yaw_acceleration=out[:, L.REF_PSI + 2],
+            attitude=out[:, L.REF_ATT : L.REF_ATT + 6],
         )
 
     def to_dict(self) -> dict[str, Any]:
@@ -420,8 +444,53 @@ class Lemniscate(Reference):
         return (self.a, self.omega, self.phase)
 
 
+@dataclass(frozen=True)
+class AttitudeTrajectory(Reference):
+    """Hold a position and track sinusoidal roll and pitch references.
+
+    For attitude-subsystem experiments: use with
+    ``OuterLoopSettings(attitude_source="reference")`` so that the attitude
+    laws receive ``phi_r = roll_amplitude sin(roll_omega t + roll_phase)``
+    (pitch likewise) with exact derivatives instead of the position loop's
+    commands. The x and y loops are then open; z and yaw are still tracked.
+    """
+
+    kind: ClassVar[int] = L.REF_ATTITUDE
+    name: ClassVar[str] = "attitude"
+    position: Vec3 = (0.0, 0.0, 1.0)
+    roll_amplitude: float = 0.2
+    roll_omega: float = 2.0
+    roll_phase: float = 0.0
+    pitch_amplitude: float = 0.1
+    pitch_omega: float = 3.0
+    pitch_phase: float = 0.0
+    yaw: float = 0.0
+    yaw_rate: float = 0.0
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        for name in ("roll_amplitude", "pitch_amplitude"):
+            v = getattr(self, name)
+            if abs(v) >= math.pi / 2:
+                raise ConfigError(f"reference.{name}", v, "|amplitude| < pi/2 (rad)")
+
+    def _base(self) -> tuple[float, float, float]:
+        return self.position
+
+    def _params(self) -> tuple[float, ...]:
+        return (
+            self.roll_amplitude,
+            self.roll_omega,
+            self.roll_phase,
+            self.pitch_amplitude,
+            self.pitch_omega,
+            self.pitch_phase,
+        )
+
+
 REFERENCES: dict[str, type[Reference]] = {
-    cls.name: cls for cls in (Hover, Step, PaperTrajectory, Circle, Helix, Lemniscate)
+    cls.name: cls
+    for cls in (Hover, Step, PaperTrajectory, Circle, Helix, Lemniscate, AttitudeTrajectory)
 }
 """Reference classes by their CLI/config name."""
 

@@ -29,7 +29,7 @@ import numpy as np
 
 from . import _layout as L
 from .control.base import Controller
-from .control.dispatch import controller_eval
+from .control.dispatch import controller_constrain, controller_eval
 from .dynamics import (
     PlantSettings,
     actuate,
@@ -70,9 +70,11 @@ STATE_NAMES = (
 AXES = ("phi", "theta", "psi", "z", "x", "y")
 """Order of the six controlled axes in controller codes and constraints."""
 
-REF_NAMES = tuple(
-    f"{a}_d{s}" for a in ("x", "y", "z") for s in ("", "_dot", "_ddot", "_dddot", "_ddddot")
-) + ("psi_d", "psi_d_dot", "psi_d_ddot")
+REF_NAMES = (
+    tuple(f"{a}_d{s}" for a in ("x", "y", "z") for s in ("", "_dot", "_ddot", "_dddot", "_ddddot"))
+    + ("psi_d", "psi_d_dot", "psi_d_ddot")
+    + tuple(f"{a}_r{s}" for a in ("phi", "theta") for s in ("", "_dot", "_ddot"))
+)
 
 
 class Status(Enum):
@@ -234,6 +236,10 @@ def run_kernel(
 ) -> tuple:
     """Integrate one closed-loop run; rows of ``rec`` receive the record layout.
 
+    After each step the controller's state constraints are applied (the
+    discrete part of the adaptive estimates' projection); the number of
+    components moved is returned as ``clips``.
+
     Returns
     -------
     status : int
@@ -247,6 +253,8 @@ def run_kernel(
         tilt axis 0/1, or constrained axis), -1 if none.
     value : float
         Offending value (state, control, angle or error).
+    clips : int
+        Total number of controller-state components moved by constraints.
     """
     nxc = int(C[L.C_NXC])
     ny = L.NXP + nxc
@@ -274,6 +282,7 @@ def run_kernel(
     t_event = n_steps * dt
     ev_axis = -1
     ev_val = 0.0
+    clips = 0
     for k in range(n_steps + 1):
         t = k * dt
         if abs(y[0]) >= tilt_limit or abs(y[2]) >= tilt_limit:
@@ -369,7 +378,9 @@ def run_kernel(
             ev_axis = bad
             ev_val = y[bad]
             break
-    return status, n_rec, t_event, ev_axis, ev_val
+        if nxc > 0:
+            clips += controller_constrain(C, y[L.NXP : ny])
+    return status, n_rec, t_event, ev_axis, ev_val, clips
 
 
 # ---------------------------------------------------------------------------
@@ -388,7 +399,7 @@ class SimResult:
     x : (n, 12)
         Paper-form state (:data:`STATE_NAMES`; Euler-angle rates also for the
         rigid-body plant).
-    reference : (n, 18)
+    reference : (n, 24)
         Reference sample (:data:`REF_NAMES`).
     u : (n, 4)
         ``[U1..U4]`` commanded by the controller, held from each sample time.
@@ -414,6 +425,10 @@ class SimResult:
         simulation), as plain data.
     wall_time : float
         Seconds spent in the kernel.
+    projection_clips : int
+        How many times an integration step carried a projected controller
+        state (adaptive estimate) outside its interval and it was put back on
+        the bound; 0 when the smooth projection sufficed.
     """
 
     t: np.ndarray
@@ -432,6 +447,7 @@ class SimResult:
     event: dict[str, Any] = field(default_factory=dict)
     settings: dict[str, Any] = field(default_factory=dict)
     wall_time: float = 0.0
+    projection_clips: int = 0
 
     @property
     def success(self) -> bool:
@@ -481,8 +497,12 @@ class SimResult:
             cols[n] = self.state(n)
         cols["altitude"] = 0.0 - self.state("z")
         for n in REF_NAMES:
-            if n not in cols and (full or "ddd" not in n):
-                cols[n] = self.ref(n)
+            if n in cols:
+                continue
+            v = self.ref(n)
+            attitude_ref = n.startswith(("phi_r", "theta_r"))
+            if full or (attitude_ref and np.any(v != 0.0)) or not (attitude_ref or "ddd" in n):
+                cols[n] = v
         for i in range(4):
             cols[f"U{i + 1}_applied"] = self.u_applied[:, i]
         for i in range(4):
@@ -595,7 +615,7 @@ def simulate(
     n_rec_max = n_steps // settings.record_every + 1
     rec = np.zeros((n_rec_max, L.REC_XC + nxc))
     tic = time.perf_counter()
-    code, n_rec, t_event, axis, value = run_kernel(
+    code, n_rec, t_event, axis, value, clips = run_kernel(
         P,
         C,
         R,
@@ -652,4 +672,5 @@ def simulate(
             "simulation": asdict(settings),
         },
         wall_time=wall,
+        projection_clips=int(clips),
     )

@@ -22,7 +22,7 @@ import numpy as np
 from .. import _layout as L
 from ..parameters import VehicleParams
 from .base import Controller, Gains
-from .outer import attitude_command, filtered_attitude
+from .outer import attitude_command, desired_attitude
 
 __all__ = ["Backstepping", "BacksteppingGains", "backstepping_eval"]
 
@@ -138,7 +138,7 @@ def backstepping_eval(
     uy = m * vy / u1g
     psi_d = r[L.REF_PSI]
     phi_c, theta_c, limited = attitude_command(ux, uy, psi_d, C[L.C_MAXTILT])
-    ad = filtered_attitude(C, xc, phi_c, theta_c, xcdot)
+    ad = desired_attitude(C, xc, r, phi_c, theta_c, xcdot)
     if not at_sample:
         return L.CODE_OK, -1, 0.0
 

@@ -10,9 +10,10 @@ import numba
 import numpy as np
 
 from .. import _layout as L
+from .adaptive import adaptive_constrain, adaptive_eval
 from .backstepping import backstepping_eval
 
-__all__ = ["controller_eval"]
+__all__ = ["controller_eval", "controller_constrain"]
 
 
 @numba.njit(cache=True, error_model="numpy")
@@ -33,7 +34,21 @@ def controller_eval(
     kind = int(C[L.C_KIND])
     if kind == L.CTRL_BACKSTEPPING:
         return backstepping_eval(C, t, x, xc, r, wr, u_held, at_sample, u_out, xcdot, diag)
+    if kind == L.CTRL_ADAPTIVE:
+        return adaptive_eval(C, t, x, xc, r, wr, u_held, at_sample, u_out, xcdot, diag)
     # unknown kind: report through a non-finite command
     for i in range(4):
         u_out[i] = np.nan
     return L.CODE_OK, -1, 0.0
+
+
+@numba.njit(cache=True, error_model="numpy")
+def controller_constrain(C: np.ndarray, xc: np.ndarray) -> int:
+    """Apply a controller's state constraints after an integration step.
+
+    Adaptive: the discrete-time part of the estimate projection. Returns the
+    number of states moved (0 for controllers without constraints).
+    """
+    if int(C[L.C_KIND]) == L.CTRL_ADAPTIVE:
+        return adaptive_constrain(C, xc)
+    return 0

@@ -26,7 +26,7 @@ import numpy as np
 from .. import _layout as L
 from ..errors import check_choice, check_positive, check_range
 
-__all__ = ["OuterLoopSettings", "attitude_command", "filtered_attitude"]
+__all__ = ["OuterLoopSettings", "attitude_command", "filtered_attitude", "desired_attitude"]
 
 jit = numba.njit(cache=True, error_model="numpy")
 
@@ -63,6 +63,12 @@ class OuterLoopSettings:
         paper's eq. (45) needs ``U1 > 0``). ``U1`` itself is not changed.
         Default 0.1 N (about 16 % of hover thrust). Activity recorded as
         diagnostic ``thrust_guard``.
+    attitude_source : {"position_loop", "reference"}
+        Where desired roll and pitch come from. ``"position_loop"`` (default):
+        eq. (45) and the derivative setting above. ``"reference"``: straight
+        from the reference's attitude signals with exact derivatives (see
+        :class:`~quadblf.references.AttitudeTrajectory`), for attitude-subsystem
+        experiments; the x/y loops are then open.
     """
 
     derivatives: Literal["filter", "none"] = "filter"
@@ -70,9 +76,13 @@ class OuterLoopSettings:
     filter_zeta: float = 1.0
     max_tilt: float = math.pi / 3.0
     thrust_floor: float = 0.1
+    attitude_source: Literal["position_loop", "reference"] = "position_loop"
 
     def __post_init__(self) -> None:
         check_choice("outer_loop.derivatives", self.derivatives, ("filter", "none"))
+        check_choice(
+            "outer_loop.attitude_source", self.attitude_source, ("position_loop", "reference")
+        )
         check_positive("outer_loop.filter_omega", self.filter_omega, "rad/s")
         check_positive("outer_loop.filter_zeta", self.filter_zeta)
         check_range(
@@ -93,6 +103,9 @@ class OuterLoopSettings:
         C[L.C_ZETA] = self.filter_zeta
         C[L.C_MAXTILT] = self.max_tilt
         C[L.C_U1MIN] = self.thrust_floor
+        C[L.C_ATTSRC] = (
+            L.ATT_FROM_REFERENCE if self.attitude_source == "reference" else L.ATT_FROM_POSITION
+        )
 
 
 @jit
@@ -159,3 +172,20 @@ def filtered_attitude(
     xcdot[L.XC_THETA_F] = dtf
     xcdot[L.XC_DTHETA_F] = ddtf
     return pf, dpf, ddpf, tf, dtf, ddtf
+
+
+@jit
+def desired_attitude(
+    C: np.ndarray, xc: np.ndarray, r: np.ndarray, phi_c: float, theta_c: float, xcdot: np.ndarray
+) -> tuple:
+    """``(phi_d, phi_d', phi_d'', theta_d, theta_d', theta_d'')`` for the attitude laws.
+
+    From the command filter / raw command (:func:`filtered_attitude`), or from
+    the reference's attitude signals when ``attitude_source = "reference"``.
+    Also writes the filter-state derivatives into ``xcdot[0:4]``.
+    """
+    out = filtered_attitude(C, xc, phi_c, theta_c, xcdot)
+    if C[L.C_ATTSRC] == L.ATT_FROM_REFERENCE:
+        a = L.REF_ATT
+        return r[a], r[a + 1], r[a + 2], r[a + 3], r[a + 4], r[a + 5]
+    return out

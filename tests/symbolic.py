@@ -88,3 +88,42 @@ def adaptive_law(f0, regressors, k1, k2):
     updates = {k: v.subs(w, sp.Symbol("w_applied", real=True)) for k, v in updates.items()}
     syms["w_applied"] = sp.Symbol("w_applied", real=True)
     return w_expr, updates, syms
+
+
+def blf_law(F, G, k1, k2):
+    """BLF two-step design for ``x2' = F + G u`` with barrier ``kb`` (errors actual - desired).
+
+    ``V2 = 1/2 log(kb^2/(kb^2 - e1^2)) + e2^2/2`` with the virtual control
+    ``alpha = -k1 (kb^2 - e1^2) e1 + y_d'`` of eq. (38), ``e2 = x2 - alpha``;
+    ``u`` solves ``V2' = -k1 e1^2 - k2 e2^2``. Returns ``(u_expr, alpha, alpha_dot, symbols)``.
+    """
+    x1f, x2f, ydf = sp.Function("x1")(t), sp.Function("x2")(t), sp.Function("yd")(t)
+    u = sp.Symbol("u", real=True)
+    kb = sp.Symbol("kb", positive=True)
+    e1 = x1f - ydf
+    alpha = -k1 * (kb**2 - e1**2) * e1 + sp.diff(ydf, t)
+    e2 = x2f - alpha
+    V2 = sp.log(kb**2 / (kb**2 - e1**2)) / 2 + e2**2 / 2
+    x1, x2, yd, dyd, ddyd = sp.symbols("x1 x2 yd dyd ddyd", real=True)
+
+    def to_symbols(expr):
+        expr = expr.subs(
+            {
+                sp.Derivative(x1f, t): x2,
+                sp.Derivative(x2f, t): F + G * u,
+                sp.Derivative(ydf, (t, 2)): ddyd,
+            }
+        )
+        return expr.subs(sp.Derivative(ydf, t), dyd).subs({x1f: x1, x2f: x2, ydf: yd})
+
+    Vdot = to_symbols(sp.diff(V2, t))
+    alpha_dot = to_symbols(sp.diff(alpha, t))
+    E1 = x1 - yd
+    E2 = x2 - to_symbols(alpha)
+    target = -k1 * E1**2 - k2 * E2**2
+    sol = sp.solve(sp.Eq(Vdot, target), u)
+    assert len(sol) == 1
+    u_expr = sp.simplify(sol[0])
+    assert sp.simplify(Vdot.subs(u, u_expr) - target) == 0
+    syms = {"x1": x1, "x2": x2, "yd": yd, "dyd": dyd, "ddyd": ddyd, "kb": kb}
+    return u_expr, to_symbols(alpha), alpha_dot, syms

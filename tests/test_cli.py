@@ -138,3 +138,35 @@ def test_adaptive_from_cli_with_settings(tmp_path):
     bad = tmp_path / "b.toml"
     bad.write_text('[controller]\ntype = "adaptive"\ngamma = -1.0\n')
     assert main(["simulate", "--config", str(bad), "--out", str(tmp_path / "x")]) == 2
+
+
+def test_blf_metrics_carry_constraints_and_prop1(tmp_path):
+    out = tmp_path / "blf"
+    assert main(["simulate", "--controller", "blf", "--duration", "5", "--out", str(out)]) == 0
+    m = json.loads((out / "metrics.json").read_text())
+    for axis in ("x", "y", "z", "phi", "theta", "psi"):
+        v = m["constraint_violations"][axis]
+        assert set(v) >= {"count", "time_outside", "peak_ratio"}
+        assert m["prop1_bound"][axis]["holds"] is True
+    df = pd.read_csv(out / "timeseries.csv")
+    for name in ("V1", "V2", "margin_phi", "margin_y"):
+        assert name in df.columns
+
+
+def test_constraints_table_applies_to_blf_and_to_the_evaluation(tmp_path):
+    cfg = tmp_path / "c.toml"
+    cfg.write_text('[controller]\ntype = "backstepping"\n[constraints]\nx = 0.1\ny = [-0.5, 0.5]\n')
+    out = tmp_path / "o"
+    assert main(["simulate", "--config", str(cfg), "--duration", "6", "--out", str(out)]) == 0
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["constraints"]["x"] == 0.1
+    assert m["constraint_violations"]["x"]["count"] == 1
+    assert "prop1_bound" not in m
+    cfg.write_text('[controller]\ntype = "blf"\n[constraints]\nz = [-1.5, 0.5]\n')
+    assert main(["simulate", "--config", str(cfg), "--duration", "2", "--out", str(out)]) == 0
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["settings"]["controller"]["constraints"]["z"] == [-1.5, 0.5]
+    assert m["prop1_bound"]["z"]["bound"][0] < 0
+    cfg.write_text("[constraints]\nz = [1.0, 2.0]\n")
+    assert main(["simulate", "--config", str(cfg), "--out", str(tmp_path / "never")]) == 2
+    assert not (tmp_path / "never").exists()

@@ -13,18 +13,21 @@ Quick start::
     print(result.status, result.metrics()["rmse"])
 """
 
+from .constraints import Constraints
 from .control import (
+    BLF,
     Adaptive,
     AdaptiveGains,
     Backstepping,
     BacksteppingGains,
+    BLFGains,
     Controller,
     OuterLoopSettings,
 )
 from .dynamics import PlantSettings
 from .errors import ConfigError
 from .parameters import MAMBO, VehicleParams
-from .references import Circle, Helix, Hover, Lemniscate, PaperTrajectory, Step
+from .references import AttitudeTrajectory, Circle, Helix, Hover, Lemniscate, PaperTrajectory, Step
 from .simulation import SimResult, SimSettings, Status, simulate
 
 __version__ = "0.1.0"
@@ -33,10 +36,14 @@ __all__ = [
     "MAMBO",
     "Adaptive",
     "AdaptiveGains",
+    "AttitudeTrajectory",
+    "BLF",
+    "BLFGains",
     "Backstepping",
     "BacksteppingGains",
     "Circle",
     "ConfigError",
+    "Constraints",
     "Controller",
     "Helix",
     "Hover",

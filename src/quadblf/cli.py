@@ -62,6 +62,11 @@ def _summary_text(metrics: dict[str, Any], name: str) -> str:
         )
         + f"; rotors out of range {100 * metrics.get('saturation_fraction', 0):.2f} % of the time",
     ]
+    cv = metrics.get("constraint_violations")
+    if cv:
+        rows = [[a, v["count"], v["time_outside"], v["peak_ratio"]] for a, v in cv.items()]
+        lines.append("constraint bounds (|e|/eps >= 1 is a violation):")
+        lines.append(format_table(["axis", "violations", "time outside (s)", "peak |e|/eps"], rows))
     return "\n".join(lines)
 
 
@@ -77,7 +82,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         dt=args.dt,
     )
     result = simulate(cfg.controller, **cfg.simulate_kwargs())
-    metrics = result.metrics()
+    metrics = result.metrics(constraints=cfg.constraints)
     out = Path(args.out)
     result.save(out, metrics=metrics)
     print(_summary_text(metrics, cfg.controller.name))

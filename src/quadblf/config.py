@@ -35,6 +35,10 @@ A configuration file may contain these tables, every key optional::
     [initial_state]         # paper-state names, e.g. phi = 0.1; default all 0
     z = 0.0
 
+    [constraints]           # error bounds (actual - desired) per axis: eps or [lower, upper]
+    phi = 0.3141592653589793  # used by the BLF controller and by every run's evaluation
+    x = [-1.0, 2.0]
+
 Unknown tables or keys, and out-of-range values, raise
 :class:`~quadblf.errors.ConfigError` naming the dotted key.
 """
@@ -49,6 +53,7 @@ from typing import Any
 
 import numpy as np
 
+from .constraints import PAPER_CONSTRAINTS, Constraints
 from .control import CONTROLLERS, Controller, OuterLoopSettings
 from .dynamics import PlantSettings
 from .errors import ConfigError, check_finite
@@ -68,6 +73,7 @@ TABLES = (
     "plant",
     "simulation",
     "initial_state",
+    "constraints",
 )
 
 
@@ -81,6 +87,7 @@ class RunConfig:
     plant: PlantSettings
     settings: SimSettings
     x0: tuple[float, ...]
+    constraints: Constraints = PAPER_CONSTRAINTS
 
     def simulate_kwargs(self) -> dict[str, Any]:
         """Keyword arguments for :func:`quadblf.simulation.simulate`."""
@@ -134,9 +141,12 @@ def build_config(data: dict[str, Any], **overrides: Any) -> RunConfig:
     nominal_table = _table(data, "nominal")
     nominal = VehicleParams.from_dict(nominal_table, prefix="nominal") if nominal_table else None
     outer = _dataclass_from(OuterLoopSettings, _table(data, "outer_loop"), "outer_loop")
+    constraints = Constraints.from_dict(_table(data, "constraints"))
     kwargs: dict[str, Any] = {"outer": outer, "nominal": nominal}
     kwargs["gains"] = cls.gains_class().from_dict(_table(data, "gains"))
     kwargs.update(cls.settings_from_dict(ctrl, prefix="controller"))
+    if "constraints" in {f.name for f in fields(cls)}:
+        kwargs["constraints"] = constraints
     controller = cls(**kwargs)
 
     ref_table = _table(data, "reference")
@@ -161,7 +171,7 @@ def build_config(data: dict[str, Any], **overrides: Any) -> RunConfig:
         x0[STATE_NAMES.index(key)] = check_finite(f"initial_state.{key}", value)
     if max(abs(x0[0]), abs(x0[2])) >= min(settings.tilt_limit, math.pi / 2):
         raise ConfigError("initial_state.phi", x0[0], "|phi|, |theta| below simulation.tilt_limit")
-    return RunConfig(controller, reference, vehicle, plant, settings, tuple(x0))
+    return RunConfig(controller, reference, vehicle, plant, settings, tuple(x0), constraints)
 
 
 def load_config(path: str | Path | None, **overrides: Any) -> RunConfig:

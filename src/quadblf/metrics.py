@@ -12,6 +12,7 @@ from typing import Any
 
 import numpy as np
 
+from .constraints import PAPER_CONSTRAINTS, Constraints, constraint_violations, prop1_bound
 from .errors import ConfigError
 from .simulation import AXES, SimResult
 
@@ -176,6 +177,7 @@ def summary(
     window: tuple[float, float] | None = None,
     tol: float = 0.05,
     steady_last: float = 1.0,
+    constraints: Constraints | None = None,
 ) -> dict[str, Any]:
     """All metrics of a run as plain data (the content of ``metrics.json``).
 
@@ -183,8 +185,18 @@ def summary(
     ``max_abs_error`` (per axis; m and deg), ``u1_peak``, ``u1_min``,
     ``u1_final``, ``u1_steady`` (mean over the last ``steady_last`` s),
     ``control_effort``, ``saturation_fraction``, ``convergence_time``
-    (``tol`` m on the position error norm), guard fractions.
+    (``tol`` m on the position error norm), guard fractions,
+    ``constraint_violations`` against ``constraints`` (default: the BLF
+    controller's own bounds, else the paper's) and, for BLF runs,
+    ``prop1_bound``.
     """
+    if constraints is None:
+        ctrl = result.settings.get("controller", {})
+        constraints = (
+            Constraints.from_dict(ctrl["constraints"])
+            if isinstance(ctrl.get("constraints"), dict)
+            else PAPER_CONSTRAINTS
+        )
     if result.t.size == 0:
         return {
             "status": result.status.value,
@@ -212,4 +224,7 @@ def summary(
         "convergence_tol": tol,
         "projection_clips": result.projection_clips,
         **{f"{k}_fraction": v for k, v in guard_fractions(result).items()},
+        "constraints": constraints.to_dict(),
+        "constraint_violations": constraint_violations(result, constraints),
+        **({"prop1_bound": prop1_bound(result, constraints)} if "V2" in result.diagnostics else {}),
     }

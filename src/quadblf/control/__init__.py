@@ -7,11 +7,13 @@ All share :class:`~quadblf.control.base.Controller` and the outer loop of
 from .adaptive import MAMBO_LIMITS_GAINS, Adaptive, AdaptiveGains
 from .backstepping import Backstepping, BacksteppingGains
 from .base import Controller, ControlOutput, Gains
+from .blf import BLF, BLFGains
 from .outer import OuterLoopSettings
 
 CONTROLLERS: dict[str, type[Controller]] = {
     Backstepping.name: Backstepping,
     Adaptive.name: Adaptive,
+    BLF.name: BLF,
 }
 """Controller classes by their CLI/config name."""
 
@@ -19,6 +21,8 @@ __all__ = [
     "Adaptive",
     "AdaptiveGains",
     "MAMBO_LIMITS_GAINS",
+    "BLF",
+    "BLFGains",
     "Backstepping",
     "BacksteppingGains",
     "CONTROLLERS",

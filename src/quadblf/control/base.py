@@ -184,6 +184,15 @@ class Controller(ABC):
         out = self.evaluate(t0, x0, reference, xc=xc, vehicle=vehicle)
         xc[L.XC_PHI_F] = out.diagnostics["phi_c"]
         xc[L.XC_THETA_F] = out.diagnostics["theta_c"]
+        start = self.evaluate(t0, x0, reference, xc=xc, vehicle=vehicle)
+        if start.code == L.CODE_BARRIER:
+            axis = ("phi", "theta", "psi", "z", "x", "y")[start.axis]
+            raise ConfigError(
+                f"x0.{axis}",
+                list(map(float, x0)),
+                f"an initial state whose {axis} tracking error lies inside its barrier "
+                "(the BLF guarantee needs lower < e(0) < upper)",
+            )
         return xc
 
     def evaluate(

@@ -12,6 +12,7 @@ import numpy as np
 from .. import _layout as L
 from .adaptive import adaptive_constrain, adaptive_eval
 from .backstepping import backstepping_eval
+from .blf import blf_eval
 
 __all__ = ["controller_eval", "controller_constrain"]
 
@@ -36,6 +37,8 @@ def controller_eval(
         return backstepping_eval(C, t, x, xc, r, wr, u_held, at_sample, u_out, xcdot, diag)
     if kind == L.CTRL_ADAPTIVE:
         return adaptive_eval(C, t, x, xc, r, wr, u_held, at_sample, u_out, xcdot, diag)
+    if kind == L.CTRL_BLF:
+        return blf_eval(C, t, x, xc, r, wr, u_held, at_sample, u_out, xcdot, diag)
     # unknown kind: report through a non-finite command
     for i in range(4):
         u_out[i] = np.nan

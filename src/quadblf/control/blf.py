@@ -1,0 +1,276 @@
+"""Barrier-Lyapunov-function backstepping, paper section 6, eqs. (35)-(43).
+
+Errors are **actual - desired** here (opposite of section 4): for each channel
+``x1' = x2, x2' = f(x) + b u`` with bounds ``lower < e1 < upper``,
+
+    e1 = x1 - y_d,   V1 = 1/2 log(kb^2 / (kb^2 - e1^2))           (eq. 35)
+    alpha = -k1 (kb^2 - e1^2) e1 + y_d'                          (eq. 38)
+    alpha' = -k1 (kb^2 - 3 e1^2)(x2 - y_d') + y_d''              (analytic)
+    e2 = x2 - alpha
+    u = (1/b) [-k2 e2 + alpha' - e1/(kb^2 - e1^2) - f(x)]        (eq. 43)
+
+with ``kb = upper`` for ``e1 >= 0`` and ``kb = -lower`` for ``e1 < 0`` (the
+asymmetric BLF of Tee, Ge & Tay 2009; symmetric when ``lower = -upper = -eps``),
+so that ``V2 = V1 + e2^2/2`` has ``V2' = -k1 e1^2 - k2 e2^2`` (eq. 44).
+
+When an error reaches its barrier (``kb^2 - e1^2 <= 0``: the logarithm is
+undefined) the controller reports it and the simulator ends the run with
+``Status.BARRIER_LEFT``; nothing is clamped.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numba
+import numpy as np
+
+from .. import _layout as L
+from ..constraints import Constraints
+from ..errors import ConfigError
+from ..parameters import VehicleParams
+from .base import Controller, Gains
+from .outer import attitude_command, desired_attitude
+
+__all__ = ["BLF", "BLFGains", "blf_eval", "blf_channel"]
+
+jit = numba.njit(cache=True, error_model="numpy")
+
+E_LO = L.C_EXTRA
+E_HI = L.C_EXTRA + 6
+
+
+@dataclass(frozen=True)
+class BLFGains(Gains):
+    """Gains of section 6; defaults are the paper's section 7.3 values.
+
+    Note the effective first-step gain is ``k_odd eps^2``: 0.0099 for roll and
+    pitch, 25 for x and y with the paper's bounds.
+    """
+
+    k1: float = 0.1
+    k2: float = 10.0
+    k3: float = 0.1
+    k4: float = 10.0
+    k5: float = 0.1
+    k6: float = 10.0
+    k7: float = 1.0
+    k8: float = 10.0
+    k9: float = 1.0
+    k10: float = 10.0
+    k11: float = 1.0
+    k12: float = 10.0
+
+
+@dataclass(frozen=True, kw_only=True)
+class BLF(Controller):
+    """BLF backstepping (paper section 6) for all six channels.
+
+    Parameters
+    ----------
+    gains : BLFGains
+        Paper defaults ``k1 = k3 = k5 = 0.1``, ``k7 = k9 = k11 = 1``, even
+        gains 10.
+    constraints : Constraints
+        The barriers; paper defaults ``eps(phi, theta, psi, z, x, y) =
+        (pi/10, pi/10, pi, 3, 5, 5)``. An axis may have ``(lower, upper)``
+        bounds instead (asymmetric BLF). The same object is what
+        :func:`quadblf.constraints.constraint_violations` measures.
+    outer, nominal
+        See :class:`~quadblf.control.base.Controller`. With
+        ``outer.attitude_source = "reference"`` the x and y loops are open, so
+        their errors are neither constrained nor part of ``V1``/``V2``.
+
+    Notes
+    -----
+    A run must start inside every barrier (``lower < e(0) < upper``);
+    :func:`~quadblf.simulation.simulate` refuses other starts with a
+    :class:`~quadblf.errors.ConfigError`.
+    """
+
+    kind = L.CTRL_BLF
+    name = "blf"
+    gains: BLFGains = field(default_factory=BLFGains)
+    constraints: Constraints = field(default_factory=Constraints)
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.constraints, Constraints):
+            raise ConfigError("constraints", self.constraints, "a quadblf.constraints.Constraints")
+
+    @classmethod
+    def settings_from_dict(cls, table: dict[str, Any], *, prefix: str) -> dict[str, Any]:
+        for key, value in table.items():
+            raise ConfigError(
+                f"{prefix}.{key}",
+                value,
+                "no such BLF setting (barriers go in the [constraints] table)",
+            )
+        return {}
+
+    def diagnostic_names(self) -> tuple[str, ...]:
+        return L.DIAG_NAMES
+
+    def _pack_extra(self, C: np.ndarray, vehicle: VehicleParams) -> None:
+        C[L.C_K : L.C_K + 12] = self.gains.as_array()
+        b = self.constraints.bounds()
+        C[E_LO : E_LO + 6] = b[:, 0]
+        C[E_HI : E_HI + 6] = b[:, 1]
+
+
+@jit
+def blf_channel(
+    x1: float,
+    x2: float,
+    yd: float,
+    dyd: float,
+    ddyd: float,
+    lo: float,
+    hi: float,
+    k1: float,
+    k2: float,
+) -> tuple:
+    """One channel of eqs. (35)-(43).
+
+    Returns ``(v, e1, e2, d, kb, alpha, alpha_dot)``: ``v`` is the desired
+    ``x2'`` (``-k2 e2 + alpha' - e1/d``), ``d = kb^2 - e1^2`` (<= 0 means the
+    barrier is reached; ``v`` is then meaningless), ``kb`` the active bound
+    and ``alpha``, ``alpha'`` the virtual control of eq. (38) and its
+    analytic derivative.
+    """
+    e1 = x1 - yd
+    kb = hi if e1 >= 0.0 else -lo
+    kb2 = kb * kb
+    d = kb2 - e1 * e1
+    alpha = -k1 * d * e1 + dyd
+    e2 = x2 - alpha
+    alpha_dot = -k1 * (kb2 - 3.0 * e1 * e1) * (x2 - dyd) + ddyd
+    v = -k2 * e2 + alpha_dot - e1 / d
+    return v, e1, e2, d, kb, alpha, alpha_dot
+
+
+@jit
+def blf_eval(
+    C: np.ndarray,
+    t: float,
+    x: np.ndarray,
+    xc: np.ndarray,
+    r: np.ndarray,
+    wr: float,
+    u_held: np.ndarray,
+    at_sample: bool,
+    u_out: np.ndarray,
+    xcdot: np.ndarray,
+    diag: np.ndarray,
+) -> tuple:
+    """BLF backstepping law (signature of ``backstepping_eval``).
+
+    At a sample, returns ``(CODE_BARRIER, axis, e)`` if an error has reached
+    its barrier (axis in phi, theta, psi, z, x, y order), else ``(CODE_OK, -1, 0)``.
+    """
+    m = C[L.C_NOM + 0]
+    ix = C[L.C_NOM + 1]
+    iy = C[L.C_NOM + 2]
+    iz = C[L.C_NOM + 3]
+    g = C[L.C_NOM + 4]
+    jr = C[L.C_NOM + 6]
+    k = C[L.C_K : L.C_K + 12]
+    lo = C[E_LO : E_LO + 6]
+    hi = C[E_HI : E_HI + 6]
+    position_loop = C[L.C_ATTSRC] == L.ATT_FROM_POSITION
+    phi = x[0]
+    dphi = x[1]
+    th = x[2]
+    dth = x[3]
+    psi = x[4]
+    dpsi = x[5]
+    cc = math.cos(phi) * math.cos(th)
+
+    # z: eq. (43) with the gravity term restored (NOTES.md: the paper's U1 omits g)
+    v8, e7, e8, d7, kb7, _, _ = blf_channel(
+        x[6], x[7], r[L.REF_Z], r[L.REF_Z + 1], r[L.REF_Z + 2], lo[3], hi[3], k[6], k[7]
+    )
+    u1 = m / cc * (g - v8)
+    # x, y: U_x = (m/U1)[-k10 e10 + alpha10' - e9/(eps9^2 - e9^2)]
+    v10, e9, e10, d9, kb9, _, _ = blf_channel(
+        x[8], x[9], r[L.REF_X], r[L.REF_X + 1], r[L.REF_X + 2], lo[4], hi[4], k[8], k[9]
+    )
+    v12, e11, e12, d11, kb11, _, _ = blf_channel(
+        x[10], x[11], r[L.REF_Y], r[L.REF_Y + 1], r[L.REF_Y + 2], lo[5], hi[5], k[10], k[11]
+    )
+    u1g = u1
+    guard = 0.0
+    if u1g < C[L.C_U1MIN]:
+        u1g = C[L.C_U1MIN]
+        guard = 1.0
+    ux = m * v10 / u1g
+    uy = m * v12 / u1g
+    psi_d = r[L.REF_PSI]
+    phi_c, theta_c, limited = attitude_command(ux, uy, psi_d, C[L.C_MAXTILT])
+    ad = desired_attitude(C, xc, r, phi_c, theta_c, xcdot)
+    if not at_sample:
+        return L.CODE_OK, -1, 0.0
+
+    # attitude, eq. (43)
+    v2, e1, e2, d1, kb1, _, _ = blf_channel(
+        phi, dphi, ad[0], ad[1], ad[2], lo[0], hi[0], k[0], k[1]
+    )
+    v4, e3, e4, d3, kb3, _, _ = blf_channel(th, dth, ad[3], ad[4], ad[5], lo[1], hi[1], k[2], k[3])
+    v6, e5, e6, d5, kb5, _, _ = blf_channel(
+        psi, dpsi, psi_d, r[L.REF_PSI + 1], r[L.REF_PSI + 2], lo[2], hi[2], k[4], k[5]
+    )
+    # barrier check, in axis order phi, theta, psi, z, x, y
+    if d1 <= 0.0:
+        return L.CODE_BARRIER, 0, e1
+    if d3 <= 0.0:
+        return L.CODE_BARRIER, 1, e3
+    if d5 <= 0.0:
+        return L.CODE_BARRIER, 2, e5
+    if d7 <= 0.0:
+        return L.CODE_BARRIER, 3, e7
+    if position_loop:
+        if d9 <= 0.0:
+            return L.CODE_BARRIER, 4, e9
+        if d11 <= 0.0:
+            return L.CODE_BARRIER, 5, e11
+
+    a1 = (iy - iz) / ix
+    a3 = -jr / ix
+    a4 = (iz - ix) / iy
+    a6 = jr / iy
+    a7 = (ix - iy) / iz
+    u_out[0] = u1
+    # (e4 + alpha4) = theta', (e6 + alpha6) = psi', (e2 + alpha2) = phi'
+    u_out[1] = ix * (v2 - a1 * dth * dpsi - a3 * dth * wr)
+    u_out[2] = iy * (v4 - a4 * dphi * dpsi - a6 * dphi * wr)
+    u_out[3] = iz * (v6 - a7 * dth * dphi)
+
+    v1_att = 0.5 * (math.log(kb1 * kb1 / d1) + math.log(kb3 * kb3 / d3) + math.log(kb5 * kb5 / d5))
+    v1_pos = 0.5 * math.log(kb7 * kb7 / d7)
+    v2_pos = 0.5 * e8 * e8
+    if position_loop:
+        v1_pos += 0.5 * (math.log(kb9 * kb9 / d9) + math.log(kb11 * kb11 / d11))
+        v2_pos += 0.5 * (e10 * e10 + e12 * e12)
+    v2_att = 0.5 * (e2 * e2 + e4 * e4 + e6 * e6)
+    diag[L.D_PHI_C] = phi_c
+    diag[L.D_THETA_C] = theta_c
+    diag[L.D_PHI_D] = ad[0]
+    diag[L.D_DPHI_D] = ad[1]
+    diag[L.D_DDPHI_D] = ad[2]
+    diag[L.D_THETA_D] = ad[3]
+    diag[L.D_DTHETA_D] = ad[4]
+    diag[L.D_DDTHETA_D] = ad[5]
+    diag[L.D_VATT] = v1_att + v2_att
+    diag[L.D_VPOS] = v1_pos + v2_pos
+    diag[L.D_GUARD] = guard
+    diag[L.D_TILTLIM] = limited
+    diag[L.D_V1] = v1_att + v1_pos
+    diag[L.D_V2] = v1_att + v1_pos + v2_att + v2_pos
+    diag[L.D_MARGIN + 0] = 1.0 - abs(e1) / kb1
+    diag[L.D_MARGIN + 1] = 1.0 - abs(e3) / kb3
+    diag[L.D_MARGIN + 2] = 1.0 - abs(e5) / kb5
+    diag[L.D_MARGIN + 3] = 1.0 - abs(e7) / kb7
+    diag[L.D_MARGIN + 4] = 1.0 - abs(e9) / kb9
+    diag[L.D_MARGIN + 5] = 1.0 - abs(e11) / kb11
+    return L.CODE_OK, -1, 0.0

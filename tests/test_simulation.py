@@ -69,13 +69,16 @@ def test_attitude_lyapunov_paper_scenario(paper_run):
 
     r1, r2 = rise_after_jump(1e-3), rise_after_jump(5e-4)
     assert 3.0 < r1 / r2 < 5.0
-    # once the filter transient is over (5 time constants), V decreases strictly until it
-    # reaches the ZOH floor (V' = -sum k e^2 is then of the size of the hold error)
+    # once the filter transient is over (5 time constants), V decreases strictly until it is
+    # within 2.5 decades of the hold-error floor (V' = -sum k e^2 + O(dt) |e2|), stays far
+    # below its peak, and ends at the floor
     seg = r.t > 3.0 + 5.0 / 20.0
     Vs = V[seg]
-    live = Vs[:-1] > 1e-4 * np.max(V)
-    assert live.sum() > 100
+    live = Vs[:-1] > 3e-3 * np.max(V)
+    assert live.sum() > 200
     assert np.all(np.diff(Vs)[live] < 0.0)
+    assert np.max(Vs) < 0.1 * np.max(V)
+    assert Vs[-1] < 1e-6 * np.max(V)
 
 
 def test_position_errors_decay_after_jump(paper_run):

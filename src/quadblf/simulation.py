@@ -6,7 +6,8 @@ adaptive estimates): one RK4 step advances all of them, so no controller state
 is updated by a hidden Euler step. The control input ``[U1..U4]`` is computed
 at the controller's sample times and held over the step(s) in between (ZOH);
 the controller's state dynamics are evaluated at every RK4 stage with the held
-input.
+input and the held commanded attitude (the filter input), as a sampled
+controller would hold them.
 
 A run ends early, with a :class:`Status`, the time and the cause, when the
 state or the control becomes non-finite, when roll or pitch reaches the tilt
@@ -29,7 +30,7 @@ import numpy as np
 
 from . import _layout as L
 from .control.base import Controller
-from .control.dispatch import controller_constrain, controller_eval
+from .control.dispatch import controller_constrain, controller_eval, controller_needs_state
 from .dynamics import (
     PlantSettings,
     actuate,
@@ -192,12 +193,14 @@ def _derivative(
     u_app: np.ndarray,
     w_held: np.ndarray,
     with_controller: bool,
+    diag: np.ndarray,
     dy: np.ndarray,
     work: np.ndarray,
 ) -> None:
     """Derivative of the augmented state (plant + controller states).
 
-    ``work`` is scratch of length ``>= 8 + NX + NREF + 4 + ND + nxc``.
+    ``diag`` holds the last sample's diagnostics (read only: the held
+    commanded attitude). ``work`` is scratch of length ``>= 8 + NX + NREF + 4 + nxc``.
     """
     plant_derivative(y[: L.NXP], u_app, w_held, P, dy[: L.NXP], work[0:8])
     if with_controller and nxc > 0:
@@ -208,15 +211,13 @@ def _derivative(
         o += L.NREF
         u_scr = work[o : o + 4]
         o += 4
-        diag_scr = work[o : o + L.ND]
-        o += L.ND
         xcdot = work[o : o + nxc]
-        reference_kernel(R, t, r)
-        plant_to_paper_state(y, P, xm)
-        wr = _omega_r(y, P, w_held)
-        controller_eval(
-            C, t, xm, y[L.NXP : L.NXP + nxc], r, wr, u_cmd, False, u_scr, xcdot, diag_scr
-        )
+        wr = 0.0
+        if controller_needs_state(C):
+            reference_kernel(R, t, r)
+            plant_to_paper_state(y, P, xm)
+            wr = _omega_r(y, P, w_held)
+        controller_eval(C, t, xm, y[L.NXP : L.NXP + nxc], r, wr, u_cmd, False, u_scr, xcdot, diag)
         for i in range(nxc):
             dy[L.NXP + i] = xcdot[i]
 
@@ -274,7 +275,7 @@ def run_kernel(
     w2 = np.zeros(4)
     xcdot_s = np.zeros(max(nxc, 1))
     diag = np.zeros(L.ND)
-    work = np.zeros(8 + L.NX + L.NREF + 4 + L.ND + max(nxc, 1))
+    work = np.zeros(8 + L.NX + L.NREF + 4 + max(nxc, 1))
     lag = P[L.P_TAU] > 0.0
     mask = 0
     n_rec = 0
@@ -354,19 +355,19 @@ def run_kernel(
             break
         # RK4 with the input held over the step
         h = dt
-        _derivative(t, y, P, C, R, nxc, u_cmd, u_app, w_held, not sample, k1, work)
+        _derivative(t, y, P, C, R, nxc, u_cmd, u_app, w_held, not sample, diag, k1, work)
         if sample:
             for i in range(nxc):
                 k1[L.NXP + i] = xcdot_s[i]
         for i in range(ny):
             yt[i] = y[i] + 0.5 * h * k1[i]
-        _derivative(t + 0.5 * h, yt, P, C, R, nxc, u_cmd, u_app, w_held, True, k2, work)
+        _derivative(t + 0.5 * h, yt, P, C, R, nxc, u_cmd, u_app, w_held, True, diag, k2, work)
         for i in range(ny):
             yt[i] = y[i] + 0.5 * h * k2[i]
-        _derivative(t + 0.5 * h, yt, P, C, R, nxc, u_cmd, u_app, w_held, True, k3, work)
+        _derivative(t + 0.5 * h, yt, P, C, R, nxc, u_cmd, u_app, w_held, True, diag, k3, work)
         for i in range(ny):
             yt[i] = y[i] + h * k3[i]
-        _derivative(t + h, yt, P, C, R, nxc, u_cmd, u_app, w_held, True, k4, work)
+        _derivative(t + h, yt, P, C, R, nxc, u_cmd, u_app, w_held, True, diag, k4, work)
         bad = -1
         for i in range(ny):
             y[i] += h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])

@@ -373,7 +373,8 @@ def adaptive_eval(
     """Adaptive backstepping law and estimate updates (signature of ``backstepping_eval``).
 
     The estimate derivatives use the input applied over the current step:
-    the new command at a sample, the held command ``u_held`` at RK4 stages.
+    the new command at a sample, the held command ``u_held`` and the held
+    commanded attitude (``diag``, read only) at RK4 stages.
     """
     g = C[L.C_NOM + 4]
     k = C[L.C_K : L.C_K + 12]
@@ -416,7 +417,11 @@ def adaptive_eval(
     ux = vx / (bxh * u1g)
     uy = vy / (byh * u1g)
     psi_d = r[L.REF_PSI]
-    phi_c, theta_c, limited = attitude_command(ux, uy, psi_d, C[L.C_MAXTILT])
+    if at_sample:
+        phi_c, theta_c, limited = attitude_command(ux, uy, psi_d, C[L.C_MAXTILT])
+    else:
+        # between samples the commanded attitude is held (the simulator passes the sample's diag)
+        phi_c, theta_c, limited = diag[L.D_PHI_C], diag[L.D_THETA_C], diag[L.D_TILTLIM]
     # the virtual inputs actually commanded (after the tilt limit) drive the x/y estimates
     sp = math.sin(psi_d)
     cp = math.cos(psi_d)

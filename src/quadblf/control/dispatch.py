@@ -13,8 +13,16 @@ from .. import _layout as L
 from .adaptive import adaptive_constrain, adaptive_eval
 from .backstepping import backstepping_eval
 from .blf import blf_eval
+from .outer import filtered_attitude
 
-__all__ = ["controller_eval", "controller_constrain"]
+__all__ = ["controller_eval", "controller_constrain", "controller_needs_state"]
+
+
+@numba.njit(cache=True, error_model="numpy")
+def controller_needs_state(C: np.ndarray) -> bool:
+    """True if the controller's state derivatives between samples depend on the plant
+    state and reference (adaptive estimates); False if only the command filter runs."""
+    return int(C[L.C_KIND]) == L.CTRL_ADAPTIVE
 
 
 @numba.njit(cache=True, error_model="numpy")
@@ -31,8 +39,19 @@ def controller_eval(
     xcdot: np.ndarray,
     diag: np.ndarray,
 ) -> tuple:
-    """Evaluate the controller selected by ``C[C_KIND]``; see ``backstepping_eval``."""
+    """Evaluate the controller selected by ``C[C_KIND]``; see ``backstepping_eval``.
+
+    At a sample (``at_sample``) the full law runs: ``u_out``, ``diag`` and the
+    controller-state derivatives ``xcdot`` are written. Between samples (RK4
+    stages, steps between controller samples) only ``xcdot`` is needed and the
+    commanded attitude ``phi_c, theta_c`` is held: it is read from ``diag`` as
+    the last sample left it (the sampled implementation of the command filter's
+    input). Controllers without further states then need no evaluation at all.
+    """
     kind = int(C[L.C_KIND])
+    if not at_sample and not controller_needs_state(C):
+        filtered_attitude(C, xc, diag[L.D_PHI_C], diag[L.D_THETA_C], xcdot)
+        return L.CODE_OK, -1, 0.0
     if kind == L.CTRL_BACKSTEPPING:
         return backstepping_eval(C, t, x, xc, r, wr, u_held, at_sample, u_out, xcdot, diag)
     if kind == L.CTRL_ADAPTIVE:

@@ -98,6 +98,70 @@ class _Parser(argparse.ArgumentParser):
         sys.exit(2)
 
 
+def _cmd_reproduce(args: argparse.Namespace) -> int:
+    import time
+
+    from .experiments import build_outputs, run_study, study_runs
+
+    variants = ("paper", "mambo") if args.variant == "all" else (args.variant,)
+    runs = study_runs(variants, duration=args.duration)
+    out = Path(args.out)
+    tic = time.perf_counter()
+    print(f"quadblf reproduce: {len(runs)} runs ({', '.join(variants)}) -> {out}")
+    run_study(runs, out, progress=print)
+    info = build_outputs(out, progress=print)
+    _print_study_summary(info)
+    print(f"done in {time.perf_counter() - tic:.1f} s; open {out / 'report.html'}")
+    if args.open:
+        import webbrowser
+
+        webbrowser.open((out / "report.html").resolve().as_uri())
+    return 0
+
+
+def _cmd_plot(args: argparse.Namespace) -> int:
+    from .experiments import build_outputs
+
+    out = Path(args.directory)
+    if not (out / "manifest.json").exists():
+        raise ConfigError(
+            "directory", str(out), "a folder written by quadblf reproduce (with manifest.json)"
+        )
+    info = build_outputs(out, progress=print)
+    _print_study_summary(info)
+    return 0
+
+
+def _print_study_summary(info: dict[str, Any]) -> None:
+    rows = []
+    for r in info["runs"]:
+        rows.append(
+            [
+                r["run"],
+                r["status"],
+                r["rmse_x"],
+                r["rmse_y"],
+                r["rmse_z"],
+                r["u1_peak"],
+                r["convergence_time"],
+                r["violations"],
+            ]
+        )
+    print(
+        format_table(
+            ["run", "status", "rmse x", "rmse y", "rmse z", "U1 peak", "conv. (s)", "violations"],
+            rows,
+        )
+    )
+    print()
+    print(
+        format_table(
+            ["variant", "claim", "verdict"],
+            [[c.variant, c.claim[:60], c.verdict] for c in info["claims"]],
+        )
+    )
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser (exposed for documentation and tests)."""
     from .control import CONTROLLERS
@@ -129,6 +193,31 @@ def build_parser() -> argparse.ArgumentParser:
         help="output folder (default ./quadblf-out)",
     )
     sim.set_defaults(func=_cmd_simulate)
+
+    rep = sub.add_parser(
+        "reproduce", help="run the paper's comparison study: figures, Table II, claims, report.html"
+    )
+    rep.add_argument("--out", type=Path, default=Path("quadblf-reproduction"), help="output folder")
+    rep.add_argument(
+        "--variant",
+        choices=("paper", "mambo", "all"),
+        default="all",
+        help="paper: the model as printed; mambo: real rotor limits (default: both)",
+    )
+    rep.add_argument("--open", action="store_true", help="open report.html in a browser when done")
+    rep.add_argument(
+        "--duration",
+        type=float,
+        default=30.0,
+        help="simulated time per run in s (the paper's is 30; shorter only for quick checks)",
+    )
+    rep.set_defaults(func=_cmd_reproduce)
+
+    plo = sub.add_parser(
+        "plot", help="regenerate figures, tables and report.html from a reproduce folder"
+    )
+    plo.add_argument("directory", type=Path, help="folder written by quadblf reproduce")
+    plo.set_defaults(func=_cmd_plot)
     return parser
 
 

@@ -7,7 +7,7 @@ All share :class:`~quadblf.control.base.Controller` and the outer loop of
 from .adaptive import MAMBO_LIMITS_GAINS, Adaptive, AdaptiveGains
 from .backstepping import Backstepping, BacksteppingGains
 from .base import Controller, ControlOutput, Gains
-from .blf import BLF, BLFGains
+from .blf import BLF, BLF_MAMBO_GAINS, BLFGains
 from .outer import OuterLoopSettings
 
 CONTROLLERS: dict[str, type[Controller]] = {
@@ -23,6 +23,7 @@ __all__ = [
     "MAMBO_LIMITS_GAINS",
     "BLF",
     "BLFGains",
+    "BLF_MAMBO_GAINS",
     "Backstepping",
     "BacksteppingGains",
     "CONTROLLERS",

@@ -34,7 +34,7 @@ from ..parameters import VehicleParams
 from .base import Controller, Gains
 from .outer import attitude_command, desired_attitude
 
-__all__ = ["BLF", "BLFGains", "blf_eval", "blf_channel"]
+__all__ = ["BLF", "BLFGains", "BLF_MAMBO_GAINS", "blf_eval", "blf_channel"]
 
 jit = numba.njit(cache=True, error_model="numpy")
 
@@ -62,6 +62,33 @@ class BLFGains(Gains):
     k10: float = 10.0
     k11: float = 1.0
     k12: float = 10.0
+
+
+_EPS_ATT = math.pi / 10
+
+BLF_MAMBO_GAINS = BLFGains(
+    k1=55.0 / _EPS_ATT**2,
+    k2=45.0,
+    k3=52.0 / _EPS_ATT**2,
+    k4=47.0,
+    k5=2.0 / math.pi**2,
+    k6=1.9,
+    k7=2.7 / 3.0**2,
+    k8=1.4,
+    k9=2.8 / 5.0**2,
+    k10=1.3,
+    k11=2.5 / 5.0**2,
+    k12=2.5,
+)
+"""A BLF gain set for the real Mambo (rotor limits on), for the paper's bounds.
+
+Near ``e = 0`` the BLF's first step ``alpha = -k (eps^2 - e^2) e`` acts like the
+classical ``x2d`` with gain ``k eps^2``; this set takes ``k_odd = k_bs / eps^2``
+with the paper's classical backstepping gains (section 7.1) and the same even
+gains, so its small-error behaviour matches the classical design while the
+barriers still hold. The paper's BLF gains (effective roll gain 0.0099, x/y 25)
+ask for U1 between -4.4 and 2.3 N and leave the pitch barrier under rotor
+saturation (``docs/blf.md``)."""
 
 
 @dataclass(frozen=True, kw_only=True)

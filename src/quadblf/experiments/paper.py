@@ -1,0 +1,534 @@
+"""The paper's comparison study (section 7): runs, Table II, claims.
+
+Two variants:
+
+``paper``
+    The model as printed: no rotor limits, nominal parameters, the paper's
+    gains for all three controllers (sections 7.1-7.3).
+``mambo``
+    The real Mambo: rotor-speed limits on; the adaptive run flies a plant
+    whose parameters differ from its nominal model (mass +30 %, Ix +20 %,
+    Iy -20 %, Iz +20 %: the "unknown parameters" of section 5). Where the
+    paper's gains fail under the limits, the documented gain sets are used
+    (:data:`~quadblf.control.MAMBO_LIMITS_GAINS`,
+    :data:`~quadblf.control.BLF_MAMBO_GAINS`); the paper's gains are run too
+    (``*_paper_gains``) so their failure is on record.
+
+Every number here is computed from saved time series, so
+``quadblf plot DIR`` rebuilds the same tables and figures from data alone.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..constraints import PAPER_CONSTRAINTS, Constraints, constraint_violations
+from ..control import (
+    BLF,
+    BLF_MAMBO_GAINS,
+    MAMBO_LIMITS_GAINS,
+    Adaptive,
+    Backstepping,
+    Controller,
+)
+from ..dynamics import PlantSettings
+from ..io import load_result, write_json
+from ..metrics import convergence_time, rmse, summary, thrust_peak, thrust_steady
+from ..parameters import MAMBO, VehicleParams
+from ..references import PaperTrajectory, Reference
+from ..simulation import SimResult, SimSettings, Status, simulate
+
+__all__ = [
+    "StudyRun",
+    "study_runs",
+    "run_study",
+    "load_study",
+    "table_ii",
+    "evaluate_claims",
+    "PAPER_TABLE_II",
+    "PAPER_HEAVE_FORCE",
+    "MISMATCH",
+    "CONTROLLER_ORDER",
+    "VARIANTS",
+]
+
+VARIANTS = ("paper", "mambo")
+CONTROLLER_ORDER = ("backstepping", "adaptive", "blf")
+AXES = ("x", "y", "z", "phi", "theta", "psi")
+UNITS = {"x": "m", "y": "m", "z": "m", "phi": "deg", "theta": "deg", "psi": "deg"}
+
+MISMATCH = {"m": 0.3, "Ix": 0.2, "Iy": -0.2, "Iz": 0.2}
+"""Relative errors of the true plant against the adaptive run's nominal model (mambo variant)."""
+
+# Table II as printed (strings kept: the table has typos such as "01,037")
+PAPER_TABLE_II: dict[str, dict[str, str]] = {
+    "backstepping": {
+        "x": "78e-4",
+        "y": "1.9203e-4",
+        "z": "4.4152e-9",
+        "phi": "0.3445",
+        "theta": "01,037",
+        "psi": "6.4722e-12",
+    },
+    "adaptive": {
+        "x": "8.6405e-4",
+        "y": "15e-4",
+        "z": "4.4042e-9",
+        "phi": "6.6111e-4",
+        "theta": "0.0182",
+        "psi": "5.9191e-15",
+    },
+    "blf": {
+        "x": "8.4716e-4",
+        "y": "16e-4",
+        "z": "0.2692e-4",
+        "phi": "5.227e-28",
+        "theta": "5.227e-28",
+        "psi": "5.267e-31",
+    },
+}
+PAPER_HEAVE_FORCE = {"blf": 0.6, "adaptive": 0.8, "backstepping": 0.9}
+"""Section 7.4: heave force 'needed to stabilize the quadrotor' (N)."""
+
+
+def paper_value(controller: str, axis: str) -> float:
+    """A Table II entry as a float (NaN where the printed value cannot be read, e.g. '01,037')."""
+    text = PAPER_TABLE_II[controller][axis]
+    try:
+        return float(text)
+    except ValueError:
+        return math.nan
+
+
+@dataclass(frozen=True)
+class StudyRun:
+    """One run of the study."""
+
+    variant: str
+    name: str
+    controller: Controller
+    vehicle: VehicleParams = MAMBO
+    plant: PlantSettings = field(default_factory=PlantSettings)
+    reference: Reference = field(default_factory=PaperTrajectory)
+    settings: SimSettings = field(default_factory=SimSettings)
+    main: bool = True
+    note: str = ""
+
+    @property
+    def key(self) -> str:
+        """``variant/name``: the run's folder below the output directory."""
+        return f"{self.variant}/{self.name}"
+
+    @property
+    def kind(self) -> str:
+        """The controller type (``backstepping``, ``adaptive``, ``blf``)."""
+        return self.controller.name
+
+
+def study_runs(variants: Sequence[str] = VARIANTS, *, duration: float = 30.0) -> list[StudyRun]:
+    """The runs of the paper study for the given variants (section 7 settings)."""
+    settings = SimSettings(duration=duration)
+    runs: list[StudyRun] = []
+    for v in variants:
+        if v == "paper":
+            runs += [
+                StudyRun(
+                    v, "backstepping", Backstepping(), settings=settings, note="paper gains (7.1)"
+                ),
+                StudyRun(v, "adaptive", Adaptive(), settings=settings, note="paper gains (7.2)"),
+                StudyRun(v, "blf", BLF(), settings=settings, note="paper gains and bounds (7.3)"),
+            ]
+        elif v == "mambo":
+            sat = PlantSettings(rotor_saturation=True)
+            true = MAMBO.with_errors(**MISMATCH)
+            runs += [
+                StudyRun(
+                    v,
+                    "backstepping",
+                    Backstepping(),
+                    plant=sat,
+                    settings=settings,
+                    note="paper gains; rotor limits",
+                ),
+                StudyRun(
+                    v,
+                    "adaptive",
+                    Adaptive(gains=MAMBO_LIMITS_GAINS, nominal=MAMBO),
+                    vehicle=true,
+                    plant=sat,
+                    settings=settings,
+                    note="MAMBO_LIMITS_GAINS; rotor limits; plant mismatch " + str(MISMATCH),
+                ),
+                StudyRun(
+                    v,
+                    "blf",
+                    BLF(gains=BLF_MAMBO_GAINS),
+                    plant=sat,
+                    settings=settings,
+                    note="BLF_MAMBO_GAINS; rotor limits",
+                ),
+                StudyRun(
+                    v,
+                    "adaptive_paper_gains",
+                    Adaptive(nominal=MAMBO),
+                    vehicle=true,
+                    plant=sat,
+                    settings=settings,
+                    main=False,
+                    note="paper gains under rotor limits and mismatch",
+                ),
+                StudyRun(
+                    v,
+                    "blf_paper_gains",
+                    BLF(),
+                    plant=sat,
+                    settings=settings,
+                    main=False,
+                    note="paper gains under rotor limits",
+                ),
+            ]
+        else:
+            from ..errors import ConfigError
+
+            raise ConfigError("variant", v, "paper, mambo or all")
+    return runs
+
+
+def run_study(
+    runs: Sequence[StudyRun],
+    out: Path,
+    *,
+    progress: Callable[[str], None] | None = None,
+) -> dict[str, Any]:
+    """Simulate every run and save ``out/<variant>/<name>/{timeseries.csv,metrics.json}``.
+
+    Returns the manifest (also written to ``out/manifest.json``).
+    """
+    from .. import __version__
+
+    tic = time.perf_counter()
+    entries = []
+    for i, run in enumerate(runs, 1):
+        t0 = time.perf_counter()
+        result = simulate(
+            run.controller,
+            run.reference,
+            vehicle=run.vehicle,
+            plant=run.plant,
+            settings=run.settings,
+        )
+        result.save(out / run.key)
+        dt = time.perf_counter() - t0
+        if progress:
+            progress(f"[{i}/{len(runs)}] {run.key:<32} {result.status.value:<13} {dt:6.2f} s")
+        entries.append(
+            {
+                "key": run.key,
+                "variant": run.variant,
+                "name": run.name,
+                "controller": run.kind,
+                "main": run.main,
+                "note": run.note,
+                "status": result.status.value,
+                "message": result.message,
+                "wall_time_s": dt,
+                "settings": {
+                    **result.settings,
+                    "vehicle_nominal": asdict(run.controller.model(run.vehicle)),
+                },
+            }
+        )
+    import platform
+
+    import numba
+
+    manifest = {
+        "package": "quadblf",
+        "version": __version__,
+        "python": platform.python_version(),
+        "numpy": np.__version__,
+        "numba": numba.__version__,
+        "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+        "seeds": "none: every run of the paper study is deterministic (no random input)",
+        "evaluation_constraints": PAPER_CONSTRAINTS.to_dict(),
+        "runs": entries,
+        "wall_time_s": time.perf_counter() - tic,
+    }
+    write_json(out / "manifest.json", manifest)
+    return manifest
+
+
+def load_study(out: Path) -> tuple[dict[str, Any], dict[str, SimResult]]:
+    """Read ``manifest.json`` and every run's saved data (no simulation)."""
+    import json
+
+    manifest = json.loads((out / "manifest.json").read_text(encoding="utf-8"))
+    results = {e["key"]: load_result(out / e["key"]) for e in manifest["runs"]}
+    return manifest, results
+
+
+def _main(manifest: dict[str, Any], variant: str) -> dict[str, str]:
+    """Controller type -> run key of the main runs of a variant."""
+    return {
+        e["controller"]: e["key"] for e in manifest["runs"] if e["variant"] == variant and e["main"]
+    }
+
+
+def table_ii(manifest: dict[str, Any], results: dict[str, SimResult]) -> list[dict[str, Any]]:
+    """Table II rows (RMSE per axis, positions m, angles deg) recomputed from the time series.
+
+    One row per (variant, controller, axis) with ``ours``, ``paper`` (printed
+    text), ``paper_value`` (float or NaN) and ``ratio`` = ours/paper.
+    """
+    rows = []
+    for variant in sorted({e["variant"] for e in manifest["runs"]}, key=VARIANTS.index):
+        for ctrl, key in sorted(
+            _main(manifest, variant).items(), key=lambda kv: CONTROLLER_ORDER.index(kv[0])
+        ):
+            ours = rmse(results[key])
+            for axis in AXES:
+                pv = paper_value(ctrl, axis)
+                rows.append(
+                    {
+                        "variant": variant,
+                        "controller": ctrl,
+                        "axis": axis,
+                        "unit": UNITS[axis],
+                        "ours": ours[axis],
+                        "paper": PAPER_TABLE_II[ctrl][axis],
+                        "paper_value": pv,
+                        "ratio": ours[axis] / pv if pv and math.isfinite(pv) else math.nan,
+                        "status": results[key].status.value,
+                    }
+                )
+    return rows
+
+
+@dataclass
+class Claim:
+    """One of the paper's claims with our measurement and a verdict computed from data."""
+
+    variant: str
+    claim: str
+    paper: str
+    measured: str
+    verdict: str  # "holds" | "does not hold" | "not comparable"
+    reason: str
+
+
+def _steady_x_error(r: SimResult, last: float = 10.0) -> float:
+    m = r.t >= r.t[-1] - last
+    return float(np.max(np.abs(r.tracking_error("x")[m])))
+
+
+def evaluate_claims(
+    manifest: dict[str, Any],
+    results: dict[str, SimResult],
+    *,
+    constraints: Constraints = PAPER_CONSTRAINTS,
+    convergence_tol: float = 0.05,
+) -> list[Claim]:
+    """The paper's claims, measured on each variant. Verdicts follow only from the data."""
+    claims: list[Claim] = []
+    for variant in sorted({e["variant"] for e in manifest["runs"]}, key=VARIANTS.index):
+        main = _main(manifest, variant)
+        if not all(c in main for c in CONTROLLER_ORDER):
+            continue
+        R = {c: results[main[c]] for c in CONTROLLER_ORDER}
+        done = {c: R[c].status is Status.COMPLETED for c in CONTROLLER_ORDER}
+        failed = [c for c in CONTROLLER_ORDER if not done[c]]
+
+        def nc(reason: str) -> tuple[str, str]:
+            return "not comparable", reason
+
+        # 1. heave force
+        steady = {c: thrust_steady(R[c]) for c in CONTROLLER_ORDER}
+        peak = {c: thrust_peak(R[c]) for c in CONTROLLER_ORDER}
+        measured = (
+            "steady U1 (mean of last 1 s): "
+            + ", ".join(f"{c} {steady[c]:.3f} N" for c in ("blf", "adaptive", "backstepping"))
+            + "; peak U1: "
+            + ", ".join(f"{c} {peak[c]:.3f} N" for c in ("blf", "adaptive", "backstepping"))
+        )
+        if failed:
+            verdict, reason = nc(f"{', '.join(failed)} did not complete")
+        else:
+            order = steady["blf"] < steady["adaptive"] < steady["backstepping"]
+            close = all(abs(steady[c] - PAPER_HEAVE_FORCE[c]) <= 0.05 for c in CONTROLLER_ORDER)
+            verdict = "holds" if order and close else "does not hold"
+            hover = {
+                c: R[c].settings.get("vehicle", {}).get("m", MAMBO.m) * MAMBO.g
+                for c in CONTROLLER_ORDER
+            }
+            reason = (
+                "ordering BLF < adaptive < backstepping "
+                + ("holds" if order else "does not hold")
+                + " and the values "
+                + ("match" if close else "do not match")
+                + " 0.6/0.8/0.9 N within 0.05 N; "
+                + "a steady hover needs U1 = m g ("
+                + ", ".join(f"{hover[c]:.3f}" for c in CONTROLLER_ORDER)
+                + " N for the simulated masses) whatever the controller"
+            )
+        claims.append(
+            Claim(
+                variant,
+                "Less heave force with BLF: 0.6 N (BLF), 0.8 N (adaptive), 0.9 N (backstepping)",
+                "0.6 / 0.8 / 0.9 N",
+                measured,
+                verdict,
+                reason,
+            )
+        )
+
+        # 2. BLF converges within 5 s
+        ct = convergence_time(R["blf"], tol=convergence_tol) if done["blf"] else None
+        ct_jump = (
+            convergence_time(R["blf"], tol=convergence_tol, after=3.0) if done["blf"] else None
+        )
+        measured = (
+            f"position error norm below {convergence_tol} m from t = {ct:.2f} s"
+            if ct is not None
+            else "never settles below the tolerance"
+        ) + (f" (after the t = 3 s jump: {ct_jump - 3.0:.2f} s)" if ct_jump is not None else "")
+        if not done["blf"]:
+            verdict, reason = nc(f"BLF run ended early: {R['blf'].message}")
+        else:
+            verdict = "holds" if ct is not None and ct <= 5.0 else "does not hold"
+            reason = (
+                f"convergence time with tolerance {convergence_tol} m on ||(e_x, e_y, e_z)||, "
+                "measured from t = 0"
+            )
+        claims.append(
+            Claim(variant, "BLF converges within 5 s", "< 5 s", measured, verdict, reason)
+        )
+
+        # 3./4. constraint violations
+        viol = {c: constraint_violations(R[c], constraints) for c in CONTROLLER_ORDER}
+        count = {c: sum(v["count"] for v in viol[c].values()) for c in CONTROLLER_ORDER}
+        peak_ratio = {c: max(v["peak_ratio"] for v in viol[c].values()) for c in CONTROLLER_ORDER}
+        measured = "; ".join(
+            f"{c}: {count[c]} violation(s), largest |e|/bound {peak_ratio[c]:.3f}"
+            for c in CONTROLLER_ORDER
+        )
+        if R["blf"].status is Status.BARRIER_LEFT:
+            verdict, reason = "does not hold", f"the BLF run left its barrier: {R['blf'].message}"
+        elif not done["blf"]:
+            verdict, reason = nc(f"BLF run ended early: {R['blf'].message}")
+        else:
+            verdict = "holds" if count["blf"] == 0 else "does not hold"
+            reason = "errors (actual − desired) against the bounds " + str(constraints.to_dict())
+        claims.append(
+            Claim(
+                variant,
+                "BLF never violates its constraints",
+                "no violation",
+                measured,
+                verdict,
+                reason,
+            )
+        )
+        others = [c for c in ("backstepping", "adaptive") if count[c] > 0]
+        if any(not done[c] for c in ("backstepping", "adaptive")) and not others:
+            verdict, reason = nc("a run ended early")
+        else:
+            verdict = "holds" if len(others) == 2 else "does not hold"
+            reason = (
+                "both violate"
+                if len(others) == 2
+                else ("only " + others[0] + " violates" if others else "neither violates")
+            ) + " the same bounds in this scenario"
+        claims.append(
+            Claim(
+                variant,
+                "Backstepping and adaptive violate the same bounds",
+                "they do",
+                measured,
+                verdict,
+                reason,
+            )
+        )
+
+        # 5. BLF smallest RMSE
+        rm = {c: rmse(R[c]) for c in CONTROLLER_ORDER}
+        not_smallest = [
+            a for a in AXES if rm["blf"][a] > min(rm["backstepping"][a], rm["adaptive"][a])
+        ]
+        measured = (
+            "; ".join(
+                f"{a}: " + "/".join(f"{rm[c][a]:.3g}" for c in CONTROLLER_ORDER) for a in AXES
+            )
+            + " (backstepping/adaptive/BLF; m or deg)"
+        )
+        if failed:
+            verdict, reason = nc(f"{', '.join(failed)} did not complete")
+        else:
+            verdict = "holds" if not not_smallest else "does not hold"
+            reason = (
+                "BLF smallest on every axis"
+                if not not_smallest
+                else "BLF is not the smallest on " + ", ".join(not_smallest)
+            )
+        claims.append(
+            Claim(
+                variant,
+                "BLF has the smallest RMSE (Table II)",
+                "BLF smallest",
+                measured,
+                verdict,
+                reason,
+            )
+        )
+
+        # 6. adaptive removes the classical x error
+        ex = {c: _steady_x_error(R[c]) for c in ("backstepping", "adaptive")}
+        measured = (
+            f"max |e_x| over the last 10 s: backstepping {ex['backstepping']:.3g} m, "
+            f"adaptive {ex['adaptive']:.3g} m"
+        )
+        if not (done["backstepping"] and done["adaptive"]):
+            verdict, reason = nc("a run ended early")
+        else:
+            verdict = "holds" if ex["adaptive"] < 0.5 * ex["backstepping"] else "does not hold"
+            reason = "holds if the adaptive steady x error is less than half the classical one"
+        claims.append(
+            Claim(
+                variant,
+                "Adaptive (and BLF) remove the classical x error",
+                "x error eliminated",
+                measured,
+                verdict,
+                reason,
+            )
+        )
+    return claims
+
+
+def summarize_runs(manifest: dict[str, Any], results: dict[str, SimResult]) -> list[dict[str, Any]]:
+    """One summary row per run (status, RMSE, heave force, convergence, violations)."""
+    rows = []
+    for e in manifest["runs"]:
+        r = results[e["key"]]
+        s = summary(r)
+        rows.append(
+            {
+                "run": e["key"],
+                "status": s["status"],
+                "t_end": s["t_end"],
+                **{f"rmse_{a}": s.get("rmse", {}).get(a, math.nan) for a in AXES},
+                "u1_peak": s.get("u1_peak", math.nan),
+                "u1_min": s.get("u1_min", math.nan),
+                "u1_steady": s.get("u1_steady", math.nan),
+                "convergence_time": s.get("convergence_time"),
+                "violations": sum(v["count"] for v in s.get("constraint_violations", {}).values()),
+                "saturation_fraction": s.get("saturation_fraction", math.nan),
+            }
+        )
+    return rows

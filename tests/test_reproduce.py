@@ -1,0 +1,159 @@
+"""`quadblf reproduce` end to end, tables vs saved data, claims from data, `quadblf plot`."""
+
+import csv
+import json
+import math
+import re
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from quadblf.cli import main
+from quadblf.constraints import Constraints
+from quadblf.experiments import evaluate_claims, load_study
+from quadblf.io import load_result
+from quadblf.metrics import rmse
+
+
+@pytest.fixture(scope="module")
+def study(tmp_path_factory):
+    out = tmp_path_factory.mktemp("repro") / "out"
+    assert main(["reproduce", "--out", str(out)]) == 0
+    return out
+
+
+def test_every_promised_file_exists_and_is_non_empty(study):
+    manifest = json.loads((study / "manifest.json").read_text())
+    keys = {e["key"] for e in manifest["runs"]}
+    for variant in ("paper", "mambo"):
+        for c in ("backstepping", "adaptive", "blf"):
+            assert f"{variant}/{c}" in keys
+    for key in keys:
+        for f in ("timeseries.csv", "metrics.json"):
+            assert (study / key / f).stat().st_size > 0
+    for variant in ("paper", "mambo"):
+        figs = study / variant / "figures"
+        for num in range(4, 19):
+            found = list(figs.glob(f"fig{num:02d}_*.png"))
+            assert len(found) == 1, num
+            assert (
+                found[0].stat().st_size > 5000
+                and found[0].with_suffix(".svg").stat().st_size > 5000
+            )
+        for name in ("compare_errors", "compare_thrust", "compare_margins", "adaptive_estimates"):
+            assert (figs / f"{name}.png").stat().st_size > 5000
+    for t in ("table2.csv", "table2.md", "table2.tex", "claims.csv", "claims.md", "runs.csv"):
+        assert (study / "tables" / t).stat().st_size > 100
+
+
+def test_tables_parse_and_equal_metrics_recomputed_from_saved_series(study):
+    with open(study / "tables" / "table2.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    assert len(rows) == 2 * 3 * 6
+    for row in rows:
+        r = load_result(study / row["variant"] / row["controller"])
+        ours = rmse(r)[row["axis"]]
+        assert float(row["ours"]) == pytest.approx(ours, rel=1e-12)
+        # and the metrics file written with the run agrees with the saved series (9 digits in the CSV)
+        m = json.loads((study / row["variant"] / row["controller"] / "metrics.json").read_text())
+        assert m["rmse"][row["axis"]] == pytest.approx(ours, rel=1e-6, abs=1e-12)
+        if row["paper_value"] not in ("", "nan"):
+            pv = float(row["paper_value"])
+            assert float(row["ratio"]) == pytest.approx(ours / pv, rel=1e-12)
+    # the paper's unreadable "01,037" stays as printed, with no ratio
+    theta = [r for r in rows if r["controller"] == "backstepping" and r["axis"] == "theta"]
+    assert all(r["paper"] == "01,037" and r["ratio"] == "nan" for r in theta)
+    md = (study / "tables" / "table2.md").read_text()
+    assert md.count("| backstepping") == 2 and "e_x ours (m)" in md
+    tex = (study / "tables" / "table2.tex").read_text()
+    assert tex.count(r"\begin{tabular}") == 2
+
+
+def test_html_is_self_contained(study):
+    text = (study / "report.html").read_text()
+    srcs = re.findall(r"""src=['"]([^'"]+)['"]""", text)
+    assert len(srcs) >= 38
+    assert all(s.startswith("data:image/png;base64,") for s in srcs)
+    assert "http://" not in text and "https://" not in text
+    assert "<link" not in text and "<script" not in text
+    assert "Table II" in text and "claims" in text
+
+
+def test_manifest_lists_every_setting(study):
+    manifest = json.loads((study / "manifest.json").read_text())
+    assert manifest["version"] and manifest["wall_time_s"] > 0 and "seeds" in manifest
+    for e in manifest["runs"]:
+        s = e["settings"]
+        assert set(s) >= {
+            "controller",
+            "vehicle",
+            "plant",
+            "reference",
+            "simulation",
+            "vehicle_nominal",
+        }
+        assert len(s["controller"]["gains"]) == 12
+        assert {"derivatives", "filter_omega", "filter_zeta", "max_tilt", "thrust_floor"} <= set(
+            s["controller"]["outer"]
+        )
+        assert s["simulation"]["dt"] == 0.001 and s["simulation"]["duration"] == 30.0
+        if e["controller"] == "blf":
+            assert set(s["controller"]["constraints"]) == {"phi", "theta", "psi", "z", "x", "y"}
+        if e["controller"] == "adaptive":
+            assert {"gamma", "normalize", "b_interval"} <= set(s["controller"])
+    mambo_ad = next(e for e in manifest["runs"] if e["key"] == "mambo/adaptive")
+    assert mambo_ad["settings"]["vehicle"]["m"] == pytest.approx(0.063 * 1.3)
+    assert mambo_ad["settings"]["vehicle_nominal"]["m"] == pytest.approx(0.063)
+    assert mambo_ad["settings"]["plant"]["rotor_saturation"] is True
+
+
+def test_claim_verdicts_follow_the_data(study):
+    manifest, results = load_study(study)
+    base = {(c.variant, c.claim): c.verdict for c in evaluate_claims(manifest, results)}
+    key = ("mambo", "Backstepping and adaptive violate the same bounds")
+    assert base[key] == "does not hold"  # with the paper's bounds, neither violates here
+    tight = evaluate_claims(manifest, results, constraints=Constraints(x=0.1))
+    flipped = {(c.variant, c.claim): c.verdict for c in tight}
+    assert flipped[key] == "holds"  # the t = 3 s jump (0.148 m) now leaves a 0.1 m bound
+    # tightening the bound also flips "BLF never violates" for the BLF run
+    assert base[("mambo", "BLF never violates its constraints")] == "holds"
+    assert flipped[("mambo", "BLF never violates its constraints")] == "does not hold"
+    # convergence verdict follows the tolerance
+    loose = {
+        (c.variant, c.claim): c.verdict
+        for c in evaluate_claims(manifest, results, convergence_tol=2.0)
+    }
+    strict = {
+        (c.variant, c.claim): c.verdict
+        for c in evaluate_claims(manifest, results, convergence_tol=1e-6)
+    }
+    assert loose[("mambo", "BLF converges within 5 s")] == "holds"
+    assert strict[("mambo", "BLF converges within 5 s")] == "does not hold"
+
+
+def test_plot_regenerates_figures_from_saved_data_alone(study, monkeypatch):
+    import quadblf.simulation
+
+    def no_simulation(*a, **k):
+        raise AssertionError("plot must not simulate")
+
+    monkeypatch.setattr(quadblf.simulation, "simulate", no_simulation)
+    monkeypatch.setattr("quadblf.experiments.paper.simulate", no_simulation)
+    target = study / "paper" / "figures" / "fig04_backstepping_positions.png"
+    target.unlink()
+    (study / "report.html").unlink()
+    assert main(["plot", str(study)]) == 0
+    assert target.stat().st_size > 5000
+    assert (study / "report.html").stat().st_size > 100000
+
+
+def test_plot_on_a_folder_without_manifest_fails_cleanly(tmp_path):
+    assert main(["plot", str(tmp_path)]) == 2
+
+
+def test_timeseries_columns_for_every_run(study):
+    df = pd.read_csv(study / "mambo" / "adaptive" / "timeseries.csv", nrows=5)
+    assert {"b_z_hat", "U1_applied", "w1"} <= set(df.columns)
+    assert np.isfinite(df.to_numpy(dtype=float)).all()
+    assert not math.isnan(float(df["t"].iloc[0]))

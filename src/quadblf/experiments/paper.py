@@ -176,6 +176,16 @@ def study_runs(variants: Sequence[str] = VARIANTS, *, duration: float = 30.0) ->
                 ),
                 StudyRun(
                     v,
+                    "backstepping_mismatch",
+                    Backstepping(nominal=MAMBO),
+                    vehicle=true,
+                    plant=sat,
+                    settings=settings,
+                    main=False,
+                    note="paper gains; rotor limits; the adaptive run's mismatched plant",
+                ),
+                StudyRun(
+                    v,
                     "adaptive_paper_gains",
                     Adaptive(nominal=MAMBO),
                     vehicle=true,
@@ -323,9 +333,9 @@ class Claim:
     reason: str
 
 
-def _steady_x_error(r: SimResult, last: float = 10.0) -> float:
+def _steady_error(r: SimResult, axis: str, last: float = 10.0) -> float:
     m = r.t >= r.t[-1] - last
-    return float(np.max(np.abs(r.tracking_error("x")[m])))
+    return float(np.max(np.abs(r.tracking_error(axis)[m])))
 
 
 def evaluate_claims(
@@ -487,17 +497,36 @@ def evaluate_claims(
             )
         )
 
-        # 6. adaptive removes the classical x error
-        ex = {c: _steady_x_error(R[c]) for c in ("backstepping", "adaptive")}
+        # 6. adaptive removes the classical x error (on the same plant as the adaptive run)
+        same_plant = f"{variant}/backstepping_mismatch"
+        classical = results[same_plant] if same_plant in results else R["backstepping"]
+        ex = {
+            "backstepping": _steady_error(classical, "x"),
+            "adaptive": _steady_error(R["adaptive"], "x"),
+        }
+        ez = {
+            "backstepping": _steady_error(classical, "z"),
+            "adaptive": _steady_error(R["adaptive"], "z"),
+        }
         measured = (
             f"max |e_x| over the last 10 s: backstepping {ex['backstepping']:.3g} m, "
-            f"adaptive {ex['adaptive']:.3g} m"
+            f"adaptive {ex['adaptive']:.3g} m "
+            f"(|e_z|: {ez['backstepping']:.3g} m, {ez['adaptive']:.3g} m)"
+            + (
+                "; backstepping on the adaptive run's mismatched plant"
+                if same_plant in results
+                else ""
+            )
         )
-        if not (done["backstepping"] and done["adaptive"]):
+        if classical.status is not Status.COMPLETED or not done["adaptive"]:
             verdict, reason = nc("a run ended early")
         else:
             verdict = "holds" if ex["adaptive"] < 0.5 * ex["backstepping"] else "does not hold"
             reason = "holds if the adaptive steady x error is less than half the classical one"
+            if ex["backstepping"] < 1e-3:
+                reason += (
+                    "; the classical steady x error is already below 1 mm: there is none to remove"
+                )
         claims.append(
             Claim(
                 variant,

@@ -162,6 +162,53 @@ def _print_study_summary(info: dict[str, Any]) -> None:
     )
 
 
+def _cmd_sweep(args: argparse.Namespace) -> int:
+    import time
+
+    from .sweep import load_sweep, report, run_sweep
+
+    spec = load_sweep(args.sweep, runs=args.runs, seed=args.seed)
+    out = Path(args.out)
+    scheduler = None if args.scheduler in (None, "none") else args.scheduler
+    backend = "this machine's cores" if scheduler is None else f"Dask at {scheduler}"
+    print(
+        f"quadblf sweep {spec.name!r}: {spec.runs} runs x {len(spec.controllers)} controllers "
+        f"({', '.join(c.name for c in spec.controllers)}), seed {spec.seed}, on {backend} -> {out}"
+    )
+    tic = time.perf_counter()
+    try:
+        table = run_sweep(spec, out, scheduler=scheduler, resume=args.resume)
+    except KeyboardInterrupt:
+        print(
+            f"interrupted: finished chunks are kept in {out / 'chunks'}; rerun with --resume",
+            file=sys.stderr,
+        )
+        return 130
+    s = report(table, out, title=f"Sweep {spec.name}")
+    wall = time.perf_counter() - tic
+    rows = [
+        [
+            c,
+            e["success_rate"],
+            e["violation_rate"],
+            e["quantiles"]["rmse_z"]["q50"],
+            e["quantiles"]["u1_peak"]["q50"],
+        ]
+        for c, e in s["per_controller"].items()
+    ]
+    print(
+        format_table(
+            ["controller", "success", "violations", "median rmse z", "median U1 peak"], rows
+        )
+    )
+    print("ranking: " + " > ".join(s["ranking"]))
+    print(
+        f"{len(table)} rows in {wall:.1f} s; wrote {out / 'results.parquet'}, "
+        "summary.md/json, figures/"
+    )
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser (exposed for documentation and tests)."""
     from .control import CONTROLLERS
@@ -218,6 +265,20 @@ def build_parser() -> argparse.ArgumentParser:
     )
     plo.add_argument("directory", type=Path, help="folder written by quadblf reproduce")
     plo.set_defaults(func=_cmd_plot)
+
+    swp = sub.add_parser("sweep", help="Monte Carlo sweep over uncertainty, wind, noise and limits")
+    swp.add_argument("sweep", type=Path, help="sweep file (TOML)")
+    swp.add_argument("--runs", type=int, default=None, help="number of runs (overrides the file)")
+    swp.add_argument("--seed", type=int, default=None, help="random seed (overrides the file)")
+    swp.add_argument("--out", type=Path, default=Path("quadblf-sweep"), help="output folder")
+    swp.add_argument(
+        "--scheduler",
+        default=None,
+        help="'local' for a Dask LocalCluster, or a scheduler address tcp://host:8786; "
+        "default: the batch kernel on this machine",
+    )
+    swp.add_argument("--resume", action="store_true", help="finish an interrupted sweep in --out")
+    swp.set_defaults(func=_cmd_sweep)
     return parser
 
 

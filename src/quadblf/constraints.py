@@ -102,7 +102,12 @@ class Constraints:
         for key, value in data.items():
             if key not in AXES:
                 raise ConfigError(f"{prefix}.{key}", value, "an axis among " + ", ".join(AXES))
-        return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in data.items()})
+        try:
+            return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in data.items()})
+        except ConfigError as exc:  # name the field as the caller's table does
+            raise ConfigError(
+                exc.field.replace("constraints", prefix, 1), exc.value, exc.allowed
+            ) from None
 
 
 PAPER_CONSTRAINTS = Constraints()

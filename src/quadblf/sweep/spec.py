@@ -1,0 +1,465 @@
+"""Sweep specification: what a ``SWEEP.toml`` file may say, validated with one-line errors.
+
+A sweep file::
+
+    [sweep]
+    name = "robustness"
+    runs = 1000               # --runs overrides
+    seed = 1                  # --seed overrides
+    chunk_size = 250          # runs per chunk (the unit of work and of saving)
+
+    [[controllers]]           # every controller sees the same random draws
+    name = "backstepping"     # label in the results; default: the type
+    type = "backstepping"
+    [[controllers]]
+    name = "adaptive"
+    type = "adaptive"
+    gain_set = "mambo_limits" # "paper" (default) or "mambo_limits"; or a [controllers.gains] table
+    gamma = 0.05              # any adaptive setting
+    [[controllers]]
+    type = "blf"
+    gain_set = "mambo"        # "paper" (default) or "mambo"
+
+    [scenario]
+    duration = 30.0
+    dt = 0.001
+    rotor_saturation = true
+    motor_time_constant = 0.0
+    model = "paper"
+    reference = { type = "paper" }
+
+    [uncertainty]             # relative errors of the true plant (nominal: Table I)
+    m = { dist = "uniform", low = -0.3, high = 0.3 }
+    Ix = { dist = "uniform", low = -0.2, high = 0.2 }
+
+    [initial_state]           # absolute initial values (paper-state names)
+    z = { dist = "normal", mean = 0.0, std = 0.05 }
+
+    [wind]
+    drag_area = 0.008         # C_D A (m^2): force 0.5 rho C_D A |v_w - v| (v_w - v)
+    mean_speed = { dist = "uniform", low = 0.0, high = 2.0 }     # m/s, horizontal
+    direction = { dist = "uniform", low = 0.0, high = 6.283185 }  # rad from +x
+    turbulence = true         # Dryden (MIL-F-8785C low altitude) around the mean wind
+    gust_amplitude = { dist = "uniform", low = 0.0, high = 1.0 }  # 1-cosine gust, mean direction
+    gust_start = 10.0
+    gust_duration = 2.0
+
+    [noise]                   # std of the measurement noise on the state the controller sees
+    phi = 0.002               # rad
+    z = 0.01                  # m
+
+    [metrics]
+    convergence_tol = 0.05
+    constraints = { x = 5.0 } # evaluation bounds; default the paper's
+
+Distributions: ``constant`` (value), ``uniform`` (low, high), ``normal`` (mean,
+std), ``truncnormal`` (mean, std, low, high). A bare number is a constant.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..constraints import PAPER_CONSTRAINTS, Constraints
+from ..control import (
+    BLF_MAMBO_GAINS,
+    CONTROLLERS,
+    MAMBO_LIMITS_GAINS,
+    Controller,
+    OuterLoopSettings,
+)
+from ..dynamics import PlantSettings
+from ..errors import ConfigError, check_finite, check_positive
+from ..parameters import MAMBO, VehicleParams
+from ..references import Reference, reference_from_dict
+from ..simulation import STATE_NAMES, SimSettings
+
+__all__ = ["Distribution", "SweepSpec", "ControllerEntry", "WindSpec", "load_sweep", "parse_sweep"]
+
+UNCERTAIN = ("m", "Ix", "Iy", "Iz", "l", "Jr", "b", "d")
+DISTRIBUTIONS = {
+    "constant": ("value",),
+    "uniform": ("low", "high"),
+    "normal": ("mean", "std"),
+    "truncnormal": ("mean", "std", "low", "high"),
+}
+GAIN_SETS: dict[str, dict[str, Any]] = {
+    "backstepping": {"paper": None},
+    "adaptive": {"paper": None, "mambo_limits": MAMBO_LIMITS_GAINS},
+    "blf": {"paper": None, "mambo": BLF_MAMBO_GAINS},
+}
+
+
+@dataclass(frozen=True)
+class Distribution:
+    """A scalar distribution; ``draw(rng)`` returns one value."""
+
+    kind: str
+    params: tuple[float, ...]
+
+    @classmethod
+    def parse(cls, field_name: str, value: Any) -> Distribution:
+        """From a number (constant) or a table ``{dist = ..., ...}``."""
+        if isinstance(value, int | float) and not isinstance(value, bool):
+            return cls("constant", (check_finite(field_name, value),))
+        if not isinstance(value, Mapping):
+            raise ConfigError(field_name, value, "a number or a table {dist = ..., ...}")
+        table = dict(value)
+        kind = table.pop("dist", None)
+        if kind not in DISTRIBUTIONS:
+            raise ConfigError(f"{field_name}.dist", kind, "one of " + ", ".join(DISTRIBUTIONS))
+        names = DISTRIBUTIONS[kind]
+        for key in table:
+            if key not in names:
+                raise ConfigError(
+                    f"{field_name}.{key}", table[key], f"a parameter of {kind}: " + ", ".join(names)
+                )
+        missing = [n for n in names if n not in table]
+        if missing:
+            raise ConfigError(f"{field_name}.{missing[0]}", None, f"a number (required by {kind})")
+        params = tuple(check_finite(f"{field_name}.{n}", table[n]) for n in names)
+        if kind in ("normal", "truncnormal") and params[1] < 0:
+            raise ConfigError(f"{field_name}.std", params[1], ">= 0")
+        if kind == "uniform" and params[0] > params[1]:
+            raise ConfigError(f"{field_name}.low", params[0], f"<= high = {params[1]}")
+        if kind == "truncnormal" and not params[2] < params[3]:
+            raise ConfigError(f"{field_name}.low", params[2], f"< high = {params[3]}")
+        return cls(kind, params)
+
+    def draw(self, rng: np.random.Generator) -> float:
+        """One draw (every distribution consumes exactly one uniform or normal variate)."""
+        if self.kind == "constant":
+            rng.random()  # keep the stream aligned whatever the distribution
+            return self.params[0]
+        if self.kind == "uniform":
+            return float(self.params[0] + (self.params[1] - self.params[0]) * rng.random())
+        if self.kind == "normal":
+            return float(self.params[0] + self.params[1] * rng.standard_normal())
+        mean, std, lo, hi = self.params
+        from scipy.stats import truncnorm
+
+        a, b = ((lo - mean) / std, (hi - mean) / std) if std > 0 else (-np.inf, np.inf)
+        if std == 0:
+            rng.random()
+            return float(min(max(mean, lo), hi))
+        return float(truncnorm.ppf(rng.random(), a, b, loc=mean, scale=std))
+
+    def describe(self) -> str:
+        """Short text, e.g. ``uniform(-0.3, 0.3)``."""
+        return f"{self.kind}(" + ", ".join(f"{p:g}" for p in self.params) + ")"
+
+
+@dataclass(frozen=True)
+class ControllerEntry:
+    """A controller of the sweep and its label."""
+
+    name: str
+    controller: Controller
+
+
+@dataclass(frozen=True)
+class WindSpec:
+    """Wind settings; distributions are drawn per run."""
+
+    drag_area: float = 0.008
+    mean_speed: Distribution = field(default_factory=lambda: Distribution("constant", (0.0,)))
+    direction: Distribution = field(default_factory=lambda: Distribution("constant", (0.0,)))
+    turbulence: bool = False
+    gust_amplitude: Distribution = field(default_factory=lambda: Distribution("constant", (0.0,)))
+    gust_start: float = 10.0
+    gust_duration: float = 2.0
+
+    @property
+    def active(self) -> bool:
+        """True if any wind can be non-zero."""
+        zero = Distribution("constant", (0.0,))
+        return self.turbulence or self.mean_speed != zero or self.gust_amplitude != zero
+
+
+@dataclass(frozen=True)
+class SweepSpec:
+    """A validated sweep."""
+
+    name: str
+    runs: int
+    seed: int
+    chunk_size: int
+    controllers: tuple[ControllerEntry, ...]
+    reference: Reference
+    plant: PlantSettings
+    settings: SimSettings
+    uncertainty: tuple[tuple[str, Distribution], ...]
+    initial_state: tuple[tuple[str, Distribution], ...]
+    wind: WindSpec
+    noise: tuple[tuple[str, float], ...]
+    constraints: Constraints = PAPER_CONSTRAINTS
+    convergence_tol: float = 0.05
+    source: dict[str, Any] = field(default_factory=dict, compare=False)
+
+    @property
+    def nominal(self) -> VehicleParams:
+        """The controllers' model (Table I)."""
+        return MAMBO
+
+
+def _int(field_name: str, value: Any, low: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, int) or value < low:
+        raise ConfigError(field_name, value, f"an integer >= {low}")
+    return value
+
+
+def _controller(i: int, table: Any) -> ControllerEntry:
+    prefix = f"controllers[{i}]"
+    if isinstance(table, str):
+        table = {"type": table}
+    if not isinstance(table, Mapping):
+        raise ConfigError(prefix, table, "a controller name or a table with type = ...")
+    t = dict(table)
+    kind = t.pop("type", None)
+    if kind not in CONTROLLERS:
+        raise ConfigError(f"{prefix}.type", kind, "one of " + ", ".join(CONTROLLERS))
+    name = t.pop("name", kind)
+    if not isinstance(name, str) or not name:
+        raise ConfigError(f"{prefix}.name", name, "a non-empty string")
+    cls = CONTROLLERS[kind]
+    kwargs: dict[str, Any] = {}
+    gain_set = t.pop("gain_set", "paper")
+    if gain_set not in GAIN_SETS[kind]:
+        raise ConfigError(f"{prefix}.gain_set", gain_set, "one of " + ", ".join(GAIN_SETS[kind]))
+    gains_table = t.pop("gains", None)
+    base = GAIN_SETS[kind][gain_set]
+    if gains_table is not None:
+        if not isinstance(gains_table, Mapping):
+            raise ConfigError(f"{prefix}.gains", gains_table, "a table k1 = ... k12 = ...")
+        start = base.__dict__ if base is not None else {}
+        kwargs["gains"] = cls.gains_class().from_dict(
+            {**start, **gains_table}, prefix=f"{prefix}.gains"
+        )
+    elif base is not None:
+        kwargs["gains"] = base
+    outer = t.pop("outer_loop", None)
+    if outer is not None:
+        if not isinstance(outer, Mapping):
+            raise ConfigError(f"{prefix}.outer_loop", outer, "a table")
+        from dataclasses import fields as dc_fields
+
+        known = {f.name for f in dc_fields(OuterLoopSettings)}
+        for k in outer:
+            if k not in known:
+                raise ConfigError(
+                    f"{prefix}.outer_loop.{k}", outer[k], "one of " + ", ".join(sorted(known))
+                )
+        kwargs["outer"] = OuterLoopSettings(**outer)
+    constraints = t.pop("constraints", None)
+    if constraints is not None:
+        if kind != "blf":
+            raise ConfigError(
+                f"{prefix}.constraints", constraints, "barriers only for a blf controller"
+            )
+        kwargs["constraints"] = Constraints.from_dict(
+            dict(constraints), prefix=f"{prefix}.constraints"
+        )
+    kwargs.update(cls.settings_from_dict(t, prefix=prefix))
+    kwargs["nominal"] = MAMBO
+    return ControllerEntry(name, cls(**kwargs))
+
+
+def parse_sweep(
+    data: dict[str, Any], *, runs: int | None = None, seed: int | None = None
+) -> SweepSpec:
+    """Validate parsed TOML data (see the module docstring); CLI overrides win."""
+    known = (
+        "sweep",
+        "controllers",
+        "scenario",
+        "uncertainty",
+        "initial_state",
+        "wind",
+        "noise",
+        "metrics",
+    )
+    for key, value in data.items():
+        if key not in known:
+            raise ConfigError(key, value, "a table among " + ", ".join(known))
+
+    def table(name: str) -> dict[str, Any]:
+        v = data.get(name, {})
+        if not isinstance(v, Mapping):
+            raise ConfigError(name, v, "a table")
+        return dict(v)
+
+    sw = table("sweep")
+    for key in sw:
+        if key not in ("name", "runs", "seed", "chunk_size"):
+            raise ConfigError(f"sweep.{key}", sw[key], "one of name, runs, seed, chunk_size")
+    n_runs = _int("sweep.runs", runs if runs is not None else sw.get("runs", 100), 1)
+    n_seed = _int("sweep.seed", seed if seed is not None else sw.get("seed", 0), 0)
+    chunk = _int("sweep.chunk_size", sw.get("chunk_size", 250), 1)
+    name = str(sw.get("name", "sweep"))
+
+    ctrl_list = data.get("controllers", ["backstepping", "adaptive", "blf"])
+    if not isinstance(ctrl_list, list) or not ctrl_list:
+        raise ConfigError("controllers", ctrl_list, "a non-empty list of controllers")
+    controllers = tuple(_controller(i, c) for i, c in enumerate(ctrl_list))
+    names = [c.name for c in controllers]
+    if len(set(names)) != len(names):
+        raise ConfigError(
+            "controllers", names, "distinct names (set name = ... to tell them apart)"
+        )
+
+    sc = table("scenario")
+    allowed = (
+        "duration",
+        "dt",
+        "controller_rate",
+        "rotor_saturation",
+        "motor_time_constant",
+        "model",
+        "reference",
+    )
+    for key in sc:
+        if key not in allowed:
+            raise ConfigError(f"scenario.{key}", sc[key], "one of " + ", ".join(allowed))
+    ref_table = sc.get("reference", {"type": "paper"})
+    if not isinstance(ref_table, Mapping):
+        raise ConfigError("scenario.reference", ref_table, "a table with type = ...")
+    reference = reference_from_dict(dict(ref_table))
+    plant = PlantSettings(
+        model=sc.get("model", "paper"),
+        rotor_saturation=sc.get("rotor_saturation", False),
+        motor_time_constant=sc.get("motor_time_constant", 0.0),
+    )
+    settings = SimSettings(
+        duration=sc.get("duration", 30.0),
+        dt=sc.get("dt", 1e-3),
+        controller_rate=sc.get("controller_rate"),
+    )
+
+    unc = table("uncertainty")
+    uncertainty = []
+    for key in sorted(unc):
+        if key not in UNCERTAIN:
+            raise ConfigError(
+                f"uncertainty.{key}", unc[key], "a vehicle parameter among " + ", ".join(UNCERTAIN)
+            )
+        d = Distribution.parse(f"uncertainty.{key}", unc[key])
+        if d.kind == "normal":
+            raise ConfigError(
+                f"uncertainty.{key}", d.describe(), "a bounded distribution (use truncnormal)"
+            )
+        lo = {"constant": 0, "uniform": 0, "truncnormal": 2}[d.kind]
+        if d.params[lo] <= -1.0:
+            raise ConfigError(
+                f"uncertainty.{key}",
+                unc[key],
+                "relative errors > -1 (the parameter stays positive)",
+            )
+        uncertainty.append((key, d))
+
+    init = table("initial_state")
+    initial = []
+    for key in sorted(init):
+        if key not in STATE_NAMES:
+            raise ConfigError(
+                f"initial_state.{key}", init[key], "a state among " + ", ".join(STATE_NAMES)
+            )
+        initial.append((key, Distribution.parse(f"initial_state.{key}", init[key])))
+
+    w = table("wind")
+    wallowed = (
+        "drag_area",
+        "mean_speed",
+        "direction",
+        "turbulence",
+        "gust_amplitude",
+        "gust_start",
+        "gust_duration",
+    )
+    for key in w:
+        if key not in wallowed:
+            raise ConfigError(f"wind.{key}", w[key], "one of " + ", ".join(wallowed))
+    turbulence = w.get("turbulence", False)
+    if not isinstance(turbulence, bool):
+        raise ConfigError("wind.turbulence", turbulence, "true or false")
+    wind = WindSpec(
+        drag_area=check_positive(
+            "wind.drag_area", w.get("drag_area", 0.008), "m^2", allow_zero=True
+        ),
+        mean_speed=Distribution.parse("wind.mean_speed", w.get("mean_speed", 0.0)),
+        direction=Distribution.parse("wind.direction", w.get("direction", 0.0)),
+        turbulence=turbulence,
+        gust_amplitude=Distribution.parse("wind.gust_amplitude", w.get("gust_amplitude", 0.0)),
+        gust_start=check_positive(
+            "wind.gust_start", w.get("gust_start", 10.0), "s", allow_zero=True
+        ),
+        gust_duration=check_positive("wind.gust_duration", w.get("gust_duration", 2.0), "s"),
+    )
+    for d, fname in ((wind.mean_speed, "mean_speed"), (wind.gust_amplitude, "gust_amplitude")):
+        lows = {"constant": 0, "uniform": 0, "truncnormal": 2}
+        if d.kind in lows and d.params[lows[d.kind]] < 0:
+            raise ConfigError(f"wind.{fname}", d.describe(), "non-negative speeds (m/s)")
+        if d.kind == "normal":
+            raise ConfigError(
+                f"wind.{fname}", d.describe(), "a non-negative distribution (not normal)"
+            )
+
+    nz = table("noise")
+    noise = []
+    for key in sorted(nz):
+        if key not in STATE_NAMES:
+            raise ConfigError(f"noise.{key}", nz[key], "a state among " + ", ".join(STATE_NAMES))
+        noise.append((key, check_positive(f"noise.{key}", nz[key], allow_zero=True)))
+
+    mt = table("metrics")
+    for key in mt:
+        if key not in ("convergence_tol", "constraints"):
+            raise ConfigError(f"metrics.{key}", mt[key], "one of convergence_tol, constraints")
+    cons = mt.get("constraints", {})
+    if not isinstance(cons, Mapping):
+        raise ConfigError("metrics.constraints", cons, "a table of bounds per axis")
+    constraints = (
+        Constraints.from_dict(dict(cons), prefix="metrics.constraints")
+        if cons
+        else PAPER_CONSTRAINTS
+    )
+    tol = check_positive("metrics.convergence_tol", mt.get("convergence_tol", 0.05), "m")
+    if not math.isfinite(tol):
+        raise ConfigError("metrics.convergence_tol", tol, "a finite number")
+    return SweepSpec(
+        name=name,
+        runs=n_runs,
+        seed=n_seed,
+        chunk_size=chunk,
+        controllers=controllers,
+        reference=reference,
+        plant=plant,
+        settings=settings,
+        uncertainty=tuple(uncertainty),
+        initial_state=tuple(initial),
+        wind=wind,
+        noise=tuple(noise),
+        constraints=constraints,
+        convergence_tol=tol,
+        source=data,
+    )
+
+
+def load_sweep(path: str | Path, *, runs: int | None = None, seed: int | None = None) -> SweepSpec:
+    """Read and validate a sweep file (``ConfigError`` with one line on any problem)."""
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise ConfigError("sweep", str(p), f"a readable TOML file ({exc.strerror})") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError("sweep", str(p), f"valid TOML ({exc})") from None
+    return parse_sweep(data, runs=runs, seed=seed)

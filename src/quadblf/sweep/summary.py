@@ -1,0 +1,272 @@
+"""Summaries of a sweep's results table: success rates, quantiles, paired differences, figures."""
+
+from __future__ import annotations
+
+import math
+from itertools import combinations
+from typing import Any
+
+import numpy as np
+import pandas as pd
+from matplotlib.figure import Figure
+from scipy import stats
+
+__all__ = [
+    "summarize",
+    "summary_markdown",
+    "plot_rmse_distributions",
+    "plot_violation_rate",
+    "plot_failure_map",
+]
+
+METRICS = (
+    "rmse_x",
+    "rmse_y",
+    "rmse_z",
+    "rmse_phi",
+    "rmse_theta",
+    "u1_peak",
+    "violations",
+    "saturation_fraction",
+    "convergence_time",
+)
+QUANTILES = (0.05, 0.25, 0.5, 0.75, 0.95)
+
+
+def _ci(d: np.ndarray, level: float = 0.95) -> tuple[float, float, float]:
+    """Mean and two-sided t confidence interval of paired differences."""
+    n = d.size
+    if n == 0:
+        return math.nan, math.nan, math.nan
+    mean = float(np.mean(d))
+    if n == 1:
+        return mean, math.nan, math.nan
+    half = float(stats.t.ppf(0.5 + level / 2, n - 1) * np.std(d, ddof=1) / math.sqrt(n))
+    return mean, mean - half, mean + half
+
+
+def summarize(table: pd.DataFrame, *, level: float = 0.95) -> dict[str, Any]:
+    """Per-controller success rates and metric quantiles; paired differences between controllers.
+
+    Quantiles use the completed runs only (a run that ended early has metrics
+    over a shorter time). Paired differences ``A - B`` use the runs completed by
+    both; the success-rate difference uses every run (paired 0/1 outcomes).
+    Confidence intervals: two-sided t at ``level``.
+    """
+    controllers = list(dict.fromkeys(table["controller"]))
+    out: dict[str, Any] = {
+        "runs": int(table["run"].nunique()),
+        "controllers": controllers,
+        "level": level,
+        "per_controller": {},
+        "paired": [],
+    }
+    wide = {c: table[table["controller"] == c].set_index("run").sort_index() for c in controllers}
+    for c, df in wide.items():
+        ok = df["status"] == "completed"
+        entry: dict[str, Any] = {
+            "runs": int(len(df)),
+            "success_rate": float(ok.mean()),
+            "statuses": {str(k): int(v) for k, v in df["status"].value_counts().items()},
+            "violation_rate": float((df["violations"] > 0).mean()),
+            "quantiles": {},
+        }
+        for m in METRICS:
+            v = df.loc[ok, m].astype(float).dropna()
+            entry["quantiles"][m] = {
+                f"q{int(q * 100):02d}": float(v.quantile(q)) if len(v) else math.nan
+                for q in QUANTILES
+            }
+            entry["quantiles"][m]["mean"] = float(v.mean()) if len(v) else math.nan
+        out["per_controller"][c] = entry
+    for a, b in combinations(controllers, 2):
+        A, B = wide[a], wide[b]
+        both = (A["status"] == "completed") & (B["status"] == "completed")
+        pair: dict[str, Any] = {"a": a, "b": b, "n_both_completed": int(both.sum()), "metrics": {}}
+        s = (A["status"] == "completed").astype(float) - (B["status"] == "completed").astype(float)
+        mean, lo, hi = _ci(s.to_numpy())
+        pair["success_rate"] = {"mean_diff": mean, "ci_low": lo, "ci_high": hi}
+        for m in METRICS:
+            d = (A.loc[both, m].astype(float) - B.loc[both, m].astype(float)).dropna().to_numpy()
+            mean, lo, hi = _ci(d, level)
+            pair["metrics"][m] = {"mean_diff": mean, "ci_low": lo, "ci_high": hi, "n": int(d.size)}
+        out["paired"].append(pair)
+
+    # robustness ranking: success rate, then violation rate, then median position RMSE
+    def key(c: str) -> tuple[float, float, float]:
+        e = out["per_controller"][c]
+        med = np.nanmean([e["quantiles"][f"rmse_{ax}"]["q50"] for ax in ("x", "y", "z")])
+        return (
+            -e["success_rate"],
+            e["violation_rate"],
+            float(med) if np.isfinite(med) else math.inf,
+        )
+
+    out["ranking"] = sorted(controllers, key=key)
+    return out
+
+
+def _f(v: float) -> str:
+    return "n/a" if v is None or (isinstance(v, float) and not math.isfinite(v)) else f"{v:.4g}"
+
+
+def summary_markdown(s: dict[str, Any], *, title: str = "Sweep summary") -> str:
+    """The summary as Markdown tables."""
+    lines = [
+        f"# {title}\n",
+        f"{s['runs']} runs × {len(s['controllers'])} controllers, common random numbers.\n",
+        "Robustness ranking (success rate, then violation rate, then median position RMSE): "
+        + " > ".join(s["ranking"])
+        + "\n",
+        "## Per controller\n",
+        "| controller | success rate | violation rate | statuses | median RMSE x (m) | median RMSE y (m) | "
+        "median RMSE z (m) | 95 % RMSE z (m) | median peak U1 (N) |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for c in s["controllers"]:
+        e = s["per_controller"][c]
+        q = e["quantiles"]
+        st = ", ".join(f"{k} {v}" for k, v in e["statuses"].items())
+        lines.append(
+            f"| {c} | {_f(e['success_rate'])} | {_f(e['violation_rate'])} | {st} | "
+            f"{_f(q['rmse_x']['q50'])} | {_f(q['rmse_y']['q50'])} | {_f(q['rmse_z']['q50'])} | "
+            f"{_f(q['rmse_z']['q95'])} | {_f(q['u1_peak']['q50'])} |"
+        )
+    lines += [
+        "",
+        f"## Paired differences (A − B, {int(s['level'] * 100)} % confidence interval)\n",
+        "| A | B | runs both completed | success rate | RMSE x (m) | RMSE z (m) | peak U1 (N) | violations |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for p in s["paired"]:
+
+        def cell(d: dict[str, float]) -> str:
+            return f"{_f(d['mean_diff'])} [{_f(d['ci_low'])}, {_f(d['ci_high'])}]"
+
+        m = p["metrics"]
+        lines.append(
+            f"| {p['a']} | {p['b']} | {p['n_both_completed']} | {cell(p['success_rate'])} | "
+            f"{cell(m['rmse_x'])} | {cell(m['rmse_z'])} | {cell(m['u1_peak'])} | {cell(m['violations'])} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def plot_rmse_distributions(table: pd.DataFrame) -> Figure:
+    """Box plots of the position RMSEs of the completed runs, by controller."""
+    controllers = list(dict.fromkeys(table["controller"]))
+    fig = Figure(figsize=(10.0, 3.8), layout="constrained")
+    axes = fig.subplots(1, 3)
+    for ax, axis in zip(axes, ("x", "y", "z"), strict=True):
+        data = [
+            table[(table["controller"] == c) & (table["status"] == "completed")][
+                f"rmse_{axis}"
+            ].dropna()
+            for c in controllers
+        ]
+        ax.boxplot(data, tick_labels=controllers, showfliers=True)
+        ax.set_ylabel(f"RMSE {axis} (m)")
+        ax.set_yscale("log")
+        ax.grid(alpha=0.3)
+    fig.suptitle("Position RMSE distributions (completed runs)", fontsize=10)
+    return fig
+
+
+def _level_column(table: pd.DataFrame) -> str | None:
+    cands = [
+        c for c in table.columns if c.startswith("unc_") or c in ("wind_speed", "gust_amplitude")
+    ]
+    spread = {c: float(table[c].abs().max()) for c in cands if table[c].nunique() > 1}
+    if not spread:
+        return None
+    if "unc_m" in spread:
+        return "unc_m"
+    return max(spread, key=lambda c: spread[c])
+
+
+def plot_violation_rate(table: pd.DataFrame, *, by: str | None = None, bins: int = 6) -> Figure:
+    """Fraction of runs that violate a bound or end early, against an uncertainty level."""
+    by = by or _level_column(table)
+    fig = Figure(figsize=(6.5, 4.0), layout="constrained")
+    ax = fig.subplots()
+    if by is None:
+        ax.text(
+            0.5, 0.5, "no sampled uncertainty to plot against", ha="center", transform=ax.transAxes
+        )
+        return fig
+    level = table[by].abs() if by.startswith("unc_") else table[by]
+    edges = np.linspace(level.min(), level.max() + 1e-12, bins + 1)
+    centers = 0.5 * (edges[1:] + edges[:-1])
+    for c in dict.fromkeys(table["controller"]):
+        sel = table["controller"] == c
+        bad = (table["violations"] > 0) | (table["status"] != "completed")
+        idx = np.digitize(level[sel], edges) - 1
+        rate = [
+            float(bad[sel][idx == k].mean()) if np.any(idx == k) else np.nan for k in range(bins)
+        ]
+        ax.plot(centers, rate, "o-", label=c)
+    ax.set_xlabel(("|" + by + "| (relative error)") if by.startswith("unc_") else by)
+    ax.set_ylabel("fraction violating a bound or failing")
+    ax.set_ylim(-0.05, 1.05)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.suptitle("Violation / failure rate vs uncertainty level", fontsize=10)
+    return fig
+
+
+def plot_failure_map(table: pd.DataFrame, *, x: str | None = None, y: str | None = None) -> Figure:
+    """Scatter of two sampled quantities, one panel per controller, marked by status."""
+    cols = [
+        c
+        for c in table.columns
+        if (c.startswith("unc_") or c in ("wind_speed", "gust_amplitude"))
+        and table[c].nunique() > 1
+    ]
+    x = x or (cols[0] if cols else None)
+    y = y or (cols[1] if len(cols) > 1 else None)
+    controllers = list(dict.fromkeys(table["controller"]))
+    fig = Figure(figsize=(4.0 * len(controllers), 3.8), layout="constrained")
+    axes = np.atleast_1d(fig.subplots(1, len(controllers), sharex=True, sharey=True))
+    for ax, c in zip(axes, controllers, strict=True):
+        df = table[table["controller"] == c]
+        if x is None:
+            ax.text(0.5, 0.5, "no sampled quantities", ha="center", transform=ax.transAxes)
+            continue
+        yy = df[y] if y else np.zeros(len(df))
+        for status, marker in (
+            ("completed", "."),
+            ("barrier_left", "x"),
+            ("tilt_limit", "^"),
+            ("non_finite", "s"),
+            ("refused_start", "d"),
+        ):
+            m = (df["status"] == status).to_numpy()
+            if status == "completed":
+                viol = m & (df["violations"] > 0).to_numpy()
+                ax.scatter(
+                    df[x][m & ~viol],
+                    np.asarray(yy)[m & ~viol],
+                    s=6,
+                    c="tab:green",
+                    marker=marker,
+                    label="completed",
+                )
+                ax.scatter(
+                    df[x][viol],
+                    np.asarray(yy)[viol],
+                    s=10,
+                    c="tab:orange",
+                    marker="o",
+                    label="completed, violated a bound",
+                )
+            elif m.any():
+                ax.scatter(
+                    df[x][m], np.asarray(yy)[m], s=18, c="tab:red", marker=marker, label=status
+                )
+        ax.set_title(c, fontsize=9)
+        ax.set_xlabel(x)
+        if y:
+            ax.set_ylabel(y)
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=7)
+    fig.suptitle("Failure map", fontsize=10)
+    return fig

@@ -112,6 +112,8 @@ DIAG_NAMES = (
     "margin_z",
     "margin_x",
     "margin_y",
+    "cphi_c_stheta_c",
+    "sphi_c",
 )
 ND = len(DIAG_NAMES)
 D_PHI_C = 0
@@ -129,6 +131,10 @@ D_TILTLIM = 11
 D_V1 = 12
 D_V2 = 13
 D_MARGIN = 14  # six margins: phi, theta, psi, z, x, y
+# c(phi_c) s(theta_c) and s(phi_c) of the held commanded attitude (adaptive: the x/y
+# estimate updates between samples); internal, listed by no controller's diagnostic_names
+D_CPSTC = 20
+D_SPC = 21
 
 # --- controller return codes -------------------------------------------------
 CODE_OK = 0
@@ -140,8 +146,9 @@ ST_NONFINITE = 1
 ST_TILT = 2
 ST_BARRIER = 3
 
-# --- record row ------------------------------------------------------------------
-# t | x (12) | ref (18) | u_cmd (4) | u_applied (4) | w (4) | sat mask | diag (ND) | xc (nxc)
+# --- record ------------------------------------------------------------------------
+# signal-major: rec[REC_*, row]; one row per recorded step
+# t | x (12) | ref (24) | u_cmd (4) | u_applied (4) | w (4) | sat mask | diag (ND) | xc (nxc)
 REC_T = 0
 REC_X = 1
 REC_REF = REC_X + NX
@@ -151,3 +158,45 @@ REC_W = REC_UAPP + 4
 REC_SAT = REC_W + 4  # bit mask of rotors whose command is outside the speed limits
 REC_DIAG = REC_SAT + 1
 REC_XC = REC_DIAG + ND
+
+# --- per-run metrics computed during the run (quadblf.online_metrics) ----------------
+# axis order of AXES: phi, theta, psi, z, x, y
+M_STATUS = 0  # ST_* code
+M_T_END = 1  # SimResult.t_end (s)
+M_EV_TIME = 2  # event time (s), nan if completed
+M_EV_AXIS = 3  # event index (see run_kernel), -1 if none
+M_EV_VALUE = 4  # offending value, nan if completed
+M_SAMPLES = 5  # number of steps measured (rows of an every-step record)
+M_CLIPS = 6  # projection clips
+M_RMSE = 7  # 6: RMS tracking error (m, deg)
+M_MAXERR = 13  # 6: max |tracking error| (m, deg)
+M_U1_PEAK = 19  # N
+M_U1_MIN = 20
+M_U1_FINAL = 21
+M_U1_STEADY = 22  # mean U1 over the last `steady_last` s
+M_EFFORT = 23  # integral of ||u||^2 dt
+M_SATFRAC = 24  # fraction of samples with a rotor command out of range
+M_CONV = 25  # convergence time (s), nan if not converged
+M_GUARD = 26  # fraction of samples with the thrust floor active
+M_TILTLIM = 27  # fraction of samples with the tilt-command limit active
+M_VCOUNT = 28  # 6: constraint excursions (entries into the violated region)
+M_VTIME = 34  # 6: time outside (s)
+M_VPEAK = 40  # 6: peak ratio e/upper or e/lower
+M_VFIRST = 46  # 6: first time outside (s), nan if never
+M_EMIN = 52  # 6: min of e = actual - desired (rad, m)
+M_EMAX = 58  # 6: max of e
+M_V2_0 = 64  # the V2 diagnostic at t = 0 (BLF), nan otherwise
+NM = 65
+# running accumulators (scratch of the same run)
+A_SUM2 = 0  # 6: sum of squared scaled errors
+A_EFFORT = 6  # control effort so far
+A_NSAT = 7
+A_NGUARD = 8
+A_NTILT = 9
+A_LAST_ABOVE = 10  # last row index with position error norm >= tol (-1: none)
+A_PREV_OUT = 11  # 6: previous row outside (0/1)
+A_PREV_T = 17  # time of the previous row
+A_PREV_T2 = 18  # time of the row before it
+A_PREV_USQ = 19  # ||u||^2 of the previous row
+A_RING_N = 20  # rows written into the U1 ring buffer
+NA = 24

@@ -27,7 +27,6 @@ import math
 from dataclasses import dataclass
 from typing import Literal
 
-import numba
 import numpy as np
 
 from . import _layout as L
@@ -45,7 +44,8 @@ __all__ = [
     "rotation_matrix",
 ]
 
-jit = numba.njit(cache=True, fastmath=False, error_model="numpy")
+from ._jit import inline_kernel
+from ._jit import kernel as jit
 
 
 @dataclass(frozen=True)
@@ -102,29 +102,42 @@ def pack_plant(vehicle: VehicleParams = MAMBO, settings: PlantSettings | None = 
 
 
 @jit
-def mix_kernel(w2: np.ndarray, b: float, l: float, d: float, out: np.ndarray) -> None:
-    """Eq. (3): squared rotor speeds ``w2`` (4,) -> ``[U1, U2, U3, U4]`` into ``out``."""
-    out[0] = b * (w2[0] + w2[1] + w2[2] + w2[3])
-    out[1] = b * l * (w2[0] - w2[1] - w2[2] + w2[3])
-    out[2] = b * l * (w2[0] + w2[1] - w2[2] - w2[3])
-    out[3] = d * (-w2[0] + w2[1] - w2[2] + w2[3])
+def mix_scalar(
+    w2_1: float, w2_2: float, w2_3: float, w2_4: float, b: float, l: float, d: float
+) -> tuple:
+    """Eq. (3) on scalars: squared rotor speeds -> ``(U1, U2, U3, U4)``."""
+    return (
+        b * (w2_1 + w2_2 + w2_3 + w2_4),
+        b * l * (w2_1 - w2_2 - w2_3 + w2_4),
+        b * l * (w2_1 + w2_2 - w2_3 - w2_4),
+        d * (-w2_1 + w2_2 - w2_3 + w2_4),
+    )
 
 
 @jit
-def unmix_kernel(u: np.ndarray, b: float, l: float, d: float, out: np.ndarray) -> None:
-    """Inverse of eq. (3): ``[U1..U4]`` -> squared rotor speeds into ``out``.
+def mix_kernel(w2: np.ndarray, b: float, l: float, d: float, out: np.ndarray) -> None:
+    """Eq. (3): squared rotor speeds ``w2`` (4,) -> ``[U1, U2, U3, U4]`` into ``out``."""
+    out[0], out[1], out[2], out[3] = mix_scalar(w2[0], w2[1], w2[2], w2[3], b, l, d)
+
+
+@jit
+def unmix_scalar(u1: float, u2: float, u3: float, u4: float, b: float, l: float, d: float) -> tuple:
+    """Inverse of eq. (3) on scalars: ``U1..U4`` -> squared rotor speeds (4-tuple).
 
     The rows of the mixing matrix are orthogonal, so its inverse is its
     transpose scaled by the inverse squared row norms (4b^2, 4b^2l^2, 4b^2l^2, 4d^2).
     """
-    f = u[0] / (4.0 * b)
-    r = u[1] / (4.0 * b * l)
-    p = u[2] / (4.0 * b * l)
-    y = u[3] / (4.0 * d)
-    out[0] = f + r + p - y
-    out[1] = f - r + p + y
-    out[2] = f - r - p - y
-    out[3] = f + r - p + y
+    f = u1 / (4.0 * b)
+    r = u2 / (4.0 * b * l)
+    p = u3 / (4.0 * b * l)
+    y = u4 / (4.0 * d)
+    return f + r + p - y, f - r + p + y, f - r - p - y, f + r - p + y
+
+
+@jit
+def unmix_kernel(u: np.ndarray, b: float, l: float, d: float, out: np.ndarray) -> None:
+    """Inverse of eq. (3): ``[U1..U4]`` -> squared rotor speeds into ``out``."""
+    out[0], out[1], out[2], out[3] = unmix_scalar(u[0], u[1], u[2], u[3], b, l, d)
 
 
 @jit
@@ -147,13 +160,20 @@ def omega_r_of(w: np.ndarray) -> float:
 
 
 @jit
-def paper_dynamics_kernel(
-    x: np.ndarray, u: np.ndarray, wr: float, P: np.ndarray, dx: np.ndarray
+def paper_rhs(
+    x: np.ndarray,
+    u1: float,
+    u2: float,
+    u3: float,
+    u4: float,
+    wr: float,
+    P: np.ndarray,
+    dx: np.ndarray,
 ) -> None:
     """Eq. (2)/(4) with the NOTES.md corrections (the y-row typo fixed).
 
-    ``x`` (12,) paper state, ``u`` (4,) ``[U1..U4]``, ``wr`` rotor speed
-    imbalance (rad/s), ``P`` plant vector, ``dx`` (12,) output.
+    ``x`` (>= 12,) paper state, ``u1..u4`` the inputs ``[U1..U4]``, ``wr``
+    rotor speed imbalance (rad/s), ``P`` plant vector; writes ``dx[0:12]``.
     """
     m = P[L.P_M]
     ix = P[L.P_IX]
@@ -173,13 +193,12 @@ def paper_dynamics_kernel(
     sth = math.sin(th)
     cpsi = math.cos(psi)
     spsi = math.sin(psi)
-    u1 = u[0]
     dx[0] = dphi
-    dx[1] = ((iy - iz) * dth * dpsi - jr * dth * wr + u[1]) / ix
+    dx[1] = ((iy - iz) * dth * dpsi - jr * dth * wr + u2) / ix
     dx[2] = dth
-    dx[3] = ((iz - ix) * dphi * dpsi + jr * dphi * wr + u[2]) / iy
+    dx[3] = ((iz - ix) * dphi * dpsi + jr * dphi * wr + u3) / iy
     dx[4] = dpsi
-    dx[5] = ((ix - iy) * dth * dphi + u[3]) / iz
+    dx[5] = ((ix - iy) * dth * dphi + u4) / iz
     dx[6] = x[7]
     dx[7] = g - cphi * cth * u1 / m + P[L.P_FZ] / m
     dx[8] = x[9]
@@ -190,14 +209,29 @@ def paper_dynamics_kernel(
 
 
 @jit
-def rigid_body_dynamics_kernel(
+def paper_dynamics_kernel(
     x: np.ndarray, u: np.ndarray, wr: float, P: np.ndarray, dx: np.ndarray
+) -> None:
+    """Eq. (2)/(4) (:func:`paper_rhs`) with ``u`` (4,) ``[U1..U4]``; writes ``dx`` (12,)."""
+    paper_rhs(x, u[0], u[1], u[2], u[3], wr, P, dx)
+
+
+@jit
+def rigid_body_rhs(
+    x: np.ndarray,
+    u1: float,
+    u2: float,
+    u3: float,
+    u4: float,
+    wr: float,
+    P: np.ndarray,
+    dx: np.ndarray,
 ) -> None:
     """Full rigid body: slots 1, 3, 5 of ``x`` hold body rates p, q, r.
 
     Euler's equations ``J w' = tau - w x J w - w x (0, 0, J_r w_r)`` and the ZYX
     kinematics ``[phi', theta', psi'] = W(phi, theta) [p, q, r]``. Translation
-    is as in eq. (2) (it is exact there).
+    is as in eq. (2) (it is exact there). Writes ``dx[0:12]``.
     """
     m = P[L.P_M]
     ix = P[L.P_IX]
@@ -221,16 +255,23 @@ def rigid_body_dynamics_kernel(
     dx[0] = p + sphi * tth * q + cphi * tth * r
     dx[2] = cphi * q - sphi * r
     dx[4] = (sphi * q + cphi * r) / cth
-    dx[1] = ((iy - iz) * q * r - jr * q * wr + u[1]) / ix
-    dx[3] = ((iz - ix) * p * r + jr * p * wr + u[2]) / iy
-    dx[5] = ((ix - iy) * p * q + u[3]) / iz
-    u1 = u[0]
+    dx[1] = ((iy - iz) * q * r - jr * q * wr + u2) / ix
+    dx[3] = ((iz - ix) * p * r + jr * p * wr + u3) / iy
+    dx[5] = ((ix - iy) * p * q + u4) / iz
     dx[6] = x[7]
     dx[7] = g - cphi * cth * u1 / m + P[L.P_FZ] / m
     dx[8] = x[9]
     dx[9] = (cphi * sth * cpsi + sphi * spsi) * u1 / m + P[L.P_FX] / m
     dx[10] = x[11]
     dx[11] = (cphi * sth * spsi - sphi * cpsi) * u1 / m + P[L.P_FY] / m
+
+
+@jit
+def rigid_body_dynamics_kernel(
+    x: np.ndarray, u: np.ndarray, wr: float, P: np.ndarray, dx: np.ndarray
+) -> None:
+    """Full rigid body (:func:`rigid_body_rhs`) with ``u`` (4,); writes ``dx`` (12,)."""
+    rigid_body_rhs(x, u[0], u[1], u[2], u[3], wr, P, dx)
 
 
 @jit
@@ -286,6 +327,52 @@ def paper_to_plant_state(x: np.ndarray, P: np.ndarray, out: np.ndarray) -> None:
 
 
 @jit
+def actuate_scalar(u1: float, u2: float, u3: float, u4: float, P: np.ndarray) -> tuple:
+    """:func:`actuate` on scalars.
+
+    Returns
+    -------
+    tuple
+        ``(mask, w1, w2, w3, w4, U1, U2, U3, U4)``: the out-of-range bit mask,
+        signed rotor speeds and realised inputs.
+    """
+    b = P[L.P_B]
+    l = P[L.P_L]
+    d = P[L.P_D]
+    wmin2 = P[L.P_WMIN] * P[L.P_WMIN]
+    wmax2 = P[L.P_WMAX] * P[L.P_WMAX]
+    q1, q2, q3, q4 = unmix_scalar(u1, u2, u3, u4, b, l, d)
+    mask = 0
+    if q1 < wmin2 or q1 > wmax2:
+        mask |= 1
+    if q2 < wmin2 or q2 > wmax2:
+        mask |= 2
+    if q3 < wmin2 or q3 > wmax2:
+        mask |= 4
+    if q4 < wmin2 or q4 > wmax2:
+        mask |= 8
+    if P[L.P_SAT] != 0.0:
+        q1 = min(max(q1, wmin2), wmax2)
+        q2 = min(max(q2, wmin2), wmax2)
+        q3 = min(max(q3, wmin2), wmax2)
+        q4 = min(max(q4, wmin2), wmax2)
+        v1, v2, v3, v4 = mix_scalar(q1, q2, q3, q4, b, l, d)
+    else:
+        v1, v2, v3, v4 = u1, u2, u3, u4
+    return (
+        mask,
+        signed_sqrt(q1),
+        signed_sqrt(q2),
+        signed_sqrt(q3),
+        signed_sqrt(q4),
+        v1,
+        v2,
+        v3,
+        v4,
+    )
+
+
+@jit
 def actuate(u_cmd: np.ndarray, P: np.ndarray, w_out: np.ndarray, u_out: np.ndarray) -> int:
     """Rotor speeds and realised inputs for a commanded ``[U1..U4]``.
 
@@ -299,27 +386,50 @@ def actuate(u_cmd: np.ndarray, P: np.ndarray, w_out: np.ndarray, u_out: np.ndarr
         Bit mask of rotors whose *command* lies outside the speed limits
         (whether or not saturation is applied).
     """
-    b = P[L.P_B]
-    l = P[L.P_L]
-    d = P[L.P_D]
-    wmin2 = P[L.P_WMIN] * P[L.P_WMIN]
-    wmax2 = P[L.P_WMAX] * P[L.P_WMAX]
-    w2 = np.empty(4)
-    unmix_kernel(u_cmd, b, l, d, w2)
-    mask = 0
-    for i in range(4):
-        if w2[i] < wmin2 or w2[i] > wmax2:
-            mask |= 1 << i
-    if P[L.P_SAT] != 0.0:
-        for i in range(4):
-            w2[i] = min(max(w2[i], wmin2), wmax2)
-        mix_kernel(w2, b, l, d, u_out)
+    mask, w_out[0], w_out[1], w_out[2], w_out[3], u_out[0], u_out[1], u_out[2], u_out[3] = (
+        actuate_scalar(u_cmd[0], u_cmd[1], u_cmd[2], u_cmd[3], P)
+    )
+    return mask
+
+
+@inline_kernel
+def plant_rhs(
+    xp: np.ndarray, u_held: np.ndarray, w_held: np.ndarray, P: np.ndarray, dxp: np.ndarray
+) -> None:
+    """Derivative of the 16 plant states (12 rigid-body + 4 motor) into ``dxp[0:16]``.
+
+    Without motor lag, the inputs are the held realised ``u_held`` and rotor
+    speeds ``w_held``. With lag (``P[P_TAU] > 0``), motor states
+    ``xp[12:16]`` are signed rotor speeds driven toward the held commanded
+    speeds ``w_held``, and the inputs follow from the motor states by eq. (3).
+    ``xp`` and ``dxp`` may be longer (the simulator's augmented state).
+    """
+    tau = P[L.P_TAU]
+    if tau > 0.0:
+        w1 = xp[L.NX + 0]
+        w2 = xp[L.NX + 1]
+        w3 = xp[L.NX + 2]
+        w4 = xp[L.NX + 3]
+        dxp[L.NX + 0] = (w_held[0] - w1) / tau
+        dxp[L.NX + 1] = (w_held[1] - w2) / tau
+        dxp[L.NX + 2] = (w_held[2] - w3) / tau
+        dxp[L.NX + 3] = (w_held[3] - w4) / tau
+        u1, u2, u3, u4 = mix_scalar(
+            w1 * abs(w1), w2 * abs(w2), w3 * abs(w3), w4 * abs(w4), P[L.P_B], P[L.P_L], P[L.P_D]
+        )
+        wr = w4 + w2 - w1 - w3
     else:
         for i in range(4):
-            u_out[i] = u_cmd[i]
-    for i in range(4):
-        w_out[i] = signed_sqrt(w2[i])
-    return mask
+            dxp[L.NX + i] = 0.0
+        wr = w_held[3] + w_held[1] - w_held[0] - w_held[2]
+        u1 = u_held[0]
+        u2 = u_held[1]
+        u3 = u_held[2]
+        u4 = u_held[3]
+    if P[L.P_MODEL] == L.MODEL_RIGID_BODY:
+        rigid_body_rhs(xp, u1, u2, u3, u4, wr, P, dxp)
+    else:
+        paper_rhs(xp, u1, u2, u3, u4, wr, P, dxp)
 
 
 @jit
@@ -331,34 +441,11 @@ def plant_derivative(
     dxp: np.ndarray,
     scratch: np.ndarray,
 ) -> None:
-    """Derivative of the 16 plant states (12 rigid-body + 4 motor).
+    """Derivative of the 16 plant states; see :func:`plant_rhs`.
 
-    Without motor lag, the inputs are the held realised ``u_held`` and rotor
-    speeds ``w_held``. With lag (``P[P_TAU] > 0``), motor states
-    ``xp[12:16]`` are signed rotor speeds driven toward the held commanded
-    speeds ``w_held``, and the inputs follow from the motor states by eq. (3).
-    ``scratch`` (8,) is work space.
+    ``scratch`` is accepted for compatibility and no longer used.
     """
-    tau = P[L.P_TAU]
-    if tau > 0.0:
-        w2 = scratch[0:4]
-        u_buf = scratch[4:8]
-        for i in range(4):
-            wi = xp[L.NX + i]
-            w2[i] = wi * abs(wi)
-            dxp[L.NX + i] = (w_held[i] - wi) / tau
-        mix_kernel(w2, P[L.P_B], P[L.P_L], P[L.P_D], u_buf)
-        wr = xp[L.NX + 3] + xp[L.NX + 1] - xp[L.NX + 0] - xp[L.NX + 2]
-        u = u_buf
-    else:
-        for i in range(4):
-            dxp[L.NX + i] = 0.0
-        wr = omega_r_of(w_held)
-        u = u_held
-    if P[L.P_MODEL] == L.MODEL_RIGID_BODY:
-        rigid_body_dynamics_kernel(xp, u, wr, P, dxp)
-    else:
-        paper_dynamics_kernel(xp, u, wr, P, dxp)
+    plant_rhs(xp, u_held, w_held, P, dxp)
 
 
 # ---------------------------------------------------------------------------

@@ -18,7 +18,6 @@ from abc import ABC, abstractmethod
 from dataclasses import dataclass, fields
 from typing import Any, ClassVar
 
-import numba
 import numpy as np
 
 from . import _layout as L
@@ -38,7 +37,7 @@ __all__ = [
     "reference_from_dict",
 ]
 
-jit = numba.njit(cache=True, error_model="numpy")
+from ._jit import kernel as jit
 
 # R layout: [kind, x0, y0, z0, psi0, psi_rate, p6, p7, p8, p9, ...]
 

@@ -25,23 +25,24 @@ from enum import Enum
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-import numba
 import numpy as np
 
 from . import _layout as L
+from ._jit import engine, inline_kernel, kernel
 from .control.base import Controller
 from .control.dispatch import controller_constrain, controller_eval, controller_needs_state
 from .dynamics import (
     PlantSettings,
     actuate,
-    mix_kernel,
+    mix_scalar,
     omega_r_of,
     pack_plant,
     paper_to_plant_state,
-    plant_derivative,
+    plant_rhs,
     plant_to_paper_state,
 )
 from .errors import ConfigError, check_positive, check_range
+from .online_metrics import metrics_finish, metrics_row, metrics_start, ring_size
 from .parameters import MAMBO, VehicleParams
 from .references import PaperTrajectory, Reference, reference_kernel
 
@@ -50,7 +51,6 @@ if TYPE_CHECKING:  # pragma: no cover
 
 __all__ = ["SimSettings", "Status", "SimResult", "simulate", "STATE_NAMES"]
 
-jit = numba.njit(cache=True, error_model="numpy")
 
 STATE_NAMES = (
     "phi",
@@ -174,55 +174,129 @@ class SimSettings:
 # ---------------------------------------------------------------------------
 
 
-@jit
+@kernel
 def _omega_r(y: np.ndarray, P: np.ndarray, w_held: np.ndarray) -> float:
     if P[L.P_TAU] > 0.0:
         return y[L.NX + 3] + y[L.NX + 1] - y[L.NX + 0] - y[L.NX + 2]
     return omega_r_of(w_held)
 
 
-@jit
-def _derivative(
+_CHUNK = 256  # recorded rows buffered row-major before they go to the signal-major record
+
+
+@inline_kernel
+def _record(
+    rec: np.ndarray,
+    j: int,
     t: float,
+    xm: np.ndarray,
+    r: np.ndarray,
     y: np.ndarray,
-    P: np.ndarray,
-    C: np.ndarray,
-    R: np.ndarray,
+    yc: np.ndarray,
     nxc: int,
     u_cmd: np.ndarray,
     u_app: np.ndarray,
     w_held: np.ndarray,
+    mask: int,
+    diag: np.ndarray,
+    lag: bool,
+    b: float,
+    l: float,
+    d: float,
+) -> None:
+    """Write recorded row ``j`` into the row-major chunk buffer ``rec`` (``rec[j, REC_*]``)."""
+    rec[j, L.REC_T] = t
+    for i in range(L.NX):
+        rec[j, L.REC_X + i] = xm[i]
+    for i in range(L.NREF):
+        rec[j, L.REC_REF + i] = r[i]
+    if lag:
+        w1 = y[L.NX + 0]
+        w2 = y[L.NX + 1]
+        w3 = y[L.NX + 2]
+        w4 = y[L.NX + 3]
+        rec[j, L.REC_W + 0] = w1
+        rec[j, L.REC_W + 1] = w2
+        rec[j, L.REC_W + 2] = w3
+        rec[j, L.REC_W + 3] = w4
+        ua1, ua2, ua3, ua4 = mix_scalar(
+            w1 * abs(w1), w2 * abs(w2), w3 * abs(w3), w4 * abs(w4), b, l, d
+        )
+    else:
+        for i in range(4):
+            rec[j, L.REC_W + i] = w_held[i]
+        ua1 = u_app[0]
+        ua2 = u_app[1]
+        ua3 = u_app[2]
+        ua4 = u_app[3]
+    for i in range(4):
+        rec[j, L.REC_UCMD + i] = u_cmd[i]
+    rec[j, L.REC_UAPP + 0] = ua1
+    rec[j, L.REC_UAPP + 1] = ua2
+    rec[j, L.REC_UAPP + 2] = ua3
+    rec[j, L.REC_UAPP + 3] = ua4
+    rec[j, L.REC_SAT] = mask
+    for i in range(L.ND):
+        rec[j, L.REC_DIAG + i] = diag[i]
+    for i in range(nxc):
+        rec[j, L.REC_XC + i] = yc[i]
+
+
+@kernel
+def _flush(buf: np.ndarray, n: int, rec: np.ndarray, first: int) -> None:
+    """Copy ``n`` rows of the chunk buffer into columns ``first ..`` of the signal-major record.
+
+    Writing each recorded row straight into the signal-major record touches
+    every signal's stream at every step (70 streams, too many for the hardware
+    prefetchers; it doubled the cost of a run); a chunk of rows is copied one
+    signal at a time instead.
+    """
+    for i in range(rec.shape[0]):
+        for j in range(n):
+            rec[i, first + j] = buf[j, i]
+
+
+@inline_kernel
+def _stage(
+    t: float,
+    y: np.ndarray,
+    yc: np.ndarray,
+    P: np.ndarray,
+    C: np.ndarray,
+    R: np.ndarray,
+    u_cmd: np.ndarray,
+    u_app: np.ndarray,
+    w_held: np.ndarray,
     with_controller: bool,
+    ref_ready: bool,
     diag: np.ndarray,
     dy: np.ndarray,
-    work: np.ndarray,
+    dyc: np.ndarray,
+    xm: np.ndarray,
+    r: np.ndarray,
+    u_scr: np.ndarray,
 ) -> None:
-    """Derivative of the augmented state (plant + controller states).
+    """Derivative of the augmented state at one RK4 stage.
 
-    ``diag`` holds the last sample's diagnostics (read only: the held
-    commanded attitude). ``work`` is scratch of length ``>= 8 + NX + NREF + 4 + nxc``.
+    Plant part into ``dy``; with ``with_controller``, the controller-state
+    derivatives into ``dyc`` (the held command ``u_cmd`` and the held
+    commanded attitude in ``diag``, read only). Controllers whose state
+    dynamics depend on the plant (adaptive) also get the reference at ``t``,
+    which is taken as already in ``r`` when ``ref_ready`` (RK4 stages 2 and 3
+    share their time).
     """
-    plant_derivative(y[: L.NXP], u_app, w_held, P, dy[: L.NXP], work[0:8])
-    if with_controller and nxc > 0:
-        o = 8
-        xm = work[o : o + L.NX]
-        o += L.NX
-        r = work[o : o + L.NREF]
-        o += L.NREF
-        u_scr = work[o : o + 4]
-        o += 4
-        xcdot = work[o : o + nxc]
+    plant_rhs(y, u_app, w_held, P, dy)
+    if with_controller:
         wr = 0.0
         if controller_needs_state(C):
-            reference_kernel(R, t, r)
+            if not ref_ready:
+                reference_kernel(R, t, r)
             plant_to_paper_state(y, P, xm)
             wr = _omega_r(y, P, w_held)
-        controller_eval(C, t, xm, y[L.NXP : L.NXP + nxc], r, wr, u_cmd, False, u_scr, xcdot, diag)
-        for i in range(nxc):
-            dy[L.NXP + i] = xcdot[i]
+        controller_eval(C, t, xm, yc, r, wr, u_cmd, False, u_scr, dyc, diag)
 
 
-@jit
+@engine
 def run_kernel(
     P: np.ndarray,
     C: np.ndarray,
@@ -234,8 +308,33 @@ def run_kernel(
     rec_every: int,
     tilt_limit: float,
     rec: np.ndarray,
+    met: np.ndarray,
+    bounds: np.ndarray,
+    tol: float,
+    steady_last: float,
 ) -> tuple:
-    """Integrate one closed-loop run; rows of ``rec`` receive the record layout.
+    """Integrate one closed-loop run (the one kernel behind single runs and batches).
+
+    Parameters
+    ----------
+    P, C, R : (NP,), (NC,), (NR,)
+        Plant, controller and reference vectors (``quadblf._layout``).
+    y0 : (NXP + C[C_NXC],)
+        Augmented initial state: 16 plant states (12 rigid-body, 4 motor)
+        followed by the controller states.
+    dt, n_steps, ctrl_every, rec_every, tilt_limit
+        Step (s), number of steps, controller period and record period (in
+        steps), tilt limit (rad).
+    rec : (REC_XC + nxc, n_rows)
+        Signal-major record: column ``j`` receives the ``j``-th recorded step
+        (every ``rec_every``-th). ``n_rows = 0``: nothing recorded.
+    met : (NM,) or (0,)
+        Receives the per-run metrics of :mod:`quadblf.online_metrics`
+        (computed at every step, whatever ``rec_every``); size 0: none.
+    bounds : (12,)
+        Constraint bounds ``[lower (6), upper (6)]`` for the metrics.
+    tol, steady_last : float
+        Convergence tolerance (m) and the final window of the steady U1 (s).
 
     After each step the controller's state constraints are applied (the
     discrete part of the adaptive estimates' projection); the number of
@@ -250,33 +349,131 @@ def run_kernel(
     t_event : float
         Time at which the run ended (final time if completed).
     axis : int
-        Index of the offending quantity (state index, 12 + control channel,
-        tilt axis 0/1, or constrained axis), -1 if none.
+        Index of the offending quantity (augmented-state index, 12 + control
+        channel, tilt axis 0/1, or constrained axis), -1 if none.
     value : float
         Offending value (state, control, angle or error).
     clips : int
         Total number of controller-state components moved by constraints.
     """
+    record = rec.shape[1] > 0
+    measure = met.shape[0] > 0
+    W = np.zeros((_W_ROWS, _W_WIDTH))
+    buf = np.empty((_CHUNK if record else 1, rec.shape[0]))
+    acc = np.zeros(L.NA)
+    ring = np.zeros((2, ring_size(steady_last, dt) if measure else 1))
+    return _run_loop(
+        P,
+        C,
+        R,
+        y0,
+        dt,
+        n_steps,
+        ctrl_every,
+        rec_every,
+        tilt_limit,
+        rec,
+        met,
+        bounds,
+        tol,
+        steady_last,
+        W,
+        buf,
+        acc,
+        ring,
+    )
+
+
+# rows of the run's work array (views of one allocation: no reference counting in the loop)
+_W_WIDTH = max(L.NXP, L.NXC_MAX, L.NREF, L.ND)
+(
+    _W_Y,
+    _W_YC,
+    _W_YT,
+    _W_YCT,
+    _W_K1,
+    _W_K2,
+    _W_K3,
+    _W_K4,
+    _W_C1,
+    _W_C2,
+    _W_C3,
+    _W_C4,
+    _W_XM,
+    _W_R,
+    _W_XMS,
+    _W_RS,
+    _W_UCMD,
+    _W_UNEW,
+    _W_UAPP,
+    _W_USCR,
+    _W_WHELD,
+    _W_XCDOT,
+    _W_DIAG,
+) = range(23)
+_W_ROWS = 23
+
+
+@kernel
+def _run_loop(
+    P: np.ndarray,
+    C: np.ndarray,
+    R: np.ndarray,
+    y0: np.ndarray,
+    dt: float,
+    n_steps: int,
+    ctrl_every: int,
+    rec_every: int,
+    tilt_limit: float,
+    rec: np.ndarray,
+    met: np.ndarray,
+    bounds: np.ndarray,
+    tol: float,
+    steady_last: float,
+    W: np.ndarray,
+    buf: np.ndarray,
+    acc: np.ndarray,
+    ring: np.ndarray,
+) -> tuple:
+    """The time loop of :func:`run_kernel`, on preallocated work arrays."""
     nxc = int(C[L.C_NXC])
-    ny = L.NXP + nxc
-    y = y0.copy()
-    yt = np.empty(ny)
-    k1 = np.zeros(ny)
-    k2 = np.zeros(ny)
-    k3 = np.zeros(ny)
-    k4 = np.zeros(ny)
-    xm = np.empty(L.NX)
-    r = np.empty(L.NREF)
-    u_cmd = np.zeros(4)
-    u_new = np.zeros(4)
-    u_app = np.zeros(4)
-    u_rec = np.zeros(4)
-    w_held = np.zeros(4)
-    w2 = np.zeros(4)
-    xcdot_s = np.zeros(max(nxc, 1))
-    diag = np.zeros(L.ND)
-    work = np.zeros(8 + L.NX + L.NREF + 4 + max(nxc, 1))
+    y = W[_W_Y, : L.NXP]
+    yc = W[_W_YC]
+    for i in range(L.NXP):
+        y[i] = y0[i]
+    for i in range(nxc):
+        yc[i] = y0[L.NXP + i]
+    yt = W[_W_YT, : L.NXP]
+    yct = W[_W_YCT]
+    k1 = W[_W_K1, : L.NXP]
+    k2 = W[_W_K2, : L.NXP]
+    k3 = W[_W_K3, : L.NXP]
+    k4 = W[_W_K4, : L.NXP]
+    c1 = W[_W_C1]
+    c2 = W[_W_C2]
+    c3 = W[_W_C3]
+    c4 = W[_W_C4]
+    xm = W[_W_XM, : L.NX]  # paper-form state at the current step
+    r = W[_W_R, : L.NREF]  # reference at the current step
+    xm_s = W[_W_XMS, : L.NX]  # ... and at RK4 stages
+    r_s = W[_W_RS, : L.NREF]
+    u_cmd = W[_W_UCMD, :4]
+    u_new = W[_W_UNEW, :4]
+    u_app = W[_W_UAPP, :4]
+    u_scr = W[_W_USCR, :4]
+    w_held = W[_W_WHELD, :4]
+    xcdot_s = W[_W_XCDOT]
+    diag = W[_W_DIAG, : L.ND]
+    record = rec.shape[1] > 0
+    n_buf = 0
+    measure = met.shape[0] > 0
+    if measure:
+        metrics_start(met, acc)
+    blf = int(C[L.C_KIND]) == L.CTRL_BLF
     lag = P[L.P_TAU] > 0.0
+    b = P[L.P_B]
+    l = P[L.P_L]
+    d = P[L.P_D]
     mask = 0
     n_rec = 0
     status = L.ST_COMPLETED
@@ -284,6 +481,11 @@ def run_kernel(
     ev_axis = -1
     ev_val = 0.0
     clips = 0
+    h = dt
+    hh = 0.5 * h
+    h6 = h / 6.0
+    to_sample = 0  # steps until the next controller sample
+    to_record = 0 if record else -1  # steps until the next recorded row
     for k in range(n_steps + 1):
         t = k * dt
         if abs(y[0]) >= tilt_limit or abs(y[2]) >= tilt_limit:
@@ -292,13 +494,14 @@ def run_kernel(
             ev_axis = 0 if abs(y[0]) >= tilt_limit else 1
             ev_val = y[2 * ev_axis]
             break
-        sample = (k % ctrl_every) == 0
+        sample = to_sample == 0
         if sample:
+            to_sample = ctrl_every
             reference_kernel(R, t, r)
             plant_to_paper_state(y, P, xm)
             wr = _omega_r(y, P, w_held)
             code, axis, value = controller_eval(
-                C, t, xm, y[L.NXP : ny], r, wr, u_cmd, True, u_new, xcdot_s, diag
+                C, t, xm, yc, r, wr, u_cmd, True, u_new, xcdot_s, diag
             )
             if code == L.CODE_BARRIER:
                 status = L.ST_BARRIER
@@ -323,64 +526,140 @@ def run_kernel(
             if lag and k == 0:
                 for i in range(4):
                     y[L.NX + i] = w_held[i]
-        if k % rec_every == 0:
-            row = rec[n_rec]
-            row[L.REC_T] = t
+        to_sample -= 1
+        row = to_record == 0
+        if (row or measure) and not sample:
+            # else xm and r hold this step's values already
             plant_to_paper_state(y, P, xm)
-            for i in range(L.NX):
-                row[L.REC_X + i] = xm[i]
             reference_kernel(R, t, r)
-            for i in range(L.NREF):
-                row[L.REC_REF + i] = r[i]
-            if lag:
-                for i in range(4):
-                    wi = y[L.NX + i]
-                    w2[i] = wi * abs(wi)
-                    row[L.REC_W + i] = wi
-                mix_kernel(w2, P[L.P_B], P[L.P_L], P[L.P_D], u_rec)
-            else:
-                for i in range(4):
-                    u_rec[i] = u_app[i]
-                    row[L.REC_W + i] = w_held[i]
-            for i in range(4):
-                row[L.REC_UCMD + i] = u_cmd[i]
-                row[L.REC_UAPP + i] = u_rec[i]
-            row[L.REC_SAT] = mask
-            for i in range(L.ND):
-                row[L.REC_DIAG + i] = diag[i]
-            for i in range(nxc):
-                row[L.REC_XC + i] = y[L.NXP + i]
-            n_rec += 1
+        if measure:
+            metrics_row(met, acc, ring, k, t, xm, r, diag, u_cmd, mask, bounds, tol, blf)
+        if row:
+            to_record = rec_every
+            _record(
+                buf, n_buf, t, xm, r, y, yc, nxc, u_cmd, u_app, w_held, mask, diag, lag, b, l, d
+            )
+            n_buf += 1
+            if n_buf == _CHUNK:
+                _flush(buf, n_buf, rec, n_rec)
+                n_rec += n_buf
+                n_buf = 0
+        to_record -= 1
         if k == n_steps:
             break
         # RK4 with the input held over the step
-        h = dt
-        _derivative(t, y, P, C, R, nxc, u_cmd, u_app, w_held, not sample, diag, k1, work)
+        _stage(
+            t,
+            y,
+            yc,
+            P,
+            C,
+            R,
+            u_cmd,
+            u_app,
+            w_held,
+            not sample,
+            False,
+            diag,
+            k1,
+            c1,
+            xm_s,
+            r_s,
+            u_scr,
+        )
         if sample:
             for i in range(nxc):
-                k1[L.NXP + i] = xcdot_s[i]
-        for i in range(ny):
-            yt[i] = y[i] + 0.5 * h * k1[i]
-        _derivative(t + 0.5 * h, yt, P, C, R, nxc, u_cmd, u_app, w_held, True, diag, k2, work)
-        for i in range(ny):
-            yt[i] = y[i] + 0.5 * h * k2[i]
-        _derivative(t + 0.5 * h, yt, P, C, R, nxc, u_cmd, u_app, w_held, True, diag, k3, work)
-        for i in range(ny):
+                c1[i] = xcdot_s[i]
+        for i in range(L.NXP):
+            yt[i] = y[i] + hh * k1[i]
+        for i in range(nxc):
+            yct[i] = yc[i] + hh * c1[i]
+        _stage(
+            t + hh,
+            yt,
+            yct,
+            P,
+            C,
+            R,
+            u_cmd,
+            u_app,
+            w_held,
+            True,
+            False,
+            diag,
+            k2,
+            c2,
+            xm_s,
+            r_s,
+            u_scr,
+        )
+        for i in range(L.NXP):
+            yt[i] = y[i] + hh * k2[i]
+        for i in range(nxc):
+            yct[i] = yc[i] + hh * c2[i]
+        _stage(
+            t + hh,
+            yt,
+            yct,
+            P,
+            C,
+            R,
+            u_cmd,
+            u_app,
+            w_held,
+            True,
+            True,
+            diag,
+            k3,
+            c3,
+            xm_s,
+            r_s,
+            u_scr,
+        )
+        for i in range(L.NXP):
             yt[i] = y[i] + h * k3[i]
-        _derivative(t + h, yt, P, C, R, nxc, u_cmd, u_app, w_held, True, diag, k4, work)
+        for i in range(nxc):
+            yct[i] = yc[i] + h * c3[i]
+        _stage(
+            t + h,
+            yt,
+            yct,
+            P,
+            C,
+            R,
+            u_cmd,
+            u_app,
+            w_held,
+            True,
+            False,
+            diag,
+            k4,
+            c4,
+            xm_s,
+            r_s,
+            u_scr,
+        )
         bad = -1
-        for i in range(ny):
-            y[i] += h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+        for i in range(L.NXP):
+            y[i] += h6 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
             if bad < 0 and not math.isfinite(y[i]):
                 bad = i
+        for i in range(nxc):
+            yc[i] += h6 * (c1[i] + 2.0 * c2[i] + 2.0 * c3[i] + c4[i])
+            if bad < 0 and not math.isfinite(yc[i]):
+                bad = L.NXP + i
         if bad >= 0:
             status = L.ST_NONFINITE
             t_event = t + h
             ev_axis = bad
-            ev_val = y[bad]
+            ev_val = y[bad] if bad < L.NXP else yc[bad - L.NXP]
             break
-        if nxc > 0:
-            clips += controller_constrain(C, y[L.NXP : ny])
+        clips += controller_constrain(C, yc)
+    if n_buf > 0:
+        _flush(buf, n_buf, rec, n_rec)
+        n_rec += n_buf
+    if measure:
+        metrics_finish(met, acc, ring, dt, steady_last, status, t_event, ev_axis, ev_val, clips)
     return status, n_rec, t_event, ev_axis, ev_val, clips
 
 
@@ -614,7 +893,8 @@ def simulate(
     y0[L.NXP :] = xc0
     n_steps = settings.n_steps
     n_rec_max = n_steps // settings.record_every + 1
-    rec = np.zeros((n_rec_max, L.REC_XC + nxc))
+    # signal-major: each recorded signal is one contiguous row, handed out as a view
+    rec = np.empty((L.REC_XC + nxc, n_rec_max))
     tic = time.perf_counter()
     code, n_rec, t_event, axis, value, clips = run_kernel(
         P,
@@ -627,9 +907,48 @@ def simulate(
         settings.record_every,
         settings.tilt_limit,
         rec,
+        _NO_METRICS,
+        _NO_BOUNDS,
+        0.0,
+        0.0,
     )
     wall = time.perf_counter() - tic
-    rec = rec[:n_rec]
+    return _result(
+        rec[:, :n_rec],
+        code,
+        t_event,
+        axis,
+        value,
+        clips,
+        wall,
+        controller,
+        vehicle,
+        plant,
+        reference,
+        settings,
+    )
+
+
+_NO_METRICS = np.zeros(0)
+_NO_BOUNDS = np.zeros(12)
+
+
+def _result(
+    rec: np.ndarray,
+    code: int,
+    t_event: float,
+    axis: int,
+    value: float,
+    clips: int,
+    wall: float,
+    controller: Controller,
+    vehicle: VehicleParams,
+    plant: PlantSettings,
+    reference: Reference,
+    settings: SimSettings,
+) -> SimResult:
+    """A :class:`SimResult` whose arrays are views of the signal-major record ``rec``."""
+    nxc = rec.shape[0] - L.REC_XC
     status = _STATUS_OF_CODE[int(code)]
     event: dict[str, Any] = {}
     if status is Status.COMPLETED:
@@ -647,23 +966,25 @@ def simulate(
         else:
             message = f"the {quantity} error {value:.6g} reached its barrier at t = {t_event:.6g} s"
     names = controller.diagnostic_names()
-    diagnostics = {n: rec[:, L.REC_DIAG + L.DIAG_NAMES.index(n)].copy() for n in names}
-    sat = rec[:, L.REC_SAT].astype(np.int64)
-    out_of_range = np.stack([(sat >> i) & 1 for i in range(4)], axis=1).astype(bool)
+    diagnostics = {n: rec[L.REC_DIAG + L.DIAG_NAMES.index(n)] for n in names}
+    sat = rec[L.REC_SAT].astype(np.int64)
+    out_of_range = np.empty((sat.size, 4), dtype=bool)
+    for i in range(4):
+        out_of_range[:, i] = ((sat >> i) & 1).astype(bool)
     return SimResult(
-        t=rec[:, L.REC_T].copy(),
-        x=rec[:, L.REC_X : L.REC_X + L.NX].copy(),
-        reference=rec[:, L.REC_REF : L.REC_REF + L.NREF].copy(),
-        u=rec[:, L.REC_UCMD : L.REC_UCMD + 4].copy(),
-        u_applied=rec[:, L.REC_UAPP : L.REC_UAPP + 4].copy(),
-        rotor_speeds=rec[:, L.REC_W : L.REC_W + 4].copy(),
+        t=rec[L.REC_T],
+        x=rec[L.REC_X : L.REC_X + L.NX].T,
+        reference=rec[L.REC_REF : L.REC_REF + L.NREF].T,
+        u=rec[L.REC_UCMD : L.REC_UCMD + 4].T,
+        u_applied=rec[L.REC_UAPP : L.REC_UAPP + 4].T,
+        rotor_speeds=rec[L.REC_W : L.REC_W + 4].T,
         rotor_out_of_range=out_of_range,
         diagnostics=diagnostics,
-        controller_states=rec[:, L.REC_XC : L.REC_XC + nxc].copy(),
+        controller_states=rec[L.REC_XC : L.REC_XC + nxc].T,
         controller_state_names=controller.state_names(),
         status=status,
         message=message,
-        t_end=float(t_event) if status is not Status.COMPLETED else float(rec[-1, L.REC_T]),
+        t_end=float(t_event) if status is not Status.COMPLETED else float(rec[L.REC_T, -1]),
         event=event,
         settings={
             "controller": controller.to_dict(),

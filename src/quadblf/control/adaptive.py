@@ -37,7 +37,6 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
-import numba
 import numpy as np
 
 from .. import _layout as L
@@ -45,7 +44,7 @@ from ..errors import ConfigError, check_finite, check_positive
 from ..parameters import VehicleParams
 from .backstepping import channel_law
 from .base import Controller, Gains
-from .outer import attitude_command, desired_attitude
+from .outer import attitude_command, desired_attitude, gains_of
 
 __all__ = [
     "Adaptive",
@@ -56,7 +55,8 @@ __all__ = [
     "true_parameters",
 ]
 
-jit = numba.njit(cache=True, error_model="numpy")
+from .._jit import inline_kernel
+from .._jit import kernel as jit
 
 PARAMETER_NAMES = ("a1", "a3", "b1", "a4", "a6", "b2", "a7", "b3", "b_z", "b_x", "b_y")
 """The eleven estimated quantities, in controller-state order."""
@@ -315,6 +315,24 @@ class Adaptive(Controller):
 
 
 @jit
+def _eleven(a: np.ndarray, o: int) -> tuple:
+    """``a[o:o+11]`` as a tuple (no array view on the hot path)."""
+    return (
+        a[o],
+        a[o + 1],
+        a[o + 2],
+        a[o + 3],
+        a[o + 4],
+        a[o + 5],
+        a[o + 6],
+        a[o + 7],
+        a[o + 8],
+        a[o + 9],
+        a[o + 10],
+    )
+
+
+@jit
 def project(theta: float, tau: float, lo: float, hi: float, delta: float) -> float:
     """Smooth projection of the update ``tau`` keeping ``theta`` in ``[lo, hi]``.
 
@@ -356,7 +374,7 @@ def adaptive_constrain(C: np.ndarray, xc: np.ndarray) -> int:
     return n
 
 
-@jit
+@inline_kernel
 def adaptive_eval(
     C: np.ndarray,
     t: float,
@@ -377,21 +395,8 @@ def adaptive_eval(
     commanded attitude (``diag``, read only) at RK4 stages.
     """
     g = C[L.C_NOM + 4]
-    k = C[L.C_K : L.C_K + 12]
-    est = xc[XC_EST : XC_EST + NPAR]
-    a1h, a3h, b1h, a4h, a6h, b2h, a7h, b3h, bzh, bxh, byh = (
-        est[0],
-        est[1],
-        est[2],
-        est[3],
-        est[4],
-        est[5],
-        est[6],
-        est[7],
-        est[8],
-        est[9],
-        est[10],
-    )
+    k = gains_of(C)
+    a1h, a3h, b1h, a4h, a6h, b2h, a7h, b3h, bzh, bxh, byh = _eleven(xc, XC_EST)
     phi = x[0]
     dphi = x[1]
     th = x[2]
@@ -419,14 +424,17 @@ def adaptive_eval(
     psi_d = r[L.REF_PSI]
     if at_sample:
         phi_c, theta_c, limited = attitude_command(ux, uy, psi_d, C[L.C_MAXTILT])
+        cpstc = math.cos(phi_c) * math.sin(theta_c)
+        spc = math.sin(phi_c)
     else:
         # between samples the commanded attitude is held (the simulator passes the sample's diag)
         phi_c, theta_c, limited = diag[L.D_PHI_C], diag[L.D_THETA_C], diag[L.D_TILTLIM]
+        cpstc, spc = diag[L.D_CPSTC], diag[L.D_SPC]
     # the virtual inputs actually commanded (after the tilt limit) drive the x/y estimates
     sp = math.sin(psi_d)
     cp = math.cos(psi_d)
-    ux_c = math.cos(phi_c) * math.sin(theta_c) * cp + math.sin(phi_c) * sp
-    uy_c = math.cos(phi_c) * math.sin(theta_c) * sp - math.sin(phi_c) * cp
+    ux_c = cpstc * cp + spc * sp
+    uy_c = cpstc * sp - spc * cp
     ad = desired_attitude(C, xc, r, phi_c, theta_c, xcdot)
 
     # attitude (eqs. 28, 30, 31)
@@ -447,10 +455,10 @@ def adaptive_eval(
         w1, w2, w3, w4 = u_held[0], u_held[1], u_held[2], u_held[3]
 
     # updates: theta_hat' = Proj(-gamma e2 phi_j) and b_hat' = Proj(-gamma e2 w)
-    gam = C[E_GAMMA : E_GAMMA + NPAR]
-    lo = C[E_LO : E_LO + NPAR]
-    hi = C[E_HI : E_HI + NPAR]
-    dl = C[E_DELTA : E_DELTA + NPAR]
+    gam = _eleven(C, E_GAMMA)
+    lo = _eleven(C, E_LO)
+    hi = _eleven(C, E_HI)
+    dl = _eleven(C, E_DELTA)
     o = XC_EST
     # NOTES.md: eq. (27) writes the b1 update with U2_bar and carries the sign slip of the
     # change of variable below eq. (21); the consistent update uses e2 and the applied U2
@@ -481,4 +489,6 @@ def adaptive_eval(
         diag[L.D_VPOS] = 0.5 * (e7 * e7 + e8 * e8 + e9 * e9 + e10 * e10 + e11 * e11 + e12 * e12)
         diag[L.D_GUARD] = guard
         diag[L.D_TILTLIM] = limited
+        diag[L.D_CPSTC] = cpstc
+        diag[L.D_SPC] = spc
     return L.CODE_OK, -1, 0.0

@@ -16,17 +16,16 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-import numba
 import numpy as np
 
 from .. import _layout as L
 from ..parameters import VehicleParams
 from .base import Controller, Gains
-from .outer import attitude_command, desired_attitude
+from .outer import attitude_command, desired_attitude, gains_of
 
 __all__ = ["Backstepping", "BacksteppingGains", "backstepping_eval"]
 
-jit = numba.njit(cache=True, error_model="numpy")
+from .._jit import kernel as jit
 
 
 @dataclass(frozen=True)
@@ -111,7 +110,7 @@ def backstepping_eval(
     iz = C[L.C_NOM + 3]
     g = C[L.C_NOM + 4]
     jr = C[L.C_NOM + 6]
-    k = C[L.C_K : L.C_K + 12]
+    k = gains_of(C)
     phi = x[0]
     dphi = x[1]
     th = x[2]

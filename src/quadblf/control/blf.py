@@ -24,7 +24,6 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
-import numba
 import numpy as np
 
 from .. import _layout as L
@@ -32,11 +31,11 @@ from ..constraints import Constraints
 from ..errors import ConfigError
 from ..parameters import VehicleParams
 from .base import Controller, Gains
-from .outer import attitude_command, desired_attitude
+from .outer import attitude_command, desired_attitude, gains_of
 
 __all__ = ["BLF", "BLFGains", "blf_eval", "blf_channel"]
 
-jit = numba.njit(cache=True, error_model="numpy")
+from .._jit import kernel as jit
 
 E_LO = L.C_EXTRA
 E_HI = L.C_EXTRA + 6
@@ -110,13 +109,19 @@ class BLF(Controller):
         return {}
 
     def diagnostic_names(self) -> tuple[str, ...]:
-        return L.DIAG_NAMES
+        return L.DIAG_NAMES[: L.D_MARGIN + 6]
 
     def _pack_extra(self, C: np.ndarray, vehicle: VehicleParams) -> None:
         C[L.C_K : L.C_K + 12] = self.gains.as_array()
         b = self.constraints.bounds()
         C[E_LO : E_LO + 6] = b[:, 0]
         C[E_HI : E_HI + 6] = b[:, 1]
+
+
+@jit
+def _six(C: np.ndarray, o: int) -> tuple:
+    """``C[o:o+6]`` as a tuple (no array view on the hot path)."""
+    return C[o], C[o + 1], C[o + 2], C[o + 3], C[o + 4], C[o + 5]
 
 
 @jit
@@ -175,9 +180,9 @@ def blf_eval(
     iz = C[L.C_NOM + 3]
     g = C[L.C_NOM + 4]
     jr = C[L.C_NOM + 6]
-    k = C[L.C_K : L.C_K + 12]
-    lo = C[E_LO : E_LO + 6]
-    hi = C[E_HI : E_HI + 6]
+    k = gains_of(C)
+    lo = _six(C, E_LO)
+    hi = _six(C, E_HI)
     position_loop = C[L.C_ATTSRC] == L.ATT_FROM_POSITION
     phi = x[0]
     dphi = x[1]

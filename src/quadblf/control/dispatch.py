@@ -6,10 +6,10 @@ One function with a branch per controller keeps a single compiled simulator
 
 from __future__ import annotations
 
-import numba
 import numpy as np
 
 from .. import _layout as L
+from .._jit import inline_kernel, kernel
 from .adaptive import adaptive_constrain, adaptive_eval
 from .backstepping import backstepping_eval
 from .blf import blf_eval
@@ -18,14 +18,14 @@ from .outer import filtered_attitude
 __all__ = ["controller_eval", "controller_constrain", "controller_needs_state"]
 
 
-@numba.njit(cache=True, error_model="numpy")
+@kernel
 def controller_needs_state(C: np.ndarray) -> bool:
     """True if the controller's state derivatives between samples depend on the plant
     state and reference (adaptive estimates); False if only the command filter runs."""
     return int(C[L.C_KIND]) == L.CTRL_ADAPTIVE
 
 
-@numba.njit(cache=True, error_model="numpy")
+@inline_kernel
 def controller_eval(
     C: np.ndarray,
     t: float,
@@ -64,7 +64,7 @@ def controller_eval(
     return L.CODE_OK, -1, 0.0
 
 
-@numba.njit(cache=True, error_model="numpy")
+@kernel
 def controller_constrain(C: np.ndarray, xc: np.ndarray) -> int:
     """Apply a controller's state constraints after an integration step.
 

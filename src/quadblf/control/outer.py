@@ -20,15 +20,20 @@ import math
 from dataclasses import dataclass
 from typing import Literal
 
-import numba
 import numpy as np
 
 from .. import _layout as L
 from ..errors import check_choice, check_positive, check_range
 
-__all__ = ["OuterLoopSettings", "attitude_command", "filtered_attitude", "desired_attitude"]
+__all__ = [
+    "OuterLoopSettings",
+    "attitude_command",
+    "filtered_attitude",
+    "desired_attitude",
+    "gains_of",
+]
 
-jit = numba.njit(cache=True, error_model="numpy")
+from .._jit import kernel as jit
 
 
 @dataclass(frozen=True)
@@ -106,6 +111,30 @@ class OuterLoopSettings:
         C[L.C_ATTSRC] = (
             L.ATT_FROM_REFERENCE if self.attitude_source == "reference" else L.ATT_FROM_POSITION
         )
+
+
+@jit
+def gains_of(C: np.ndarray) -> tuple:
+    """The twelve gains ``(k1, ..., k12)`` of a controller vector as a tuple.
+
+    A tuple (indexed with constants) rather than a slice of ``C``: no array
+    view is created on the hot path.
+    """
+    o = L.C_K
+    return (
+        C[o],
+        C[o + 1],
+        C[o + 2],
+        C[o + 3],
+        C[o + 4],
+        C[o + 5],
+        C[o + 6],
+        C[o + 7],
+        C[o + 8],
+        C[o + 9],
+        C[o + 10],
+        C[o + 11],
+    )
 
 
 @jit

@@ -1,0 +1,219 @@
+"""Per-run metrics accumulated during the run, so that no time series is needed.
+
+The simulator calls :func:`metrics_row` at every step with the quantities a
+recorded row would hold (paper-form state, reference, diagnostics, commanded
+input, rotor mask) and :func:`metrics_finish` once at the end. The results
+are the quantities of :func:`quadblf.metrics.summary` with the same discrete
+conventions, for the run recorded at every step (``record_every = 1``):
+
+* RMS and max of the tracking error ``desired - actual`` (angles in degrees);
+* ``U1`` peak, minimum, final and mean over the final ``steady_last`` seconds;
+* control effort ``sum ||u_i||^2 (t_{i+1} - t_i)`` over all rows but the last;
+* fractions of rows with a rotor out of range, the thrust floor, the tilt
+  limit;
+* convergence time: the time of the row after the last one whose position
+  error norm is ``>= tol`` (the first row if none; nan if the last row is);
+* constraint excursions of ``e = actual - desired`` against ``[lower, upper]``:
+  entries into ``e/upper >= 1`` or ``e/lower >= 1``, time outside (each row
+  outside counts until the next row; the last row counts as long as the one
+  before it), peak ratio, first time outside, and the range of ``e``;
+* the BLF's ``V2`` at the first row (Proposition 1).
+
+Sums are accumulated in time order, where NumPy sums pairwise; the two agree
+to rounding (relative differences of order 1e-13 over a 30 000-step run).
+Layout of the metric vector: ``M_*`` in :mod:`quadblf._layout`.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from . import _layout as L
+from ._jit import kernel
+
+__all__ = ["metrics_start", "metrics_row", "metrics_finish", "ring_size", "RAD2DEG"]
+
+RAD2DEG = 180.0 / math.pi
+"""The factor of ``numpy.degrees`` (``np.degrees(e) == e * RAD2DEG`` bit for bit)."""
+
+
+@kernel
+def ring_size(steady_last: float, dt: float) -> int:
+    """Length of the U1 ring buffer that holds the final ``steady_last`` seconds."""
+    return int(steady_last / dt) + 3
+
+
+@kernel
+def metrics_start(met: np.ndarray, acc: np.ndarray) -> None:
+    """Initialise a metric vector ``met`` (NM,) and its accumulators ``acc`` (NA,)."""
+    for i in range(L.NM):
+        met[i] = 0.0
+    for i in range(L.NA):
+        acc[i] = 0.0
+    for a in range(6):
+        met[L.M_MAXERR + a] = 0.0
+        met[L.M_VPEAK + a] = -math.inf
+        met[L.M_VFIRST + a] = math.nan
+        met[L.M_EMIN + a] = math.inf
+        met[L.M_EMAX + a] = -math.inf
+    met[L.M_U1_PEAK] = -math.inf
+    met[L.M_U1_MIN] = math.inf
+    met[L.M_V2_0] = math.nan
+    acc[L.A_LAST_ABOVE] = -1.0
+
+
+@kernel
+def _axis_errors(xm: np.ndarray, r: np.ndarray, diag: np.ndarray) -> tuple:
+    """Errors ``desired - actual`` in AXES order (rad, m), as ``SimResult.tracking_error``."""
+    return (
+        diag[L.D_PHI_D] - xm[0],
+        diag[L.D_THETA_D] - xm[2],
+        r[L.REF_PSI] - xm[4],
+        r[L.REF_Z] - xm[6],
+        r[L.REF_X] - xm[8],
+        r[L.REF_Y] - xm[10],
+    )
+
+
+@kernel
+def metrics_row(
+    met: np.ndarray,
+    acc: np.ndarray,
+    ring: np.ndarray,
+    i: int,
+    t: float,
+    xm: np.ndarray,
+    r: np.ndarray,
+    diag: np.ndarray,
+    u_cmd: np.ndarray,
+    mask: int,
+    bounds: np.ndarray,
+    tol: float,
+    blf: bool,
+) -> None:
+    """Account for row ``i`` (time ``t``) of the run.
+
+    ``bounds`` (12,) holds ``[lower (6), upper (6)]`` of the constraints in
+    AXES order; ``ring`` (2, n) receives ``(t, U1)`` of the latest rows.
+    """
+    e = _axis_errors(xm, r, diag)
+    if i > 0:
+        dt_prev = t - acc[L.A_PREV_T]
+        acc[L.A_EFFORT] += acc[L.A_PREV_USQ] * dt_prev
+        for a in range(6):
+            if acc[L.A_PREV_OUT + a] != 0.0:
+                met[L.M_VTIME + a] += dt_prev
+    else:
+        if blf:
+            met[L.M_V2_0] = diag[L.D_V2]
+    for a in range(6):
+        ea = e[a]
+        se = ea * RAD2DEG if a < 3 else ea
+        acc[L.A_SUM2 + a] += se * se
+        if abs(se) > met[L.M_MAXERR + a]:
+            met[L.M_MAXERR + a] = abs(se)
+        # constraints act on e = actual - desired
+        ec = -ea
+        ratio = ec / bounds[6 + a] if ec >= 0.0 else ec / bounds[a]
+        outside = ratio >= 1.0
+        if outside:
+            if acc[L.A_PREV_OUT + a] == 0.0:
+                met[L.M_VCOUNT + a] += 1.0
+            if math.isnan(met[L.M_VFIRST + a]):
+                met[L.M_VFIRST + a] = t
+        acc[L.A_PREV_OUT + a] = 1.0 if outside else 0.0
+        if ratio > met[L.M_VPEAK + a]:
+            met[L.M_VPEAK + a] = ratio
+        if ec < met[L.M_EMIN + a]:
+            met[L.M_EMIN + a] = ec
+        if ec > met[L.M_EMAX + a]:
+            met[L.M_EMAX + a] = ec
+    u1 = u_cmd[0]
+    if u1 > met[L.M_U1_PEAK]:
+        met[L.M_U1_PEAK] = u1
+    if u1 < met[L.M_U1_MIN]:
+        met[L.M_U1_MIN] = u1
+    met[L.M_U1_FINAL] = u1
+    acc[L.A_PREV_USQ] = u_cmd[0] ** 2 + u_cmd[1] ** 2 + u_cmd[2] ** 2 + u_cmd[3] ** 2
+    if mask != 0:
+        acc[L.A_NSAT] += 1.0
+    if diag[L.D_GUARD] > 0.0:
+        acc[L.A_NGUARD] += 1.0
+    if diag[L.D_TILTLIM] > 0.0:
+        acc[L.A_NTILT] += 1.0
+    # position error norm over (x, y, z), as metrics.convergence_time sums it
+    err = math.sqrt(e[4] ** 2 + e[5] ** 2 + e[3] ** 2)
+    if err >= tol:
+        acc[L.A_LAST_ABOVE] = i
+    n_ring = ring.shape[1]
+    slot = i % n_ring
+    ring[0, slot] = t
+    ring[1, slot] = u1
+    acc[L.A_PREV_T2] = acc[L.A_PREV_T]
+    acc[L.A_PREV_T] = t
+    met[L.M_SAMPLES] = i + 1
+
+
+@kernel
+def metrics_finish(
+    met: np.ndarray,
+    acc: np.ndarray,
+    ring: np.ndarray,
+    dt: float,
+    steady_last: float,
+    status: int,
+    t_event: float,
+    ev_axis: int,
+    ev_value: float,
+    clips: int,
+) -> None:
+    """Turn the accumulators into the metrics after the last row."""
+    n = int(met[L.M_SAMPLES])
+    met[L.M_STATUS] = status
+    met[L.M_CLIPS] = clips
+    if status == L.ST_COMPLETED:
+        met[L.M_EV_TIME] = math.nan
+        met[L.M_EV_AXIS] = -1.0
+        met[L.M_EV_VALUE] = math.nan
+    else:
+        met[L.M_EV_TIME] = t_event
+        met[L.M_EV_AXIS] = ev_axis
+        met[L.M_EV_VALUE] = ev_value
+    if n == 0:
+        met[L.M_T_END] = t_event
+        for j in range(L.M_RMSE, L.NM):
+            met[j] = math.nan
+        return
+    t_last = acc[L.A_PREV_T]
+    met[L.M_T_END] = t_last if status == L.ST_COMPLETED else t_event
+    for a in range(6):
+        met[L.M_RMSE + a] = math.sqrt(acc[L.A_SUM2 + a] / n)
+        if acc[L.A_PREV_OUT + a] != 0.0:
+            # the last row counts as long as the one before it (np.diff with append)
+            gap = t_last - acc[L.A_PREV_T2] if n > 1 else 0.0
+            met[L.M_VTIME + a] += (t_last + gap) - t_last
+    met[L.M_EFFORT] = acc[L.A_EFFORT]
+    met[L.M_SATFRAC] = acc[L.A_NSAT] / n
+    met[L.M_GUARD] = acc[L.A_NGUARD] / n
+    met[L.M_TILTLIM] = acc[L.A_NTILT] / n
+    last_above = int(acc[L.A_LAST_ABOVE])
+    if last_above < 0:
+        met[L.M_CONV] = 0.0 * dt  # the first row's time
+    elif last_above == n - 1:
+        met[L.M_CONV] = math.nan
+    else:
+        met[L.M_CONV] = (last_above + 1) * dt
+    # mean U1 over rows with t >= t_last - steady_last, oldest first
+    n_ring = ring.shape[1]
+    start = t_last - steady_last
+    total = 0.0
+    count = 0
+    first = n - n_ring if n > n_ring else 0
+    for row in range(first, n):
+        slot = row % n_ring
+        if ring[0, slot] >= start:
+            total += ring[1, slot]
+            count += 1
+    met[L.M_U1_STEADY] = total / count

@@ -180,17 +180,27 @@ class Controller(ABC):
         zero rates (no start-up transient); extra states from
         :meth:`extra_initial_state`.
         """
+        from .dispatch import controller_start
+
         xc = np.concatenate([np.zeros(L.NXC_FILTER), self.extra_initial_state(vehicle)])
-        out = self.evaluate(t0, x0, reference, xc=xc, vehicle=vehicle)
-        xc[L.XC_PHI_F] = out.diagnostics["phi_c"]
-        xc[L.XC_THETA_F] = out.diagnostics["theta_c"]
-        start = self.evaluate(t0, x0, reference, xc=xc, vehicle=vehicle)
-        if start.code == L.CODE_BARRIER:
-            axis = ("phi", "theta", "psi", "z", "x", "y")[start.axis]
+        n = max(xc.size, 1)
+        code, axis = controller_start(
+            self.pack(vehicle),
+            reference.pack(),
+            np.ascontiguousarray(x0, dtype=float),
+            float(t0),
+            xc,
+            np.empty(L.NREF),
+            np.empty(4),
+            np.empty(n),
+            np.empty(L.ND),
+        )
+        if code == L.CODE_BARRIER:
+            name = ("phi", "theta", "psi", "z", "x", "y")[axis]
             raise ConfigError(
-                f"x0.{axis}",
+                f"x0.{name}",
                 list(map(float, x0)),
-                f"an initial state whose {axis} tracking error lies inside its barrier "
+                f"an initial state whose {name} tracking error lies inside its barrier "
                 "(the BLF guarantee needs lower < e(0) < upper)",
             )
         return xc

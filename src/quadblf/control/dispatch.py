@@ -10,12 +10,18 @@ import numpy as np
 
 from .. import _layout as L
 from .._jit import inline_kernel, kernel
+from ..references import reference_kernel
 from .adaptive import adaptive_constrain, adaptive_eval
 from .backstepping import backstepping_eval
 from .blf import blf_eval
 from .outer import filtered_attitude
 
-__all__ = ["controller_eval", "controller_constrain", "controller_needs_state"]
+__all__ = [
+    "controller_eval",
+    "controller_constrain",
+    "controller_needs_state",
+    "controller_start",
+]
 
 
 @kernel
@@ -74,3 +80,46 @@ def controller_constrain(C: np.ndarray, xc: np.ndarray) -> int:
     if int(C[L.C_KIND]) == L.CTRL_ADAPTIVE:
         return adaptive_constrain(C, xc)
     return 0
+
+
+@kernel
+def controller_start(
+    C: np.ndarray,
+    R: np.ndarray,
+    x: np.ndarray,
+    t0: float,
+    xc: np.ndarray,
+    r: np.ndarray,
+    u: np.ndarray,
+    xcdot: np.ndarray,
+    diag: np.ndarray,
+) -> tuple:
+    """Initial controller state of a run (shared by single runs and batches).
+
+    The command filter starts at the first commanded roll and pitch with zero
+    rates (no start-up transient); ``xc`` holds the extra states (adaptive
+    estimates) on entry and the complete initial state on return. ``r``,
+    ``u``, ``xcdot``, ``diag`` are work space.
+
+    Returns
+    -------
+    code, axis : int
+        Of the law evaluated at the start: ``CODE_BARRIER`` and the axis if
+        an error lies on or beyond its barrier.
+    """
+    reference_kernel(R, t0, r)
+    for i in range(L.NXC_FILTER):
+        xc[i] = 0.0
+    for i in range(4):
+        u[i] = 0.0
+    for i in range(L.ND):
+        diag[i] = 0.0
+    controller_eval(C, t0, x, xc, r, 0.0, u, True, u, xcdot, diag)
+    xc[L.XC_PHI_F] = diag[L.D_PHI_C]
+    xc[L.XC_THETA_F] = diag[L.D_THETA_C]
+    for i in range(4):
+        u[i] = 0.0
+    for i in range(L.ND):
+        diag[i] = 0.0
+    code, axis, _value = controller_eval(C, t0, x, xc, r, 0.0, u, True, u, xcdot, diag)
+    return code, axis

@@ -1,0 +1,1067 @@
+"""Batch simulation: many closed-loop runs in parallel, with per-run metrics.
+
+Each run has its own controller (gains, nominal model), reference, vehicle,
+plant settings and initial state. All runs of a batch share the integration
+settings (:class:`~quadblf.simulation.SimSettings`). The runs are integrated
+by the same compiled kernel as :func:`~quadblf.simulation.simulate`
+(:func:`~quadblf.simulation.run_kernel`), one run per thread at a time, so a
+batch gives bit for bit the results of the single runs, whatever the number
+of threads or the chunking.
+
+Per-run metrics (those of :func:`quadblf.metrics.summary`, for the run
+recorded at every step) are accumulated during the run, so no time series is
+kept unless asked for: ``record`` selects runs whose full
+:class:`~quadblf.simulation.SimResult` is returned.
+
+Two entry points:
+
+:func:`simulate_batch`
+    A sequence of :class:`Run` descriptions.
+:func:`simulate_arrays`
+    The stacked kernel inputs (one row per run), for sweeps that build
+    parameter arrays directly; :func:`pack_runs` and :func:`initial_states`
+    produce them.
+
+Per-run disturbances (wind, sensor noise) are not modelled yet: the plant
+vector's constant external force ``P[:, P_FX:P_FZ + 1]`` is where a per-run
+force goes today, and a per-run seed column is the place for noise inputs.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field
+from typing import TYPE_CHECKING, Any
+
+import numba
+import numpy as np
+
+from . import _layout as L
+from ._jit import kernel
+from .constraints import AXES, PAPER_CONSTRAINTS, Constraints
+from .control.base import Controller
+from .control.blf import BLF
+from .control.dispatch import controller_start
+from .dynamics import PlantSettings, pack_plant, paper_to_plant_state
+from .errors import ConfigError, check_positive
+from .parameters import MAMBO, VehicleParams
+from .references import PaperTrajectory, Reference
+from .simulation import SimResult, SimSettings, Status, _event_quantity, _result, run_kernel
+
+if TYPE_CHECKING:  # pragma: no cover
+    import pandas as pd
+
+__all__ = [
+    "Run",
+    "BatchInputs",
+    "BatchResult",
+    "simulate_batch",
+    "simulate_arrays",
+    "pack_runs",
+    "initial_states",
+]
+
+NY = L.NXP + L.NXC_MAX
+"""Width of the stacked augmented initial states (plant + controller, padded)."""
+
+
+def _max_threads() -> int:
+    """Threads numba can use (``NUMBA_NUM_THREADS``, by default the number of cores)."""
+    return int(numba.config.NUMBA_NUM_THREADS)  # type: ignore[attr-defined]
+
+
+_STATUS_OF_CODE = {
+    L.ST_COMPLETED: Status.COMPLETED,
+    L.ST_NONFINITE: Status.NONFINITE,
+    L.ST_TILT: Status.TILT_LIMIT,
+    L.ST_BARRIER: Status.BARRIER_LEFT,
+}
+_NXC_OF_KIND = {L.CTRL_BACKSTEPPING: 4, L.CTRL_ADAPTIVE: 15, L.CTRL_BLF: 4}
+
+
+# ---------------------------------------------------------------------------
+# run description and packing
+# ---------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Run:
+    """One run of a batch: what :func:`~quadblf.simulation.simulate` takes, minus the settings.
+
+    Parameters
+    ----------
+    controller : Controller
+    reference : Reference, optional
+        Default :class:`~quadblf.references.PaperTrajectory`.
+    vehicle : VehicleParams
+        True plant parameters; default the Mambo of Table I.
+    plant : PlantSettings, optional
+        Default :class:`~quadblf.dynamics.PlantSettings` (the paper's plant).
+    x0 : (12,) array_like, optional
+        Initial paper-form state; default zero. Stored as a tuple.
+    """
+
+    controller: Controller
+    reference: Reference | None = None
+    vehicle: VehicleParams = MAMBO
+    plant: PlantSettings | None = None
+    x0: Any = None
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.controller, Controller):
+            raise ConfigError("controller", self.controller, "a quadblf.control.Controller")
+        if self.reference is None:
+            object.__setattr__(self, "reference", PaperTrajectory())
+        elif not isinstance(self.reference, Reference):
+            raise ConfigError("reference", self.reference, "a quadblf.references.Reference")
+        if not isinstance(self.vehicle, VehicleParams):
+            raise ConfigError("vehicle", self.vehicle, "a quadblf.parameters.VehicleParams")
+        if self.plant is None:
+            object.__setattr__(self, "plant", PlantSettings())
+        elif not isinstance(self.plant, PlantSettings):
+            raise ConfigError("plant", self.plant, "a quadblf.dynamics.PlantSettings")
+        x0 = np.zeros(L.NX) if self.x0 is None else np.asarray(self.x0, dtype=float)
+        if x0.shape != (L.NX,):
+            raise ConfigError("x0", x0.shape, "shape (12,)")
+        if not np.all(np.isfinite(x0)):
+            raise ConfigError("x0", x0.tolist(), "finite values")
+        object.__setattr__(self, "x0", tuple(float(v) for v in x0))
+
+
+@dataclass
+class BatchInputs:
+    """Stacked kernel inputs, one row per run (layouts in ``quadblf._layout``).
+
+    Attributes
+    ----------
+    P : (N, NP)
+        Plant vectors (:func:`~quadblf.dynamics.pack_plant`).
+    C : (N, NC)
+        Controller vectors (:meth:`Controller.pack`).
+    R : (N, NR)
+        Reference vectors (:meth:`Reference.pack`).
+    y0 : (N, NY)
+        Augmented initial states: 16 plant states (rigid-body slots 1, 3, 5 hold
+        body rates with the rigid-body plant), then ``C[:, C_NXC]`` controller
+        states, zero-padded to ``NY``.
+    bounds : (N, 6, 2)
+        ``[lower, upper]`` of the constraints each run's metrics use, in
+        :data:`~quadblf.constraints.AXES` order.
+    """
+
+    P: np.ndarray
+    C: np.ndarray
+    R: np.ndarray
+    y0: np.ndarray
+    bounds: np.ndarray
+
+    def __len__(self) -> int:
+        return int(self.P.shape[0])
+
+
+def _default_constraints(controller: Controller, constraints: Constraints | None) -> Constraints:
+    if constraints is not None:
+        return constraints
+    return controller.constraints if isinstance(controller, BLF) else PAPER_CONSTRAINTS
+
+
+def pack_runs(
+    runs: Sequence[Run], *, constraints: Constraints | None = None, t0: float = 0.0
+) -> BatchInputs:
+    """Stack the kernel inputs of ``runs``.
+
+    Vectors are packed once per distinct controller, reference, vehicle and
+    plant (runs are frozen and hashable), so batches that vary one thing over
+    many runs pack quickly; the initial controller states are computed in one
+    compiled call (:func:`initial_states`).
+
+    Parameters
+    ----------
+    runs : sequence of Run
+    constraints : Constraints, optional
+        Bounds for every run's constraint metrics; default: a BLF run's own
+        bounds, the paper's for other controllers (as
+        :func:`quadblf.metrics.summary` does).
+    t0 : float
+        Start time (s).
+
+    Raises
+    ------
+    ConfigError
+        A run that is not a :class:`Run`, or an initial state outside a
+        barrier (naming the run).
+    """
+    runs = list(runs)
+    n = len(runs)
+    if n == 0:
+        raise ConfigError("runs", runs, "at least one Run")
+    P = np.empty((n, L.NP))
+    C = np.empty((n, L.NC))
+    R = np.empty((n, L.NR))
+    x0 = np.empty((n, L.NX))
+    extra = np.zeros((n, L.NXC_MAX - L.NXC_FILTER))
+    bounds = np.empty((n, 6, 2))
+    cache: dict[Any, Any] = {}
+
+    def cached(key: Any, make: Any) -> Any:
+        try:
+            return cache[key]
+        except KeyError:
+            value = cache[key] = make()
+            return value
+        except TypeError:  # an unhashable user subclass: no caching
+            return make()
+
+    for i, run in enumerate(runs):
+        if not isinstance(run, Run):
+            raise ConfigError(f"runs[{i}]", run, "a quadblf.batch.Run")
+        ctrl, veh = run.controller, run.vehicle
+        assert run.reference is not None and run.plant is not None
+        ref, plant = run.reference, run.plant
+        P[i] = cached(("P", veh, plant), lambda veh=veh, plant=plant: pack_plant(veh, plant))
+        C[i] = cached(("C", ctrl, veh), lambda ctrl=ctrl, veh=veh: ctrl.pack(veh))
+        R[i] = cached(("R", ref), ref.pack)
+        x0[i] = run.x0
+        ex = cached(("X", ctrl, veh), lambda ctrl=ctrl, veh=veh: ctrl.extra_initial_state(veh))
+        extra[i, : ex.size] = ex
+        bounds[i] = cached(
+            ("B", ctrl, constraints),
+            lambda ctrl=ctrl: _default_constraints(ctrl, constraints).bounds(),
+        )
+    y0 = initial_states(P, C, R, x0, extra, t0=t0)
+    return BatchInputs(P=P, C=C, R=R, y0=y0, bounds=bounds)
+
+
+@kernel
+def _initial_states_kernel(
+    P: np.ndarray,
+    C: np.ndarray,
+    R: np.ndarray,
+    x0: np.ndarray,
+    extra: np.ndarray,
+    t0: float,
+    y0: np.ndarray,
+    codes: np.ndarray,
+    work: np.ndarray,
+) -> None:
+    for i in range(P.shape[0]):
+        nxc = int(C[i, L.C_NXC])
+        xp = y0[i, : L.NX]
+        paper_to_plant_state(x0[i], P[i], xp)
+        for j in range(L.NX, L.NXP):
+            y0[i, j] = 0.0
+        xc = y0[i, L.NXP : L.NXP + nxc]
+        for j in range(L.NXC_FILTER, nxc):
+            xc[j] = extra[i, j - L.NXC_FILTER]
+        for j in range(L.NXP + nxc, y0.shape[1]):
+            y0[i, j] = 0.0
+        code, axis = controller_start(
+            C[i], R[i], x0[i], t0, xc, work[0], work[1, :4], work[2], work[3, : L.ND]
+        )
+        codes[i, 0] = code
+        codes[i, 1] = axis
+
+
+def initial_states(
+    P: np.ndarray,
+    C: np.ndarray,
+    R: np.ndarray,
+    x0: np.ndarray,
+    extra: np.ndarray | None = None,
+    *,
+    t0: float = 0.0,
+) -> np.ndarray:
+    """Augmented initial states ``y0`` (N, NY) for stacked runs (compiled).
+
+    The plant part is ``x0`` converted to the plant's form; the controller
+    part is the command filter at the first commanded attitude, at rest
+    (as :meth:`Controller.initial_state`), followed by ``extra``.
+
+    Parameters
+    ----------
+    P, C, R : (N, NP), (N, NC), (N, NR)
+    x0 : (N, 12)
+        Paper-form initial states.
+    extra : (N, NXC_MAX - 4), optional
+        Controller states beyond the command filter (adaptive estimates:
+        :meth:`Adaptive.extra_initial_state`); default zero.
+    t0 : float
+
+    Raises
+    ------
+    ConfigError
+        If a run's initial tracking error lies on or beyond a BLF barrier.
+    """
+    n = P.shape[0]
+    x0 = np.ascontiguousarray(x0, dtype=float)
+    if x0.shape != (n, L.NX):
+        raise ConfigError("x0", x0.shape, f"shape ({n}, {L.NX})")
+    if extra is None:
+        extra = np.zeros((n, L.NXC_MAX - L.NXC_FILTER))
+    extra = np.ascontiguousarray(extra, dtype=float)
+    if extra.shape != (n, L.NXC_MAX - L.NXC_FILTER):
+        raise ConfigError("extra", extra.shape, f"shape ({n}, {L.NXC_MAX - L.NXC_FILTER})")
+    y0 = np.zeros((n, NY))
+    codes = np.zeros((n, 2), dtype=np.int64)
+    work = np.zeros((4, max(L.NREF, L.NXC_MAX, L.ND)))
+    _initial_states_kernel(P, C, R, x0, extra, float(t0), y0, codes, work)
+    bad = np.nonzero(codes[:, 0] == L.CODE_BARRIER)[0]
+    if bad.size:
+        i = int(bad[0])
+        name = AXES[int(codes[i, 1])]
+        raise ConfigError(
+            f"runs[{i}].x0.{name}",
+            x0[i].tolist(),
+            f"an initial state whose {name} tracking error lies inside its barrier "
+            f"(the BLF guarantee needs lower < e(0) < upper); {bad.size} run(s) affected",
+        )
+    return y0
+
+
+# ---------------------------------------------------------------------------
+# validation of stacked inputs
+# ---------------------------------------------------------------------------
+
+_P_NAMES = {
+    L.P_M: "m",
+    L.P_IX: "Ix",
+    L.P_IY: "Iy",
+    L.P_IZ: "Iz",
+    L.P_G: "g",
+    L.P_L: "l",
+    L.P_JR: "Jr",
+    L.P_B: "b",
+    L.P_D: "d",
+    L.P_WMIN: "omega_min",
+    L.P_WMAX: "omega_max",
+    L.P_MODEL: "model",
+    L.P_SAT: "rotor_saturation",
+    L.P_TAU: "motor_time_constant",
+    L.P_FX: "fx",
+    L.P_FY: "fy",
+    L.P_FZ: "fz",
+}
+_C_NAMES = {
+    L.C_KIND: "kind",
+    L.C_DERIV: "derivatives",
+    L.C_WN: "filter_omega",
+    L.C_ZETA: "filter_zeta",
+    L.C_MAXTILT: "max_tilt",
+    L.C_U1MIN: "thrust_floor",
+    L.C_NXC: "n_states",
+    L.C_ATTSRC: "attitude_source",
+    **{L.C_NOM + j: f"nominal.{n}" for j, n in enumerate(("m", "Ix", "Iy", "Iz", "g", "l", "Jr"))},
+    **{L.C_K + j: f"k{j + 1}" for j in range(12)},
+}
+
+
+def _col(names: dict[int, str], j: int) -> str:
+    return names.get(j, str(j))
+
+
+def _as_stack(
+    name: str, a: Any, n: int | None, width: int, *, at_least: bool = False
+) -> np.ndarray:
+    arr = np.asarray(a, dtype=float)
+    ok = arr.ndim == 2 and (arr.shape[1] >= width if at_least else arr.shape[1] == width)
+    if not ok or (n is not None and arr.shape[0] != n):
+        rows = "N" if n is None else str(n)
+        cols = f">= {width}" if at_least else str(width)
+        raise ConfigError(name, arr.shape, f"a 2-D array of shape ({rows}, {cols})")
+    return np.ascontiguousarray(arr)
+
+
+def _check_finite(name: str, a: np.ndarray, names: dict[int, str]) -> None:
+    bad = np.argwhere(~np.isfinite(a))
+    if bad.size:
+        i, j = (int(v) for v in bad[0])
+        raise ConfigError(f"{name}[{i}, {_col(names, j)}]", float(a[i, j]), "a finite number")
+
+
+def _check_where(name: str, ok: np.ndarray, a: np.ndarray, j: int, allowed: str) -> None:
+    bad = np.nonzero(~ok)[0]
+    if bad.size:
+        i = int(bad[0])
+        raise ConfigError(f"{name}[{i}]", float(a[i, j]) if a.ndim == 2 else a[i], allowed)
+
+
+def _validate(
+    P: np.ndarray, C: np.ndarray, R: np.ndarray, y0: np.ndarray, bounds: np.ndarray, tilt: float
+) -> None:
+    _check_finite("P", P, _P_NAMES)
+    _check_finite("C", C, _C_NAMES)
+    _check_finite("R", R, {L.R_KIND: "kind"})
+    _check_finite("y0", y0, {})
+    _check_finite("bounds", bounds.reshape(len(bounds), 12), {})
+    for j in (L.P_M, L.P_IX, L.P_IY, L.P_IZ, L.P_L, L.P_B, L.P_D, L.P_WMAX):
+        _check_where(f"P[:, {_P_NAMES[j]}]", P[:, j] > 0.0, P, j, "> 0")
+    for j in (L.P_G, L.P_JR, L.P_WMIN, L.P_TAU):
+        _check_where(f"P[:, {_P_NAMES[j]}]", P[:, j] >= 0.0, P, j, ">= 0")
+    _check_where("P[:, omega_min]", P[:, L.P_WMIN] < P[:, L.P_WMAX], P, L.P_WMIN, "< omega_max")
+    _check_where("P[:, model]", np.isin(P[:, L.P_MODEL], (0.0, 1.0)), P, L.P_MODEL, "0 or 1")
+    _check_where("P[:, rotor_saturation]", np.isin(P[:, L.P_SAT], (0.0, 1.0)), P, L.P_SAT, "0 or 1")
+    kind = C[:, L.C_KIND]
+    _check_where("C[:, kind]", np.isin(kind, list(_NXC_OF_KIND)), C, L.C_KIND, "0, 1 or 2")
+    expected = np.vectorize(lambda k: _NXC_OF_KIND[int(k)])(kind)
+    _check_where(
+        "C[:, n_states]",
+        C[:, L.C_NXC] == expected,
+        C,
+        L.C_NXC,
+        "4 (backstepping, BLF), 15 (adaptive)",
+    )
+    for j in (L.C_WN, L.C_ZETA, L.C_U1MIN, *range(L.C_K, L.C_K + 12), *range(L.C_NOM, L.C_NOM + 4)):
+        _check_where(f"C[:, {_col(_C_NAMES, j)}]", C[:, j] > 0.0, C, j, "> 0")
+    mt = C[:, L.C_MAXTILT]
+    _check_where("C[:, max_tilt]", (mt > 0.0) & (mt < math.pi / 2), C, L.C_MAXTILT, "in (0, pi/2)")
+    rk = R[:, L.R_KIND]
+    _check_where(
+        "R[:, kind]", np.isin(rk, np.arange(L.REF_ATTITUDE + 1)), R, L.R_KIND, "a REF_* kind"
+    )
+    lo, hi = bounds[:, :, 0], bounds[:, :, 1]
+    okb = (lo < 0.0) & (hi > 0.0)
+    bad = np.argwhere(~okb)
+    if bad.size:
+        i, a = (int(v) for v in bad[0])
+        raise ConfigError(
+            f"bounds[{i}, {AXES[a]}]",
+            bounds[i, a].tolist(),
+            "[lower, upper] with lower < 0 < upper",
+        )
+    # the plant's roll and pitch are slots 0 and 2 in either plant form
+    tilt_ok = (np.abs(y0[:, 0]) < tilt) & (np.abs(y0[:, 2]) < tilt)
+    _check_where("y0", tilt_ok, y0, 0, f"|phi|, |theta| < tilt_limit = {tilt:.4g} rad")
+
+
+# ---------------------------------------------------------------------------
+# the parallel kernel
+# ---------------------------------------------------------------------------
+
+
+@numba.njit(cache=True, parallel=True, error_model="numpy")
+def _batch_kernel(
+    P: np.ndarray,
+    C: np.ndarray,
+    R: np.ndarray,
+    Y0: np.ndarray,
+    B: np.ndarray,
+    dt: float,
+    n_steps: int,
+    ctrl_every: int,
+    rec_every: int,
+    tilt_limit: float,
+    tol: float,
+    steady_last: float,
+    slot: np.ndarray,
+    recs: np.ndarray,
+    met: np.ndarray,
+    n_rec: np.ndarray,
+    chunk: int,
+) -> None:
+    n = P.shape[0]
+    n_chunks = (n + chunk - 1) // chunk
+    for c in numba.prange(n_chunks):
+        for i in range(c * chunk, min(n, (c + 1) * chunk)):
+            nxc = int(C[i, L.C_NXC])
+            s = slot[i]
+            rec = recs[max(s, 0), : L.REC_XC + nxc, :]
+            if s < 0:
+                rec = rec[:, :0]
+            out = run_kernel(
+                P[i], C[i], R[i], Y0[i], dt, n_steps, ctrl_every, rec_every, tilt_limit,
+                rec, met[i], B[i], tol, steady_last,
+            )  # fmt: skip
+            n_rec[i] = out[1]
+
+
+# ---------------------------------------------------------------------------
+# result
+# ---------------------------------------------------------------------------
+
+
+@dataclass
+class BatchResult:
+    """Per-run metrics of a batch, as arrays (one entry per run), plus recorded runs.
+
+    Each metric equals the corresponding entry of
+    :func:`quadblf.metrics.summary` of the single run recorded at every
+    step (see :mod:`quadblf.online_metrics`); :meth:`metrics` returns that
+    dictionary for one run. Axis arrays have shape ``(N, 6)`` with columns in
+    :data:`~quadblf.constraints.AXES` order (phi, theta, psi, z, x, y);
+    angles in degrees for ``rmse``/``max_abs_error``, in rad for the
+    constraint quantities (errors ``actual - desired``). ``nan`` stands for
+    "none" (no event, never outside, not converged).
+
+    Attributes
+    ----------
+    values : (N, NM)
+        All metrics, columns ``M_*`` of ``quadblf._layout``; the properties
+        below are views of it.
+    results : dict of int to SimResult
+        Time series of the recorded runs.
+    runs : list of Run or None
+        The runs, for batches built from :class:`Run` descriptions.
+    bounds : (N, 6, 2)
+        Constraint bounds of each run's metrics.
+    settings : dict
+        Integration settings, metric settings, threads and chunk size.
+    wall_time : float
+        Seconds spent in the compiled batch kernel.
+    """
+
+    values: np.ndarray
+    results: dict[int, SimResult]
+    runs: list[Run] | None
+    bounds: np.ndarray
+    settings: dict[str, Any] = field(default_factory=dict)
+    wall_time: float = 0.0
+
+    def __len__(self) -> int:
+        return int(self.values.shape[0])
+
+    def _m(self, j: int, width: int = 1) -> np.ndarray:
+        return self.values[:, j] if width == 1 else self.values[:, j : j + width]
+
+    @property
+    def status_code(self) -> np.ndarray:
+        """``ST_*`` codes (N,) int."""
+        return self._m(L.M_STATUS).astype(np.int64)
+
+    @property
+    def status(self) -> np.ndarray:
+        """Status values (N,) of str (``Status.value``: ``"completed"``, ...)."""
+        names = np.array([_STATUS_OF_CODE[c].value for c in sorted(_STATUS_OF_CODE)])
+        return names[self.status_code]
+
+    @property
+    def success(self) -> np.ndarray:
+        """True where the run reached its final time (N,) bool."""
+        return self.status_code == L.ST_COMPLETED
+
+    @property
+    def t_end(self) -> np.ndarray:
+        """Time at which each run ended (s)."""
+        return self._m(L.M_T_END)
+
+    @property
+    def event_time(self) -> np.ndarray:
+        """Time of the early end (s); nan for completed runs."""
+        return self._m(L.M_EV_TIME)
+
+    @property
+    def event_value(self) -> np.ndarray:
+        """Offending value of the early end; nan for completed runs."""
+        return self._m(L.M_EV_VALUE)
+
+    @property
+    def event_quantity(self) -> np.ndarray:
+        """Offending quantity (str, ``""`` for completed runs), as ``SimResult.event``."""
+        codes = self.status_code
+        axes = self._m(L.M_EV_AXIS).astype(np.int64)
+        return np.array(
+            [
+                _event_quantity(_STATUS_OF_CODE[int(c)], int(a))
+                for c, a in zip(codes, axes, strict=True)
+            ]
+        )
+
+    @property
+    def samples(self) -> np.ndarray:
+        """Number of steps measured (rows of the every-step record)."""
+        return self._m(L.M_SAMPLES).astype(np.int64)
+
+    @property
+    def projection_clips(self) -> np.ndarray:
+        """Controller-state components put back on their bounds (adaptive)."""
+        return self._m(L.M_CLIPS).astype(np.int64)
+
+    @property
+    def rmse(self) -> np.ndarray:
+        """RMS tracking error (N, 6): m for z, x, y; deg for phi, theta, psi."""
+        return self._m(L.M_RMSE, 6)
+
+    @property
+    def max_abs_error(self) -> np.ndarray:
+        """Max absolute tracking error (N, 6), units as :attr:`rmse`."""
+        return self._m(L.M_MAXERR, 6)
+
+    @property
+    def u1_peak(self) -> np.ndarray:
+        """Largest commanded U1 (N)."""
+        return self._m(L.M_U1_PEAK)
+
+    @property
+    def u1_min(self) -> np.ndarray:
+        """Smallest commanded U1 (N)."""
+        return self._m(L.M_U1_MIN)
+
+    @property
+    def u1_final(self) -> np.ndarray:
+        """Commanded U1 at the last step (N)."""
+        return self._m(L.M_U1_FINAL)
+
+    @property
+    def u1_steady(self) -> np.ndarray:
+        """Mean commanded U1 over the final ``steady_last`` seconds (N)."""
+        return self._m(L.M_U1_STEADY)
+
+    @property
+    def control_effort(self) -> np.ndarray:
+        """Integral of ``||u||^2 dt`` of the commanded input."""
+        return self._m(L.M_EFFORT)
+
+    @property
+    def saturation_fraction(self) -> np.ndarray:
+        """Fraction of steps with a rotor command outside its limits."""
+        return self._m(L.M_SATFRAC)
+
+    @property
+    def convergence_time(self) -> np.ndarray:
+        """Time after which the position error norm stays below ``tol`` (s); nan if never."""
+        return self._m(L.M_CONV)
+
+    @property
+    def thrust_guard_fraction(self) -> np.ndarray:
+        """Fraction of steps in which the thrust floor acted."""
+        return self._m(L.M_GUARD)
+
+    @property
+    def tilt_limited_fraction(self) -> np.ndarray:
+        """Fraction of steps in which the tilt-command limit acted."""
+        return self._m(L.M_TILTLIM)
+
+    @property
+    def violation_count(self) -> np.ndarray:
+        """Constraint excursions per axis (N, 6) int."""
+        return self._m(L.M_VCOUNT, 6).astype(np.int64)
+
+    @property
+    def time_outside(self) -> np.ndarray:
+        """Time spent outside the constraint bounds per axis (N, 6) s."""
+        return self._m(L.M_VTIME, 6)
+
+    @property
+    def peak_ratio(self) -> np.ndarray:
+        """Largest ``e/upper`` or ``e/lower`` per axis (N, 6); >= 1 means violated."""
+        return self._m(L.M_VPEAK, 6)
+
+    @property
+    def first_violation_time(self) -> np.ndarray:
+        """First time outside the bounds per axis (N, 6) s; nan if never."""
+        return self._m(L.M_VFIRST, 6)
+
+    @property
+    def error_min(self) -> np.ndarray:
+        """Smallest ``e = actual - desired`` per axis (N, 6) rad or m."""
+        return self._m(L.M_EMIN, 6)
+
+    @property
+    def error_max(self) -> np.ndarray:
+        """Largest ``e = actual - desired`` per axis (N, 6) rad or m."""
+        return self._m(L.M_EMAX, 6)
+
+    @property
+    def v2_initial(self) -> np.ndarray:
+        """The BLF's ``V2`` at t = 0 (N); nan for other controllers."""
+        return self._m(L.M_V2_0)
+
+    def result(self, i: int) -> SimResult:
+        """The :class:`SimResult` of recorded run ``i``."""
+        try:
+            return self.results[i]
+        except KeyError:
+            raise ConfigError(
+                "i", i, f"a recorded run ({sorted(self.results)[:10]}...); see record="
+            ) from None
+
+    def metrics(self, i: int) -> dict[str, Any]:
+        """Run ``i``'s metrics as :func:`quadblf.metrics.summary` returns them."""
+        v = self.values[i]
+        code = int(v[L.M_STATUS])
+        status = _STATUS_OF_CODE[code]
+        t_end = float(v[L.M_T_END])
+        quantity = _event_quantity(status, int(v[L.M_EV_AXIS]))
+        event: dict[str, Any] = {}
+        tilt = float(self.settings.get("simulation", {}).get("tilt_limit", math.nan))
+        if status is Status.COMPLETED:
+            message = f"completed at t = {t_end:.6g} s"
+        else:
+            value = float(v[L.M_EV_VALUE])
+            t_ev = float(v[L.M_EV_TIME])
+            event = {"time": t_ev, "quantity": quantity, "value": value}
+            if status is Status.NONFINITE:
+                message = f"{quantity} became non-finite at t = {t_ev:.6g} s"
+            elif status is Status.TILT_LIMIT:
+                message = (
+                    f"|{quantity}| = {abs(value):.4g} rad reached the tilt limit "
+                    f"{tilt:.4g} rad at t = {t_ev:.6g} s"
+                )
+            else:
+                message = (
+                    f"the {quantity} error {value:.6g} reached its barrier at t = {t_ev:.6g} s"
+                )
+        samples = int(v[L.M_SAMPLES])
+        out: dict[str, Any] = {
+            "status": status.value,
+            "message": message,
+            "t_end": t_end,
+            "event": event,
+            "samples": samples,
+        }
+        if samples == 0:
+            return out
+        b = self.bounds[i]
+        spec: dict[str, Any] = {}
+        for j, a in enumerate(AXES):
+            lo, hi = float(b[j, 0]), float(b[j, 1])
+            spec[a] = hi if lo == -hi else (lo, hi)
+        constraints = Constraints(**spec)
+        cv = {}
+        for j, a in enumerate(AXES):
+            peak = float(v[L.M_VPEAK + j])
+            first = float(v[L.M_VFIRST + j])
+            cv[a] = {
+                "count": int(v[L.M_VCOUNT + j]),
+                "time_outside": float(v[L.M_VTIME + j]),
+                "first_time": None if math.isnan(first) else first,
+                "peak_ratio": peak,
+                "min_margin": 1.0 - peak,
+            }
+        conv = float(v[L.M_CONV])
+        out.update(
+            {
+                "rmse": {a: float(v[L.M_RMSE + j]) for j, a in enumerate(AXES)},
+                "rmse_units": {
+                    "x": "m",
+                    "y": "m",
+                    "z": "m",
+                    "phi": "deg",
+                    "theta": "deg",
+                    "psi": "deg",
+                },  # fmt: skip
+                "max_abs_error": {a: float(v[L.M_MAXERR + j]) for j, a in enumerate(AXES)},
+                "u1_peak": float(v[L.M_U1_PEAK]),
+                "u1_min": float(v[L.M_U1_MIN]),
+                "u1_final": float(v[L.M_U1_FINAL]),
+                "u1_steady": float(v[L.M_U1_STEADY]),
+                "control_effort": float(v[L.M_EFFORT]),
+                "saturation_fraction": float(v[L.M_SATFRAC]),
+                "convergence_time": None if math.isnan(conv) else conv,
+                "convergence_tol": self.settings.get("tol", 0.05),
+                "projection_clips": int(v[L.M_CLIPS]),
+                "thrust_guard_fraction": float(v[L.M_GUARD]),
+                "tilt_limited_fraction": float(v[L.M_TILTLIM]),
+                "constraints": constraints.to_dict(),
+                "constraint_violations": cv,
+            }
+        )
+        v20 = float(v[L.M_V2_0])
+        if not math.isnan(v20):
+            s = math.sqrt(1.0 - math.exp(-2.0 * v20))
+            p1: dict[str, Any] = {"V2_0": v20, "factor": s}
+            for j, a in enumerate(AXES):
+                lo, hi = float(b[j, 0]) * s, float(b[j, 1]) * s
+                emin, emax = float(v[L.M_EMIN + j]), float(v[L.M_EMAX + j])
+                p1[a] = {
+                    "bound": [lo, hi],
+                    "observed": [emin, emax],
+                    "holds": bool(emin >= lo and emax <= hi),
+                }
+            out["prop1_bound"] = p1
+        return out
+
+    def columns(self) -> dict[str, np.ndarray]:
+        """The per-run metrics as named columns (the order of :meth:`to_dataframe`)."""
+        cols: dict[str, np.ndarray] = {
+            "status": self.status,
+            "t_end": self.t_end,
+            "event_time": self.event_time,
+            "event_quantity": self.event_quantity,
+            "event_value": self.event_value,
+            "samples": self.samples,
+        }
+        for j, a in enumerate(AXES):
+            cols[f"rmse_{a}"] = self.rmse[:, j]
+        for j, a in enumerate(AXES):
+            cols[f"max_abs_error_{a}"] = self.max_abs_error[:, j]
+        for name in (
+            "u1_peak",
+            "u1_min",
+            "u1_final",
+            "u1_steady",
+            "control_effort",
+            "saturation_fraction",
+            "convergence_time",
+            "thrust_guard_fraction",
+            "tilt_limited_fraction",
+            "projection_clips",
+        ):
+            cols[name] = getattr(self, name)
+        for j, a in enumerate(AXES):
+            cols[f"violations_{a}"] = self.violation_count[:, j]
+            cols[f"time_outside_{a}"] = self.time_outside[:, j]
+            cols[f"peak_ratio_{a}"] = self.peak_ratio[:, j]
+            cols[f"first_violation_{a}"] = self.first_violation_time[:, j]
+            cols[f"error_min_{a}"] = self.error_min[:, j]
+            cols[f"error_max_{a}"] = self.error_max[:, j]
+        cols["V2_0"] = self.v2_initial
+        return cols
+
+    def to_dataframe(self) -> pd.DataFrame:
+        """One row per run, the columns of :meth:`columns` (SI units; rmse angles in deg)."""
+        import pandas as pd
+
+        return pd.DataFrame(self.columns())
+
+
+# ---------------------------------------------------------------------------
+# entry points
+# ---------------------------------------------------------------------------
+
+
+def _record_slots(record: Any, n: int) -> np.ndarray:
+    slot = np.full(n, -1, dtype=np.int64)
+    if record is None:
+        return slot
+    if isinstance(record, str):
+        if record != "all":
+            raise ConfigError("record", record, "None, 'all' or a sequence of run indices")
+        slot[:] = np.arange(n)
+        return slot
+    try:
+        idx = [int(i) for i in record]
+    except (TypeError, ValueError):
+        raise ConfigError("record", record, "None, 'all' or a sequence of run indices") from None
+    for i in idx:
+        if not -n <= i < n:
+            raise ConfigError("record", i, f"a run index in [0, {n})")
+    for k, i in enumerate(dict.fromkeys(j % n for j in idx)):
+        slot[i] = k
+    return slot
+
+
+def simulate_arrays(
+    inputs: BatchInputs,
+    *,
+    settings: SimSettings | None = None,
+    record: Any = None,
+    record_every: int | None = None,
+    threads: int | None = None,
+    chunk_size: int | None = None,
+    tol: float = 0.05,
+    steady_last: float = 1.0,
+    max_record_bytes: float = 4e9,
+    runs: list[Run] | None = None,
+) -> BatchResult:
+    """Simulate stacked runs in parallel (the array entry point of :func:`simulate_batch`).
+
+    Parameters
+    ----------
+    inputs : BatchInputs
+        Stacked ``P``, ``C``, ``R``, ``y0``, ``bounds`` (one row per run), e.g.
+        from :func:`pack_runs` with columns changed for a sweep, or built
+        directly (see ``quadblf._layout``); checked for shapes, finite values
+        and ranges before anything runs.
+    settings : SimSettings, optional
+        Shared by all runs; default 30 s at 1 ms.
+    record : None, "all" or sequence of int
+        Runs whose time series are returned as :class:`SimResult` (``None``:
+        metrics only).
+    record_every : int, optional
+        Decimation of recorded time series; default ``settings.record_every``.
+        Metrics always use every step.
+    threads : int, optional
+        Threads (default: all of numba's, ``NUMBA_NUM_THREADS``).
+    chunk_size : int, optional
+        Runs handed to a thread at a time (default: about 8 chunks per thread).
+        Results do not depend on it nor on ``threads``.
+    tol : float
+        Convergence tolerance on the position error norm (m).
+    steady_last : float
+        Window of ``u1_steady`` (s).
+    max_record_bytes : float
+        Refuse (before allocating) a record larger than this; default 4 GB.
+    runs : list of Run, optional
+        Kept in the result; needed to build :class:`SimResult` for recorded runs.
+
+    Returns
+    -------
+    BatchResult
+    """
+    settings = settings or SimSettings()
+    if not isinstance(settings, SimSettings):
+        raise ConfigError("settings", settings, "a quadblf.SimSettings")
+    if not isinstance(inputs, BatchInputs):
+        raise ConfigError("inputs", inputs, "a quadblf.batch.BatchInputs")
+    P = _as_stack("P", inputs.P, None, L.NP)
+    n = P.shape[0]
+    if n == 0:
+        raise ConfigError("P", P.shape, "at least one run")
+    C = _as_stack("C", inputs.C, n, L.NC)
+    R = _as_stack("R", inputs.R, n, L.NR)
+    y0 = _as_stack("y0", inputs.y0, n, NY)
+    bounds = np.ascontiguousarray(np.asarray(inputs.bounds, dtype=float))
+    if bounds.shape != (n, 6, 2):
+        raise ConfigError("bounds", bounds.shape, f"shape ({n}, 6, 2)")
+    _validate(P, C, R, y0, bounds, settings.tilt_limit)
+    tol = check_positive("tol", tol, "m")
+    steady_last = check_positive("steady_last", steady_last, "s")
+    rec_every = settings.record_every if record_every is None else record_every
+    if isinstance(rec_every, bool) or not isinstance(rec_every, int | np.integer) or rec_every < 1:
+        raise ConfigError("record_every", rec_every, "an integer >= 1")
+    rec_every = int(rec_every)
+    n_threads = _max_threads() if threads is None else threads
+    if isinstance(n_threads, bool) or not isinstance(n_threads, int | np.integer):
+        raise ConfigError("threads", threads, "an integer >= 1")
+    if not 1 <= n_threads <= _max_threads():
+        raise ConfigError("threads", threads, f"an integer in [1, {_max_threads()}]")
+    chunk = chunk_size if chunk_size is not None else max(1, -(-n // (8 * int(n_threads))))
+    if isinstance(chunk, bool) or not isinstance(chunk, int | np.integer) or chunk < 1:
+        raise ConfigError("chunk_size", chunk_size, "an integer >= 1")
+    slot = _record_slots(record, n)
+    n_recorded = int(slot.max()) + 1
+    if n_recorded and runs is None:
+        raise ConfigError("record", record, "None unless the runs are given (runs=...)")
+    n_rows = settings.n_steps // rec_every + 1
+    nxc_max = int(C[:, L.C_NXC].max())
+    rec_bytes = 8.0 * n_recorded * (L.REC_XC + nxc_max) * n_rows
+    if rec_bytes > max_record_bytes:
+        raise ConfigError(
+            "record",
+            f"{n_recorded} runs x {n_rows} rows",
+            f"a record below max_record_bytes = {max_record_bytes:.3g} B "
+            f"(this one needs {rec_bytes:.3g} B): record fewer runs or raise record_every",
+        )
+    recs = np.empty((max(n_recorded, 1), L.REC_XC + nxc_max, n_rows if n_recorded else 0))
+    met = np.empty((n, L.NM))
+    n_rec = np.zeros(n, dtype=np.int64)
+    B = np.ascontiguousarray(np.concatenate([bounds[:, :, 0], bounds[:, :, 1]], axis=1))
+    old_threads = numba.get_num_threads()
+    tic = time.perf_counter()
+    try:
+        numba.set_num_threads(int(n_threads))
+        with numba.parallel_chunksize(1):  # dynamic scheduling of the chunks
+            _batch_kernel(
+                P, C, R, y0, B, settings.dt, settings.n_steps, settings.control_every,
+                rec_every, settings.tilt_limit, tol, steady_last, slot, recs, met, n_rec,
+                int(chunk),
+            )  # fmt: skip
+    finally:
+        numba.set_num_threads(old_threads)
+    wall = time.perf_counter() - tic
+    results: dict[int, SimResult] = {}
+    if n_recorded:
+        assert runs is not None
+        rec_settings = SimSettings(**{**asdict(settings), "record_every": rec_every})
+        for i in np.nonzero(slot >= 0)[0]:
+            run = runs[int(i)]
+            nxc = int(C[i, L.C_NXC])
+            v = met[i]
+            assert run.plant is not None and run.reference is not None
+            results[int(i)] = _result(
+                recs[slot[i], : L.REC_XC + nxc, : n_rec[i]],
+                int(v[L.M_STATUS]),
+                float(v[L.M_EV_TIME]) if v[L.M_STATUS] != L.ST_COMPLETED else float(v[L.M_T_END]),
+                int(v[L.M_EV_AXIS]),
+                float(v[L.M_EV_VALUE]),
+                int(v[L.M_CLIPS]),
+                math.nan,
+                run.controller,
+                run.vehicle,
+                run.plant,
+                run.reference,
+                rec_settings,
+            )
+    return BatchResult(
+        values=met,
+        results=results,
+        runs=runs,
+        bounds=bounds,
+        settings={
+            "simulation": asdict(settings),
+            "record_every": rec_every,
+            "tol": tol,
+            "steady_last": steady_last,
+            "threads": int(n_threads),
+            "chunk_size": int(chunk),
+        },
+        wall_time=wall,
+    )
+
+
+def simulate_batch(
+    runs: Sequence[Run],
+    *,
+    settings: SimSettings | None = None,
+    record: Any = None,
+    record_every: int | None = None,
+    threads: int | None = None,
+    chunk_size: int | None = None,
+    tol: float = 0.05,
+    steady_last: float = 1.0,
+    constraints: Constraints | None = None,
+    max_record_bytes: float = 4e9,
+) -> BatchResult:
+    """Simulate many closed-loop runs in parallel and return their metrics.
+
+    Parameters
+    ----------
+    runs : sequence of Run
+        What each run simulates (controller, reference, vehicle, plant, x0).
+    settings : SimSettings, optional
+        Integration settings shared by all runs; default 30 s at 1 ms.
+    record : None, "all" or sequence of int
+        Runs whose time series are kept (:attr:`BatchResult.results`);
+        default none. Recording every run of a large batch needs
+        ``n_runs x n_rows x ~75 x 8`` bytes (20 MB per 30-s run at 1 ms):
+        decimate with ``record_every``.
+    record_every : int, optional
+        Decimation of the recorded time series; default
+        ``settings.record_every``. Metrics always use every step.
+    threads : int, optional
+        Number of threads; default all (``NUMBA_NUM_THREADS``, the number of cores).
+    chunk_size : int, optional
+        Runs per scheduling chunk. The results do not depend on ``threads``
+        or ``chunk_size``.
+    tol : float
+        Convergence tolerance (m) of ``convergence_time``; default 0.05.
+    steady_last : float
+        Window (s) of ``u1_steady``; default 1.
+    constraints : Constraints, optional
+        Bounds of the constraint metrics for every run; default: each BLF
+        run's own bounds, the paper's for the others (as
+        :func:`quadblf.metrics.summary`).
+    max_record_bytes : float
+        Largest record allowed (default 4 GB).
+
+    Returns
+    -------
+    BatchResult
+        Per-run metric arrays, ``to_dataframe()``, and the :class:`SimResult`
+        of each recorded run (equal to :func:`~quadblf.simulation.simulate`'s
+        with ``record_every`` as given).
+
+    Examples
+    --------
+    >>> from quadblf import Backstepping, VehicleParams
+    >>> from quadblf.batch import Run, simulate_batch
+    >>> runs = [Run(Backstepping(), vehicle=VehicleParams(m=m)) for m in (0.05, 0.063, 0.08)]
+    >>> out = simulate_batch(runs)
+    >>> out.rmse[:, 4]  # x RMSE of each run (m)  # doctest: +SKIP
+    """
+    runs = list(runs)
+    inputs = pack_runs(runs, constraints=constraints)
+    return simulate_arrays(
+        inputs,
+        settings=settings,
+        record=record,
+        record_every=record_every,
+        threads=threads,
+        chunk_size=chunk_size,
+        tol=tol,
+        steady_last=steady_last,
+        max_record_bytes=max_record_bytes,
+        runs=runs,
+    )

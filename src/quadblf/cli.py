@@ -90,6 +90,35 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_bench(args: argparse.Namespace) -> int:
+    """``quadblf bench``: run benchmarks/suite.py (a clone's benchmarks, not a test)."""
+    import runpy
+
+    if args.benchmarks_dir is not None:
+        root = Path(args.benchmarks_dir)
+    else:
+        here = Path(__file__).resolve()
+        root = next(
+            (d / "benchmarks" for d in (Path.cwd(), *here.parents) if (d / "benchmarks").is_dir()),
+            Path.cwd() / "benchmarks",
+        )
+    suite = root / "suite.py"
+    if not suite.is_file():
+        raise ConfigError(
+            "--benchmarks-dir", str(root), "the benchmarks/ folder of a quadblf clone"
+        )
+    argv = ["--out", str(args.out) if args.out else str(root.parent / "docs" / "performance.md")]
+    argv += ["--repeats", str(args.repeats), "--sizes", args.sizes]
+    argv += ["--rotorpy-repeats", str(args.rotorpy_repeats)]
+    if args.rotorpy_python:
+        argv += ["--rotorpy-python", args.rotorpy_python]
+    for flag in ("no_rotorpy", "no_install", "rotorpy_batched", "simd", "smoke"):
+        if getattr(args, flag):
+            argv.append("--" + flag.replace("_", "-"))
+    module = runpy.run_path(str(suite))
+    return int(module["main"](argv))
+
+
 class _Parser(argparse.ArgumentParser):
     """argparse with one-line errors (exit status 2), as for configuration errors."""
 
@@ -129,6 +158,23 @@ def build_parser() -> argparse.ArgumentParser:
         help="output folder (default ./quadblf-out)",
     )
     sim.set_defaults(func=_cmd_simulate)
+
+    bench = sub.add_parser(
+        "bench",
+        help="run the benchmarks (benchmarks/suite.py): print a table, write docs/performance.md",
+    )
+    bench.add_argument("--out", type=Path, default=None, help="default docs/performance.md")
+    bench.add_argument("--repeats", type=int, default=7, help="warm runs per controller (>= 5)")
+    bench.add_argument("--sizes", default="1,100,10000", help="batch sizes, comma separated")
+    bench.add_argument("--rotorpy-python", default=None, help="a Python that imports rotorpy")
+    bench.add_argument("--rotorpy-repeats", type=int, default=1, help="30-s RotorPy runs")
+    bench.add_argument("--rotorpy-batched", action="store_true", help="also RotorPy's torch batch")
+    bench.add_argument("--no-rotorpy", action="store_true", help="skip RotorPy")
+    bench.add_argument("--no-install", action="store_true", help="never pip-install RotorPy")
+    bench.add_argument("--simd", action="store_true", help="also the vectorisation options")
+    bench.add_argument("--smoke", action="store_true", help="tiny sizes: check that it runs")
+    bench.add_argument("--benchmarks-dir", type=Path, default=None, help="default ./benchmarks")
+    bench.set_defaults(func=_cmd_bench)
     return parser
 
 

@@ -1,0 +1,519 @@
+#!/usr/bin/env python3
+"""quadblf benchmark suite (not a test): prints a table and writes docs/performance.md.
+
+Run it with ``quadblf bench`` (or ``python benchmarks/suite.py``). What it measures,
+on the paper scenario (eqs. 48-49, 30 s at dt = 1 ms, i.e. 30 000 RK4 steps):
+
+* one warm run per controller: median of ``--repeats`` calls of ``simulate()``
+  (the whole call, result object included) and of the kernel alone;
+* the first result in a fresh process, with a warm JIT cache and without one
+  (an empty ``NUMBA_CACHE_DIR``: everything is compiled);
+* batch throughput (drone-steps per second) for N = 1, 100, 10 000 runs of the
+  classical backstepping paper scenario, with 1 thread and with all threads,
+  and the memory of the 10 000-run batch (no time series) in a fresh process;
+* the same paper run with ``NUMBA_DISABLE_JIT=1`` (the interpreted code), as
+  a ratio;
+* RotorPy's SE3 controller, 30 s at 1 kHz (``benchmarks/peers/rotorpy_se3.py``,
+  in its own virtual environment), as a ratio; skipped with a message when
+  RotorPy cannot be found or installed;
+* optionally (``--simd``) the vectorisation options of ``benchmarks/simd_options.py``.
+
+Every ratio is measured in the same run; absolute times on a shared machine
+vary, so the load average before and after is recorded too.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as _dt
+import json
+import os
+import platform
+import shutil
+import statistics
+import subprocess
+import sys
+import tempfile
+import textwrap
+import time
+from pathlib import Path
+from typing import Any
+
+HERE = Path(__file__).resolve().parent
+REPO = HERE.parent
+PAPER_STEPS = 30_000
+
+
+# ---------------------------------------------------------------------------
+# helpers
+# ---------------------------------------------------------------------------
+
+
+def _run_python(code: str, *, env: dict[str, str] | None = None, timeout: float = 3600) -> tuple:
+    """Run ``code`` in a fresh interpreter; return (wall seconds, last stdout line as JSON)."""
+    full_env = {**os.environ, **(env or {})}
+    tic = time.perf_counter()
+    proc = subprocess.run(
+        [sys.executable, "-c", textwrap.dedent(code)],
+        env=full_env,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
+    wall = time.perf_counter() - tic
+    if proc.returncode != 0:
+        raise RuntimeError(f"benchmark subprocess failed:\n{proc.stderr[-2000:]}")
+    return wall, json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def _loadavg() -> list[float]:
+    try:
+        return [round(v, 2) for v in os.getloadavg()]
+    except OSError:  # pragma: no cover
+        return []
+
+
+def machine_info() -> dict[str, Any]:
+    """CPU, cores, versions and date."""
+    import llvmlite
+    import numba
+    import numpy
+
+    import quadblf
+
+    cpu = platform.processor() or platform.machine()
+    flags = ""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name") and cpu in ("", platform.machine()):
+                cpu = line.split(":", 1)[1].strip()
+            if line.startswith("flags") and not flags:
+                have = set(line.split(":", 1)[1].split())
+                flags = " ".join(f for f in ("avx2", "fma", "avx512f") if f in have)
+    except OSError:  # pragma: no cover
+        pass
+    return {
+        "date": _dt.datetime.now().astimezone().isoformat(timespec="seconds"),
+        "cpu": cpu,
+        "simd": flags,
+        "cores": os.cpu_count(),
+        "numba_threads": numba.config.NUMBA_NUM_THREADS,
+        "threading_layer": _threading_layer(),
+        "os": platform.platform(),
+        "libc": " ".join(platform.libc_ver()),
+        "python": platform.python_version(),
+        "numpy": numpy.__version__,
+        "numba": numba.__version__,
+        "llvmlite": llvmlite.__version__,
+        "quadblf": quadblf.__version__,
+        "numba_cpu": numba.config.CPU_NAME or _host_cpu(),
+    }
+
+
+def _host_cpu() -> str:
+    import llvmlite.binding as ll
+
+    return str(ll.get_host_cpu_name())
+
+
+def _threading_layer() -> str:
+    import numba
+
+    from quadblf.batch import Run, simulate_batch
+    from quadblf.control import Backstepping
+    from quadblf.simulation import SimSettings
+
+    simulate_batch([Run(Backstepping())] * 2, settings=SimSettings(duration=0.01))
+    try:
+        return str(numba.threading_layer())
+    except ValueError:  # pragma: no cover
+        return "?"
+
+
+# ---------------------------------------------------------------------------
+# measurements
+# ---------------------------------------------------------------------------
+
+
+def _controllers() -> dict[str, Any]:
+    from quadblf.control import BLF, MAMBO_LIMITS_GAINS, Adaptive, Backstepping
+
+    return {
+        "backstepping": Backstepping(),
+        "adaptive (paper gains)": Adaptive(),
+        "adaptive (MAMBO_LIMITS_GAINS)": Adaptive(gains=MAMBO_LIMITS_GAINS),
+        "BLF": BLF(),
+    }
+
+
+def bench_single(repeats: int, duration: float) -> dict[str, dict[str, float]]:
+    """Median wall time of simulate() and of its kernel, per controller (warm)."""
+    from quadblf.simulation import SimSettings, simulate
+
+    settings = SimSettings(duration=duration)
+    out = {}
+    for name, ctrl in _controllers().items():
+        simulate(ctrl, settings=settings)  # compile / load, warm caches
+        total, kernel = [], []
+        status = ""
+        for _ in range(repeats):
+            tic = time.perf_counter()
+            r = simulate(ctrl, settings=settings)
+            total.append(time.perf_counter() - tic)
+            kernel.append(r.wall_time)
+            status = r.status.value
+        out[name] = {
+            "total_s": statistics.median(total),
+            "kernel_s": statistics.median(kernel),
+            "min_total_s": min(total),
+            "steps": settings.n_steps,
+            "status": status,
+        }
+    return out
+
+
+_FIRST_CALL = """
+    import json, time
+    t0 = time.perf_counter()
+    from quadblf import Backstepping, simulate
+    t1 = time.perf_counter()
+    r = simulate(Backstepping())
+    t2 = time.perf_counter()
+    print(json.dumps({"import_s": t1 - t0, "first_run_s": t2 - t1, "status": r.status.value}))
+"""
+
+
+def bench_first_call() -> dict[str, dict[str, float]]:
+    """A fresh process's first 30-s paper run, with a warm JIT cache and with an empty one."""
+    out = {}
+    _run_python(_FIRST_CALL)  # make sure the default cache is warm
+    wall, res = _run_python(_FIRST_CALL)
+    out["warm cache"] = {"process_s": wall, **res}
+    with tempfile.TemporaryDirectory() as empty:
+        wall, res = _run_python(_FIRST_CALL, env={"NUMBA_CACHE_DIR": empty})
+    out["no cache"] = {"process_s": wall, **res}
+    return out
+
+
+_BATCH = """
+    import json, resource, sys, time
+    import numba
+    from quadblf import Backstepping, SimSettings
+    from quadblf.batch import Run, pack_runs, simulate_arrays, simulate_batch
+    n, duration, threads = int(sys.argv[1]), float(sys.argv[2]), int(sys.argv[3])
+    settings = SimSettings(duration=duration)
+    simulate_batch([Run(Backstepping())] * 2, settings=SimSettings(duration=0.01))  # load kernels
+    rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    tic = time.perf_counter()
+    out = simulate_batch([Run(Backstepping())] * n, settings=settings, threads=threads)
+    total = time.perf_counter() - tic
+    rss1 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    assert out.success.all()
+    print(json.dumps({
+        "n": n, "threads": threads, "kernel_s": out.wall_time, "total_s": total,
+        "drone_steps_per_s": n * settings.n_steps / out.wall_time,
+        "rss_before_MB": rss0 / 1024, "rss_peak_MB": rss1 / 1024,
+        "result_MB": out.values.nbytes / 2**20,
+    }))
+"""
+
+
+def bench_batch(ns: list[int], threads: list[int], duration: float) -> list[dict[str, Any]]:
+    """Batch throughput, each (N, threads) in a fresh process (so the peak RSS is its own)."""
+    rows = []
+    for n in ns:
+        for t in threads:
+            code = _BATCH.replace("sys.argv[1]", str(n)).replace("sys.argv[2]", str(duration))
+            code = code.replace("sys.argv[3]", str(t))
+            _, res = _run_python(code)
+            rows.append(res)
+    return rows
+
+
+_INTERPRETED = """
+    import json, sys, time
+    import numba
+    assert numba.config.DISABLE_JIT
+    from quadblf import Backstepping, SimSettings, simulate
+    settings = SimSettings(duration=float(sys.argv[1]))
+    tic = time.perf_counter()
+    r = simulate(Backstepping(), settings=settings)
+    print(json.dumps({"run_s": time.perf_counter() - tic, "steps": settings.n_steps,
+                      "status": r.status.value}))
+"""
+
+
+def bench_interpreted(duration: float) -> dict[str, Any]:
+    """The paper run with NUMBA_DISABLE_JIT=1 (the same code, interpreted)."""
+    _, res = _run_python(
+        _INTERPRETED.replace("sys.argv[1]", str(duration)), env={"NUMBA_DISABLE_JIT": "1"}
+    )
+    return res
+
+
+def _rotorpy_python(explicit: str | None, install: bool) -> tuple[str | None, str]:
+    """A Python with RotorPy: the option, $QUADBLF_ROTORPY_PYTHON, known venvs, or a new venv."""
+    candidates = [explicit, os.environ.get("QUADBLF_ROTORPY_PYTHON")]
+    candidates += [str(HERE / ".rotorpy-venv" / "bin" / "python"), "/tmp/rotorpy-venv/bin/python"]
+    for c in candidates:
+        if not c or not Path(c).exists():
+            continue
+        probe = subprocess.run([c, "-c", "import rotorpy"], capture_output=True, timeout=120)
+        if probe.returncode == 0:
+            return c, f"RotorPy found at {c}"
+    if not install:
+        return None, "RotorPy not found (pass --rotorpy-python, or drop --no-install)"
+    venv = HERE / ".rotorpy-venv"
+    print(f"installing RotorPy from PyPI into {venv} (once) ...", file=sys.stderr)
+    try:
+        subprocess.run([sys.executable, "-m", "venv", str(venv)], check=True, timeout=600)
+        py = str(venv / "bin" / "python")
+        subprocess.run(
+            [py, "-m", "pip", "install", "-q", "rotorpy"], check=True, timeout=1800,
+            stdout=subprocess.DEVNULL,
+        )  # fmt: skip
+        return py, f"RotorPy installed into {venv}"
+    except (subprocess.SubprocessError, OSError) as exc:
+        shutil.rmtree(venv, ignore_errors=True)
+        return None, f"RotorPy could not be installed ({type(exc).__name__}: {exc})"
+
+
+def bench_rotorpy(python: str, repeats: int, batched: bool) -> dict[str, Any]:
+    """RotorPy's own SE3 benchmark (benchmarks/peers/rotorpy_se3.py) in its environment."""
+    cmd = [python, str(HERE / "peers" / "rotorpy_se3.py"), "--repeats", str(repeats)]
+    if batched:
+        cmd.append("--batched")
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=7200)
+    try:
+        return json.loads(proc.stdout.strip().splitlines()[-1])
+    except (IndexError, json.JSONDecodeError):
+        return {"available": False, "reason": f"no result: {proc.stderr[-500:]}"}
+
+
+def bench_simd() -> dict[str, Any] | None:
+    """The vectorisation options (benchmarks/simd_options.py), in a fresh process."""
+    script = HERE / "simd_options.py"
+    if not script.exists():
+        return None
+    proc = subprocess.run(
+        [sys.executable, str(script), "--json"], capture_output=True, text=True, timeout=3600
+    )
+    if proc.returncode != 0:
+        return {"error": proc.stderr[-1000:]}
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+# ---------------------------------------------------------------------------
+# report
+# ---------------------------------------------------------------------------
+
+
+def _fmt_rate(v: float) -> str:
+    return f"{v:.3g}"
+
+
+def render(res: dict[str, Any]) -> tuple[str, str]:
+    """(plain-text table, markdown document) of the results."""
+    m = res["machine"]
+    lines: list[tuple[str, str, str]] = []
+    single = res["single"]
+    bs = single["backstepping"]
+    label = f"{bs['steps'] / 1000:g}-s"
+    for name, v in single.items():
+        lines.append(
+            (
+                f"warm {label} paper run, {name}",
+                f"{1e3 * v['total_s']:.2f} ms (kernel {1e3 * v['kernel_s']:.2f} ms)",
+                f"{v['steps'] / v['total_s']:.3g} steps/s",
+            )
+        )
+    for name, v in res.get("first_call", {}).items():
+        lines.append(
+            (
+                f"fresh process, first result, {name}",
+                f"{v['process_s']:.2f} s",
+                f"import {v['import_s']:.2f} s, first run {v['first_run_s']:.2f} s",
+            )
+        )
+    for row in res.get("batch", []):
+        lines.append(
+            (
+                f"batch N = {row['n']:,}, {row['threads']} thread(s)",
+                f"{_fmt_rate(row['drone_steps_per_s'])} drone-steps/s",
+                f"kernel {row['kernel_s']:.3g} s, peak RSS {row['rss_peak_MB']:.0f} MB "
+                f"(+{row['rss_peak_MB'] - row['rss_before_MB']:.0f} MB)",
+            )
+        )
+    interp = res.get("interpreted")
+    if interp:
+        rate = interp["steps"] / interp["run_s"]
+        ours = bs["steps"] / bs["total_s"]
+        lines.append(
+            (
+                f"{label} paper run, NUMBA_DISABLE_JIT=1 (interpreted)",
+                f"{interp['run_s']:.2f} s",
+                f"{rate:.3g} steps/s: the compiled run is {ours / rate:.0f}x faster",
+            )
+        )
+    rp = res.get("rotorpy", {})
+    if rp.get("available"):
+        rps = rp["drone_steps_per_s"]
+        ours = bs["steps"] / bs["total_s"]
+        lines.append(
+            (
+                f"RotorPy SE3, {rp['sim_time_s']:g} s at 1 kHz, single drone",
+                f"{rp['median_s']:.1f} s ({rps:.3g} drone-steps/s)",
+                f"a quadblf paper run (simulate(), backstepping) is {ours / rps:.0f}x faster",
+            )
+        )
+        bt = rp.get("batched", {})
+        if bt.get("available"):
+            best = max(r["drone_steps_per_s"] for r in res.get("batch", [{"drone_steps_per_s": 0}]))
+            lines.append(
+                (
+                    f"RotorPy batched (torch, {bt['drones']} drones, "
+                    f"{bt['torch_threads']} threads)",
+                    f"{bt['drone_steps_per_s']:.3g} drone-steps/s",
+                    f"quadblf batch is {best / bt['drone_steps_per_s']:.0f}x faster",
+                )
+            )
+    else:
+        lines.append(("RotorPy", "skipped", rp.get("reason", "not run")))
+    w = [max(len(r[i]) for r in lines) for i in range(3)]
+    text = "\n".join(f"{a:<{w[0]}}  {b:>{w[1]}}  {c}" for a, b, c in lines)
+
+    md = [
+        "# Performance",
+        "",
+        "Measured by `quadblf bench` (`benchmarks/suite.py`); regenerate with that command.",
+        "Ratios measured in the same run are the figures that count: this machine is",
+        "shared and absolute times vary (load average before / after: "
+        f"{res['load_before']} / {res['load_after']}).",
+        "",
+        "## Machine",
+        "",
+        "| | |",
+        "| --- | --- |",
+    ]
+    for k in (
+        "date", "cpu", "simd", "cores", "numba_threads", "threading_layer", "numba_cpu", "os",
+        "libc", "python", "numpy", "numba", "llvmlite", "quadblf",
+    ):  # fmt: skip
+        md.append(f"| {k} | {m.get(k, '')} |")
+    md += [
+        "",
+        "## Results",
+        "",
+        "Paper scenario (eqs. 48-49, reference jump at t = 3 s), 30 s at dt = 1 ms",
+        "(30 000 RK4 steps), every step recorded for single runs; batches keep",
+        "per-run metrics only.",
+        "",
+        "| measurement | value | notes |",
+        "| --- | ---: | --- |",
+    ]
+    md += [f"| {a} | {b} | {c} |" for a, b, c in lines]
+    md += ["", "## Targets of issue 6", ""]
+    md += _targets(res)
+    simd = res.get("simd")
+    if simd:
+        md += ["", "## Vectorisation options (`benchmarks/simd_options.py`)", ""]
+        md += simd.get("markdown", ["(failed: " + simd.get("error", "?") + ")"])
+    md += ["", "## Raw results", "", "```json", json.dumps(res, indent=1, default=str), "```", ""]
+    return text, "\n".join(md)
+
+
+def _targets(res: dict[str, Any]) -> list[str]:
+    out = ["| target | measured | met |", "| --- | --- | --- |"]
+    worst = max(v["total_s"] for v in res["single"].values())
+    each = ", ".join(f"{k} {1e3 * v['total_s']:.1f}" for k, v in res["single"].items())
+    out.append(
+        f"| warm 30-s paper run, any controller <= 10 ms | slowest {1e3 * worst:.1f} ms "
+        f"({each} ms; simulate() end to end) | {'yes' if worst <= 0.010 else 'no'} |"
+    )
+    top = max((b["threads"] for b in res.get("batch", [])), default=0)
+    batch = [r for r in res.get("batch", []) if r["threads"] == top]
+    if batch:
+        best = max(r["drone_steps_per_s"] for r in batch)
+        out.append(
+            f"| batch >= 2e7 drone-steps/s (2 threads, backstepping) | {best:.3g} "
+            f"| {'yes' if best >= 2e7 else 'no'} |"
+        )
+    fc = res.get("first_call", {}).get("warm cache")
+    if fc:
+        out.append(
+            f"| fresh process, first result <= 3 s (warm cache) | {fc['process_s']:.2f} s "
+            f"| {'yes' if fc['process_s'] <= 3.0 else 'no'} |"
+        )
+    big = [r for r in res.get("batch", []) if r["n"] >= 10_000]
+    if big:
+        inc = max(r["rss_peak_MB"] - r["rss_before_MB"] for r in big)
+        peak = max(r["rss_peak_MB"] for r in big)
+        out.append(
+            f"| 10 000-run batch without time series <= 200 MB | +{inc:.0f} MB over the "
+            f"loaded process (peak RSS {peak:.0f} MB) | {'yes' if inc <= 200 else 'no'} |"
+        )
+    return out
+
+
+# ---------------------------------------------------------------------------
+# main
+# ---------------------------------------------------------------------------
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="quadblf bench", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--out", type=Path, default=REPO / "docs" / "performance.md")
+    ap.add_argument("--repeats", type=int, default=7, help="warm single runs per controller")
+    ap.add_argument("--sizes", default="1,100,10000", help="batch sizes (comma separated)")
+    ap.add_argument("--rotorpy-python", default=None, help="a Python that can import rotorpy")
+    ap.add_argument("--rotorpy-repeats", type=int, default=1)
+    ap.add_argument("--rotorpy-batched", action="store_true", help="also RotorPy's torch batch")
+    ap.add_argument("--no-rotorpy", action="store_true")
+    ap.add_argument("--no-install", action="store_true", help="never pip-install RotorPy")
+    ap.add_argument("--simd", action="store_true", help="also benchmarks/simd_options.py")
+    ap.add_argument(
+        "--smoke", action="store_true", help="tiny sizes, to check the command works (seconds)"
+    )
+    args = ap.parse_args(argv)
+
+    import numba
+
+    smoke = args.smoke
+    duration = 1.0 if smoke else 30.0
+    sizes = [1, 4] if smoke else [int(s) for s in args.sizes.split(",")]
+    threads = sorted({1, numba.config.NUMBA_NUM_THREADS})
+    res: dict[str, Any] = {"load_before": _loadavg(), "smoke": smoke}
+    res["machine"] = machine_info()
+    print("single runs ...", file=sys.stderr)
+    res["single"] = bench_single(1 if smoke else max(5, args.repeats), duration)
+    if not smoke:
+        print("fresh processes ...", file=sys.stderr)
+        res["first_call"] = bench_first_call()
+    print("batches ...", file=sys.stderr)
+    res["batch"] = bench_batch(sizes, threads, duration)
+    print("interpreted run ...", file=sys.stderr)
+    res["interpreted"] = bench_interpreted(0.2 if smoke else duration)
+    if args.no_rotorpy or smoke:
+        res["rotorpy"] = {"available": False, "reason": "not requested (--no-rotorpy)"}
+    else:
+        py, how = _rotorpy_python(args.rotorpy_python, not args.no_install)
+        print(how, file=sys.stderr)
+        if py is None:
+            res["rotorpy"] = {"available": False, "reason": how}
+        else:
+            print("RotorPy (about a minute per repeat) ...", file=sys.stderr)
+            res["rotorpy"] = bench_rotorpy(py, args.rotorpy_repeats, args.rotorpy_batched)
+    if args.simd:
+        print("vectorisation options ...", file=sys.stderr)
+        res["simd"] = bench_simd()
+    res["load_after"] = _loadavg()
+    text, md = render(res)
+    print(text)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(md)
+    print(f"wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

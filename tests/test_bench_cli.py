@@ -1,0 +1,28 @@
+"""`quadblf bench` runs (with --smoke: tiny sizes, no RotorPy) and writes its report.
+
+The benchmarks themselves are not tests; this only checks that the command works.
+"""
+
+from pathlib import Path
+
+import pytest
+
+from quadblf.cli import main
+
+BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
+
+
+@pytest.mark.skipif(not (BENCHMARKS / "suite.py").is_file(), reason="needs a clone's benchmarks/")
+def test_bench_smoke_writes_report(tmp_path, capsys):
+    out = tmp_path / "performance.md"
+    assert main(["bench", "--smoke", "--benchmarks-dir", str(BENCHMARKS), "--out", str(out)]) == 0
+    text = out.read_text()
+    for needle in ("## Machine", "| cpu |", "| numba |", "drone-steps/s", "NUMBA_DISABLE_JIT"):
+        assert needle in text
+    printed = capsys.readouterr().out
+    assert "batch N = 4" in printed and f"wrote {out}" in printed
+
+
+def test_bench_without_benchmarks_folder_is_a_clear_error(tmp_path, capsys):
+    assert main(["bench", "--benchmarks-dir", str(tmp_path)]) == 2
+    assert "--benchmarks-dir" in capsys.readouterr().err

@@ -11,8 +11,16 @@ Quick start::
     from quadblf import Backstepping, simulate
     result = simulate(Backstepping())          # the paper scenario, 30 s
     print(result.status, result.metrics()["rmse"])
+
+Many runs in parallel, with per-run metrics::
+
+    from quadblf import MAMBO, Run, simulate_batch
+    runs = [Run(Backstepping(nominal=MAMBO), vehicle=MAMBO.with_errors(m=e)) for e in (-0.2, 0.2)]
+    out = simulate_batch(runs)
+    print(out.to_dataframe()[["status", "rmse_x", "rmse_z"]])
 """
 
+from .batch import BatchResult, Run, simulate_batch
 from .constraints import Constraints
 from .control import (
     BLF,
@@ -40,6 +48,7 @@ __all__ = [
     "BLF",
     "BLFGains",
     "Backstepping",
+    "BatchResult",
     "BacksteppingGains",
     "Circle",
     "ConfigError",
@@ -51,6 +60,7 @@ __all__ = [
     "OuterLoopSettings",
     "PaperTrajectory",
     "PlantSettings",
+    "Run",
     "SimResult",
     "SimSettings",
     "Status",
@@ -58,4 +68,5 @@ __all__ = [
     "VehicleParams",
     "__version__",
     "simulate",
+    "simulate_batch",
 ]

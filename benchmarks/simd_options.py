@@ -322,6 +322,47 @@ def _mp(name):
     return getattr(mpmath, name)
 
 
+@jit
+def _trig_floor_loop(ang, att, wt, n):
+    """The glibc calls of one backstepping paper-scenario step, n times.
+
+    Plant: sin and cos of phi, theta, psi at each of the 4 RK4 stages (12 pairs);
+    law: cos(phi) cos(theta), sin(max_tilt), sin/cos(psi_d), two asin, cos(phi_c);
+    reference: sin/cos(w t).
+    """
+    acc = 0.0
+    m = ang.shape[0]
+    for k in range(n):
+        i = k % m
+        phi, th, psi = ang[i, 0], ang[i, 1], ang[i, 2]
+        for s in range(4):
+            e = s * 1e-7
+            acc += math.sin(phi + e) + math.cos(phi + e) + math.sin(th + e) + math.cos(th + e)
+            acc += math.sin(psi + e) + math.cos(psi + e)
+        acc += math.cos(phi) * math.cos(th) + math.sin(1.0471975511965976 + acc * 1e-300)
+        acc += math.sin(psi * 1e-3) + math.cos(psi * 1e-3)
+        acc += math.asin(att[i, 0]) + math.asin(att[i, 1]) + math.cos(att[i, 0])
+        acc += math.sin(wt[i]) + math.cos(wt[i])
+    return acc
+
+
+def trig_floor():
+    """ns per step spent in glibc by the backstepping paper run, and the implied ceiling."""
+    from quadblf import Backstepping, simulate
+
+    r = simulate(Backstepping())  # realistic arguments: the paper run's own angles
+    ang = np.ascontiguousarray(r.x[:, [0, 2, 4]])
+    att = np.ascontiguousarray(np.column_stack([r.diagnostics["phi_c"], r.diagnostics["theta_c"]]))
+    wt = 0.1 * r.t
+    n = ang.shape[0]
+    _trig_floor_loop(ang, att, wt, 10)
+    tic = time.perf_counter()
+    _trig_floor_loop(ang, att, wt, n)
+    ns = (time.perf_counter() - tic) / n * 1e9
+    cores = numba.config.NUMBA_NUM_THREADS
+    return {"ns_per_step": ns, "ceiling_drone_steps_per_s": cores / (ns * 1e-9), "cores": cores}
+
+
 def sensitivity():
     from dataclasses import replace
 
@@ -381,7 +422,7 @@ def main(argv=None):
         res = {"trig": trig_numbers(), "ceiling": ceiling(args.steps, args.drones, True)}
         print(json.dumps(res))
         return 0
-    res = {"trig_avx2": trig_numbers(), "sensitivity": sensitivity()}
+    res = {"trig_avx2": trig_numbers(), "sensitivity": sensitivity(), "trig_floor": trig_floor()}
     res["ceiling"] = ceiling(args.steps, args.drones)
     import llvmlite.binding as ll
 
@@ -409,6 +450,7 @@ def main(argv=None):
 
 def _trig_row(rng, path, ns, ulp, differs):
     diff = "-" if differs is None else f"{100 * differs:.1f} %"
+    rng = rng.replace("|", "\\|")
     return f"| {rng} | {path} | {ns:.2f} | {ulp:.3f} | {diff} |"
 
 
@@ -431,6 +473,12 @@ def markdown(res):
                 _trig_row(rng, f"fdlibm-style sincos, numba, {width}", r["vector_ns_per_sincos"],
                           r["vector_max_ulp"], r["vector_differs_from_libm"])
             )  # fmt: skip
+    tf = res.get("trig_floor")
+    if tf:
+        md += ["", f"**glibc time per backstepping step**: {tf['ns_per_step']:.0f} ns for the 13"]
+        md += ["sin/cos pairs, 3 cos, 1 sin and 2 asin of one step of the paper run (its own"]
+        md += [f"arguments): on {tf['cores']} cores no kernel calling glibc can exceed"]
+        md += [f"{tf['ceiling_drone_steps_per_s']:.3g} drone-steps/s, whatever else it does."]
     md += ["", "**Sensitivity**: largest deviation of the 30-s paper run's state (relative to"]
     md += ["its largest value) when the plant mass changes by one ulp:", ""]
     md += ["| run | deviation |", "| --- | ---: |"]

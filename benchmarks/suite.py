@@ -196,23 +196,40 @@ def bench_first_call() -> dict[str, dict[str, float]]:
 
 
 _BATCH = """
-    import json, resource, sys, time
+    import json, os, sys, threading, time
     import numba
     from quadblf import Backstepping, SimSettings
-    from quadblf.batch import Run, pack_runs, simulate_arrays, simulate_batch
+    from quadblf.batch import Run, simulate_batch
     n, duration, threads = int(sys.argv[1]), float(sys.argv[2]), int(sys.argv[3])
+    page = os.sysconf("SC_PAGE_SIZE")
+
+    def rss():
+        with open("/proc/self/statm") as f:
+            return int(f.read().split()[1]) * page / 2**20
+
     settings = SimSettings(duration=duration)
     simulate_batch([Run(Backstepping())] * 2, settings=SimSettings(duration=0.01))  # load kernels
-    rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    rss0 = rss()
+    peak = [rss0]
+    done = threading.Event()
+
+    def sample():
+        while not done.wait(0.005):
+            peak[0] = max(peak[0], rss())
+
+    sampler = threading.Thread(target=sample, daemon=True)
+    sampler.start()
     tic = time.perf_counter()
     out = simulate_batch([Run(Backstepping())] * n, settings=settings, threads=threads)
     total = time.perf_counter() - tic
-    rss1 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    peak[0] = max(peak[0], rss())
+    done.set()
+    sampler.join()
     assert out.success.all()
     print(json.dumps({
         "n": n, "threads": threads, "kernel_s": out.wall_time, "total_s": total,
         "drone_steps_per_s": n * settings.n_steps / out.wall_time,
-        "rss_before_MB": rss0 / 1024, "rss_peak_MB": rss1 / 1024,
+        "rss_before_MB": rss0, "rss_peak_MB": peak[0], "rss_after_MB": rss(),
         "result_MB": out.values.nbytes / 2**20,
     }))
 """
@@ -308,6 +325,11 @@ def bench_simd() -> dict[str, Any] | None:
 # ---------------------------------------------------------------------------
 
 
+def _cell(text: str) -> str:
+    """A markdown table cell (pipes escaped)."""
+    return text.replace("|", "\\|")
+
+
 def _fmt_rate(v: float) -> str:
     return f"{v:.3g}"
 
@@ -340,8 +362,9 @@ def render(res: dict[str, Any]) -> tuple[str, str]:
             (
                 f"batch N = {row['n']:,}, {row['threads']} thread(s)",
                 f"{_fmt_rate(row['drone_steps_per_s'])} drone-steps/s",
-                f"kernel {row['kernel_s']:.3g} s, peak RSS {row['rss_peak_MB']:.0f} MB "
-                f"(+{row['rss_peak_MB'] - row['rss_before_MB']:.0f} MB)",
+                f"kernel {row['kernel_s']:.3g} s; memory "
+                f"+{row['rss_peak_MB'] - row['rss_before_MB']:.0f} MB at peak over the "
+                f"loaded process ({row['rss_before_MB']:.0f} MB)",
             )
         )
     interp = res.get("interpreted")
@@ -411,15 +434,70 @@ def render(res: dict[str, Any]) -> tuple[str, str]:
         "| measurement | value | notes |",
         "| --- | ---: | --- |",
     ]
-    md += [f"| {a} | {b} | {c} |" for a, b, c in lines]
+    md += [f"| {_cell(a)} | {_cell(b)} | {_cell(c)} |" for a, b, c in lines]
     md += ["", "## Targets of issue 6", ""]
     md += _targets(res)
+    md += ["", DESIGN.strip()]
     simd = res.get("simd")
     if simd:
         md += ["", "## Vectorisation options (`benchmarks/simd_options.py`)", ""]
         md += simd.get("markdown", ["(failed: " + simd.get("error", "?") + ")"])
     md += ["", "## Raw results", "", "```json", json.dumps(res, indent=1, default=str), "```", ""]
     return text, "\n".join(md)
+
+
+DESIGN = """
+## How the kernels are built, and why
+
+**One implementation.** `simulation.run_kernel` integrates one run (RK4, ZOH
+control, controller states integrated with the plant, statuses, optional record
+and optional online metrics). `simulate()` calls it once; `simulate_batch`
+calls it for each run under `numba.prange` (dynamically scheduled chunks of
+runs), so a batch reproduces its single runs bit for bit whatever the threads
+or chunking (tested), and `NUMBA_DISABLE_JIT=1` runs the same code as Python
+with bit-identical results (tested on 4 s of the paper run for every
+controller).
+
+**Where the time went** (before: 55-68 ms per paper run). Not the arithmetic:
+
+* numba reference-counts array arguments (two atomic operations each) in calls
+  that LLVM does not inline; the plant derivative cost 77 ns instead of 19 ns.
+  The hot-path helpers never allocate and are compiled without reference
+  counting (`quadblf._jit.kernel`); the RK4 stage functions, which pass a dozen
+  arrays and which LLVM found too large to inline, are inlined by numba
+  (`inline_kernel`), and the loop works on views of one work array;
+* slices (`C[k:k+12]`, `y[:16]`, ...) became tuples or offsets, `np.empty(4)`
+  per sample in `actuate` became scalars; the reference is evaluated once for
+  RK4 stages 2 and 3 and the record reuses the sample's reference and state;
+* the record is signal-major so that `SimResult` arrays are views (the
+  per-field strided copies cost 7 ms per run), written through a 256-row
+  buffer: writing 74 signals straight into their rows at every step (74 write
+  streams, more than the prefetchers follow) doubled the cost of a run. The
+  full record (74 signals x 30 001 rows, 18 MB) still costs about 3 ms of a
+  10 ms backstepping run; `record_every` reduces it.
+
+**SIMD across drones: measured, not adopted.** The options of the issue are
+measured by `benchmarks/simd_options.py` (section above when run with
+`--simd`). A branch-free fdlibm-style sin/cos that LLVM vectorises is 2-3x
+faster than glibc's scalar `sin`/`cos` and accurate to 1.3 ulp, but it differs
+from glibc in 2-25 % of the results by one ulp, and the sensitivity table shows
+what one ulp does to the paper runs: with the adaptive controller's paper gains
+and a motor lag, or the BLF controller with a motor lag, the runs are chaotic
+and a one-ulp change of the mass moves the state by 6 % to 150 % (and the
+tilt-limit time). The required rtol 1e-9 agreement with the existing results
+therefore holds only for arithmetic bit-identical to glibc's, and the single
+implementation rules out a batch-only trig. The other routes have the same
+obstacle: NumPy's `np.sin` is glibc-identical here but not vectorised (and not
+callable per element from a kernel), PyPI's llvmlite has no SVML, and another
+compiler (C with libmvec) brings libmvec's 4-ulp functions plus a second
+implementation. With glibc's functions, the structure-of-arrays layout gains
+~25 % over one drone at a time on the PD ceiling model, which is not worth a
+second layout of every control law: one step of the backstepping paper run
+spends about 100 ns in glibc's sin/cos/asin alone, so on 2 cores no kernel
+calling them exceeds ~2e7 drone-steps/s even if everything else were free
+(measured bound above). The batch kernel stays one drone at a time at ~3.6e6
+drone-steps/s per core, scaling linearly with the cores.
+"""
 
 
 def _targets(res: dict[str, Any]) -> list[str]:
@@ -449,8 +527,9 @@ def _targets(res: dict[str, Any]) -> list[str]:
         inc = max(r["rss_peak_MB"] - r["rss_before_MB"] for r in big)
         peak = max(r["rss_peak_MB"] for r in big)
         out.append(
-            f"| 10 000-run batch without time series <= 200 MB | +{inc:.0f} MB over the "
-            f"loaded process (peak RSS {peak:.0f} MB) | {'yes' if inc <= 200 else 'no'} |"
+            f"| 10 000-run batch without time series <= 200 MB | +{inc:.0f} MB at peak over "
+            f"the loaded process (whose RSS is then {peak:.0f} MB) "
+            f"| {'yes' if inc <= 200 else 'no'} |"
         )
     return out
 

@@ -190,6 +190,14 @@ def test_array_entry_point_and_sweep_columns():
     assert out.u1_final[0] < out.u1_final[1] < out.u1_final[2]  # heavier, more thrust
 
 
+def test_raw_arrays_default_bounds_and_unpadded_y0():
+    packed = pack_runs([Run(Backstepping())] * 2)
+    raw = BatchInputs(P=packed.P, C=packed.C, R=packed.R, y0=packed.y0[:, : L.NXP + 4])
+    out = simulate_arrays(raw, settings=SHORT)
+    ref = simulate_arrays(packed, settings=SHORT)
+    assert np.array_equal(out.values, ref.values, equal_nan=True)
+
+
 def _inputs(n=3):
     return pack_runs([Run(Backstepping())] * n)
 
@@ -203,12 +211,14 @@ def _inputs(n=3):
         (lambda b: setattr(b, "bounds", b.bounds[:2]), "bounds"),
         (lambda b: b.P.__setitem__((1, L.P_M), math.nan), "P[1, m]"),
         (lambda b: b.C.__setitem__((2, L.C_K + 3), math.inf), "C[2, k4]"),
-        (lambda b: b.P.__setitem__((0, L.P_IX), -1.0), "P[:, Ix][0]"),
-        (lambda b: b.C.__setitem__((1, L.C_KIND), 7.0), "C[:, kind][1]"),
-        (lambda b: b.C.__setitem__((1, L.C_NXC), 9.0), "C[:, n_states][1]"),
-        (lambda b: b.R.__setitem__((0, L.R_KIND), 99.0), "R[:, kind][0]"),
+        (lambda b: b.P.__setitem__((0, L.P_IX), -1.0), "P[0, Ix]"),
+        (lambda b: b.C.__setitem__((1, L.C_KIND), 7.0), "C[1, kind]"),
+        (lambda b: b.C.__setitem__((1, L.C_NXC), 9.0), "C[1, n_states]"),
+        (lambda b: b.R.__setitem__((0, L.R_KIND), 99.0), "R[0, kind]"),
         (lambda b: b.bounds.__setitem__((2, 4, 0), 0.5), "bounds[2, x]"),
-        (lambda b: b.y0.__setitem__((1, 2), 1.5), "y0[1]"),
+        (lambda b: b.y0.__setitem__((1, 2), 1.5), "y0[1, theta]"),
+        (lambda b: b.P.__setitem__((2, L.P_MODEL), 0.5), "P[2, model]"),
+        (lambda b: b.C.__setitem__((0, L.C_MAXTILT), 2.0), "C[0, max_tilt]"),
     ],
 )
 def test_bad_array_inputs_name_the_field(mutate, field):

@@ -146,16 +146,17 @@ class BatchInputs:
         Augmented initial states: 16 plant states (rigid-body slots 1, 3, 5 hold
         body rates with the rigid-body plant), then ``C[:, C_NXC]`` controller
         states, zero-padded to ``NY``.
-    bounds : (N, 6, 2)
+    bounds : (N, 6, 2), optional
         ``[lower, upper]`` of the constraints each run's metrics use, in
-        :data:`~quadblf.constraints.AXES` order.
+        :data:`~quadblf.constraints.AXES` order; default the paper's
+        (:data:`~quadblf.constraints.PAPER_CONSTRAINTS`) for every run.
     """
 
     P: np.ndarray
     C: np.ndarray
     R: np.ndarray
     y0: np.ndarray
-    bounds: np.ndarray
+    bounds: np.ndarray | None = None
 
     def __len__(self) -> int:
         return int(self.P.shape[0])
@@ -380,11 +381,14 @@ def _check_finite(name: str, a: np.ndarray, names: dict[int, str]) -> None:
         raise ConfigError(f"{name}[{i}, {_col(names, j)}]", float(a[i, j]), "a finite number")
 
 
-def _check_where(name: str, ok: np.ndarray, a: np.ndarray, j: int, allowed: str) -> None:
+def _check_col(
+    stack: str, a: np.ndarray, j: int, names: dict[int, str], ok: np.ndarray, allowed: str
+) -> None:
+    """Raise for the first run whose column ``j`` is not ``ok``, naming ``stack[i, name]``."""
     bad = np.nonzero(~ok)[0]
     if bad.size:
         i = int(bad[0])
-        raise ConfigError(f"{name}[{i}]", float(a[i, j]) if a.ndim == 2 else a[i], allowed)
+        raise ConfigError(f"{stack}[{i}, {_col(names, j)}]", float(a[i, j]), allowed)
 
 
 def _validate(
@@ -396,33 +400,27 @@ def _validate(
     _check_finite("y0", y0, {})
     _check_finite("bounds", bounds.reshape(len(bounds), 12), {})
     for j in (L.P_M, L.P_IX, L.P_IY, L.P_IZ, L.P_L, L.P_B, L.P_D, L.P_WMAX):
-        _check_where(f"P[:, {_P_NAMES[j]}]", P[:, j] > 0.0, P, j, "> 0")
+        _check_col("P", P, j, _P_NAMES, P[:, j] > 0.0, "> 0")
     for j in (L.P_G, L.P_JR, L.P_WMIN, L.P_TAU):
-        _check_where(f"P[:, {_P_NAMES[j]}]", P[:, j] >= 0.0, P, j, ">= 0")
-    _check_where("P[:, omega_min]", P[:, L.P_WMIN] < P[:, L.P_WMAX], P, L.P_WMIN, "< omega_max")
-    _check_where("P[:, model]", np.isin(P[:, L.P_MODEL], (0.0, 1.0)), P, L.P_MODEL, "0 or 1")
-    _check_where("P[:, rotor_saturation]", np.isin(P[:, L.P_SAT], (0.0, 1.0)), P, L.P_SAT, "0 or 1")
+        _check_col("P", P, j, _P_NAMES, P[:, j] >= 0.0, ">= 0")
+    _check_col("P", P, L.P_WMIN, _P_NAMES, P[:, L.P_WMIN] < P[:, L.P_WMAX], "< omega_max")
+    for j in (L.P_MODEL, L.P_SAT):
+        _check_col("P", P, j, _P_NAMES, np.isin(P[:, j], (0.0, 1.0)), "0 or 1")
     kind = C[:, L.C_KIND]
-    _check_where("C[:, kind]", np.isin(kind, list(_NXC_OF_KIND)), C, L.C_KIND, "0, 1 or 2")
-    expected = np.vectorize(lambda k: _NXC_OF_KIND[int(k)])(kind)
-    _check_where(
-        "C[:, n_states]",
-        C[:, L.C_NXC] == expected,
-        C,
-        L.C_NXC,
-        "4 (backstepping, BLF), 15 (adaptive)",
+    _check_col("C", C, L.C_KIND, _C_NAMES, np.isin(kind, list(_NXC_OF_KIND)), "0, 1 or 2")
+    expected = np.array([_NXC_OF_KIND[int(k)] for k in kind])
+    _check_col(
+        "C", C, L.C_NXC, _C_NAMES, C[:, L.C_NXC] == expected, "4 (backstepping, BLF), 15 (adaptive)"
     )
     for j in (L.C_WN, L.C_ZETA, L.C_U1MIN, *range(L.C_K, L.C_K + 12), *range(L.C_NOM, L.C_NOM + 4)):
-        _check_where(f"C[:, {_col(_C_NAMES, j)}]", C[:, j] > 0.0, C, j, "> 0")
+        _check_col("C", C, j, _C_NAMES, C[:, j] > 0.0, "> 0")
     mt = C[:, L.C_MAXTILT]
-    _check_where("C[:, max_tilt]", (mt > 0.0) & (mt < math.pi / 2), C, L.C_MAXTILT, "in (0, pi/2)")
+    _check_col("C", C, L.C_MAXTILT, _C_NAMES, (mt > 0.0) & (mt < math.pi / 2), "in (0, pi/2)")
     rk = R[:, L.R_KIND]
-    _check_where(
-        "R[:, kind]", np.isin(rk, np.arange(L.REF_ATTITUDE + 1)), R, L.R_KIND, "a REF_* kind"
-    )
+    ok = np.isin(rk, np.arange(L.REF_ATTITUDE + 1))
+    _check_col("R", R, L.R_KIND, {L.R_KIND: "kind"}, ok, f"a REF_* kind in [0, {L.REF_ATTITUDE}]")
     lo, hi = bounds[:, :, 0], bounds[:, :, 1]
-    okb = (lo < 0.0) & (hi > 0.0)
-    bad = np.argwhere(~okb)
+    bad = np.argwhere(~((lo < 0.0) & (hi > 0.0)))
     if bad.size:
         i, a = (int(v) for v in bad[0])
         raise ConfigError(
@@ -431,8 +429,9 @@ def _validate(
             "[lower, upper] with lower < 0 < upper",
         )
     # the plant's roll and pitch are slots 0 and 2 in either plant form
-    tilt_ok = (np.abs(y0[:, 0]) < tilt) & (np.abs(y0[:, 2]) < tilt)
-    _check_where("y0", tilt_ok, y0, 0, f"|phi|, |theta| < tilt_limit = {tilt:.4g} rad")
+    for j, name in ((0, "phi"), (2, "theta")):
+        ok = np.abs(y0[:, j]) < tilt
+        _check_col("y0", y0, j, {j: name}, ok, f"|{name}| < tilt_limit = {tilt:.4g} rad")
 
 
 # ---------------------------------------------------------------------------
@@ -901,8 +900,14 @@ def simulate_arrays(
         raise ConfigError("P", P.shape, "at least one run")
     C = _as_stack("C", inputs.C, n, L.NC)
     R = _as_stack("R", inputs.R, n, L.NR)
-    y0 = _as_stack("y0", inputs.y0, n, NY)
-    bounds = np.ascontiguousarray(np.asarray(inputs.bounds, dtype=float))
+    y0 = _as_stack("y0", inputs.y0, n, L.NXP + int(np.max(C[:, L.C_NXC], initial=0)), at_least=True)
+    if y0.shape[1] > NY:
+        raise ConfigError("y0", y0.shape, f"at most {NY} columns")
+    y0 = np.pad(y0, ((0, 0), (0, NY - y0.shape[1]))) if y0.shape[1] < NY else y0
+    if inputs.bounds is None:
+        bounds = np.broadcast_to(PAPER_CONSTRAINTS.bounds(), (n, 6, 2)).copy()
+    else:
+        bounds = np.ascontiguousarray(np.asarray(inputs.bounds, dtype=float))
     if bounds.shape != (n, 6, 2):
         raise ConfigError("bounds", bounds.shape, f"shape ({n}, 6, 2)")
     _validate(P, C, R, y0, bounds, settings.tilt_limit)

@@ -25,7 +25,6 @@ from .outer import attitude_command, desired_attitude, gains_of
 
 __all__ = ["Backstepping", "BacksteppingGains", "backstepping_eval"]
 
-from .._jit import inline_kernel
 from .._jit import kernel as jit
 
 
@@ -82,7 +81,7 @@ def channel_law(
     return v, e1, e2
 
 
-@inline_kernel
+@jit
 def backstepping_eval(
     C: np.ndarray,
     t: float,

@@ -35,7 +35,6 @@ from .outer import attitude_command, desired_attitude, gains_of
 
 __all__ = ["BLF", "BLFGains", "blf_eval", "blf_channel"]
 
-from .._jit import inline_kernel
 from .._jit import kernel as jit
 
 E_LO = L.C_EXTRA
@@ -156,7 +155,7 @@ def blf_channel(
     return v, e1, e2, d, kb, alpha, alpha_dot
 
 
-@inline_kernel
+@jit
 def blf_eval(
     C: np.ndarray,
     t: float,

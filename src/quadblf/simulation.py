@@ -968,9 +968,7 @@ def _result(
     names = controller.diagnostic_names()
     diagnostics = {n: rec[L.REC_DIAG + L.DIAG_NAMES.index(n)] for n in names}
     sat = rec[L.REC_SAT].astype(np.int64)
-    out_of_range = np.empty((sat.size, 4), dtype=bool)
-    for i in range(4):
-        out_of_range[:, i] = ((sat >> i) & 1).astype(bool)
+    out_of_range = ((sat[:, None] >> np.arange(4)) & 1).astype(bool)
     return SimResult(
         t=rec[L.REC_T],
         x=rec[L.REC_X : L.REC_X + L.NX].T,

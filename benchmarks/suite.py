@@ -147,29 +147,37 @@ def _controllers() -> dict[str, Any]:
 
 
 def bench_single(repeats: int, duration: float) -> dict[str, dict[str, float]]:
-    """Median wall time of simulate() and of its kernel, per controller (warm)."""
+    """Median (and min) wall time of simulate() and of its kernel, per controller (warm).
+
+    The controllers take turns (round robin), so that load from other processes
+    on a shared machine affects them alike.
+    """
     from quadblf.simulation import SimSettings, simulate
 
     settings = SimSettings(duration=duration)
-    out = {}
-    for name, ctrl in _controllers().items():
+    ctrls = _controllers()
+    total: dict[str, list[float]] = {k: [] for k in ctrls}
+    kernel: dict[str, list[float]] = {k: [] for k in ctrls}
+    status = {}
+    for ctrl in ctrls.values():
         simulate(ctrl, settings=settings)  # compile / load, warm caches
-        total, kernel = [], []
-        status = ""
-        for _ in range(repeats):
+    for _ in range(repeats):
+        for name, ctrl in ctrls.items():
             tic = time.perf_counter()
             r = simulate(ctrl, settings=settings)
-            total.append(time.perf_counter() - tic)
-            kernel.append(r.wall_time)
-            status = r.status.value
-        out[name] = {
-            "total_s": statistics.median(total),
-            "kernel_s": statistics.median(kernel),
-            "min_total_s": min(total),
+            total[name].append(time.perf_counter() - tic)
+            kernel[name].append(r.wall_time)
+            status[name] = r.status.value
+    return {
+        name: {
+            "total_s": statistics.median(total[name]),
+            "kernel_s": statistics.median(kernel[name]),
+            "min_total_s": min(total[name]),
             "steps": settings.n_steps,
-            "status": status,
+            "status": status[name],
         }
-    return out
+        for name in ctrls
+    }
 
 
 _FIRST_CALL = """
@@ -346,6 +354,7 @@ def render(res: dict[str, Any]) -> tuple[str, str]:
             (
                 f"warm {label} paper run, {name}",
                 f"{1e3 * v['total_s']:.2f} ms (kernel {1e3 * v['kernel_s']:.2f} ms)",
+                f"median of {res['repeats']}; fastest {1e3 * v['min_total_s']:.2f} ms; "
                 f"{v['steps'] / v['total_s']:.3g} steps/s",
             )
         )
@@ -564,7 +573,8 @@ def main(argv: list[str] | None = None) -> int:
     res: dict[str, Any] = {"load_before": _loadavg(), "smoke": smoke}
     res["machine"] = machine_info()
     print("single runs ...", file=sys.stderr)
-    res["single"] = bench_single(1 if smoke else max(5, args.repeats), duration)
+    res["repeats"] = 1 if smoke else max(5, args.repeats)
+    res["single"] = bench_single(res["repeats"], duration)
     if not smoke:
         print("fresh processes ...", file=sys.stderr)
         res["first_call"] = bench_first_call()

@@ -551,7 +551,7 @@ def _targets(res: dict[str, Any]) -> list[str]:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="quadblf bench", description=__doc__.split("\n\n")[0])
     ap.add_argument("--out", type=Path, default=REPO / "docs" / "performance.md")
-    ap.add_argument("--repeats", type=int, default=7, help="warm single runs per controller")
+    ap.add_argument("--repeats", type=int, default=21, help="warm single runs per controller")
     ap.add_argument("--sizes", default="1,100,10000", help="batch sizes (comma separated)")
     ap.add_argument("--rotorpy-python", default=None, help="a Python that can import rotorpy")
     ap.add_argument("--rotorpy-repeats", type=int, default=1)

@@ -164,7 +164,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="run the benchmarks (benchmarks/suite.py): print a table, write docs/performance.md",
     )
     bench.add_argument("--out", type=Path, default=None, help="default docs/performance.md")
-    bench.add_argument("--repeats", type=int, default=7, help="warm runs per controller (>= 5)")
+    bench.add_argument("--repeats", type=int, default=21, help="warm runs per controller (>= 5)")
     bench.add_argument("--sizes", default="1,100,10000", help="batch sizes, comma separated")
     bench.add_argument("--rotorpy-python", default=None, help="a Python that imports rotorpy")
     bench.add_argument("--rotorpy-repeats", type=int, default=1, help="30-s RotorPy runs")

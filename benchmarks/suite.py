@@ -486,26 +486,27 @@ controller).
   10 ms backstepping run; `record_every` reduces it.
 
 **SIMD across drones: measured, not adopted.** The options of the issue are
-measured by `benchmarks/simd_options.py` (section above when run with
-`--simd`). A branch-free fdlibm-style sin/cos that LLVM vectorises is 2-3x
-faster than glibc's scalar `sin`/`cos` and accurate to 1.3 ulp, but it differs
-from glibc in 2-25 % of the results by one ulp, and the sensitivity table shows
-what one ulp does to the paper runs: with the adaptive controller's paper gains
-and a motor lag, or the BLF controller with a motor lag, the runs are chaotic
-and a one-ulp change of the mass moves the state by 6 % to 150 % (and the
-tilt-limit time). The required rtol 1e-9 agreement with the existing results
-therefore holds only for arithmetic bit-identical to glibc's, and the single
-implementation rules out a batch-only trig. The other routes have the same
+measured by `benchmarks/simd_options.py` (the section below, with `--simd`). A
+branch-free fdlibm-style sin/cos that LLVM vectorises is 2-3x faster than
+glibc's scalar `sin`/`cos` and accurate to 1.3 ulp, but it differs from glibc
+in 2-25 % of the results by one ulp, and the sensitivity table shows what one
+ulp does to the paper runs: with the adaptive controller's paper gains and a
+motor lag, or the BLF controller with a motor lag, the runs are chaotic and a
+one-ulp change of the mass moves the state by 6 % to 150 % (and the tilt-limit
+time). The required rtol 1e-9 agreement with the existing results therefore
+holds only for arithmetic bit-identical to glibc's, and the single
+implementation rules out a batch-only trig. The other routes meet the same
 obstacle: NumPy's `np.sin` is glibc-identical here but not vectorised (and not
 callable per element from a kernel), PyPI's llvmlite has no SVML, and another
 compiler (C with libmvec) brings libmvec's 4-ulp functions plus a second
-implementation. With glibc's functions, the structure-of-arrays layout gains
-~25 % over one drone at a time on the PD ceiling model, which is not worth a
-second layout of every control law: one step of the backstepping paper run
-spends about 100 ns in glibc's sin/cos/asin alone, so on 2 cores no kernel
-calling them exceeds ~2e7 drone-steps/s even if everything else were free
-(measured bound above). The batch kernel stays one drone at a time at ~3.6e6
-drone-steps/s per core, scaling linearly with the cores.
+implementation. With glibc's functions, structure-of-arrays blocks gain about a
+third over one drone at a time on the PD ceiling model, but one step of the
+backstepping paper run spends about 100 ns in glibc's sin/cos/asin alone (the
+measured bound below), so on 2 cores no kernel calling them can reach 2e7
+drone-steps/s, whatever else it does; a second, block-wise formulation of every
+control law would buy at most that third. The batch kernel therefore stays one
+drone at a time (about 3.9e6 drone-steps/s per core here, scaling linearly
+with the cores).
 """
 
 

@@ -113,23 +113,23 @@ def test_killed_worker_has_its_chunk_retried(sweep_file, tmp_path):
     with LocalCluster(
         n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None
     ) as cluster:
-        with Client(cluster) as client:
+        with Client(cluster) as client:  # closed before the sweep opens its own client
             pids = list(client.run(os.getpid).values())
-            killed = []
+        killed = []
 
-            def kill(n_written):
-                if n_written == 1 and not killed:
-                    os.kill(pids[0], signal.SIGKILL)
-                    killed.append(pids[0])
+        def kill(n_written):
+            if n_written == 1 and not killed:
+                os.kill(pids[0], signal.SIGKILL)
+                killed.append(pids[0])
 
-            t = run_sweep(
-                spec,
-                tmp_path / "dask",
-                scheduler=cluster.scheduler_address,
-                chunk_size=1,
-                progress=False,
-                on_chunk=kill,
-            )
+        t = run_sweep(
+            spec,
+            tmp_path / "dask",
+            scheduler=cluster.scheduler_address,
+            chunk_size=1,
+            progress=False,
+            on_chunk=kill,
+        )
     assert killed
     pd.testing.assert_frame_equal(t, expected)
 

@@ -36,6 +36,16 @@ m = { dist = "uniform", low = -0.3, high = 0.3 }
 Iy = { dist = "truncnormal", mean = 0.0, std = 0.1, low = -0.2, high = 0.2 }
 [initial_state]
 z = { dist = "normal", mean = 0.0, std = 0.05 }
+[wind]
+mean_speed = { dist = "uniform", low = 0.0, high = 3.0 }
+direction = { dist = "uniform", low = 0.0, high = 6.283185307179586 }
+turbulence = true
+gust_amplitude = { dist = "uniform", low = 0.0, high = 1.0 }
+gust_start = 1.0
+gust_duration = 1.0
+[noise]
+phi = 0.002
+z = 0.005
 """
 
 
@@ -210,3 +220,36 @@ def test_parse_defaults():
     spec = parse_sweep({})
     assert [c.name for c in spec.controllers] == ["backstepping", "adaptive", "blf"]
     assert spec.runs == 100 and spec.settings.duration == 30.0 and not spec.wind.active
+
+
+SCN = {"duration": 4.0, "reference": {"type": "hover", "position": [0.0, 0.0, 0.0]}}
+
+
+def test_wind_and_noise_reach_the_runs(tmp_path):
+    calm = parse_sweep(
+        {"sweep": {"runs": 3, "seed": 1}, "controllers": ["backstepping"], "scenario": SCN}
+    )
+    windy = parse_sweep(
+        {
+            "sweep": {"runs": 3, "seed": 1},
+            "controllers": ["backstepping"],
+            "scenario": SCN,
+            "wind": {"mean_speed": 3.0, "turbulence": True},
+        }
+    )
+    noisy = parse_sweep(
+        {
+            "sweep": {"runs": 3, "seed": 1},
+            "controllers": ["backstepping"],
+            "scenario": SCN,
+            "noise": {"phi": 0.01},
+        }
+    )
+    a = run_sweep(calm, tmp_path / "a", progress=False)
+    b = run_sweep(windy, tmp_path / "b", progress=False)
+    c = run_sweep(noisy, tmp_path / "c", progress=False)
+    # a 3 m/s wind along +x pushes the hovering drone off its x reference; no wind, no x error
+    assert np.all(a["rmse_x"] == 0.0)  # calm hover at the start point: no x error at all
+    assert np.all(b["rmse_x"] > 1e-3)
+    assert b["rmse_x"].nunique() == 3  # each run its own turbulence
+    assert np.all(c["rmse_phi"] > a["rmse_phi"]) and c["rmse_phi"].nunique() == 3

@@ -22,10 +22,14 @@ P_WMAX = 10
 P_MODEL = 11  # 0: paper eq. (2)/(4); 1: full rigid body (body rates p, q, r)
 P_SAT = 12  # 1: rotor-speed saturation on
 P_TAU = 13  # motor time constant (s); 0: no motor lag
-P_FX = 14  # constant external force in the paper frame (N), used by wind models
+P_FX = 14  # constant external force in the paper frame (N)
 P_FY = 15
 P_FZ = 16
-NP = 24
+P_DRAG = 17  # 1/2 rho C_D A (kg/m): quadratic drag on the air-relative velocity; 0: none
+P_WDT = 18  # sample step of the run's wind series (s); 0: still air
+P_NSEED = 19  # seed of the measurement noise (an integer < 2^53)
+P_NOISE = 20  # 12 standard deviations of the measurement noise, paper-state order
+NP = 32
 
 MODEL_PAPER = 0
 MODEL_RIGID_BODY = 1

@@ -150,6 +150,13 @@ class BatchInputs:
         ``[lower, upper]`` of the constraints each run's metrics use, in
         :data:`~quadblf.constraints.AXES` order; default the paper's
         (:data:`~quadblf.constraints.PAPER_CONSTRAINTS`) for every run.
+    wind : (K, n_w, 3), optional
+        Wind series (m/s, paper frame) sampled every ``P[:, P_WDT]`` s; run
+        ``i`` uses ``wind[wind_index[i]]`` (and still air for an index < 0 or
+        ``P[i, P_WDT] = 0``). Wind acts through the drag ``P[:, P_DRAG]``.
+    wind_index : (N,) int, optional
+        Which series each run uses; default ``arange(N)`` when ``wind`` has N
+        series, else ``-1`` (still air).
     """
 
     P: np.ndarray
@@ -157,6 +164,8 @@ class BatchInputs:
     R: np.ndarray
     y0: np.ndarray
     bounds: np.ndarray | None = None
+    wind: np.ndarray | None = None
+    wind_index: np.ndarray | None = None
 
     def __len__(self) -> int:
         return int(self.P.shape[0])
@@ -343,6 +352,10 @@ _P_NAMES = {
     L.P_FX: "fx",
     L.P_FY: "fy",
     L.P_FZ: "fz",
+    L.P_DRAG: "drag",
+    L.P_WDT: "wind_dt",
+    L.P_NSEED: "noise_seed",
+    **{L.P_NOISE + j: f"noise_std[{j}]" for j in range(12)},
 }
 _C_NAMES = {
     L.C_KIND: "kind",
@@ -391,6 +404,39 @@ def _check_col(
         raise ConfigError(f"{stack}[{i}, {_col(names, j)}]", float(a[i, j]), allowed)
 
 
+def _wind_inputs(inputs: BatchInputs, P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The stacked wind series and each run's index into them, checked."""
+    n = P.shape[0]
+    if inputs.wind is None:
+        if inputs.wind_index is not None:
+            raise ConfigError("wind_index", "given", "None without wind series")
+        if np.any(P[:, L.P_WDT] > 0.0):
+            i = int(np.argmax(P[:, L.P_WDT] > 0.0))
+            raise ConfigError(f"P[{i}, wind_dt]", float(P[i, L.P_WDT]), "0 without wind series")
+        return np.zeros((1, 1, 3)), np.full(n, -1, dtype=np.int64)
+    wind = np.ascontiguousarray(np.asarray(inputs.wind, dtype=float))
+    if wind.ndim != 3 or wind.shape[2] != 3 or wind.shape[1] < 1 or wind.shape[0] < 1:
+        raise ConfigError("wind", wind.shape, "an array of shape (K, n_w, 3)")
+    if not np.all(np.isfinite(wind)):
+        raise ConfigError("wind", "non-finite samples", "finite wind velocities")
+    if inputs.wind_index is None:
+        if wind.shape[0] != n:
+            raise ConfigError(
+                "wind_index", None, f"given when wind has {wind.shape[0]} series for {n} runs"
+            )
+        index = np.arange(n, dtype=np.int64)
+    else:
+        index = np.asarray(inputs.wind_index)
+        if index.shape != (n,) or not np.issubdtype(index.dtype, np.integer):
+            raise ConfigError("wind_index", index.shape, f"{n} integers")
+        if np.any(index >= wind.shape[0]):
+            raise ConfigError(
+                "wind_index", int(index.max()), f"indices < {wind.shape[0]} (or < 0: still air)"
+            )
+        index = index.astype(np.int64)
+    return wind, index
+
+
 def _validate(
     P: np.ndarray, C: np.ndarray, R: np.ndarray, y0: np.ndarray, bounds: np.ndarray, tilt: float
 ) -> None:
@@ -401,7 +447,16 @@ def _validate(
     _check_finite("bounds", bounds.reshape(len(bounds), 12), {})
     for j in (L.P_M, L.P_IX, L.P_IY, L.P_IZ, L.P_L, L.P_B, L.P_D, L.P_WMAX):
         _check_col("P", P, j, _P_NAMES, P[:, j] > 0.0, "> 0")
-    for j in (L.P_G, L.P_JR, L.P_WMIN, L.P_TAU):
+    for j in (
+        L.P_G,
+        L.P_JR,
+        L.P_WMIN,
+        L.P_TAU,
+        L.P_DRAG,
+        L.P_WDT,
+        L.P_NSEED,
+        *range(L.P_NOISE, L.P_NOISE + 12),
+    ):
         _check_col("P", P, j, _P_NAMES, P[:, j] >= 0.0, ">= 0")
     _check_col("P", P, L.P_WMIN, _P_NAMES, P[:, L.P_WMIN] < P[:, L.P_WMAX], "< omega_max")
     for j in (L.P_MODEL, L.P_SAT):
@@ -446,6 +501,8 @@ def _batch_kernel(
     R: np.ndarray,
     Y0: np.ndarray,
     B: np.ndarray,
+    WIND: np.ndarray,
+    wind_index: np.ndarray,
     dt: float,
     n_steps: int,
     ctrl_every: int,
@@ -469,8 +526,8 @@ def _batch_kernel(
             if s < 0:
                 rec = rec[:, :0]
             out = run_kernel(
-                P[i], C[i], R[i], Y0[i], dt, n_steps, ctrl_every, rec_every, tilt_limit,
-                rec, met[i], B[i], tol, steady_last,
+                P[i], C[i], R[i], Y0[i], WIND[max(wind_index[i], 0)], dt, n_steps, ctrl_every,
+                rec_every, tilt_limit, rec, met[i], B[i], tol, steady_last,
             )  # fmt: skip
             n_rec[i] = out[1]
 
@@ -911,6 +968,7 @@ def simulate_arrays(
     if bounds.shape != (n, 6, 2):
         raise ConfigError("bounds", bounds.shape, f"shape ({n}, 6, 2)")
     _validate(P, C, R, y0, bounds, settings.tilt_limit)
+    wind, wind_index = _wind_inputs(inputs, P)
     tol = check_positive("tol", tol, "m")
     steady_last = check_positive("steady_last", steady_last, "s")
     rec_every = settings.record_every if record_every is None else record_every
@@ -949,9 +1007,9 @@ def simulate_arrays(
         numba.set_num_threads(int(n_threads))
         with numba.parallel_chunksize(1):  # dynamic scheduling of the chunks
             _batch_kernel(
-                P, C, R, y0, B, settings.dt, settings.n_steps, settings.control_every,
-                rec_every, settings.tilt_limit, tol, steady_last, slot, recs, met, n_rec,
-                int(chunk),
+                P, C, R, y0, B, wind, wind_index, settings.dt, settings.n_steps,
+                settings.control_every, rec_every, settings.tilt_limit, tol, steady_last, slot,
+                recs, met, n_rec, int(chunk),
             )  # fmt: skip
     finally:
         numba.set_num_threads(old_threads)

@@ -26,9 +26,10 @@ from __future__ import annotations
 import math
 from typing import Any
 
-import numba
 import numpy as np
 
+from . import _layout as L
+from ._jit import kernel
 from .errors import ConfigError
 from .parameters import MAMBO_RHO
 from .wind import DrydenTurbulence, Gust, WindModel
@@ -48,7 +49,7 @@ DEFAULT_DRAG_AREA = 0.008
 WIND_DT = 0.01
 """Sample step of wind series (s)."""
 
-jit = numba.njit(cache=True, error_model="numpy")
+jit = kernel
 
 
 def drag_constant(drag_area: float = DEFAULT_DRAG_AREA, rho: float = MAMBO_RHO) -> float:
@@ -177,3 +178,46 @@ def check_seed(field: str, seed: Any) -> int:
     ):
         raise ConfigError(field, seed, "an integer in [0, 2**62)")
     return int(seed)
+
+
+@jit
+def add_wind_drag(t: float, y: np.ndarray, P: np.ndarray, wind: np.ndarray, dy: np.ndarray) -> None:
+    """Add the drag acceleration of the run's wind (and of still air) to ``dy``.
+
+    ``y``, ``dy``: plant state and its derivative (paper order: z', x', y' in
+    slots 7, 9, 11); ``wind``: the run's wind samples ``(n, 3)`` every
+    ``P[P_WDT]`` s (still air when ``P[P_WDT] = 0``). Nothing happens when
+    ``P[P_DRAG] = 0``.
+    """
+    kd = P[L.P_DRAG]
+    if kd == 0.0:
+        return
+    wx = 0.0
+    wy = 0.0
+    wz = 0.0
+    if P[L.P_WDT] > 0.0:
+        wx, wy, wz = wind_at(wind, P[L.P_WDT], t)
+    ax, ay, az = drag_acceleration(kd / P[L.P_M], wx, wy, wz, y[9], y[11], y[7])
+    dy[9] += ax
+    dy[11] += ay
+    dy[7] += az
+
+
+@jit
+def add_measurement_noise(P: np.ndarray, k: int, x: np.ndarray, noise: np.ndarray) -> None:
+    """Draw the noise of step ``k`` into ``noise`` (12,) and add it to ``x`` (paper form)."""
+    seed = int(P[L.P_NSEED])
+    for i in range(L.NX):
+        s = P[L.P_NOISE + i]
+        n = s * normal_from_counter(seed, k, i) if s > 0.0 else 0.0
+        noise[i] = n
+        x[i] += n
+
+
+@jit
+def noise_active(P: np.ndarray) -> bool:
+    """True if any measurement-noise standard deviation is positive."""
+    for i in range(L.NX):
+        if P[L.P_NOISE + i] > 0.0:
+            return True
+    return False

@@ -24,14 +24,15 @@ still runnable with ``NUMBA_DISABLE_JIT=1``).
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 
 from . import _layout as L
 from .errors import ConfigError, check_choice, check_positive
-from .parameters import MAMBO, VehicleParams
+from .parameters import MAMBO, MAMBO_RHO, VehicleParams
 
 __all__ = [
     "PlantSettings",
@@ -66,17 +67,67 @@ class PlantSettings:
         First-order motor lag ``w' = (w_cmd - w) / tau`` in seconds; ``0``
         (default) means none. **An assumption of this project**: no motor time
         constant is published for the Mambo.
+    drag_area : float
+        ``C_D A`` (m^2) of the quadratic drag ``F = 1/2 rho C_D A |v_w - v| (v_w - v)``
+        on the air-relative velocity (:mod:`quadblf.disturbances`); it is how
+        wind reaches the plant. ``0`` (default): no aerodynamic drag, as in the
+        paper's model; the Mambo's is about 0.008 m^2 (our estimate).
+    noise_std : mapping of state name to float, or 12 floats
+        Standard deviation of the measurement noise added to the state the
+        controller sees at each controller sample (paper-state names, e.g.
+        ``{"phi": 0.002, "z": 0.01}``; rad, rad/s, m, m/s). Default none.
+        The plant and the metrics use the true state.
+    noise_seed : int
+        Seed of the noise, an integer in [0, 2^52); the noise depends only
+        on the seed, the step and the state index.
     """
 
     model: Literal["paper", "rigid_body"] = "paper"
     rotor_saturation: bool = False
     motor_time_constant: float = 0.0
+    drag_area: float = 0.0
+    noise_std: Any = ()
+    noise_seed: int = 0
 
     def __post_init__(self) -> None:
         check_choice("plant.model", self.model, ("paper", "rigid_body"))
         if not isinstance(self.rotor_saturation, bool):
             raise ConfigError("plant.rotor_saturation", self.rotor_saturation, "true or false")
         check_positive("plant.motor_time_constant", self.motor_time_constant, "s", allow_zero=True)
+        check_positive("plant.drag_area", self.drag_area, "m^2", allow_zero=True)
+        from .simulation import STATE_NAMES
+
+        std = self.noise_std
+        if isinstance(std, Mapping):
+            values = [0.0] * L.NX
+            for key, v in std.items():
+                if key not in STATE_NAMES:
+                    raise ConfigError(
+                        f"plant.noise_std.{key}", v, "a state among " + ", ".join(STATE_NAMES)
+                    )
+                values[STATE_NAMES.index(key)] = check_positive(
+                    f"plant.noise_std.{key}", v, allow_zero=True
+                )
+            std = tuple(values)
+        else:
+            std = tuple(std)
+            if std and len(std) != L.NX:
+                raise ConfigError(
+                    "plant.noise_std", std, "12 values (paper-state order) or a table by state name"
+                )
+            std = tuple(
+                check_positive(f"plant.noise_std.{STATE_NAMES[i]}", v, allow_zero=True)
+                for i, v in enumerate(std)
+            )
+        object.__setattr__(self, "noise_std", std if any(v > 0 for v in std) else ())
+        seed = self.noise_seed
+        if (
+            isinstance(seed, bool)
+            or not isinstance(seed, int | np.integer)
+            or not 0 <= int(seed) < 2**52
+        ):
+            raise ConfigError("plant.noise_seed", seed, "an integer in [0, 2**52)")
+        object.__setattr__(self, "noise_seed", int(seed))
 
 
 def pack_plant(vehicle: VehicleParams = MAMBO, settings: PlantSettings | None = None) -> np.ndarray:
@@ -93,6 +144,10 @@ def pack_plant(vehicle: VehicleParams = MAMBO, settings: PlantSettings | None = 
     p[L.P_MODEL] = L.MODEL_RIGID_BODY if settings.model == "rigid_body" else L.MODEL_PAPER
     p[L.P_SAT] = 1.0 if settings.rotor_saturation else 0.0
     p[L.P_TAU] = settings.motor_time_constant
+    p[L.P_DRAG] = 0.5 * MAMBO_RHO * settings.drag_area
+    p[L.P_NSEED] = settings.noise_seed
+    if settings.noise_std:
+        p[L.P_NOISE : L.P_NOISE + L.NX] = settings.noise_std
     return p
 
 

@@ -31,6 +31,7 @@ from . import _layout as L
 from ._jit import engine, inline_kernel, kernel
 from .control.base import Controller
 from .control.dispatch import controller_constrain, controller_eval, controller_needs_state
+from .disturbances import WIND_DT, add_measurement_noise, add_wind_drag, noise_active
 from .dynamics import (
     PlantSettings,
     actuate,
@@ -275,6 +276,9 @@ def _stage(
     xm: np.ndarray,
     r: np.ndarray,
     u_scr: np.ndarray,
+    wind: np.ndarray,
+    noise: np.ndarray,
+    noisy: bool,
 ) -> None:
     """Derivative of the augmented state at one RK4 stage.
 
@@ -283,15 +287,22 @@ def _stage(
     commanded attitude in ``diag``, read only). Controllers whose state
     dynamics depend on the plant (adaptive) also get the reference at ``t``,
     which is taken as already in ``r`` when ``ref_ready`` (RK4 stages 2 and 3
-    share their time).
+    share their time). The wind's drag (``wind``, see
+    :func:`~quadblf.disturbances.add_wind_drag`) acts on the plant; the
+    controller sees the stage state plus the measurement noise held since the
+    last sample (``noise``, when ``noisy``).
     """
     plant_rhs(y, u_app, w_held, P, dy)
+    add_wind_drag(t, y, P, wind, dy)
     if with_controller:
         wr = 0.0
         if controller_needs_state(C):
             if not ref_ready:
                 reference_kernel(R, t, r)
             plant_to_paper_state(y, P, xm)
+            if noisy:
+                for i in range(L.NX):
+                    xm[i] += noise[i]
             wr = _omega_r(y, P, w_held)
         controller_eval(C, t, xm, yc, r, wr, u_cmd, False, u_scr, dyc, diag)
 
@@ -302,6 +313,7 @@ def run_kernel(
     C: np.ndarray,
     R: np.ndarray,
     y0: np.ndarray,
+    wind: np.ndarray,
     dt: float,
     n_steps: int,
     ctrl_every: int,
@@ -322,6 +334,9 @@ def run_kernel(
     y0 : (NXP + C[C_NXC],)
         Augmented initial state: 16 plant states (12 rigid-body, 4 motor)
         followed by the controller states.
+    wind : (n_w, 3)
+        Wind velocity samples (m/s, paper frame) every ``P[P_WDT]`` s, acting
+        through the drag ``P[P_DRAG]``; unused when ``P[P_WDT] = 0``.
     dt, n_steps, ctrl_every, rec_every, tilt_limit
         Step (s), number of steps, controller period and record period (in
         steps), tilt limit (rad).
@@ -367,6 +382,7 @@ def run_kernel(
         C,
         R,
         y0,
+        wind,
         dt,
         n_steps,
         ctrl_every,
@@ -410,8 +426,10 @@ _W_WIDTH = max(L.NXP, L.NXC_MAX, L.NREF, L.ND)
     _W_WHELD,
     _W_XCDOT,
     _W_DIAG,
-) = range(23)
-_W_ROWS = 23
+    _W_XN,
+    _W_NOISE,
+) = range(25)
+_W_ROWS = 25
 
 
 @kernel
@@ -420,6 +438,7 @@ def _run_loop(
     C: np.ndarray,
     R: np.ndarray,
     y0: np.ndarray,
+    wind: np.ndarray,
     dt: float,
     n_steps: int,
     ctrl_every: int,
@@ -464,6 +483,9 @@ def _run_loop(
     w_held = W[_W_WHELD, :4]
     xcdot_s = W[_W_XCDOT]
     diag = W[_W_DIAG, : L.ND]
+    xn = W[_W_XN, : L.NX]  # the state the controller sees (with measurement noise)
+    noise = W[_W_NOISE, : L.NX]  # the noise drawn at the last sample
+    noisy = noise_active(P)
     record = rec.shape[1] > 0
     n_buf = 0
     measure = met.shape[0] > 0
@@ -500,9 +522,17 @@ def _run_loop(
             reference_kernel(R, t, r)
             plant_to_paper_state(y, P, xm)
             wr = _omega_r(y, P, w_held)
-            code, axis, value = controller_eval(
-                C, t, xm, yc, r, wr, u_cmd, True, u_new, xcdot_s, diag
-            )
+            if noisy:
+                for i in range(L.NX):
+                    xn[i] = xm[i]
+                add_measurement_noise(P, k, xn, noise)
+                code, axis, value = controller_eval(
+                    C, t, xn, yc, r, wr, u_cmd, True, u_new, xcdot_s, diag
+                )
+            else:
+                code, axis, value = controller_eval(
+                    C, t, xm, yc, r, wr, u_cmd, True, u_new, xcdot_s, diag
+                )
             if code == L.CODE_BARRIER:
                 status = L.ST_BARRIER
                 t_event = t
@@ -566,6 +596,9 @@ def _run_loop(
             xm_s,
             r_s,
             u_scr,
+            wind,
+            noise,
+            noisy,
         )
         if sample:
             for i in range(nxc):
@@ -592,6 +625,9 @@ def _run_loop(
             xm_s,
             r_s,
             u_scr,
+            wind,
+            noise,
+            noisy,
         )
         for i in range(L.NXP):
             yt[i] = y[i] + hh * k2[i]
@@ -615,6 +651,9 @@ def _run_loop(
             xm_s,
             r_s,
             u_scr,
+            wind,
+            noise,
+            noisy,
         )
         for i in range(L.NXP):
             yt[i] = y[i] + h * k3[i]
@@ -638,6 +677,9 @@ def _run_loop(
             xm_s,
             r_s,
             u_scr,
+            wind,
+            noise,
+            noisy,
         )
         bad = -1
         for i in range(L.NXP):
@@ -833,6 +875,26 @@ def _event_quantity(status: Status, axis: int) -> str:
     return ""
 
 
+_STILL_AIR = np.zeros((1, 3))
+
+
+def _check_wind(wind: Any, wind_dt: float, plant: PlantSettings) -> np.ndarray:
+    """The wind samples as a C-contiguous (n, 3) array, checked; still air for None."""
+    if wind is None:
+        return _STILL_AIR
+    W = np.ascontiguousarray(np.asarray(wind, dtype=float))
+    if W.ndim != 2 or W.shape[1] != 3 or W.shape[0] < 1:
+        raise ConfigError("wind", W.shape, "an array of shape (n, 3) (m/s, paper frame)")
+    if not np.all(np.isfinite(W)):
+        raise ConfigError("wind", "non-finite samples", "finite wind velocities")
+    check_positive("wind_dt", wind_dt, "s")
+    if plant.drag_area <= 0.0:
+        raise ConfigError(
+            "plant.drag_area", plant.drag_area, "> 0 (m^2) for the wind to act on the plant"
+        )
+    return W
+
+
 def simulate(
     controller: Controller,
     reference: Reference | None = None,
@@ -841,6 +903,8 @@ def simulate(
     plant: PlantSettings | None = None,
     settings: SimSettings | None = None,
     x0: np.ndarray | None = None,
+    wind: np.ndarray | None = None,
+    wind_dt: float = WIND_DT,
 ) -> SimResult:
     """Simulate one closed-loop run.
 
@@ -859,6 +923,13 @@ def simulate(
         Duration, step, controller rate. Default: 30 s at 1 ms.
     x0 : (12,) array, optional
         Initial paper-form state; default all zero (paper section 7).
+    wind : (n, 3) array, optional
+        Wind velocity (m/s, paper frame: z down) sampled every ``wind_dt``
+        seconds from t = 0 (held after its end), e.g. from
+        :func:`quadblf.disturbances.wind_series`. It acts through the drag of
+        ``plant.drag_area``, which must then be positive. Default: still air.
+    wind_dt : float
+        Sample step of ``wind`` (s).
 
     Returns
     -------
@@ -882,6 +953,9 @@ def simulate(
         )
 
     P = pack_plant(vehicle, plant)
+    W = _check_wind(wind, wind_dt, plant)
+    if wind is not None:
+        P[L.P_WDT] = wind_dt
     C = controller.pack(vehicle)
     R = reference.pack()
     xc0 = controller.initial_state(x0, reference, vehicle)
@@ -901,6 +975,7 @@ def simulate(
         C,
         R,
         y0,
+        W,
         settings.dt,
         n_steps,
         settings.control_every,

@@ -1,18 +1,28 @@
-"""From a sweep's draws to simulations and their per-run metrics."""
+"""From a sweep's draws to batch simulations and their per-run metrics.
+
+One controller's runs of a chunk go through :func:`quadblf.batch.simulate_arrays`
+(the compiled batch kernel, parallel over this machine's cores); the wind
+series are sampled here from each run's drawn wind speed, direction, gust and
+turbulence seed, and the measurement noise uses each run's drawn noise seed.
+"""
 
 from __future__ import annotations
 
+import math
+import re
 from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
 import pandas as pd
 
-from ..constraints import constraint_violations
+from .. import _layout as L
+from ..batch import BatchInputs, Run, pack_runs, simulate_arrays
+from ..disturbances import WIND_DT, wind_series
+from ..dynamics import PlantSettings
 from ..errors import ConfigError
-from ..metrics import summary
 from ..parameters import MAMBO
-from ..simulation import STATE_NAMES, simulate
+from ..simulation import STATE_NAMES
 from .spec import ControllerEntry, SweepSpec
 
 __all__ = ["metrics_for_runs", "METRIC_COLUMNS"]
@@ -39,14 +49,14 @@ METRIC_COLUMNS = (
 )
 
 
-def _row(result: Any, spec: SweepSpec) -> dict[str, Any]:
-    s = summary(result, tol=spec.convergence_tol, constraints=spec.constraints)
+def _row(s: dict[str, Any]) -> dict[str, Any]:
+    """A results row from a metrics dictionary in :func:`quadblf.metrics.summary` form."""
+    nan = math.nan
     row: dict[str, Any] = {
         "status": s["status"],
         "t_end": s["t_end"],
         "event_quantity": (s.get("event") or {}).get("quantity", ""),
     }
-    nan = float("nan")
     for a in AXES:
         row[f"rmse_{a}"] = s.get("rmse", {}).get(a, nan)
         row[f"max_{a}"] = s.get("max_abs_error", {}).get(a, nan)
@@ -61,11 +71,11 @@ def _row(result: Any, spec: SweepSpec) -> dict[str, Any]:
         row[k] = s.get(k, nan)
     ct = s.get("convergence_time")
     row["convergence_time"] = nan if ct is None else ct
-    row["projection_clips"] = result.projection_clips
-    v = constraint_violations(result, spec.constraints) if result.t.size else {}
+    row["projection_clips"] = s.get("projection_clips", 0)
+    cv = s.get("constraint_violations", {})
     total = 0
     for a in AXES:
-        va = v.get(a, {"count": 0, "time_outside": 0.0, "peak_ratio": nan})
+        va = cv.get(a, {"count": 0, "time_outside": 0.0, "peak_ratio": nan})
         row[f"viol_count_{a}"] = va["count"]
         row[f"viol_time_{a}"] = va["time_outside"]
         row[f"peak_ratio_{a}"] = va["peak_ratio"]
@@ -76,7 +86,7 @@ def _row(result: Any, spec: SweepSpec) -> dict[str, Any]:
 
 def _refused(axis: str) -> dict[str, Any]:
     """A BLF run whose initial error lies outside a barrier: refused, recorded as such."""
-    row: dict[str, Any] = {c: float("nan") for c in METRIC_COLUMNS}
+    row: dict[str, Any] = {c: math.nan for c in METRIC_COLUMNS}
     row.update(
         status="refused_start", t_end=0.0, event_quantity=axis, projection_clips=0, violations=0
     )
@@ -85,30 +95,67 @@ def _refused(axis: str) -> dict[str, Any]:
     return row
 
 
+def _plant(spec: SweepSpec, draw: dict[str, Any]) -> PlantSettings:
+    p = spec.plant
+    return PlantSettings(
+        model=p.model,
+        rotor_saturation=p.rotor_saturation,
+        motor_time_constant=p.motor_time_constant,
+        drag_area=spec.wind.drag_area if spec.wind_enabled else 0.0,
+        noise_std=dict(spec.noise),
+        noise_seed=int(draw["noise_seed"]) % 2**52,
+    )
+
+
+def _wind(spec: SweepSpec, draw: dict[str, Any]) -> np.ndarray:
+    w = spec.wind
+    return wind_series(
+        spec.settings.duration,
+        mean_speed=draw["wind_speed"],
+        direction=draw["wind_direction"],
+        turbulence=w.turbulence,
+        gust_amplitude=draw["gust_amplitude"],
+        gust_start=w.gust_start,
+        gust_duration=w.gust_duration,
+        seed=int(draw["wind_seed"]),
+    )
+
+
 def metrics_for_runs(
     spec: SweepSpec, entry: ControllerEntry, indices: Sequence[int], draws: Sequence[dict[str, Any]]
 ) -> pd.DataFrame:
-    """Simulate ``entry``'s controller on the drawn plants; one metrics row per run."""
-    rows = []
+    """Simulate ``entry``'s controller on the drawn plants, winds and noises; one row per run."""
+    runs = []
     for draw in draws:
         rel = {k[4:]: v for k, v in draw.items() if k.startswith("unc_")}
-        vehicle = MAMBO.with_errors(**rel)
         x0 = np.zeros(len(STATE_NAMES))
         for name, _ in spec.initial_state:
             x0[STATE_NAMES.index(name)] = draw[f"x0_{name}"]
+        runs.append(
+            Run(entry.controller, spec.reference, MAMBO.with_errors(**rel), _plant(spec, draw), x0)
+        )
+    rows: list[dict[str, Any] | None] = [None] * len(runs)
+    todo = list(range(len(runs)))
+    while todo:  # a BLF start outside a barrier is a row of its own, not a failed chunk
         try:
-            result = simulate(
-                entry.controller,
-                spec.reference,
-                vehicle=vehicle,
-                plant=spec.plant,
-                settings=spec.settings,
-                x0=x0,
-            )
+            packed = pack_runs([runs[j] for j in todo], constraints=spec.constraints)
+            break
         except ConfigError as exc:
-            if not exc.field.startswith("x0."):
+            m = re.match(r"runs\[(\d+)\]\.x0\.(\w+)", exc.field)
+            if m is None:
                 raise
-            rows.append(_refused(exc.field[3:]))
-            continue
-        rows.append(_row(result, spec))
+            j = todo.pop(int(m.group(1)))
+            rows[j] = _refused(m.group(2))
+    if todo:
+        P = packed.P.copy()
+        wind = None
+        if spec.wind.active:
+            wind = np.stack([_wind(spec, draws[j]) for j in todo])
+            P[:, L.P_WDT] = WIND_DT
+        inputs = BatchInputs(
+            P=P, C=packed.C, R=packed.R, y0=packed.y0, bounds=packed.bounds, wind=wind
+        )
+        batch = simulate_arrays(inputs, settings=spec.settings, tol=spec.convergence_tol)
+        for k, j in enumerate(todo):
+            rows[j] = _row(batch.metrics(k))
     return pd.DataFrame(rows, columns=list(METRIC_COLUMNS))

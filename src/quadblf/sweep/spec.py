@@ -35,7 +35,7 @@ A sweep file::
     [initial_state]           # absolute initial values (paper-state names)
     z = { dist = "normal", mean = 0.0, std = 0.05 }
 
-    [wind]
+    [wind]                    # with this table the plant has aerodynamic drag
     drag_area = 0.008         # C_D A (m^2): force 0.5 rho C_D A |v_w - v| (v_w - v)
     mean_speed = { dist = "uniform", low = 0.0, high = 2.0 }     # m/s, horizontal
     direction = { dist = "uniform", low = 0.0, high = 6.283185 }  # rad from +x
@@ -201,6 +201,7 @@ class SweepSpec:
     noise: tuple[tuple[str, float], ...]
     constraints: Constraints = PAPER_CONSTRAINTS
     convergence_tol: float = 0.05
+    wind_enabled: bool = False
     source: dict[str, Any] = field(default_factory=dict, compare=False)
 
     @property
@@ -447,6 +448,7 @@ def parse_sweep(
         noise=tuple(noise),
         constraints=constraints,
         convergence_tol=tol,
+        wind_enabled="wind" in data,
         source=data,
     )
 

@@ -18,7 +18,9 @@ compiled loop.
 ``x + sigma * n`` with independent standard normal ``n``. The normals come from
 a counter-based generator (SplitMix64 of the run's seed, the step index and the
 state index, then Box-Muller), so they depend only on ``(seed, step, state)``:
-not on threads, chunking or the order runs are computed in.
+not on threads, chunking or the order runs are computed in. Each pair of
+states (0-1, 2-3, ...) shares one Box-Muller draw (its cosine and sine halves,
+which are independent).
 """
 
 from __future__ import annotations
@@ -154,19 +156,29 @@ def _splitmix64(z: np.uint64) -> np.uint64:
 
 
 @jit
-def _uniform(seed: np.uint64, k: np.uint64, i: np.uint64, j: np.uint64) -> float:
-    h = _splitmix64(seed ^ _splitmix64(k * np.uint64(64) + i * np.uint64(2) + j))
-    # 53 random bits -> (0, 1)
+def _uniform(seed: np.uint64, counter: np.uint64) -> float:
+    """A uniform in (0, 1) from 53 bits of SplitMix64 at ``seed * gamma + counter``."""
+    h = _splitmix64(seed * np.uint64(0xD1B54A32D192ED03) + counter)
     return ((h >> np.uint64(11)) + 0.5) * (1.0 / 9007199254740992.0)
 
 
 @jit
-def normal_from_counter(seed: int, k: int, i: int) -> float:
-    """A standard normal that depends only on ``(seed, k, i)`` (Box-Muller on SplitMix64)."""
+def normal_pair_from_counter(seed: int, k: int, p: int) -> tuple:
+    """Two independent standard normals that depend only on ``(seed, k, p)`` (Box-Muller)."""
     s = np.uint64(seed)
-    u1 = _uniform(s, np.uint64(k), np.uint64(i), np.uint64(0))
-    u2 = _uniform(s, np.uint64(k), np.uint64(i), np.uint64(1))
-    return math.sqrt(-2.0 * math.log(u1)) * math.cos(2.0 * math.pi * u2)
+    c = np.uint64(k) * np.uint64(16) + np.uint64(p) * np.uint64(2)
+    u1 = _uniform(s, c)
+    u2 = _uniform(s, c + np.uint64(1))
+    rad = math.sqrt(-2.0 * math.log(u1))
+    ang = 2.0 * math.pi * u2
+    return rad * math.cos(ang), rad * math.sin(ang)
+
+
+@jit
+def normal_from_counter(seed: int, k: int, i: int) -> float:
+    """The standard normal of state ``i`` at step ``k``: one of the pair ``i // 2``."""
+    a, b = normal_pair_from_counter(seed, k, i // 2)
+    return a if i % 2 == 0 else b
 
 
 def check_seed(field: str, seed: Any) -> int:
@@ -207,11 +219,19 @@ def add_wind_drag(t: float, y: np.ndarray, P: np.ndarray, wind: np.ndarray, dy: 
 def add_measurement_noise(P: np.ndarray, k: int, x: np.ndarray, noise: np.ndarray) -> None:
     """Draw the noise of step ``k`` into ``noise`` (12,) and add it to ``x`` (paper form)."""
     seed = int(P[L.P_NSEED])
-    for i in range(L.NX):
-        s = P[L.P_NOISE + i]
-        n = s * normal_from_counter(seed, k, i) if s > 0.0 else 0.0
-        noise[i] = n
-        x[i] += n
+    for p in range(L.NX // 2):
+        s0 = P[L.P_NOISE + 2 * p]
+        s1 = P[L.P_NOISE + 2 * p + 1]
+        n0 = 0.0
+        n1 = 0.0
+        if s0 > 0.0 or s1 > 0.0:
+            a, b = normal_pair_from_counter(seed, k, p)
+            n0 = s0 * a
+            n1 = s1 * b
+        noise[2 * p] = n0
+        noise[2 * p + 1] = n1
+        x[2 * p] += n0
+        x[2 * p + 1] += n1
 
 
 @jit

@@ -218,6 +218,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     rows = [
         [
             c,
+            e["clean_rate"],
             e["success_rate"],
             e["violation_rate"],
             e["quantiles"]["rmse_z"]["q50"],
@@ -225,11 +226,9 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
         ]
         for c, e in s["per_controller"].items()
     ]
-    print(
-        format_table(
-            ["controller", "success", "violations", "median rmse z", "median U1 peak"], rows
-        )
-    )
+    headers = ["controller", "clean", "completed", "violated", "median rmse z", "median U1 peak"]
+    print(format_table(headers, rows))
+    print("clean: completed without violating a bound")
     print("ranking: " + " > ".join(s["ranking"]))
     print(
         f"{len(table)} rows in {wall:.1f} s; wrote {out / 'results.parquet'}, "

@@ -122,7 +122,12 @@ def _wind(spec: SweepSpec, draw: dict[str, Any]) -> np.ndarray:
 
 
 def metrics_for_runs(
-    spec: SweepSpec, entry: ControllerEntry, indices: Sequence[int], draws: Sequence[dict[str, Any]]
+    spec: SweepSpec,
+    entry: ControllerEntry,
+    indices: Sequence[int],
+    draws: Sequence[dict[str, Any]],
+    *,
+    threads: int | None = None,
 ) -> pd.DataFrame:
     """Simulate ``entry``'s controller on the drawn plants, winds and noises; one row per run."""
     runs = []
@@ -155,7 +160,9 @@ def metrics_for_runs(
         inputs = BatchInputs(
             P=P, C=packed.C, R=packed.R, y0=packed.y0, bounds=packed.bounds, wind=wind
         )
-        batch = simulate_arrays(inputs, settings=spec.settings, tol=spec.convergence_tol)
+        batch = simulate_arrays(
+            inputs, settings=spec.settings, tol=spec.convergence_tol, threads=threads
+        )
         for k, j in enumerate(todo):
             rows[j] = _row(batch.metrics(k))
     return pd.DataFrame(rows, columns=list(METRIC_COLUMNS))

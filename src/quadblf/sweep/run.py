@@ -75,12 +75,18 @@ def _x0(spec: SweepSpec, draw: dict[str, Any]) -> np.ndarray:
 
 
 def simulate_chunk(
-    source: dict[str, Any], runs: int, seed: int, indices: Sequence[int]
+    source: dict[str, Any],
+    runs: int,
+    seed: int,
+    indices: Sequence[int],
+    threads: int | None = None,
 ) -> pd.DataFrame:
     """Simulate the runs ``indices`` for every controller; one row per (run, controller).
 
     Takes the sweep's parsed TOML (plain data, cheap to send to a Dask worker)
-    and returns the sampled values, the status and every metric.
+    and returns the sampled values, the status and every metric. ``threads``:
+    compiled-kernel threads (default all of numba's; 1 inside Dask workers,
+    which bring their own parallelism). Results do not depend on it.
     """
     from .batch_runs import metrics_for_runs
 
@@ -88,7 +94,7 @@ def simulate_chunk(
     draws = [draw_run(spec, i) for i in indices]
     frames = []
     for entry in spec.controllers:
-        metrics = metrics_for_runs(spec, entry, list(indices), draws)
+        metrics = metrics_for_runs(spec, entry, list(indices), draws, threads=threads)
         df = pd.DataFrame(
             [
                 {"run": int(i), "controller": entry.name, **d}
@@ -274,6 +280,7 @@ def _run_dask(
                 spec.runs,
                 spec.seed,
                 indices,
+                1,
                 key=f"quadblf-{sweep_fingerprint(spec)}-{_chunk_name(indices)}",
                 retries=3,
             )

@@ -67,6 +67,7 @@ def summarize(table: pd.DataFrame, *, level: float = 0.95) -> dict[str, Any]:
         entry: dict[str, Any] = {
             "runs": int(len(df)),
             "success_rate": float(ok.mean()),
+            "clean_rate": float((ok & (df["violations"] == 0)).mean()),
             "statuses": {str(k): int(v) for k, v in df["status"].value_counts().items()},
             "violation_rate": float((df["violations"] > 0).mean()),
             "quantiles": {},
@@ -92,15 +93,11 @@ def summarize(table: pd.DataFrame, *, level: float = 0.95) -> dict[str, Any]:
             pair["metrics"][m] = {"mean_diff": mean, "ci_low": lo, "ci_high": hi, "n": int(d.size)}
         out["paired"].append(pair)
 
-    # robustness ranking: success rate, then violation rate, then median position RMSE
-    def key(c: str) -> tuple[float, float, float]:
+    # robustness ranking: runs completed without violating a bound, then median position RMSE
+    def key(c: str) -> tuple[float, float]:
         e = out["per_controller"][c]
         med = np.nanmean([e["quantiles"][f"rmse_{ax}"]["q50"] for ax in ("x", "y", "z")])
-        return (
-            -e["success_rate"],
-            e["violation_rate"],
-            float(med) if np.isfinite(med) else math.inf,
-        )
+        return (-e["clean_rate"], float(med) if np.isfinite(med) else math.inf)
 
     out["ranking"] = sorted(controllers, key=key)
     return out
@@ -115,20 +112,19 @@ def summary_markdown(s: dict[str, Any], *, title: str = "Sweep summary") -> str:
     lines = [
         f"# {title}\n",
         f"{s['runs']} runs × {len(s['controllers'])} controllers, common random numbers.\n",
-        "Robustness ranking (success rate, then violation rate, then median position RMSE): "
-        + " > ".join(s["ranking"])
-        + "\n",
+        "Robustness ranking (share of runs completed without violating a bound, then median "
+        "position RMSE): " + " > ".join(s["ranking"]) + "\n",
         "## Per controller\n",
-        "| controller | success rate | violation rate | statuses | median RMSE x (m) | median RMSE y (m) | "
-        "median RMSE z (m) | 95 % RMSE z (m) | median peak U1 (N) |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| controller | completed, no violation | completed | violated a bound | statuses | "
+        "median RMSE x (m) | median RMSE y (m) | median RMSE z (m) | 95 % RMSE z (m) | median peak U1 (N) |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for c in s["controllers"]:
         e = s["per_controller"][c]
         q = e["quantiles"]
         st = ", ".join(f"{k} {v}" for k, v in e["statuses"].items())
         lines.append(
-            f"| {c} | {_f(e['success_rate'])} | {_f(e['violation_rate'])} | {st} | "
+            f"| {c} | {_f(e['clean_rate'])} | {_f(e['success_rate'])} | {_f(e['violation_rate'])} | {st} | "
             f"{_f(q['rmse_x']['q50'])} | {_f(q['rmse_y']['q50'])} | {_f(q['rmse_z']['q50'])} | "
             f"{_f(q['rmse_z']['q95'])} | {_f(q['u1_peak']['q50'])} |"
         )
@@ -171,102 +167,121 @@ def plot_rmse_distributions(table: pd.DataFrame) -> Figure:
     return fig
 
 
-def _level_column(table: pd.DataFrame) -> str | None:
-    cands = [
-        c for c in table.columns if c.startswith("unc_") or c in ("wind_speed", "gust_amplitude")
+def _sampled_columns(table: pd.DataFrame) -> list[str]:
+    return [
+        c
+        for c in table.columns
+        if (c.startswith(("unc_", "x0_")) or c in ("wind_speed", "gust_amplitude"))
+        and table[c].nunique() > 1
     ]
-    spread = {c: float(table[c].abs().max()) for c in cands if table[c].nunique() > 1}
-    if not spread:
-        return None
-    if "unc_m" in spread:
-        return "unc_m"
-    return max(spread, key=lambda c: spread[c])
 
 
-def plot_violation_rate(table: pd.DataFrame, *, by: str | None = None, bins: int = 6) -> Figure:
-    """Fraction of runs that violate a bound or end early, against an uncertainty level."""
-    by = by or _level_column(table)
+def _bad(table: pd.DataFrame) -> pd.Series:
+    return (table["violations"] > 0) | (table["status"] != "completed")
+
+
+def influential_columns(table: pd.DataFrame, n: int = 2) -> list[str]:
+    """The ``n`` sampled quantities most correlated with a run failing or violating a bound.
+
+    Ranked by the largest absolute correlation, over the controllers, between the
+    sampled value and the 0/1 outcome (ties keep the column order).
+    """
+    cols = _sampled_columns(table)
+    bad = _bad(table).astype(float)
+    score = {}
+    for c in cols:
+        best = 0.0
+        for ctrl in dict.fromkeys(table["controller"]):
+            sel = (table["controller"] == ctrl).to_numpy()
+            b = bad[sel].to_numpy()
+            v = table.loc[sel, c].astype(float).to_numpy()
+            if b.std() > 0 and v.std() > 0:
+                best = max(best, abs(float(np.corrcoef(v, b)[0, 1])))
+        score[c] = best
+    return sorted(cols, key=lambda c: -score[c])[:n]
+
+
+def plot_violation_rate(table: pd.DataFrame, *, by: str | None = None, bins: int = 8) -> Figure:
+    """Fraction of runs that violate a bound or end early, against a sampled quantity.
+
+    By default the quantity most correlated with failing (:func:`influential_columns`).
+    """
+    if by is None:
+        top = influential_columns(table, 1)
+        by = top[0] if top else None
     fig = Figure(figsize=(6.5, 4.0), layout="constrained")
     ax = fig.subplots()
     if by is None:
         ax.text(
-            0.5, 0.5, "no sampled uncertainty to plot against", ha="center", transform=ax.transAxes
+            0.5, 0.5, "no sampled quantity to plot against", ha="center", transform=ax.transAxes
         )
         return fig
-    level = table[by].abs() if by.startswith("unc_") else table[by]
+    level = table[by].astype(float)
     edges = np.linspace(level.min(), level.max() + 1e-12, bins + 1)
     centers = 0.5 * (edges[1:] + edges[:-1])
+    bad = _bad(table)
     for c in dict.fromkeys(table["controller"]):
-        sel = table["controller"] == c
-        bad = (table["violations"] > 0) | (table["status"] != "completed")
+        sel = (table["controller"] == c).to_numpy()
         idx = np.digitize(level[sel], edges) - 1
-        rate = [
-            float(bad[sel][idx == k].mean()) if np.any(idx == k) else np.nan for k in range(bins)
-        ]
+        b = bad[sel].to_numpy()
+        rate = [float(b[idx == k].mean()) if np.any(idx == k) else np.nan for k in range(bins)]
         ax.plot(centers, rate, "o-", label=c)
-    ax.set_xlabel(("|" + by + "| (relative error)") if by.startswith("unc_") else by)
+    ax.set_xlabel(f"{by} (relative error of the plant)" if by.startswith("unc_") else by)
     ax.set_ylabel("fraction violating a bound or failing")
     ax.set_ylim(-0.05, 1.05)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
-    fig.suptitle("Violation / failure rate vs uncertainty level", fontsize=10)
+    fig.suptitle(f"Violation / failure rate vs {by}", fontsize=10)
     return fig
 
 
-def plot_failure_map(table: pd.DataFrame, *, x: str | None = None, y: str | None = None) -> Figure:
-    """Scatter of two sampled quantities, one panel per controller, marked by status."""
-    cols = [
-        c
-        for c in table.columns
-        if (c.startswith("unc_") or c in ("wind_speed", "gust_amplitude"))
-        and table[c].nunique() > 1
-    ]
-    x = x or (cols[0] if cols else None)
-    y = y or (cols[1] if len(cols) > 1 else None)
+def plot_failure_map(
+    table: pd.DataFrame, *, x: str | None = None, y: str | None = None, max_points: int = 4000
+) -> Figure:
+    """Scatter of two sampled quantities, one panel per controller, marked by outcome.
+
+    By default the two quantities most correlated with failing
+    (:func:`influential_columns`); at most ``max_points`` runs per panel (the
+    first ones: runs are independent draws).
+    """
+    top = influential_columns(table, 2)
+    x = x or (top[0] if top else None)
+    y = y or (top[1] if len(top) > 1 else None)
     controllers = list(dict.fromkeys(table["controller"]))
     fig = Figure(figsize=(4.0 * len(controllers), 3.8), layout="constrained")
     axes = np.atleast_1d(fig.subplots(1, len(controllers), sharex=True, sharey=True))
+    styles = {
+        "completed": ("tab:green", ".", 6),
+        "violated": ("tab:orange", "o", 8),
+        "barrier_left": ("tab:red", "x", 14),
+        "tilt_limit": ("tab:purple", "^", 14),
+        "non_finite": ("k", "s", 14),
+        "refused_start": ("tab:gray", "d", 14),
+    }
     for ax, c in zip(axes, controllers, strict=True):
-        df = table[table["controller"] == c]
+        df = table[table["controller"] == c].head(max_points)
         if x is None:
             ax.text(0.5, 0.5, "no sampled quantities", ha="center", transform=ax.transAxes)
             continue
-        yy = df[y] if y else np.zeros(len(df))
-        for status, marker in (
-            ("completed", "."),
-            ("barrier_left", "x"),
-            ("tilt_limit", "^"),
-            ("non_finite", "s"),
-            ("refused_start", "d"),
-        ):
-            m = (df["status"] == status).to_numpy()
-            if status == "completed":
-                viol = m & (df["violations"] > 0).to_numpy()
-                ax.scatter(
-                    df[x][m & ~viol],
-                    np.asarray(yy)[m & ~viol],
-                    s=6,
-                    c="tab:green",
-                    marker=marker,
-                    label="completed",
-                )
-                ax.scatter(
-                    df[x][viol],
-                    np.asarray(yy)[viol],
-                    s=10,
-                    c="tab:orange",
-                    marker="o",
-                    label="completed, violated a bound",
-                )
-            elif m.any():
-                ax.scatter(
-                    df[x][m], np.asarray(yy)[m], s=18, c="tab:red", marker=marker, label=status
-                )
+        xs = df[x].to_numpy()
+        ys = df[y].to_numpy() if y else np.zeros(len(df))
+        outcome = np.where(
+            df["status"] == "completed",
+            np.where(df["violations"] > 0, "violated", "completed"),
+            df["status"],
+        )
+        for name, (color, marker, size) in styles.items():
+            m = outcome == name
+            if m.any():
+                label = "completed, violated a bound" if name == "violated" else name
+                ax.scatter(xs[m], ys[m], s=size, c=color, marker=marker, label=label)
         ax.set_title(c, fontsize=9)
         ax.set_xlabel(x)
         if y:
             ax.set_ylabel(y)
         ax.grid(alpha=0.3)
-    axes[0].legend(fontsize=7)
-    fig.suptitle("Failure map", fontsize=10)
+        ax.legend(fontsize=7, loc="best")
+    fig.suptitle(
+        "Failure map: outcome of each run against the two most influential draws", fontsize=10
+    )
     return fig

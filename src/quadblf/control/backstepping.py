@@ -21,7 +21,7 @@ import numpy as np
 from .. import _layout as L
 from ..parameters import VehicleParams
 from .base import Controller, Gains
-from .outer import attitude_command, desired_attitude, gains_of
+from .outer import attitude_command, desired_attitude, gains_of, write_outer_diagnostics
 
 __all__ = ["Backstepping", "BacksteppingGains", "backstepping_eval"]
 
@@ -155,16 +155,14 @@ def backstepping_eval(
     u_out[2] = iy * (v3 - a4 * dphi * dpsi - a6 * dphi * wr)
     u_out[3] = iz * (v4 - a7 * dth * dphi)
 
-    diag[L.D_PHI_C] = phi_c
-    diag[L.D_THETA_C] = theta_c
-    diag[L.D_PHI_D] = ad[0]
-    diag[L.D_DPHI_D] = ad[1]
-    diag[L.D_DDPHI_D] = ad[2]
-    diag[L.D_THETA_D] = ad[3]
-    diag[L.D_DTHETA_D] = ad[4]
-    diag[L.D_DDTHETA_D] = ad[5]
-    diag[L.D_VATT] = 0.5 * (e1 * e1 + e2 * e2 + e3 * e3 + e4 * e4 + e5 * e5 + e6 * e6)
-    diag[L.D_VPOS] = 0.5 * (e7 * e7 + e8 * e8 + e9 * e9 + e10 * e10 + e11 * e11 + e12 * e12)
-    diag[L.D_GUARD] = guard
-    diag[L.D_TILTLIM] = limited
+    write_outer_diagnostics(
+        diag,
+        phi_c,
+        theta_c,
+        ad,
+        0.5 * (e1 * e1 + e2 * e2 + e3 * e3 + e4 * e4 + e5 * e5 + e6 * e6),
+        0.5 * (e7 * e7 + e8 * e8 + e9 * e9 + e10 * e10 + e11 * e11 + e12 * e12),
+        guard,
+        limited,
+    )
     return L.CODE_OK, -1, 0.0

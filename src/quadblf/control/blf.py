@@ -31,7 +31,7 @@ from ..constraints import Constraints
 from ..errors import ConfigError
 from ..parameters import VehicleParams
 from .base import Controller, Gains
-from .outer import attitude_command, desired_attitude, gains_of
+from .outer import attitude_command, desired_attitude, gains_of, write_outer_diagnostics
 
 __all__ = ["BLF", "BLFGains", "BLF_MAMBO_GAINS", "blf_eval", "blf_channel"]
 
@@ -285,18 +285,16 @@ def blf_eval(
         v1_pos += 0.5 * (math.log(kb9 * kb9 / d9) + math.log(kb11 * kb11 / d11))
         v2_pos += 0.5 * (e10 * e10 + e12 * e12)
     v2_att = 0.5 * (e2 * e2 + e4 * e4 + e6 * e6)
-    diag[L.D_PHI_C] = phi_c
-    diag[L.D_THETA_C] = theta_c
-    diag[L.D_PHI_D] = ad[0]
-    diag[L.D_DPHI_D] = ad[1]
-    diag[L.D_DDPHI_D] = ad[2]
-    diag[L.D_THETA_D] = ad[3]
-    diag[L.D_DTHETA_D] = ad[4]
-    diag[L.D_DDTHETA_D] = ad[5]
-    diag[L.D_VATT] = v1_att + v2_att
-    diag[L.D_VPOS] = v1_pos + v2_pos
-    diag[L.D_GUARD] = guard
-    diag[L.D_TILTLIM] = limited
+    write_outer_diagnostics(
+        diag,
+        phi_c,
+        theta_c,
+        ad,
+        v1_att + v2_att,
+        v1_pos + v2_pos,
+        guard,
+        limited,
+    )
     diag[L.D_V1] = v1_att + v1_pos
     diag[L.D_V2] = v1_att + v1_pos + v2_att + v2_pos
     diag[L.D_MARGIN + 0] = 1.0 - abs(e1) / kb1

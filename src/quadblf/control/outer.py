@@ -218,3 +218,30 @@ def desired_attitude(
         a = L.REF_ATT
         return r[a], r[a + 1], r[a + 2], r[a + 3], r[a + 4], r[a + 5]
     return out
+
+
+@jit
+def write_outer_diagnostics(
+    diag: np.ndarray,
+    phi_c: float,
+    theta_c: float,
+    ad: tuple,
+    v_att: float,
+    v_pos: float,
+    guard: float,
+    limited: float,
+) -> None:
+    """The diagnostics every controller records at a sample: commanded and desired attitude
+    (``ad`` from :func:`desired_attitude`), attitude and position Lyapunov values, guards."""
+    diag[L.D_PHI_C] = phi_c
+    diag[L.D_THETA_C] = theta_c
+    diag[L.D_PHI_D] = ad[0]
+    diag[L.D_DPHI_D] = ad[1]
+    diag[L.D_DDPHI_D] = ad[2]
+    diag[L.D_THETA_D] = ad[3]
+    diag[L.D_DTHETA_D] = ad[4]
+    diag[L.D_DDTHETA_D] = ad[5]
+    diag[L.D_VATT] = v_att
+    diag[L.D_VPOS] = v_pos
+    diag[L.D_GUARD] = guard
+    diag[L.D_TILTLIM] = limited

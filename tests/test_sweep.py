@@ -154,7 +154,7 @@ def test_interrupt_from_a_signal_keeps_finished_chunks(sweep_file, tmp_path):
         "sweep",
         str(sweep_file),
         "--runs",
-        "12",
+        "40",
         "--out",
         str(out),
     ]
@@ -171,15 +171,15 @@ def test_interrupt_from_a_signal_keeps_finished_chunks(sweep_file, tmp_path):
     threading.Thread(target=watch, daemon=True).start()
     proc.communicate(timeout=300)
     done.set()
-    if proc.returncode == 0:  # finished before the signal could land: nothing to resume
-        return
-    assert proc.returncode == 130
+    # 20 chunks of 2 runs: the signal lands long before the last one
+    assert proc.returncode == 130, proc.stderr
     kept = len(list((out / "chunks").glob("runs-*.parquet")))
-    assert 1 <= kept < 6
+    assert 1 <= kept < 20
     rc = subprocess.run(cmd + ["--resume"], capture_output=True, text=True, timeout=300).returncode
     assert rc == 0
     t = pd.read_parquet(out / "results.parquet")
-    assert len(t) == 12 * 3 and np.all(t.groupby("run").size() == 3)
+    assert len(t) == 40 * 3 and np.all(t.groupby("run").size() == 3)
+    assert sorted(t["run"].unique()) == list(range(40))
 
 
 @pytest.mark.parametrize(

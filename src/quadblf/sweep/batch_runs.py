@@ -121,6 +121,13 @@ def _wind(spec: SweepSpec, draw: dict[str, Any]) -> np.ndarray:
     )
 
 
+def chunk_winds(spec: SweepSpec, draws: Sequence[dict[str, Any]]) -> np.ndarray | None:
+    """The wind series of a chunk's runs, ``(len(draws), n_w, 3)``; None in still air."""
+    if not spec.wind.active:
+        return None
+    return np.stack([_wind(spec, d) for d in draws])
+
+
 def metrics_for_runs(
     spec: SweepSpec,
     entry: ControllerEntry,
@@ -128,8 +135,13 @@ def metrics_for_runs(
     draws: Sequence[dict[str, Any]],
     *,
     threads: int | None = None,
+    winds: np.ndarray | None = None,
 ) -> pd.DataFrame:
-    """Simulate ``entry``'s controller on the drawn plants, winds and noises; one row per run."""
+    """Simulate ``entry``'s controller on the drawn plants, winds and noises; one row per run.
+
+    ``winds``: the runs' wind series ``(len(draws), n_w, 3)`` from :func:`chunk_winds`
+    (sampled once per chunk and shared by the controllers); computed here if None.
+    """
     runs = []
     for draw in draws:
         rel = {k[4:]: v for k, v in draw.items() if k.startswith("unc_")}
@@ -155,7 +167,10 @@ def metrics_for_runs(
         P = packed.P.copy()
         wind = None
         if spec.wind.active:
-            wind = np.stack([_wind(spec, draws[j]) for j in todo])
+            if winds is None:
+                winds = chunk_winds(spec, draws)
+            assert winds is not None
+            wind = np.ascontiguousarray(winds[todo])
             P[:, L.P_WDT] = WIND_DT
         inputs = BatchInputs(
             P=P, C=packed.C, R=packed.R, y0=packed.y0, bounds=packed.bounds, wind=wind

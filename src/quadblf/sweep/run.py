@@ -88,13 +88,14 @@ def simulate_chunk(
     compiled-kernel threads (default all of numba's; 1 inside Dask workers,
     which bring their own parallelism). Results do not depend on it.
     """
-    from .batch_runs import metrics_for_runs
+    from .batch_runs import chunk_winds, metrics_for_runs
 
     spec = parse_sweep(source, runs=runs, seed=seed)
     draws = [draw_run(spec, i) for i in indices]
+    winds = chunk_winds(spec, draws)  # every controller flies the same air
     frames = []
     for entry in spec.controllers:
-        metrics = metrics_for_runs(spec, entry, list(indices), draws, threads=threads)
+        metrics = metrics_for_runs(spec, entry, list(indices), draws, threads=threads, winds=winds)
         df = pd.DataFrame(
             [
                 {"run": int(i), "controller": entry.name, **d}

@@ -3,7 +3,15 @@
 Run: python examples/adaptive_mismatch.py   (prints Markdown tables; about 5 s)
 """
 
-from quadblf import MAMBO, Adaptive, Backstepping, PaperTrajectory, PlantSettings, SimSettings, simulate
+from quadblf import (
+    MAMBO,
+    Adaptive,
+    Backstepping,
+    PaperTrajectory,
+    PlantSettings,
+    SimSettings,
+    simulate,
+)
 from quadblf.control import MAMBO_LIMITS_GAINS
 from quadblf.metrics import rmse
 
@@ -19,13 +27,20 @@ def row(name, result):
         cells += [f"{late[a]:.3g}" for a in ("x", "z")]
     else:
         cells += [f"ended at {result.t_end:.2f} s"] * 2
-    return f"| {name} | {result.status.value} | " + " | ".join(cells) + f" | {result.u[:, 0].max():.3f} |"
+    return (
+        f"| {name} | {result.status.value} | "
+        + " | ".join(cells)
+        + f" | {result.u[:, 0].max():.3f} |"
+    )
 
 
 def main():
     true = MAMBO.with_errors(**MISMATCH)
-    head = ("| run | status | " + " | ".join(f"RMSE {a}" for a in AXES)
-            + " | RMSE x (20-30 s) | RMSE z (20-30 s) | peak U1 (N) |")
+    head = (
+        "| run | status | "
+        + " | ".join(f"RMSE {a}" for a in AXES)
+        + " | RMSE x (20-30 s) | RMSE z (20-30 s) | peak U1 (N) |"
+    )
     print(head)
     print("|" + "---|" * (head.count("|") - 1))
     for plant_name, vehicle in (("nominal", MAMBO), ("mismatched", true)):
@@ -38,7 +53,9 @@ def main():
                 ("adaptive, paper gains", Adaptive(nominal=MAMBO)),
             ]
             for name, ctrl in runs:
-                r = simulate(ctrl, PaperTrajectory(), vehicle=vehicle, plant=plant, settings=SimSettings())
+                r = simulate(
+                    ctrl, PaperTrajectory(), vehicle=vehicle, plant=plant, settings=SimSettings()
+                )
                 print(row(f"{tag}: {name}", r))
 
 

@@ -20,21 +20,37 @@ def main():
         ("BLF (paper gains)", BLF()),
         ("BLF (BLF_MAMBO_GAINS)", BLF(gains=BLF_MAMBO_GAINS)),
     ]
-    print("| plant | controller | status | " + " | ".join(f"{a}: count / time out (s) / peak" for a in AXES) + " |")
+    print(
+        "| plant | controller | status | "
+        + " | ".join(f"{a}: count / time out (s) / peak" for a in AXES)
+        + " |"
+    )
     print("|" + "---|" * (3 + len(AXES)))
     blf_runs = []
     for sat in (False, True):
         for name, ctrl in runs:
             r = simulate(ctrl, PaperTrajectory(), plant=PlantSettings(rotor_saturation=sat))
             v = constraint_violations(r, PAPER_CONSTRAINTS)
-            cells = [f"{v[a]['count']} / {v[a]['time_outside']:.3g} / {v[a]['peak_ratio']:.3g}" for a in AXES]
-            status = r.status.value + ("" if r.success else f" at {r.t_end:.3f} s ({r.event['quantity']})")
-            print(f"| {'rotor limits' if sat else 'as printed'} | {name} | {status} | " + " | ".join(cells) + " |")
+            cells = [
+                f"{v[a]['count']} / {v[a]['time_outside']:.3g} / {v[a]['peak_ratio']:.3g}"
+                for a in AXES
+            ]
+            status = r.status.value + (
+                "" if r.success else f" at {r.t_end:.3f} s ({r.event['quantity']})"
+            )
+            print(
+                f"| {'rotor limits' if sat else 'as printed'} | {name} | {status} | "
+                + " | ".join(cells)
+                + " |"
+            )
             if isinstance(ctrl, BLF):
                 blf_runs.append((("rotor limits" if sat else "as printed") + ", " + name, r))
     print()
-    print("| BLF run | V2(0) | factor sqrt(1-exp(-2 V2(0))) | "
-          + " | ".join(f"{a}: bound / observed max abs e" for a in AXES) + " |")
+    print(
+        "| BLF run | V2(0) | factor sqrt(1-exp(-2 V2(0))) | "
+        + " | ".join(f"{a}: bound / observed max abs e" for a in AXES)
+        + " |"
+    )
     print("|" + "---|" * (3 + len(AXES)))
     for name, r in blf_runs:
         p = prop1_bound(r)

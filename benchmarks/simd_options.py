@@ -13,13 +13,19 @@ between them on this machine:
    SIMD ``np.sin``: time per element, max error in ulp (against mpmath), and
    how often the result differs from glibc's;
 2. **sensitivity**: how far a 1-ulp change (of the plant mass, no code change)
-   moves quadblf's paper runs: the rtol 1e-9 agreement required of any kernel
-   change survives only bit-identical arithmetic;
+   moves quadblf's paper runs: in the chaotic ones, only bit-identical
+   arithmetic reproduces a published result;
 3. **ceiling kernels**: the 12-state model of eq. (4) with a PD controller
    (the issue's reference rows), RK4 at 1 kHz, 30 s, written as (a) one drone
    at a time under ``prange`` with glibc trig, (b) structure-of-arrays blocks
    with glibc trig in their own loops, (c) blocks with the vectorised sincos,
-   (d) (c) with AVX-512; drone-steps per second with 1 and 2 threads.
+   (d) (c) with AVX-512; drone-steps per second with 1 and 2 threads;
+4. **trig ablation**: quadblf's own batch (backstepping, paper scenario,
+   metrics only) as installed, and a temporary copy of the package whose
+   plant and control-law ``math.sin``/``cos``/``asin`` calls are replaced by
+   short Taylor polynomials (a few multiply-adds each, the cost of any
+   vectorisable trig called from per-drone code): how much of the batch time
+   trig is, and the most any faster trig alone could give.
 
 ``--json`` prints one JSON line (with a ``markdown`` list) for ``suite.py``.
 """
@@ -392,6 +398,92 @@ def sensitivity():
     return out
 
 
+_POLY = """
+from numba import njit
+
+
+@njit(inline="always", cache=True)
+def _psin(x):
+    x2 = x * x
+    return x * (1.0 + x2 * (-1.0 / 6.0 + x2 * (1.0 / 120.0 + x2 * (-1.0 / 5040.0 + x2 / 362880.0))))
+
+
+@njit(inline="always", cache=True)
+def _pcos(x):
+    x2 = x * x
+    return 1.0 + x2 * (-0.5 + x2 * (1.0 / 24.0 + x2 * (-1.0 / 720.0 + x2 * (1.0 / 40320.0))))
+
+
+@njit(inline="always", cache=True)
+def _pasin(x):
+    x2 = x * x
+    return x * (1.0 + x2 * (1.0 / 6.0 + x2 * (3.0 / 40.0 + x2 * (15.0 / 336.0))))
+"""
+
+_ABLATION_CHILD = """
+import json, sys, time
+from quadblf import Backstepping, SimSettings
+from quadblf.batch import Run, simulate_batch
+n, steps, threads = int(sys.argv[1]), int(sys.argv[2]), int(sys.argv[3])
+settings = SimSettings(duration=steps * 1e-3)
+simulate_batch([Run(Backstepping())] * 2, settings=SimSettings(duration=0.01))
+best = 0.0
+for _ in range(3):
+    tic = time.perf_counter()
+    out = simulate_batch([Run(Backstepping())] * n, settings=settings, threads=threads)
+    best = max(best, n * steps / (time.perf_counter() - tic))
+assert out.success.all()
+import quadblf
+print(json.dumps({"rate": best, "rmse": out.rmse[0].tolist(), "package": quadblf.__file__}))
+"""
+
+
+def _poly_copy(dest):
+    """A copy of the installed quadblf whose plant/law trig is a short polynomial."""
+    import re
+    import shutil
+    from pathlib import Path
+
+    import quadblf
+
+    src = Path(quadblf.__file__).parent
+    pkg = Path(dest) / "quadblf"
+    shutil.copytree(src, pkg, ignore=shutil.ignore_patterns("__pycache__"))
+    (pkg / "_polytrig.py").write_text(_POLY)
+    for f in [pkg / "dynamics.py", *sorted((pkg / "control").glob("*.py"))]:
+        text = f.read_text()
+        new = re.sub(r"math\.(sin|cos|asin)\(", r"_p\1(", text)
+        if new != text:
+            head = "from quadblf._polytrig import _pasin, _pcos, _psin  # noqa\n"
+            new = new.replace("\nimport math\n", "\nimport math\n" + head, 1)
+            f.write_text(new)
+    return pkg
+
+
+def trig_ablation(steps, n):
+    """Batch throughput with glibc trig and with polynomial trig, each in a fresh process."""
+    import tempfile
+
+    rows = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        poly = os.path.join(tmp, "poly")  # not the children's cwd, which is on their sys.path
+        _poly_copy(poly)
+        variants = {
+            "glibc": dict(os.environ),
+            "polynomial": {**os.environ, "PYTHONPATH": poly, "NUMBA_CACHE_DIR": tmp + "/cache"},
+        }
+        for threads in sorted({1, numba.config.NUMBA_NUM_THREADS}):
+            for name, env in variants.items():
+                proc = subprocess.run(
+                    [sys.executable, "-c", _ABLATION_CHILD, str(n), str(steps), str(threads)],
+                    env=env, capture_output=True, text=True, timeout=3600, cwd=tmp,
+                )  # fmt: skip
+                if proc.returncode != 0:
+                    raise RuntimeError(f"trig ablation ({name}) failed: {proc.stderr[-400:]}")
+                rows[f"{name}, {threads} thread(s)"] = json.loads(proc.stdout.splitlines()[-1])
+    return rows
+
+
 def ceiling(steps, n, avx512_only=False):
     rows = {}
     kernels = {"SoA blocks, vectorised sincos": make_soa(True)}
@@ -424,6 +516,7 @@ def main(argv=None):
         return 0
     res = {"trig_avx2": trig_numbers(), "sensitivity": sensitivity(), "trig_floor": trig_floor()}
     res["ceiling"] = ceiling(args.steps, args.drones)
+    res["trig_ablation"] = trig_ablation(args.steps, 400)
     import llvmlite.binding as ll
 
     feats = ll.get_host_cpu_features().flatten()
@@ -489,6 +582,18 @@ def markdown(res):
     for name, v in res["ceiling"].items():
         if not name.startswith("_"):
             md.append(f"| {name} | {v:.3g} |")
+    ab = res.get("trig_ablation")
+    if ab:
+        md += ["", "**Trig ablation** (quadblf's batch, backstepping paper scenario, 400 runs;"]
+        md += ["plant and law trig as glibc calls or as short polynomials):", ""]
+        md += ["| trig | drone-steps/s | ns per step and thread | RMSE x of run 0 (m) |"]
+        md += ["| --- | ---: | ---: | ---: |"]
+        for name, v in ab.items():
+            threads = int(name.split(", ")[1].split()[0])
+            md.append(
+                f"| {name} | {v['rate']:.3g} | {threads / v['rate'] * 1e9:.0f} "
+                f"| {v['rmse'][4]:.6g} |"
+            )
     return md
 
 

@@ -446,7 +446,7 @@ def render(res: dict[str, Any]) -> tuple[str, str]:
     md += [f"| {_cell(a)} | {_cell(b)} | {_cell(c)} |" for a, b, c in lines]
     md += ["", "## Targets of issue 6", ""]
     md += _targets(res)
-    md += ["", DESIGN.strip()]
+    md += ["", DESIGN.strip().replace("{ablation}", _ablation_phrase(res))]
     simd = res.get("simd")
     if simd:
         md += ["", "## Vectorisation options (`benchmarks/simd_options.py`)", ""]
@@ -486,28 +486,41 @@ controller).
   10 ms backstepping run; `record_every` reduces it.
 
 **SIMD across drones: measured, not adopted.** The options of the issue are
-measured by `benchmarks/simd_options.py` (the section below, with `--simd`). A
-branch-free fdlibm-style sin/cos that LLVM vectorises is 2-3x faster than
-glibc's scalar `sin`/`cos` and accurate to 1.3 ulp, but it differs from glibc
-in 2-25 % of the results by one ulp, and the sensitivity table shows what one
-ulp does to the paper runs: with the adaptive controller's paper gains and a
-motor lag, or the BLF controller with a motor lag, the runs are chaotic and a
-one-ulp change of the mass moves the state by 6 % to 150 % (and the tilt-limit
-time). The required rtol 1e-9 agreement with the existing results therefore
-holds only for arithmetic bit-identical to glibc's, and the single
-implementation rules out a batch-only trig. The other routes meet the same
-obstacle: NumPy's `np.sin` is glibc-identical here but not vectorised (and not
-callable per element from a kernel), PyPI's llvmlite has no SVML, and another
-compiler (C with libmvec) brings libmvec's 4-ulp functions plus a second
-implementation. With glibc's functions, structure-of-arrays blocks gain about a
-third over one drone at a time on the PD ceiling model, but one step of the
-backstepping paper run spends about 100 ns in glibc's sin/cos/asin alone (the
-measured bound below), so on 2 cores no kernel calling them can reach 2e7
-drone-steps/s, whatever else it does; a second, block-wise formulation of every
-control law would buy at most that third. The batch kernel therefore stays one
-drone at a time (about 3.9e6 drone-steps/s per core here, scaling linearly
-with the cores).
+measured by `benchmarks/simd_options.py` (the section below, with `--simd`).
+What decides is the trig ablation there: the same batch with every plant and
+control-law `sin`/`cos`/`asin` replaced by a short polynomial (a few
+multiply-adds, cheaper than any accurate sin/cos, vectorised or not) is only
+{ablation}. So trig is not what holds the per-drone kernel at about 4e6
+drone-steps/s per core: no faster sin/cos, SVML, libmvec or fdlibm-style,
+can bring it near 2e7. That needs the whole step (plant, laws, command filter,
+online metrics, status checks) to run in SIMD lanes across drones, i.e. every
+kernel rewritten block-wise, with per-lane early exits. Single runs could use
+the same code as blocks of one, so one implementation would survive, but it is
+a rewrite of every kernel, not done here. The ceiling kernels below show what
+it would buy on the issue's PD model: structure-of-arrays blocks with glibc
+trig gain about a third over one drone at a time, and a vectorised fdlibm-style
+sincos (1.3 ulp, within the issue's 2 ulp) another third. Such a sincos also
+differs from glibc in the last bit of 2-25 % of its results; for most runs that
+is invisible, but the sensitivity table shows that the adaptive controller with
+the paper's gains and a motor lag, or the BLF with a motor lag, are chaotic: a
+one-ulp change of the mass moves their state by 6 % to 150 %. Any trig change
+would therefore also change some published results (not their agreement between
+the compiled and interpreted paths, which share the code). The batch kernel
+stays one drone at a time, scaling linearly with the cores.
 """
+
+
+def _ablation_phrase(res: dict[str, Any]) -> str:
+    """'x % faster (a instead of b drone-steps/s on n threads ...)' from the trig ablation."""
+    ab = (res.get("simd") or {}).get("trig_ablation")
+    if not ab:
+        return "a little faster (run `quadblf bench --simd` for the figures)"
+    top = max(int(k.split(", ")[1].split()[0]) for k in ab)
+    g, p = ab[f"glibc, {top} thread(s)"]["rate"], ab[f"polynomial, {top} thread(s)"]["rate"]
+    return (
+        f"{100 * (p / g - 1):.0f} % faster ({p:.2g} instead of {g:.2g} drone-steps/s "
+        f"on {top} threads, in this run)"
+    )
 
 
 def _targets(res: dict[str, Any]) -> list[str]:

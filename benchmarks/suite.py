@@ -490,16 +490,17 @@ measured by `benchmarks/simd_options.py` (the section below, with `--simd`).
 What decides is the trig ablation there: the same batch with every plant and
 control-law `sin`/`cos`/`asin` replaced by a short polynomial (a few
 multiply-adds, cheaper than any accurate sin/cos, vectorised or not) is only
-{ablation}. So trig is not what holds the per-drone kernel at about 4e6
-drone-steps/s per core: no faster sin/cos, SVML, libmvec or fdlibm-style,
-can bring it near 2e7. That needs the whole step (plant, laws, command filter,
-online metrics, status checks) to run in SIMD lanes across drones, i.e. every
-kernel rewritten block-wise, with per-lane early exits. Single runs could use
+{ablation}.
+So trig is not what holds the per-drone kernel at about 4e6 drone-steps/s per
+core: no faster sin/cos, SVML, libmvec or fdlibm-style, can bring it near 2e7.
+That needs the whole step (plant, laws, command filter, online metrics, status
+checks) to run in SIMD lanes across drones, i.e. every kernel rewritten
+block-wise, with per-lane early exits. Single runs could use
 the same code as blocks of one, so one implementation would survive, but it is
 a rewrite of every kernel, not done here. The ceiling kernels below show what
 it would buy on the issue's PD model: structure-of-arrays blocks with glibc
-trig gain about a third over one drone at a time, and a vectorised fdlibm-style
-sincos (1.3 ulp, within the issue's 2 ulp) another third. Such a sincos also
+trig gain about 20 % over one drone at a time, and a vectorised fdlibm-style
+sincos (1.3 ulp, within the issue's 2 ulp) about 40 % more. Such a sincos also
 differs from glibc in the last bit of 2-25 % of its results; for most runs that
 is invisible, but the sensitivity table shows that the adaptive controller with
 the paper's gains and a motor lag, or the BLF with a motor lag, are chaotic: a

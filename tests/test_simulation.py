@@ -159,6 +159,31 @@ def test_status_non_finite():
     assert r.t_end < 2.0 and "non-finite" in r.message
 
 
+def test_non_finite_controller_state_is_named_after_it():
+    # an absurd command-filter frequency (wn^2 = 1e160): within one RK4 step
+    # the filter's states overflow while the plant, driven by the held input,
+    # is still finite
+    ctrl = Backstepping(outer=OuterLoopSettings(filter_omega=1e80))
+    r = simulate(ctrl, Hover(position=(0.5, 0.0, 1.0)), settings=SimSettings(duration=1.0))
+    assert r.status is Status.NONFINITE
+    assert r.event["quantity"] in ctrl.state_names(), r.event
+    assert r.event["quantity"] in r.message
+    assert np.all(np.isfinite(r.x)) and np.all(np.isfinite(r.controller_states))
+
+
+def test_event_quantity_names_every_index_range():
+    from quadblf.simulation import _event_quantity
+
+    nf = Status.NONFINITE
+    names = ("phi_f", "dphi_f")
+    assert _event_quantity(nf, 4, names) == STATE_NAMES[4]
+    assert _event_quantity(nf, L.NX + 2, names) == "w3"  # motor state
+    assert _event_quantity(nf, L.NXP + 1, names) == "dphi_f"
+    assert _event_quantity(nf, L.NXP + 5) == "controller_state_5"
+    assert _event_quantity(nf, L.EV_CONTROL + 0, names) == "U1"
+    assert _event_quantity(nf, L.EV_CONTROL + 3, names) == "U4"
+
+
 def test_circle_tracking():
     r = simulate(Backstepping(), Circle(radius=0.5, omega=0.5), settings=SimSettings(duration=40.0))
     assert r.success

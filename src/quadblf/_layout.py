@@ -40,6 +40,9 @@ MODEL_RIGID_BODY = 1
 NX = 12
 NW = 4  # motor states (rotor speeds, rad/s), used with motor lag
 NXP = NX + NW
+# event index of a non-finite control channel k: EV_CONTROL + k (above every
+# augmented-state index NXP + controller state, which a non-finite state reports)
+EV_CONTROL = 100
 
 # --- reference vector R and reference sample r ------------------------------
 R_KIND = 0
@@ -204,3 +207,5 @@ A_PREV_T2 = 18  # time of the row before it
 A_PREV_USQ = 19  # ||u||^2 of the previous row
 A_RING_N = 20  # rows written into the U1 ring buffer
 NA = 24
+
+assert NXP + NXC_MAX <= EV_CONTROL

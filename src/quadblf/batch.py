@@ -618,10 +618,14 @@ class BatchResult:
         axes = self._m(L.M_EV_AXIS).astype(np.int64)
         return np.array(
             [
-                _event_quantity(_STATUS_OF_CODE[int(c)], int(a))
-                for c, a in zip(codes, axes, strict=True)
+                _event_quantity(_STATUS_OF_CODE[int(c)], int(a), self._state_names(i))
+                for i, (c, a) in enumerate(zip(codes, axes, strict=True))
             ]
         )
+
+    def _state_names(self, i: int) -> tuple[str, ...]:
+        """Run ``i``'s controller state names, when the batch was built from runs."""
+        return self.runs[i].controller.state_names() if self.runs is not None else ()
 
     @property
     def samples(self) -> np.ndarray:
@@ -738,7 +742,7 @@ class BatchResult:
         code = int(v[L.M_STATUS])
         status = _STATUS_OF_CODE[code]
         t_end = float(v[L.M_T_END])
-        quantity = _event_quantity(status, int(v[L.M_EV_AXIS]))
+        quantity = _event_quantity(status, int(v[L.M_EV_AXIS]), self._state_names(i))
         event: dict[str, Any] = {}
         tilt = float(self.settings.get("simulation", {}).get("tilt_limit", math.nan))
         if status is Status.COMPLETED:

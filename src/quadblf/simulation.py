@@ -364,8 +364,9 @@ def run_kernel(
     t_event : float
         Time at which the run ended (final time if completed).
     axis : int
-        Index of the offending quantity (augmented-state index, 12 + control
-        channel, tilt axis 0/1, or constrained axis), -1 if none.
+        Index of the offending quantity (augmented-state index,
+        ``EV_CONTROL`` + control channel, tilt axis 0/1, or constrained axis),
+        -1 if none.
     value : float
         Offending value (state, control, angle or error).
     clips : int
@@ -547,7 +548,7 @@ def _run_loop(
             if bad >= 0:
                 status = L.ST_NONFINITE
                 t_event = t
-                ev_axis = L.NX + bad
+                ev_axis = L.EV_CONTROL + bad
                 ev_val = u_new[bad]
                 break
             for i in range(4):
@@ -865,9 +866,20 @@ class SimResult:
 # ---------------------------------------------------------------------------
 
 
-def _event_quantity(status: Status, axis: int) -> str:
+def _event_quantity(status: Status, axis: int, state_names: tuple[str, ...] = ()) -> str:
+    """Name of the quantity that ended a run (``run_kernel``'s ``axis``).
+
+    ``state_names``: the controller's state names, for a non-finite controller state.
+    """
     if status is Status.NONFINITE:
-        return STATE_NAMES[axis] if axis < L.NX else f"U{axis - L.NX + 1}"
+        if axis >= L.EV_CONTROL:
+            return f"U{axis - L.EV_CONTROL + 1}"
+        if axis < L.NX:
+            return STATE_NAMES[axis]
+        if axis < L.NXP:
+            return f"w{axis - L.NX + 1}"  # motor state (rotor speed), as in timeseries.csv
+        i = axis - L.NXP
+        return state_names[i] if i < len(state_names) else f"controller_state_{i}"
     if status is Status.TILT_LIMIT:
         return ("phi", "theta")[axis]
     if status is Status.BARRIER_LEFT:
@@ -1029,7 +1041,7 @@ def _result(
     if status is Status.COMPLETED:
         message = f"completed at t = {t_event:.6g} s"
     else:
-        quantity = _event_quantity(status, int(axis))
+        quantity = _event_quantity(status, int(axis), controller.state_names())
         event = {"time": float(t_event), "quantity": quantity, "value": float(value)}
         if status is Status.NONFINITE:
             message = f"{quantity} became non-finite at t = {t_event:.6g} s"

@@ -21,21 +21,112 @@ keep NRT.
 Both keep IEEE semantics (no ``fastmath``) and numpy's error model (division
 by zero gives inf/nan, as in NumPy, instead of raising), and cache their
 machine code next to the sources.
+
+numba checks a cached kernel against its own source file only: a kernel that
+calls (and so contains the machine code of) a kernel from another file keeps
+running the old callee after that file changes. Since the kernels of this
+package call each other across files, :func:`refresh_kernel_cache` runs at
+import: it hashes every source file of the package and, in each numba cache
+directory of the package whose recorded hash differs, deletes the cached
+kernels (``*.nbi``, ``*.nbc``) so that they are compiled afresh. An unchanged
+install pays about a millisecond for the check.
 """
 
 from __future__ import annotations
 
+import hashlib
+import os
+import warnings
+from pathlib import Path
 from typing import Any
 
 import numba
 from numba.core.cpu import CPUTargetOptions
 
+_ROOT = Path(os.path.abspath(__file__)).parent  # as numba names it (no symlinks resolved)
+_STAMP = "quadblf-sources.sha256"
+
+
+def source_digest(root: Path = _ROOT) -> str:
+    """SHA-256 over the relative paths and contents of every ``*.py`` under ``root``."""
+    h = hashlib.sha256()
+    for f in sorted(root.rglob("*.py")):
+        h.update(f.relative_to(root).as_posix().encode() + b"\0")
+        h.update(f.read_bytes() + b"\0")
+    return h.hexdigest()
+
+
+def kernel_cache_dirs(root: Path = _ROOT) -> list[Path]:
+    """The directories where numba may cache this package's kernels.
+
+    For each source folder: its ``__pycache__`` (numba's default), and its
+    counterparts (``<folder name>_<sha1 of its path>``, numba's naming) under
+    ``NUMBA_CACHE_DIR`` if set and under the user-wide cache (used when the
+    folder is not writable).
+    """
+    from numba.misc.appdirs import AppDirs
+
+    bases = [Path(AppDirs(appname="numba", appauthor=False).user_cache_dir)]
+    cache_dir = getattr(numba.config, "CACHE_DIR", "")  # NUMBA_CACHE_DIR
+    if cache_dir:
+        bases.insert(0, Path(cache_dir))
+    out = []
+    for d in sorted({f.parent for f in root.rglob("*.py")}):
+        out.append(d / "__pycache__")
+        sub = f"{d.name}_{hashlib.sha1(str(d).encode()).hexdigest()}"
+        out += [b / sub for b in bases]
+    return out
+
+
+def refresh_kernel_cache(dirs: list[Path], digest: str) -> int:
+    """Delete cached kernels in ``dirs`` not recorded as built from sources ``digest``.
+
+    Each directory holding cached kernels records the digest it was checked
+    against in a small stamp file. Returns the number of files deleted.
+    Directories that cannot be written are left alone (numba then caches
+    elsewhere, or not at all).
+    """
+    deleted = 0
+    for d in dirs:
+        # numba caches only in writable folders: a read-only one holds nothing it loads
+        if not (d.is_dir() and os.access(d, os.W_OK)):
+            continue
+        stamp = d / _STAMP
+        if stamp.is_file() and stamp.read_text() == digest:
+            continue
+        try:
+            for f in [*d.glob("*.nbi"), *d.glob("*.nbc")]:
+                f.unlink(missing_ok=True)
+                deleted += 1
+            tmp = d / f"{_STAMP}.{os.getpid()}"
+            tmp.write_text(digest)
+            tmp.replace(stamp)  # atomic: concurrent imports agree
+        except OSError as exc:
+            warnings.warn(
+                f"quadblf could not clear numba's cached kernels in {d} ({exc}); they may "
+                "predate a source change: delete the *.nbi and *.nbc files there",
+                RuntimeWarning,
+                stacklevel=2,
+            )
+    return deleted
+
+
 # ``_nrt`` is a numba target option (numba.core.cpu.CPUTargetOptions); should a
 # numba release drop it, the kernels still compile, only with reference counting.
 _NO_REFCOUNT: dict[str, Any] = {"_nrt": False} if hasattr(CPUTargetOptions, "_nrt") else {}
+
+if not getattr(numba.config, "DISABLE_JIT", False):
+    refresh_kernel_cache(kernel_cache_dirs(), source_digest())
 
 kernel = numba.njit(cache=True, error_model="numpy", **_NO_REFCOUNT)
 engine = numba.njit(cache=True, error_model="numpy")
 inline_kernel = numba.njit(cache=True, error_model="numpy", inline="always", **_NO_REFCOUNT)
 
-__all__ = ["kernel", "engine", "inline_kernel"]
+__all__ = [
+    "kernel",
+    "engine",
+    "inline_kernel",
+    "kernel_cache_dirs",
+    "refresh_kernel_cache",
+    "source_digest",
+]

@@ -5,15 +5,14 @@ The benchmarks themselves are not tests; this only checks that the command works
 
 from pathlib import Path
 
-import pytest
-
 from quadblf.cli import main
 
 BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
 
 
-@pytest.mark.skipif(not (BENCHMARKS / "suite.py").is_file(), reason="needs a clone's benchmarks/")
 def test_bench_smoke_writes_report(tmp_path, capsys):
+    # tests/ is not packaged: it always runs from a clone, next to benchmarks/
+    assert (BENCHMARKS / "suite.py").is_file(), "benchmarks/suite.py is missing from the clone"
     out = tmp_path / "performance.md"
     assert main(["bench", "--smoke", "--benchmarks-dir", str(BENCHMARKS), "--out", str(out)]) == 0
     text = out.read_text()

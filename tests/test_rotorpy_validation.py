@@ -29,6 +29,7 @@ from quadblf import _layout as L  # noqa: E402
 from quadblf.bridges import rotorpy as B  # noqa: E402
 from quadblf.control import registry  # noqa: E402
 from quadblf.dynamics import PlantSettings, mix, rotor_speeds, state_derivative  # noqa: E402
+from quadblf.errors import ConfigError  # noqa: E402
 from quadblf.parameters import MAMBO  # noqa: E402
 from quadblf.references import Circle, PaperTrajectory  # noqa: E402
 
@@ -172,15 +173,61 @@ def test_closed_loop_backstepping_paper_trajectory_agrees() -> None:
 @pytest.mark.parametrize("name", list(registry.names()))
 def test_closed_loop_circle_agrees_for_every_controller(name: str) -> None:
     """Every registered controller on a circle (radius 0.5 m, 1 rad/s) for 2 s, from
-    a point 0.2 m off the reference."""
+    the reference's position and velocity, level (so the run starts with a transient
+    into the tilted turn)."""
     ref = Circle(center=(0.0, 0.0, 1.0), radius=0.5, omega=1.0)
-    x0 = ref.start_state(0.0)
-    x0[8] += 0.1
-    x0[10] -= 0.1
-    x0[6] += 0.1
-    pos, att, _ = _fly_both(name, ref, x0, 2.0)
+    pos, att, tracking = _fly_both(name, ref, ref.start_state(0.0), 2.0)
+    assert tracking > 1e-3  # not already on the reference
     # controllers whose states need the plant between samples see it interpolated
     # linearly in the bridge (docs/validation.md): a looser, stated bound for them
     tol = 1e-5 if registry.get(name).states_need_plant else 1e-7
     assert pos <= tol, pos
     assert att <= 100 * tol, att
+
+
+# ---------------------------------------------------------------------------
+# RotorPy's trajectories as quadblf references
+# ---------------------------------------------------------------------------
+
+
+def _rotorpy_trajectories():
+    from rotorpy.trajectories.circular_traj import ThreeDCircularTraj
+    from rotorpy.trajectories.hover_traj import HoverTraj
+    from rotorpy.trajectories.lissajous_traj import TwoDLissajous
+
+    return [
+        HoverTraj(x0=np.array([0.3, -0.2, 1.5])),
+        ThreeDCircularTraj(
+            center=np.array([0.5, -1.0, 2.0]),
+            radius=np.array([0.8, 0.8, 0.0]),
+            freq=np.array([0.3, 0.3, 0.0]),
+        ),
+        TwoDLissajous(A=1.2, B=0.6, a=0.7, b=1.4, x_offset=0.1, y_offset=-0.3, height=1.1),
+    ]
+
+
+@pytest.mark.parametrize("traj", _rotorpy_trajectories(), ids=lambda t: type(t).__name__)
+def test_reference_from_rotorpy_reproduces_its_flat_outputs(traj) -> None:
+    """RotorPy's own ``update(t)`` against quadblf's compiled reference (back to z up)."""
+    ref = B.reference_from_rotorpy(traj)
+    mine = B.ReferenceTrajectory(ref)
+    for t in np.linspace(0.0, 12.0, 37):
+        want, got = traj.update(t), mine.update(t)
+        for key in ("x", "x_dot", "x_ddot", "x_dddot", "x_ddddot"):
+            np.testing.assert_allclose(got[key], want[key], rtol=1e-12, atol=1e-12, err_msg=key)
+        assert got["yaw"] == want["yaw"] and got["yaw_dot"] == want["yaw_dot"]
+
+
+def test_reference_from_rotorpy_refuses_what_it_cannot_reproduce() -> None:
+    from rotorpy.trajectories.circular_traj import ThreeDCircularTraj
+    from rotorpy.trajectories.lissajous_traj import TwoDLissajous
+    from rotorpy.trajectories.speed_traj import ConstantSpeed
+
+    for traj, match in (
+        (ThreeDCircularTraj(), "horizontal circle"),  # default: radius 1 in z too
+        (ThreeDCircularTraj(radius=np.array([1, 1, 0]), yaw_bool=True), "yaw law"),
+        (TwoDLissajous(A=1, B=1, a=1, b=3), "figure-eight"),
+        (ConstantSpeed(np.zeros(3)), "ConstantSpeed"),
+    ):
+        with pytest.raises(ConfigError, match=match):
+            B.reference_from_rotorpy(traj)

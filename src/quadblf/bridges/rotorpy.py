@@ -42,7 +42,7 @@ from ..control.registry import check_registered
 from ..dynamics import PlantSettings, actuate, body_to_euler_rates, euler_to_body_rates, pack_plant
 from ..errors import ConfigError, check_positive
 from ..parameters import MAMBO, VehicleParams
-from ..references import Circle, Hover, Reference, reference_kernel
+from ..references import Circle, Hover, Lemniscate, Reference, reference_kernel
 from ..status import Status
 
 __all__ = [
@@ -426,9 +426,11 @@ def reference_from_rotorpy(trajectory: Any) -> Reference:
 
     Supported: ``HoverTraj`` (fixed yaw) -> :class:`~quadblf.references.Hover`;
     ``ThreeDCircularTraj`` with equal x and y radii and frequencies, no
-    vertical motion and fixed yaw -> :class:`~quadblf.references.Circle`. The
-    compiled references have no kind for RotorPy's other trajectories
-    (minimum snap, Lissajous, constant speed, yaw laws); a
+    vertical motion and fixed yaw -> :class:`~quadblf.references.Circle`;
+    ``TwoDLissajous`` with ``B = A/2``, ``b = 2a``, ``delta = 0`` and fixed yaw
+    (a figure-eight) -> :class:`~quadblf.references.Lemniscate`. z flips sign.
+    The compiled references have no kind for RotorPy's other trajectories
+    (minimum snap, other Lissajous figures, constant speed, yaw laws); a
     :class:`RotorPyController` follows any of them in RotorPy, since it reads
     the flat output RotorPy hands it.
 
@@ -459,11 +461,30 @@ def reference_from_rotorpy(trajectory: Any) -> Reference:
             f"ThreeDCircularTraj(radius={rad.tolist()}, freq={freq.tolist()})",
             "a horizontal circle: equal x and y radius and frequency, zero z radius",
         )
+    if kind == "TwoDLissajous" and not yaw_law:
+        amp_x, amp_y = float(trajectory.A), float(trajectory.B)
+        wx, wy = float(trajectory.a), float(trajectory.b)
+        if amp_x > 0 and amp_y == 0.5 * amp_x and wy == 2.0 * wx and trajectory.delta == 0:
+            return Lemniscate(
+                center=(
+                    float(trajectory.x_offset),
+                    float(trajectory.y_offset),
+                    -float(trajectory.height),
+                ),
+                a=amp_x,
+                omega=wx,
+            )
+        raise ConfigError(
+            "trajectory",
+            f"TwoDLissajous(A={amp_x}, B={amp_y}, a={wx}, b={wy}, delta={trajectory.delta})",
+            "a figure-eight: B = A/2, b = 2a, delta = 0 (quadblf's Lemniscate)",
+        )
     raise ConfigError(
         "trajectory",
         kind + (" with a yaw law" if yaw_law else ""),
-        "HoverTraj or a horizontal ThreeDCircularTraj with fixed yaw (no compiled "
-        "quadblf reference reproduces the others; fly them with RotorPyController)",
+        "HoverTraj, a horizontal ThreeDCircularTraj or a figure-eight TwoDLissajous, with "
+        "fixed yaw (no compiled quadblf reference reproduces the others; fly them with "
+        "RotorPyController, which reads RotorPy's flat output)",
     )
 
 
@@ -499,6 +520,39 @@ class ControllerStopped(RuntimeError):
         super().__init__(f"{what} at t = {t:.6g} s")
 
 
+def _derivative_slots(n: int, chains: tuple[tuple[int, int], ...]) -> np.ndarray:
+    """For each slot, the slot holding its time derivative (-1: none), from
+    ``(first slot, length)`` chains of successive derivatives."""
+    d = np.full(n, -1)
+    for first, length in chains:
+        for k in range(first, first + length - 1):
+            d[k] = k + 1
+    return d
+
+
+# paper state: (phi, rate), (theta, rate), ...; reference: position and its four
+# derivatives per axis, yaw and two, roll and pitch references and two each
+_STATE_DERIVATIVE_SLOT = _derivative_slots(L.NX, tuple((i, 2) for i in range(0, L.NX, 2)))
+_REF_DERIVATIVE_SLOT = _derivative_slots(
+    L.NREF,
+    ((L.REF_X, 5), (L.REF_Y, 5), (L.REF_Z, 5), (L.REF_PSI, 3), (L.REF_ATT, 3), (L.REF_ATT + 3, 3)),
+)
+
+
+def _hermite(a: np.ndarray, b: np.ndarray, s: float, span: float, dslot: np.ndarray) -> np.ndarray:
+    """Between two samples ``a`` (s = 0) and ``b`` (s = 1) ``span`` seconds apart: cubic
+    Hermite for each slot whose derivative is another slot, linear for the others."""
+    h00 = (1.0 + 2.0 * s) * (1.0 - s) ** 2
+    h10 = s * (1.0 - s) ** 2
+    h01 = s * s * (3.0 - 2.0 * s)
+    h11 = s * s * (s - 1.0)
+    out = (1.0 - s) * a + s * b
+    has = dslot >= 0
+    j = dslot[has]
+    out[has] = h00 * a[has] + h01 * b[has] + span * (h10 * a[j] + h11 * b[j])
+    return out
+
+
 class RotorPyController:
     """A registered quadblf controller as a RotorPy controller.
 
@@ -512,9 +566,11 @@ class RotorPyController:
     held commanded attitude, and the controller's state constraint after each
     step. RotorPy reveals the plant only at the samples, so for controllers
     whose states depend on the plant between samples (adaptive, PID) the RK4
-    stages see the state, reference and rotor imbalance interpolated linearly
-    between the two samples (quadblf's own run uses its RK4 stage states);
-    ``docs/validation.md`` gives the difference this makes.
+    stages see the state and reference interpolated between the two samples
+    (cubic Hermite for each angle, position and reference slot from its own
+    and its derivative's values, linear for the rates, the reference's top
+    derivatives and the rotor imbalance), where quadblf's own run uses its RK4
+    stage states; ``docs/validation.md`` gives the difference this makes.
 
     Parameters
     ----------
@@ -647,12 +703,12 @@ class RotorPyController:
         def stage(ts: float, xc: np.ndarray) -> np.ndarray:
             s = (ts - t0) / span
             if self._needs_plant:
-                xs = (1.0 - s) * x0 + s * x
+                xs = _hermite(x0, x, s, span, _STATE_DERIVATIVE_SLOT)
                 if R is not None:
                     rs = np.empty(L.NREF)
                     reference_kernel(R, ts, rs)
                 else:
-                    rs = (1.0 - s) * r0 + s * r
+                    rs = _hermite(r0, r, s, span, _REF_DERIVATIVE_SLOT)
                 ws = (1.0 - s) * wr0 + s * wr
             else:  # only the command filter runs; it reads neither
                 xs, rs, ws = x0, r0, wr0

@@ -125,7 +125,9 @@ RATE = 200.0  # controller rate in both (Hz); quadblf's RK4 step 1 ms
 TIGHT = {"method": "RK45", "rtol": 1e-10, "atol": 1e-12}
 
 
-def _fly_both(name: str, reference, x0: np.ndarray, duration: float, integrator=TIGHT):
+def _fly_both(
+    name: str, reference, x0: np.ndarray, duration: float, integrator=TIGHT, command="motor_speeds"
+):
     ctrl = registry.make(name)
     res = simulate(
         ctrl,
@@ -136,12 +138,16 @@ def _fly_both(name: str, reference, x0: np.ndarray, duration: float, integrator=
         x0=x0,
     )
     assert res.success, res.message
-    bridge = B.RotorPyController(ctrl, vehicle=NO_JR)
+    bridge = B.RotorPyController(ctrl, vehicle=NO_JR, command=command)
     traj = B.ReferenceTrajectory(reference)
     s0 = B.paper_to_rotorpy_state(x0)
     s0["rotor_speeds"] = bridge.initial_rotor_speeds(0.0, s0, traj.update(0.0))
     mr = B.make_multirotor(
-        NO_JR, motor_time_constant=TAU, initial_state=s0, integrator_kwargs=integrator
+        NO_JR,
+        motor_time_constant=TAU,
+        initial_state=s0,
+        integrator_kwargs=integrator,
+        control_abstraction="cmd_ctbm" if command == "ctbm" else "cmd_motor_speeds",
     )
     out = Environment(mr, bridge, traj, sim_rate=RATE).run(
         t_final=duration, terminate=False, plot=False
@@ -183,6 +189,35 @@ def test_closed_loop_circle_agrees_for_every_controller(name: str) -> None:
     tol = 1e-5 if registry.get(name).states_need_plant else 1e-7
     assert pos <= tol, pos
     assert att <= 100 * tol, att
+
+
+def test_closed_loop_thrust_and_moment_commands_agree() -> None:
+    """The ``cmd_ctbm`` abstraction (RotorPy allocates U1..U4 to the rotors)."""
+    ref = Circle(center=(0.0, 0.0, 1.0), radius=0.5, omega=1.0)
+    pos, att, _ = _fly_both("backstepping", ref, ref.start_state(0.0), 2.0, command="ctbm")
+    assert pos <= 1e-7, pos
+    assert att <= 1e-5, att
+
+
+def test_barrier_and_clock_errors_of_the_bridge() -> None:
+    """A start outside BLF's barrier stops the bridge with the axis; time cannot go back."""
+    ctrl = registry.make("blf")
+    bound = ctrl.constraints.bounds()[3][1]  # z error upper bound (m)
+    ref = PaperTrajectory()
+    x0 = np.zeros(L.NX)
+    x0[6] = ref.z + 2.0 * bound  # z error beyond the barrier
+    bridge = B.RotorPyController(ctrl, reference=ref)
+    with pytest.raises(B.ControllerStopped, match="the z error") as info:
+        bridge.update(0.0, B.paper_to_rotorpy_state(x0))
+    assert info.value.status.value == "barrier_left" and info.value.quantity == "z"
+    assert info.value.value == pytest.approx(2.0 * bound)
+    bridge = B.RotorPyController(registry.make("backstepping"), reference=ref)
+    s = B.paper_to_rotorpy_state(np.zeros(L.NX))
+    bridge.update(0.01, s)
+    with pytest.raises(ConfigError, match="reset"):
+        bridge.update(0.005, s)
+    bridge.reset()
+    assert bridge.update(0.005, s)["cmd_motor_speeds"].shape == (4,)
 
 
 # ---------------------------------------------------------------------------

@@ -126,7 +126,13 @@ TIGHT = {"method": "RK45", "rtol": 1e-10, "atol": 1e-12}
 
 
 def _fly_both(
-    name: str, reference, x0: np.ndarray, duration: float, integrator=TIGHT, command="motor_speeds"
+    name: str,
+    reference,
+    x0: np.ndarray,
+    duration: float,
+    integrator=TIGHT,
+    command="motor_speeds",
+    exact_reference=False,
 ):
     ctrl = registry.make(name)
     res = simulate(
@@ -138,7 +144,9 @@ def _fly_both(
         x0=x0,
     )
     assert res.success, res.message
-    bridge = B.RotorPyController(ctrl, vehicle=NO_JR, command=command)
+    bridge = B.RotorPyController(
+        ctrl, vehicle=NO_JR, command=command, reference=reference if exact_reference else None
+    )
     traj = B.ReferenceTrajectory(reference)
     s0 = B.paper_to_rotorpy_state(x0)
     s0["rotor_speeds"] = bridge.initial_rotor_speeds(0.0, s0, traj.update(0.0))
@@ -163,17 +171,24 @@ def _fly_both(
     return float(pos_err.max()), float(att_err), tracking
 
 
-def test_closed_loop_backstepping_paper_trajectory_agrees() -> None:
+@pytest.mark.parametrize(
+    ("name", "exact_reference", "tol"), [("backstepping", False, 1e-7), ("pid", True, 1e-5)]
+)
+def test_closed_loop_paper_trajectory_agrees(name: str, exact_reference: bool, tol: float) -> None:
     """The paper's run (eqs. 48-49, from rest at the origin) for 5 s, through the jump.
 
-    The jump is put half a sample after t = 3 s: RotorPy's clock is a running sum
-    of its step (600 x 0.005 s = 2.99999999999996 s), so a jump exactly on a
-    sample reaches RotorPy one sample later than quadblf (docs/validation.md)."""
-    ref = PaperTrajectory(t_jump=3.0 + 0.5 / RATE)
-    pos, att, tracking = _fly_both("backstepping", ref, np.zeros(L.NX), 5.0)
+    The jump is moved off both clocks' grids, to 3.00225 s: RotorPy's clock is a
+    running sum of its step (600 x 0.005 s = 2.99999999999996 s), so a jump exactly
+    on a sample reaches RotorPy one sample later than quadblf, and a jump on one of
+    quadblf's RK4 stage times (multiples of 0.5 ms) is seen by one stage and not by
+    the bridge's. ``pid``'s integrators need the reference between samples: the
+    bridge gets the quadblf reference (a jump cannot be interpolated from flat
+    outputs; docs/validation.md)."""
+    ref = PaperTrajectory(t_jump=3.00225)
+    pos, att, tracking = _fly_both(name, ref, np.zeros(L.NX), 5.0, exact_reference=exact_reference)
     assert tracking > 0.05  # a real manoeuvre, not a hover
-    assert pos <= 1e-7, pos
-    assert att <= 1e-6, att
+    assert pos <= tol, pos
+    assert att <= 10 * tol, att
 
 
 @pytest.mark.parametrize("name", list(registry.names()))

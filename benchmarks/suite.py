@@ -594,6 +594,19 @@ def _with_ab_section(md: str, ab: dict[str, Any]) -> str:
     return md.rstrip() + "\n\n" + block + "\n"
 
 
+_GPU_START = "<!-- gpu:start -->"
+_GPU_END = "<!-- gpu:end -->"
+
+
+def _keep_gpu_section(md: str, out: Path) -> str:
+    """``md`` with the GPU section of the file ``out`` (``benchmarks/gpu.py``'s) carried over."""
+    old = out.read_text() if out.is_file() else ""
+    if _GPU_START not in old or _GPU_END not in old:
+        return md
+    block = _GPU_START + old.split(_GPU_START, 1)[1].split(_GPU_END, 1)[0] + _GPU_END
+    return md.rstrip() + "\n\n" + block + "\n"
+
+
 def _ab_only(rev: str, out: Path, *, smoke: bool) -> int:
     ab = _ab(rev, smoke)
     sys.path.insert(0, str(HERE))
@@ -672,6 +685,7 @@ def main(argv: list[str] | None = None) -> int:
     text, md = render(res)
     if "ab" in res:
         md = _with_ab_section(md, res["ab"])
+    md = _keep_gpu_section(md, args.out)
     print(text)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(md)

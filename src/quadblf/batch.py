@@ -48,7 +48,7 @@ from .control.base import Controller
 from .control.blf import BLF
 from .control.dispatch import Kernels, controller_start
 from .dynamics import PlantSettings, pack_plant, paper_to_plant_state
-from .errors import ConfigError, check_positive
+from .errors import ConfigError, check_choice, check_positive
 from .metrics import tracking_verdict
 from .parameters import MAMBO, VehicleParams
 from .references import PaperTrajectory, Reference
@@ -67,6 +67,9 @@ __all__ = [
     "pack_runs",
     "initial_states",
 ]
+
+BACKENDS = ("cpu", "cuda")
+"""Where a batch can run: this machine's cores, or an NVIDIA GPU (:mod:`quadblf.gpu`)."""
 
 NY = L.NXP + L.NXC_MAX
 """Width of the stacked augmented initial states (plant + controller, padded)."""
@@ -984,6 +987,7 @@ def simulate_arrays(
     steady_last: float = 1.0,
     max_record_bytes: float = 4e9,
     runs: list[Run] | None = None,
+    backend: str = "cpu",
 ) -> BatchResult:
     """Simulate stacked runs in parallel (the array entry point of :func:`simulate_batch`).
 
@@ -1003,10 +1007,12 @@ def simulate_arrays(
         Decimation of recorded time series; default ``settings.record_every``.
         Metrics always use every step.
     threads : int, optional
-        Threads (default: all of numba's, ``NUMBA_NUM_THREADS``).
+        Threads (default: all of numba's, ``NUMBA_NUM_THREADS``); CPU backend only.
     chunk_size : int, optional
-        Runs handed to a thread at a time (default: about 8 chunks per thread).
-        Results do not depend on it nor on ``threads``.
+        Runs handed to a thread at a time (default: about 8 chunks per thread);
+        with ``backend="cuda"``, most runs per GPU launch (default 131 072,
+        lowered to what half the device's free memory holds). Results do not
+        depend on it nor on ``threads``.
     tol : float
         Convergence tolerance on the position error norm (m).
     steady_last : float
@@ -1015,11 +1021,26 @@ def simulate_arrays(
         Refuse (before allocating) a record larger than this; default 4 GB.
     runs : list of Run, optional
         Kept in the result; needed to build :class:`SimResult` for recorded runs.
+    backend : {"cpu", "cuda"}
+        ``"cpu"``: the compiled kernel on this machine's cores; ``"cuda"``: one
+        GPU thread per run, compiled by numba-cuda from the same functions
+        (:mod:`quadblf.gpu`, ``docs/gpu.md``).
 
     Returns
     -------
     BatchResult
+
+    Raises
+    ------
+    BackendUnavailableError
+        ``backend="cuda"`` on a machine without numba-cuda, a CUDA driver or
+        a device (the message says which), before anything runs.
     """
+    backend = check_choice("backend", backend, BACKENDS)
+    if backend == "cuda":
+        from .gpu import require_cuda
+
+        require_cuda()
     settings = settings or SimSettings()
     if not isinstance(settings, SimSettings):
         raise ConfigError("settings", settings, "a quadblf.SimSettings")
@@ -1060,7 +1081,8 @@ def simulate_arrays(
         or chunk_size < 1
     ):
         raise ConfigError("chunk_size", chunk_size, "an integer >= 1")
-    kernels = [_batch_kernels(cls.kernels())["_batch_kernel"] for cls, _ in groups]
+    if backend == "cpu":
+        kernels = [_batch_kernels(cls.kernels())["_batch_kernel"] for cls, _ in groups]
     slot = _record_slots(record, n)
     n_recorded = int(slot.max()) + 1
     if n_recorded and runs is None:
@@ -1079,21 +1101,31 @@ def simulate_arrays(
     met = np.empty((n, L.NM))
     n_rec = np.zeros(n, dtype=np.int64)
     B = np.ascontiguousarray(np.concatenate([bounds[:, :, 0], bounds[:, :, 1]], axis=1))
-    old_threads = numba.get_num_threads()
     tic = time.perf_counter()
-    try:
-        numba.set_num_threads(int(n_threads))
-        with numba.parallel_chunksize(1):  # dynamic scheduling of the chunks
-            for (_cls, index), batch_kernel in zip(groups, kernels, strict=True):
-                m = index.size
-                chunk = chunk_size or max(1, -(-m // (8 * int(n_threads))))
-                batch_kernel(
-                    P, C, R, y0, B, wind, wind_index, settings.dt, settings.n_steps,
-                    settings.control_every, rec_every, settings.tilt_limit, tol, steady_last, slot,
-                    recs, met, n_rec, int(chunk), index,
-                )  # fmt: skip
-    finally:
-        numba.set_num_threads(old_threads)
+    if backend == "cuda":
+        from .gpu import simulate_groups
+
+        simulate_groups(
+            groups, P, C, R, y0, B, wind, wind_index, dt=settings.dt, n_steps=settings.n_steps,
+            ctrl_every=settings.control_every, rec_every=rec_every,
+            tilt_limit=settings.tilt_limit, tol=tol, steady_last=steady_last, slot=slot,
+            recs=recs, met=met, n_rec=n_rec, chunk_size=chunk_size,
+        )  # fmt: skip
+    else:
+        old_threads = numba.get_num_threads()
+        try:
+            numba.set_num_threads(int(n_threads))
+            with numba.parallel_chunksize(1):  # dynamic scheduling of the chunks
+                for (_cls, index), batch_kernel in zip(groups, kernels, strict=True):
+                    m = index.size
+                    chunk = chunk_size or max(1, -(-m // (8 * int(n_threads))))
+                    batch_kernel(
+                        P, C, R, y0, B, wind, wind_index, settings.dt, settings.n_steps,
+                        settings.control_every, rec_every, settings.tilt_limit, tol, steady_last,
+                        slot, recs, met, n_rec, int(chunk), index,
+                    )  # fmt: skip
+        finally:
+            numba.set_num_threads(old_threads)
     wall = time.perf_counter() - tic
     results: dict[int, SimResult] = {}
     if n_recorded:
@@ -1128,8 +1160,9 @@ def simulate_arrays(
             "record_every": rec_every,
             "tol": tol,
             "steady_last": steady_last,
-            "threads": int(n_threads),
+            "threads": int(n_threads) if backend == "cpu" else None,
             "chunk_size": None if chunk_size is None else int(chunk_size),
+            "backend": backend,
         },
         wall_time=wall,
     )
@@ -1147,6 +1180,7 @@ def simulate_batch(
     steady_last: float = 1.0,
     constraints: Constraints | None = None,
     max_record_bytes: float = 4e9,
+    backend: str = "cpu",
 ) -> BatchResult:
     """Simulate many closed-loop runs in parallel and return their metrics.
 
@@ -1179,6 +1213,9 @@ def simulate_batch(
         :func:`quadblf.metrics.summary`).
     max_record_bytes : float
         Largest record allowed (default 4 GB).
+    backend : {"cpu", "cuda"}
+        Where the runs are integrated: this machine's cores, or one NVIDIA GPU
+        thread per run (:func:`simulate_arrays`).
 
     Returns
     -------
@@ -1196,6 +1233,10 @@ def simulate_batch(
     >>> out.rmse[:, 4]  # x RMSE of each run (m)  # doctest: +SKIP
     """
     runs = list(runs)
+    if check_choice("backend", backend, BACKENDS) == "cuda":
+        from .gpu import require_cuda
+
+        require_cuda()  # before the runs are packed
     inputs = pack_runs(runs, constraints=constraints)
     return simulate_arrays(
         inputs,
@@ -1208,4 +1249,5 @@ def simulate_batch(
         steady_last=steady_last,
         max_record_bytes=max_record_bytes,
         runs=runs,
+        backend=backend,
     )

@@ -324,7 +324,15 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     out = check_output_dir(args.out)
     scheduler = check_scheduler(None if args.scheduler in (None, "none") else args.scheduler)
     check_resumable(spec, out, resume=args.resume)
-    backend = "this machine's cores" if scheduler is None else f"Dask at {scheduler}"
+    if args.backend == "cuda":
+        from .gpu import require_cuda
+
+        if scheduler is not None:
+            raise ConfigError("--scheduler", scheduler, "none with --backend cuda")
+        require_cuda()
+        backend = "this machine's GPU (CUDA)"
+    else:
+        backend = "this machine's cores" if scheduler is None else f"Dask at {scheduler}"
     print(
         f"quadblf sweep {spec.name!r}: {spec.runs} runs x {len(spec.controllers)} controllers "
         f"({', '.join(c.name for c in spec.controllers)}), seed {spec.seed}, on {backend} -> {out}"
@@ -333,12 +341,15 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
 
     classes = {type(c.controller): None for c in spec.controllers}
     # compiled before the sweep starts, so that its rates and ETA exclude the compile
-    with compiling(classes, what="batch simulator", kernel="_batch_kernel"):
-        for cls in classes:
-            _warm(cls, batch=True)
+    if args.backend == "cpu":
+        with compiling(classes, what="batch simulator", kernel="_batch_kernel"):
+            for cls in classes:
+                _warm(cls, batch=True)
+    else:  # the GPU kernels are compiled on their first launch (not cached on disk)
+        print(f"compiling the GPU batch kernels of {len(classes)} controller(s) on first use")
     tic = time.perf_counter()
     try:
-        table = run_sweep(spec, out, scheduler=scheduler, resume=args.resume)
+        table = run_sweep(spec, out, scheduler=scheduler, resume=args.resume, backend=args.backend)
     except KeyboardInterrupt:
         print(
             f"interrupted: finished chunks are kept in {out / 'chunks'}; rerun with --resume",
@@ -513,6 +524,13 @@ def build_parser() -> argparse.ArgumentParser:
         "default: the batch kernel on this machine",
     )
     swp.add_argument("--resume", action="store_true", help="finish an interrupted sweep in --out")
+    swp.add_argument(
+        "--backend",
+        choices=("cpu", "cuda"),
+        default="cpu",
+        help="where the batch kernel runs: this machine's cores (default) or its NVIDIA GPU "
+        "(needs pip install 'quadblf[cuda]'; see docs/gpu.md)",
+    )
     swp.set_defaults(func=_cmd_sweep)
 
     bench = sub.add_parser(

@@ -16,6 +16,7 @@ from numpy import bool_ as np_bool
 
 __all__ = [
     "ConfigError",
+    "BackendUnavailableError",
     "check_finite",
     "check_positive",
     "check_range",
@@ -92,6 +93,15 @@ class ConfigError(ValueError):
         super().__init__(
             f"{escape(field)} = {safe_repr(value)} is not allowed: expected {escape(allowed)}"
         )
+
+
+class BackendUnavailableError(ConfigError):
+    """A compute backend was asked for that this machine cannot run.
+
+    Raised, before anything is computed, for ``backend="cuda"`` without
+    numba-cuda, without a CUDA driver or without a CUDA device;
+    ``allowed`` says what is missing and how to get it.
+    """
 
 
 def check_finite(field: str, value: Any) -> float:

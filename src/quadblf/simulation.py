@@ -717,7 +717,19 @@ def run_kernel_for(kernels: Kernels) -> Any:
         kernels.tag,
     )
     _RUN_KERNELS[kernels.tag] = copies["run_kernel"]
+    _RUN_LOOPS[kernels.tag] = copies["_run_loop"]
     return copies["run_kernel"]
+
+
+_RUN_LOOPS: dict[str, Any] = {}
+
+
+def run_loop_for(kernels: Kernels) -> Any:
+    """:func:`_run_loop` compiled for one controller: the allocation-free time loop
+    that :func:`run_kernel_for` wraps (the GPU backend, :mod:`quadblf.gpu`, calls it
+    with work arrays of its own)."""
+    run_kernel_for(kernels)
+    return _RUN_LOOPS[kernels.tag]
 
 
 # ---------------------------------------------------------------------------

@@ -137,11 +137,13 @@ def metrics_for_runs(
     *,
     threads: int | None = None,
     winds: np.ndarray | None = None,
+    backend: str = "cpu",
 ) -> pd.DataFrame:
     """Simulate ``entry``'s controller on the drawn plants, winds and noises; one row per run.
 
     ``winds``: the runs' wind series ``(len(draws), n_w, 3)`` from :func:`chunk_winds`
     (sampled once per chunk and shared by the controllers); computed here if None.
+    ``backend``: where the batch runs (:func:`quadblf.batch.simulate_arrays`).
     """
     runs = []
     for draw in draws:
@@ -177,7 +179,11 @@ def metrics_for_runs(
             P=P, C=packed.C, R=packed.R, y0=packed.y0, bounds=packed.bounds, wind=wind
         )
         batch = simulate_arrays(
-            inputs, settings=spec.settings, tol=spec.convergence_tol, threads=threads
+            inputs,
+            settings=spec.settings,
+            tol=spec.convergence_tol,
+            threads=threads,
+            backend=backend,
         )
         for k, j in enumerate(todo):
             rows[j] = _row(batch.metrics(k))

@@ -33,6 +33,9 @@ from .spec import SweepSpec, parse_sweep
 __all__ = ["draw_run", "simulate_chunk", "run_sweep", "sweep_fingerprint", "RESULT_KEYS"]
 
 RESULT_KEYS = ("run", "controller")
+
+GPU_CHUNK_SIZE = 16384
+"""Fewest runs in a sweep chunk on the GPU backend (a chunk is one launch a controller)."""
 AXES = TABLE_AXES  # the order of the tables
 
 
@@ -80,6 +83,7 @@ def simulate_chunk(
     seed: int,
     indices: Sequence[int],
     threads: int | None = None,
+    backend: str = "cpu",
 ) -> pd.DataFrame:
     """Simulate the runs ``indices`` for every controller; one row per (run, controller).
 
@@ -87,6 +91,7 @@ def simulate_chunk(
     and returns the sampled values, the status and every metric. ``threads``:
     compiled-kernel threads (default all of numba's; 1 inside Dask workers,
     which bring their own parallelism). Results do not depend on it.
+    ``backend``: ``"cpu"`` or ``"cuda"`` (:func:`quadblf.batch.simulate_arrays`).
     """
     from .batch_runs import chunk_winds, metrics_for_runs
 
@@ -95,7 +100,9 @@ def simulate_chunk(
     winds = chunk_winds(spec, draws)  # every controller flies the same air
     frames = []
     for entry in spec.controllers:
-        metrics = metrics_for_runs(spec, entry, list(indices), draws, threads=threads, winds=winds)
+        metrics = metrics_for_runs(
+            spec, entry, list(indices), draws, threads=threads, winds=winds, backend=backend
+        )
         df = pd.DataFrame(
             [
                 {"run": int(i), "controller": entry.name, **d}
@@ -241,6 +248,7 @@ def run_sweep(
     chunk_size: int | None = None,
     n_workers: int = 2,
     on_chunk: Callable[[int], None] | None = None,
+    backend: str = "cpu",
 ) -> pd.DataFrame:
     """Run (or finish) a sweep and return the full results table.
 
@@ -264,12 +272,34 @@ def run_sweep(
     on_chunk : callable, optional
         Called with the number of chunks written so far (tests use it to
         disturb a running sweep).
+    backend : {"cpu", "cuda"}
+        Where the batch kernel runs (without a Dask scheduler): this
+        machine's cores or its NVIDIA GPU (:mod:`quadblf.gpu`). With
+        ``"cuda"`` and no ``chunk_size``, chunks hold at least
+        :data:`GPU_CHUNK_SIZE` runs, so that a launch fills the GPU.
 
     Raises
     ------
     KeyboardInterrupt
         After writing every chunk finished so far (and on ``stop_after``).
+    BackendUnavailableError
+        ``backend="cuda"`` on a machine that cannot run it (before anything
+        is written).
     """
+    from ..batch import BACKENDS
+    from ..errors import check_choice
+
+    backend = check_choice("backend", backend, BACKENDS)
+    if backend == "cuda":
+        if scheduler is not None:
+            raise ConfigError(
+                "scheduler", scheduler, "None with backend='cuda' (the GPU runs in this process)"
+            )
+        from ..gpu import require_cuda
+
+        require_cuda()
+        if chunk_size is None:
+            chunk_size = max(spec.chunk_size, GPU_CHUNK_SIZE)
     out = Path(out)
     chunk_dir = out / "chunks"
     meta_path = out / "sweep.json"
@@ -309,7 +339,10 @@ def run_sweep(
     try:
         if scheduler is None:
             for indices in plan:
-                save(simulate_chunk(spec.source, spec.runs, spec.seed, indices), indices)
+                save(
+                    simulate_chunk(spec.source, spec.runs, spec.seed, indices, backend=backend),
+                    indices,
+                )
         else:
             _run_dask(spec, plan, scheduler, save, n_workers)
     finally:

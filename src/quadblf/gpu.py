@@ -1,0 +1,387 @@
+"""The CUDA backend of the batch simulator: one GPU thread per run, from the CPU kernels' code.
+
+``simulate_batch(..., backend="cuda")`` and ``simulate_arrays(...,
+backend="cuda")`` run here. Nothing of the simulation is written twice: the
+GPU kernel (:func:`_cuda_batch_kernel`) is a few lines that give each thread
+its run's rows and work arrays and call the controller's copy of the CPU
+time loop (:func:`quadblf.simulation.run_loop_for`, the ``_run_loop`` that
+:func:`~quadblf.simulation.run_kernel` wraps), bound to the controller's law
+by the same :func:`quadblf._specialize.instantiate` that makes the CPU
+copies. numba-cuda compiles a CPU-jitted function called from a CUDA kernel
+as a device function from its Python source (its ``py_func``), and so, one
+call at a time, the integrator, plant, references, wind, noise, law, online
+metrics and status checks.
+
+What a thread keeps where:
+
+* its plant, controller, reference and bound vectors, the loop's work array
+  and the metric accumulators in thread-local arrays (about 8.5 KB a run:
+  per-thread local memory, which the GPU interleaves across threads);
+* the U1 ring buffer of the steady-state window (``2 x (steady_last/dt + 3)``
+  values, 16 KB at the defaults) in global memory laid out run-minor, so
+  that the threads of a warp touch consecutive addresses;
+* recorded runs (``record=``) their signal-major record and a chunk buffer.
+
+Runs are sent to the GPU in chunks of at most ``chunk_size`` runs (default
+131 072, lowered to what half the device's free memory holds), so a million
+runs go in a handful of launches. See ``docs/gpu.md`` for the agreement to
+expect with the CPU backend.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import importlib.util
+import math
+from collections.abc import Iterator
+from typing import Any
+
+import numpy as np
+
+from . import _layout as L
+from ._specialize import instantiate
+from .errors import BackendUnavailableError
+from .online_metrics import ring_size
+from .simulation import _CHUNK, _W_ROWS, _W_WIDTH, run_loop_for
+
+__all__ = [
+    "missing",
+    "require_cuda",
+    "compile_ptx",
+    "simulate_groups",
+    "DEFAULT_CHUNK",
+    "THREADS_PER_BLOCK",
+]
+
+DEFAULT_CHUNK = 1 << 17
+"""Most runs sent to the GPU in one launch (lowered to fit the device's memory)."""
+
+THREADS_PER_BLOCK = 128
+"""Threads (runs) per CUDA block."""
+
+# literal shapes of the thread-local arrays: numba-cuda wants integer literals,
+# which the kernel's own module globals are (another module's attributes are not)
+_WR = _W_ROWS
+_WW = _W_WIDTH
+_NA = L.NA
+_NM = L.NM
+_NP = L.NP
+_NC = L.NC
+_NR = L.NR
+_NB = 12
+_REC_XC = L.REC_XC
+_C_NXC = L.C_NXC
+
+cuda: Any = None  # numba.cuda, bound into the kernel's copies (see _kernel_for)
+_run_loop: Any = None  # stand-in: the controller's copy of quadblf.simulation._run_loop
+
+INSTALL_HINT = "pip install 'quadblf[cuda]'"
+
+
+def missing() -> str | None:
+    """What this machine lacks for the CUDA backend, in words; None if nothing.
+
+    In order: numba-cuda (the ``cuda`` extra), a CUDA driver, a CUDA
+    device. With ``NUMBA_ENABLE_CUDASIM=1`` (numba-cuda's simulator, which
+    runs kernels as Python) nothing is missing.
+    """
+    if importlib.util.find_spec("numba_cuda") is None:
+        return f"numba-cuda, which is not installed ({INSTALL_HINT})"
+    from numba import cuda as nbcuda
+    from numba.core import config
+
+    if getattr(config, "ENABLE_CUDASIM", False):
+        return None
+    from numba.cuda.cudadrv.error import CudaSupportError
+
+    try:
+        n = len(nbcuda.gpus)
+    except CudaSupportError as exc:
+        text = " ".join(str(exc).split())
+        if "cannot be found" in text or "driver library" in text:
+            return "a CUDA driver (no NVIDIA driver library was found on this machine)"
+        return f"a working CUDA driver and device (the driver failed to start: {text[:160]})"
+    if n == 0:
+        return "a CUDA device (the NVIDIA driver found none)"
+    return None
+
+
+def require_cuda() -> Any:
+    """numba.cuda, once it is known to work here.
+
+    Raises
+    ------
+    BackendUnavailableError
+        Naming what is missing (:func:`missing`).
+    """
+    why = missing()
+    if why is not None:
+        raise BackendUnavailableError("backend", "cuda", f"a machine with {why}; or backend='cpu'")
+    from numba import cuda as nbcuda
+
+    return nbcuda
+
+
+# ---------------------------------------------------------------------------
+# the kernel (a template: _run_loop is bound per controller)
+# ---------------------------------------------------------------------------
+
+
+def _cuda_batch_kernel(
+    P: Any,
+    C: Any,
+    R: Any,
+    Y0: Any,
+    B: Any,
+    WIND: Any,
+    wind_index: Any,
+    dt: float,
+    n_steps: int,
+    ctrl_every: int,
+    rec_every: int,
+    tilt_limit: float,
+    tol: float,
+    steady_last: float,
+    slot: Any,
+    recs: Any,
+    bufs: Any,
+    met: Any,
+    n_rec: Any,
+    RING: Any,
+) -> None:
+    """Integrate run ``cuda.grid(1)`` of a chunk (rows of every array; see ``run_kernel``).
+
+    ``slot[j] >= 0``: the run is recorded into ``recs[slot[j]]`` through the
+    chunk buffer ``bufs[slot[j]]``. ``RING[:, :, j]``: its U1 ring buffer.
+    """
+    j = cuda.grid(1)
+    if j >= P.shape[0]:
+        return
+    W = cuda.local.array((_WR, _WW), np.float64)
+    for a in range(_WR):
+        for b in range(_WW):
+            W[a, b] = 0.0
+    acc = cuda.local.array(_NA, np.float64)
+    for a in range(_NA):
+        acc[a] = 0.0
+    m = cuda.local.array(_NM, np.float64)
+    p = cuda.local.array(_NP, np.float64)
+    for a in range(_NP):
+        p[a] = P[j, a]
+    c = cuda.local.array(_NC, np.float64)
+    for a in range(_NC):
+        c[a] = C[j, a]
+    r = cuda.local.array(_NR, np.float64)
+    for a in range(_NR):
+        r[a] = R[j, a]
+    bounds = cuda.local.array(_NB, np.float64)
+    for a in range(_NB):
+        bounds[a] = B[j, a]
+    ring = RING[:, :, j]
+    for a in range(ring.shape[0]):
+        for b in range(ring.shape[1]):
+            ring[a, b] = 0.0
+    nxc = int(c[_C_NXC])
+    s = slot[j]
+    rec = recs[max(s, 0), : _REC_XC + nxc, :]
+    if s < 0:
+        rec = rec[:, :0]
+    buf = bufs[max(s, 0), :, : _REC_XC + nxc]
+    out = _run_loop(
+        p, c, r, Y0[j], WIND[max(wind_index[j], 0)], dt, n_steps, ctrl_every, rec_every,
+        tilt_limit, rec, m, bounds, tol, steady_last, W, buf, acc, ring,
+    )  # fmt: skip
+    for a in range(_NM):
+        met[j, a] = m[a]
+    n_rec[j] = out[1]
+
+
+KERNEL_SIGNATURE = (
+    "void(f8[:, ::1], f8[:, ::1], f8[:, ::1], f8[:, ::1], f8[:, ::1], f8[:, :, ::1], i8[::1], "
+    "f8, i8, i8, i8, f8, f8, f8, i8[::1], f8[:, :, ::1], f8[:, :, ::1], f8[:, ::1], i8[::1], "
+    "f8[:, :, ::1])"
+)
+"""The types :func:`_cuda_batch_kernel` is launched with (for :func:`compile_ptx`)."""
+
+
+def _kernel_copy(kernels: Any, nbcuda: Any) -> Any:
+    """The kernel template bound to one controller's time loop (a plain function)."""
+    copies = instantiate(
+        globals(),
+        ("_cuda_batch_kernel",),
+        {"_run_loop": run_loop_for(kernels), "cuda": nbcuda},
+        kernels.tag,
+    )
+    return copies["_cuda_batch_kernel"]
+
+
+_KERNELS: dict[str, Any] = {}
+
+
+def _kernel_for(kernels: Any) -> Any:
+    """The CUDA kernel of one controller, compiled for the device on its first launch."""
+    try:
+        return _KERNELS[kernels.tag]
+    except KeyError:
+        pass
+    nbcuda = require_cuda()
+    k = nbcuda.jit(_kernel_copy(kernels, nbcuda))
+    _KERNELS[kernels.tag] = k
+    return k
+
+
+class _TargetCC:
+    """A stand-in for the current device, giving only its compute capability."""
+
+    def __init__(self, cc: tuple[int, int]) -> None:
+        self.compute_capability = cc
+
+
+@contextlib.contextmanager
+def _compute_capability(cc: tuple[int, int]) -> Iterator[None]:
+    """Let numba-cuda type device-function calls for ``cc`` without a device.
+
+    numba-cuda 0.30 asks the current device for its compute capability when
+    it compiles a device function called by the function being compiled,
+    even inside ``compile_ptx`` (which otherwise needs no driver): its
+    dispatcher module's ``get_current_device`` is replaced for the duration.
+    """
+    import numba.cuda.dispatcher as dispatcher
+
+    saved = dispatcher.get_current_device
+    dispatcher.get_current_device = lambda: _TargetCC(cc)
+    try:
+        yield
+    finally:
+        dispatcher.get_current_device = saved
+
+
+def compile_ptx(controller: Any, cc: tuple[int, int] = (9, 0)) -> str:
+    """PTX of a controller's CUDA batch kernel for compute capability ``cc``.
+
+    Needs numba-cuda (with its NVVM, from the ``cuda`` extra) but neither a
+    GPU nor a driver: this is how CI checks that every controller's
+    simulator compiles for the GPU.
+
+    Parameters
+    ----------
+    controller : str or Controller class
+        A registered controller.
+    cc : (int, int)
+        Target compute capability, e.g. ``(9, 0)`` for the H100.
+
+    Returns
+    -------
+    str
+        The PTX module.
+
+    Notes
+    -----
+    The device functions compiled here stay attached to the CPU kernels of
+    the process (numba-cuda keeps one per CPU function); their code does not
+    depend on ``cc`` (no fastmath), only the final PTX does.
+    """
+    if importlib.util.find_spec("numba_cuda") is None:
+        why = f"numba-cuda for compile_ptx, which is not installed ({INSTALL_HINT})"
+        raise BackendUnavailableError("backend", "cuda", why)
+    from numba import cuda as nbcuda
+
+    from .control import registry
+
+    cls = registry.get(controller) if isinstance(controller, str) else controller
+    fn = _kernel_copy(cls.kernels(), nbcuda)
+    with _compute_capability(tuple(cc)):  # type: ignore[arg-type]
+        ptx, _ = nbcuda.compile_ptx(fn, KERNEL_SIGNATURE, cc=tuple(cc))
+    return str(ptx)
+
+
+# ---------------------------------------------------------------------------
+# host side
+# ---------------------------------------------------------------------------
+
+
+def _chunk_runs(nbcuda: Any, chunk_size: int | None, per_run_bytes: float) -> int:
+    """Runs per launch: ``chunk_size`` or the default, within half the device's free memory."""
+    from numba.core import config
+
+    chunk = int(chunk_size) if chunk_size else DEFAULT_CHUNK
+    if getattr(config, "ENABLE_CUDASIM", False):  # the simulator's memory is the host's
+        return chunk
+    free = nbcuda.current_context().get_memory_info()[0]
+    return max(1, min(chunk, int(0.5 * free / per_run_bytes)))
+
+
+def simulate_groups(
+    groups: list[tuple[Any, np.ndarray]],
+    P: np.ndarray,
+    C: np.ndarray,
+    R: np.ndarray,
+    y0: np.ndarray,
+    B: np.ndarray,
+    wind: np.ndarray,
+    wind_index: np.ndarray,
+    *,
+    dt: float,
+    n_steps: int,
+    ctrl_every: int,
+    rec_every: int,
+    tilt_limit: float,
+    tol: float,
+    steady_last: float,
+    slot: np.ndarray,
+    recs: np.ndarray,
+    met: np.ndarray,
+    n_rec: np.ndarray,
+    chunk_size: int | None = None,
+) -> None:
+    """Run checked, stacked batch inputs on the GPU (what ``simulate_arrays`` does on cores).
+
+    Arguments as the CPU batch kernel's; ``met``, ``n_rec`` and the recorded
+    slots of ``recs`` are filled in place. ``chunk_size``: most runs per
+    launch.
+    """
+    nbcuda = require_cuda()
+    n_ring = int(ring_size(steady_last, dt))
+    width = recs.shape[1]
+    per_run = 8.0 * (2 * n_ring + L.NP + L.NC + L.NR + y0.shape[1] + 12 + L.NM + 3)
+    per_run += 8.0 * 3 * wind.shape[1]
+    chunk = _chunk_runs(nbcuda, chunk_size, per_run)
+    for cls, index in groups:
+        kernel = _kernel_for(cls.kernels())
+        for first in range(0, index.size, chunk):
+            idx = index[first : first + chunk]
+            m = idx.size
+            s = slot[idx]
+            recorded = np.nonzero(s >= 0)[0]
+            local_slot = np.full(m, -1, dtype=np.int64)
+            local_slot[recorded] = np.arange(recorded.size)
+            n_slots = max(recorded.size, 1)
+            d_recs = nbcuda.device_array((n_slots, width, recs.shape[2] if recorded.size else 0))
+            d_bufs = nbcuda.device_array((n_slots, _CHUNK if recorded.size else 1, width))
+            wi = wind_index[idx]
+            used = np.unique(wi[wi >= 0])
+            if used.size:
+                w = np.ascontiguousarray(wind[used])
+                li = np.where(wi >= 0, np.searchsorted(used, wi), -1).astype(np.int64)
+            else:
+                w = np.zeros((1, 1, 3))
+                li = np.full(m, -1, dtype=np.int64)
+            d_met = nbcuda.device_array((m, L.NM))
+            d_nrec = nbcuda.device_array(m, dtype=np.int64)
+            d_ring = nbcuda.device_array((2, n_ring, m))
+            blocks = math.ceil(m / THREADS_PER_BLOCK)
+            kernel[blocks, THREADS_PER_BLOCK](
+                nbcuda.to_device(np.ascontiguousarray(P[idx])),
+                nbcuda.to_device(np.ascontiguousarray(C[idx])),
+                nbcuda.to_device(np.ascontiguousarray(R[idx])),
+                nbcuda.to_device(np.ascontiguousarray(y0[idx])),
+                nbcuda.to_device(np.ascontiguousarray(B[idx])),
+                nbcuda.to_device(w), nbcuda.to_device(li),
+                float(dt), int(n_steps), int(ctrl_every), int(rec_every), float(tilt_limit),
+                float(tol), float(steady_last), nbcuda.to_device(local_slot),
+                d_recs, d_bufs, d_met, d_nrec, d_ring,
+            )  # fmt: skip
+            met[idx] = d_met.copy_to_host()
+            n_rec[idx] = d_nrec.copy_to_host()
+            if recorded.size:
+                recs[s[recorded]] = d_recs.copy_to_host()

@@ -166,7 +166,7 @@ def test_simulated_runs_cover_both_ends(simulated):
 
 @needs_numba_cuda
 def test_full_kernel_compiles_to_ptx():
-    ptx = gpu.compile_ptx("adaptive", cc=(9, 0))
+    ptx = gpu.compile_ptx("backstepping", cc=(9, 0))
     assert ".target sm_90" in ptx
     assert ".entry" in ptx  # a kernel, not only device functions
 

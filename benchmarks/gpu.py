@@ -11,13 +11,15 @@ What it measures, in one process, with the device named:
   device copies, kernels and copies back), stopping early when the next N
   would not fit in ``--budget`` seconds;
 * the CPU backend on all cores for N = 10^3 and 10^4, in the same process;
-* agreement of the two backends on the N = 10^3 batch: statuses, and the
+* agreement of the two backends on the smallest N both ran: statuses, and the
   largest relative difference of every metric (``docs/gpu.md`` says what
   to expect and why);
-* a 10,000 x 3 sweep (``examples/sweep_robustness.toml``) with
+* a 10,000 x 3 sweep (``examples/sweep_robustness.toml``, 30 s runs) with
   ``--backend cuda`` and with the CPU backend, wall time of each (wind
   sampling and Parquet writing included).
 
+To fit a short device session, split it: ``--sweep-runs 0 --json a.json``,
+then ``--ns '' --cpu-ns '' --combine a.json --write docs/performance.md``.
 ``--write`` replaces the GPU section of ``docs/performance.md`` (between
 ``<!-- gpu:start -->`` and ``<!-- gpu:end -->``) with the measured table.
 Nothing here is estimated: what was not measured is not written.
@@ -51,7 +53,12 @@ def _loadavg() -> list[float]:
 
 def device_info() -> dict[str, Any]:
     from numba import cuda
+    from numba.core import config
 
+    host = {"cpu": platform.processor() or platform.machine(), "cpu_cores": os.cpu_count()}
+    if config.ENABLE_CUDASIM:  # a smoke test of this script, not a measurement
+        return {"name": "numba-cuda simulator (not a GPU)", "compute_capability": [0, 0],
+                "memory_GiB": 0, "driver": "none", **host}  # fmt: skip
     dev = cuda.get_current_device()
     name = dev.name.decode() if isinstance(dev.name, bytes) else str(dev.name)
     free, total = cuda.current_context().get_memory_info()
@@ -60,8 +67,7 @@ def device_info() -> dict[str, Any]:
         "compute_capability": list(dev.compute_capability),
         "memory_GiB": round(total / 2**30, 1),
         "driver": ".".join(str(v) for v in cuda.cudadrv.driver.driver.get_version()),
-        "cpu": platform.processor() or platform.machine(),
-        "cpu_cores": os.cpu_count(),
+        **host,
     }
 
 
@@ -119,16 +125,21 @@ def agreement(cpu: Any, gpu: Any) -> dict[str, Any]:
             "max_rel_diff_all": float(np.nanmax(rel))}  # fmt: skip
 
 
-def sweep_time(runs: int, backend: str) -> dict[str, Any]:
+def sweep_time(path: Path, runs: int, backend: str) -> dict[str, Any]:
+    from quadblf import SimSettings
+    from quadblf.batch import Run, simulate_batch
     from quadblf.sweep import load_sweep, run_sweep
 
-    spec = load_sweep(REPO / "examples" / "sweep_robustness.toml", runs=runs)
+    spec = load_sweep(path, runs=runs)
+    for entry in spec.controllers:  # compiled (GPU) or loaded (CPU) before the clock starts
+        warm_runs = [Run(entry.controller)]
+        simulate_batch(warm_runs, settings=SimSettings(duration=0.01), backend=backend)
     with tempfile.TemporaryDirectory() as tmp:
         tic = time.perf_counter()
         table = run_sweep(spec, Path(tmp) / "out", progress=False, backend=backend)
         wall = time.perf_counter() - tic
     return {"runs": runs, "controllers": len(spec.controllers), "backend": backend,
-            "wall_s": wall, "rows": len(table)}  # fmt: skip
+            "wall_s": wall, "rows": len(table), "file": path.name}  # fmt: skip
 
 
 def warm(backend: str) -> float:
@@ -146,8 +157,8 @@ def render(res: dict[str, Any]) -> str:
         "",
         f"Measured {res['date']} on {d['name']} (compute capability "
         f"{'.'.join(map(str, d['compute_capability']))}, {d['memory_GiB']} GiB, driver "
-        f"{d['driver']}), CPU backend on the same machine's {d['cpu_cores']} cores, in the "
-        f"same process. Load average before {res['load_before']}, after {res['load_after']}.",
+        f"{d['driver']}), CPU backend on the same machine's {d['cpu_cores']} cores in the "
+        f"same session. Load average before {res['load_before']}, after {res['load_after']}.",
         "",
         "| workload | backend | drone-steps/s | time |",
         "| --- | --- | ---: | ---: |",
@@ -159,21 +170,19 @@ def render(res: dict[str, Any]) -> str:
         )
     for s in res.get("sweep", []):
         lines.append(
-            f"| sweep {s['runs']:,} x {s['controllers']} (robustness example) | {s['backend']} "
+            f"| sweep {s['runs']:,} x {s['controllers']} (`{s['file']}`) | {s['backend']} "
             f"| | {s['wall_s']:.1f} s (wind sampling, Parquet included) |"
         )
     a = res.get("agreement")
     if a:
         lines += [
             "",
-            f"Agreement at N = 1,000: statuses equal: {a['same_status']}; largest relative "
+            f"Agreement at N = {a['n']:,}: statuses equal: {a['same_status']}; largest relative "
             f"difference of any metric {a['max_rel_diff_all']:.2g}.",
         ]
-    lines += [
-        "",
-        f"Kernel compile on first use: {res['compile_s']:.0f} s (backstepping).",
-        GPU_END,
-    ]
+    if res.get("compile_s") is not None:
+        lines += ["", f"Kernel compile on first use: {res['compile_s']:.0f} s (backstepping)."]
+    lines.append(GPU_END)
     return "\n".join(lines)
 
 
@@ -183,10 +192,19 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--cpu-ns", default="1000,10000", help="CPU batch sizes")
     ap.add_argument("--duration", type=float, default=30.0, help="flight time per run (s)")
     ap.add_argument("--sweep-runs", type=int, default=10000, help="0: no sweep")
+    ap.add_argument("--sweep-file", type=Path, default=REPO / "examples" / "sweep_robustness.toml")
     ap.add_argument("--no-cpu-sweep", action="store_true", help="time the sweep on the GPU only")
     ap.add_argument("--budget", type=float, default=420.0, help="seconds for the GPU batches")
     ap.add_argument("--json", type=Path, default=None, help="write the results here")
     ap.add_argument("--write", type=Path, default=None, help="docs/performance.md to update")
+    ap.add_argument(
+        "--combine",
+        type=Path,
+        nargs="*",
+        default=[],
+        help="--json files of earlier runs on the same device whose rows join this run's "
+        "(to split the measurement into shorter commands)",
+    )
     args = ap.parse_args(argv)
 
     from quadblf.gpu import require_cuda
@@ -198,13 +216,16 @@ def main(argv: list[str] | None = None) -> int:
         "device": device_info(),
     }
     print(json.dumps(res["device"]), flush=True)
-    res["compile_s"] = warm("cuda")
-    warm("cpu")
-    print(f"compiled in {res['compile_s']:.1f} s", flush=True)
+    gpu_ns = [int(v) for v in args.ns.split(",") if v]
+    cpu_ns = [int(v) for v in args.cpu_ns.split(",") if v]
+    res["compile_s"] = warm("cuda") if gpu_ns else None
+    if cpu_ns:
+        warm("cpu")
+    print(f"compiled in {res['compile_s']} s", flush=True)
     res["batch"] = []
     values: dict[tuple[str, int], Any] = {}
     spent = 0.0
-    for n in [int(v) for v in args.ns.split(",") if v]:
+    for n in gpu_ns:
         last = res["batch"][-1] if res["batch"] else None
         if last is not None and spent + last["kernel_s"] * n / last["n"] > args.budget:
             print(f"N = {n}: skipped (would pass the {args.budget:.0f}-s budget)", flush=True)
@@ -214,21 +235,33 @@ def main(argv: list[str] | None = None) -> int:
         values[("cuda", n)] = r.pop("values")
         res["batch"].append(r)
         print(json.dumps(r), flush=True)
-    for n in [int(v) for v in args.cpu_ns.split(",") if v]:
+    for n in cpu_ns:
         r = batch_rate(n, "cpu", args.duration)
         values[("cpu", n)] = r.pop("values")
         res["batch"].append(r)
         print(json.dumps(r), flush=True)
-    if ("cpu", 1000) in values and ("cuda", 1000) in values:
-        res["agreement"] = agreement(values[("cpu", 1000)], values[("cuda", 1000)])
+    common = sorted({n for b, n in values if b == "cpu"} & {n for b, n in values if b == "cuda"})
+    if common:
+        n = common[0]
+        res["agreement"] = {"n": n, **agreement(values[("cpu", n)], values[("cuda", n)])}
         print(json.dumps(res["agreement"]), flush=True)
     res["sweep"] = []
     if args.sweep_runs:
         for backend in ("cuda",) if args.no_cpu_sweep else ("cuda", "cpu"):
-            s = sweep_time(args.sweep_runs, backend)
+            s = sweep_time(args.sweep_file, args.sweep_runs, backend)
             res["sweep"].append(s)
             print(json.dumps(s), flush=True)
     res["load_after"] = _loadavg()
+    for path in args.combine:
+        old = json.loads(path.read_text())
+        if old["device"]["name"] != res["device"]["name"]:
+            raise SystemExit(f"{path}: measured on {old['device']['name']}, not this device")
+        res["batch"] = old.get("batch", []) + res["batch"]
+        res["sweep"] = old.get("sweep", []) + res["sweep"]
+        if res.get("agreement") is None:
+            res["agreement"] = old.get("agreement")
+        res["load_before"] = old["load_before"]
+        res["compile_s"] = res["compile_s"] or old.get("compile_s")
     md = render(res)
     print(md)
     if args.json:

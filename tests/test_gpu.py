@@ -204,6 +204,75 @@ def test_compile_ptx_leaves_the_device_lookup_alone():
     assert dispatcher.get_current_device is before
 
 
+TINY_SWEEP = textwrap.dedent(
+    """
+    [sweep]
+    name = "tiny"
+    runs = 3
+    seed = 5
+    [[controllers]]
+    type = "backstepping"
+    [[controllers]]
+    type = "pid"
+    [scenario]
+    duration = 0.03
+    rotor_saturation = true
+    [uncertainty]
+    m = { dist = "uniform", low = -0.3, high = 0.3 }
+    [wind]
+    drag_area = 0.008
+    mean_speed = { dist = "uniform", low = 0.0, high = 3.0 }
+    turbulence = true
+    """
+)
+
+CLI_SCRIPT = textwrap.dedent(
+    """
+    import sys
+    from numba.core import config
+    assert config.ENABLE_CUDASIM and config.DISABLE_JIT
+    import quadblf.gpu as gpu
+    from quadblf.cli import main
+    launches = []
+    simulate_groups = gpu.simulate_groups
+    def counting(*args, **kwargs):
+        launches.append(1)
+        return simulate_groups(*args, **kwargs)
+    gpu.simulate_groups = counting
+    status = main(sys.argv[1:])
+    print("GPU batches:", len(launches))
+    sys.exit(status)
+    """
+)
+
+
+@needs_numba_cuda
+def test_cli_sweep_backend_cuda_on_the_simulator_equals_cpu(tmp_path):
+    """``quadblf sweep --backend cuda`` reaches the GPU kernel and writes the CPU's results."""
+    import pandas as pd
+
+    sweep = tmp_path / "tiny.toml"
+    sweep.write_text(TINY_SWEEP)
+    env = {**os.environ, "NUMBA_ENABLE_CUDASIM": "1", "NUMBA_DISABLE_JIT": "1"}
+    tables, batches = {}, {}
+    for backend in ("cpu", "cuda"):
+        out = tmp_path / backend
+        proc = subprocess.run(
+            [sys.executable, "-W", "ignore", "-c", CLI_SCRIPT, "sweep", str(sweep)]
+            + ["--out", str(out), "--backend", backend],
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=600,
+        )
+        assert proc.returncode == 0, proc.stderr[-3000:]
+        batches[backend] = proc.stdout.strip().splitlines()[-1]
+        tables[backend] = pd.read_parquet(out / "results.parquet")
+    assert batches == {"cpu": "GPU batches: 0", "cuda": "GPU batches: 2"}  # one a controller
+    assert len(tables["cuda"]) == 6
+    pd.testing.assert_frame_equal(tables["cuda"], tables["cpu"])
+
+
 def _no_gpu_here() -> bool:
     return gpu.missing() is not None
 

@@ -18,7 +18,16 @@ from quadblf.simulation import load_result
 
 @pytest.fixture(scope="module")
 def study(tmp_path_factory):
+    """The study with every sample saved (float64 Parquet), so the tests can recompute."""
     out = tmp_path_factory.mktemp("repro") / "out"
+    assert main(["reproduce", "--timeseries", "parquet", "--out", str(out)]) == 0
+    return out
+
+
+@pytest.fixture(scope="module")
+def compact_study(tmp_path_factory):
+    """The study as ``quadblf reproduce`` saves it by default."""
+    out = tmp_path_factory.mktemp("repro_compact") / "out"
     assert main(["reproduce", "--out", str(out)]) == 0
     return out
 
@@ -30,7 +39,7 @@ def test_every_promised_file_exists_and_is_non_empty(study):
         for c in ("backstepping", "adaptive", "blf"):
             assert f"{variant}/{c}" in keys
     for key in keys:
-        for f in ("timeseries.csv", "metrics.json"):
+        for f in ("timeseries.parquet", "metrics.json"):
             assert (study / key / f).stat().st_size > 0
     for variant in ("paper", "mambo"):
         figs = study / variant / "figures"
@@ -55,9 +64,9 @@ def test_tables_parse_and_equal_metrics_recomputed_from_saved_series(study):
         r = load_result(study / row["variant"] / row["controller"])
         ours = rmse(r)[row["axis"]]
         assert float(row["ours"]) == pytest.approx(ours, rel=1e-12)
-        # and the metrics file written with the run agrees with the saved series (9 digits in the CSV)
+        # and the metrics file written with the run agrees with the saved (float64) series
         m = json.loads((study / row["variant"] / row["controller"] / "metrics.json").read_text())
-        assert m["rmse"][row["axis"]] == pytest.approx(ours, rel=1e-6, abs=1e-12)
+        assert m["rmse"][row["axis"]] == pytest.approx(ours, rel=1e-12, abs=1e-15)
         if row["paper_value"] not in ("", "nan"):
             pv = float(row["paper_value"])
             assert float(row["ratio"]) == pytest.approx(ours / pv, rel=1e-12)
@@ -74,7 +83,12 @@ def test_html_is_self_contained(study):
     text = (study / "report.html").read_text()
     srcs = re.findall(r"""src=['"]([^'"]+)['"]""", text)
     assert len(srcs) >= 38
-    assert all(s.startswith("data:image/png;base64,") for s in srcs)
+    assert all(s.startswith("data:image/svg+xml;base64,") for s in srcs)
+    import base64
+
+    for s in srcs:  # each a whole SVG document
+        svg = base64.b64decode(s.split(",", 1)[1]).decode("utf-8")
+        assert svg.lstrip().startswith("<?xml") and svg.rstrip().endswith("</svg>")
     assert "http://" not in text and "https://" not in text
     assert "<link" not in text and "<script" not in text
     assert "Table II" in text and "claims" in text
@@ -156,7 +170,7 @@ def test_plot_on_a_folder_without_manifest_fails_cleanly(tmp_path):
 
 
 def test_timeseries_columns_for_every_run(study):
-    df = pd.read_csv(study / "mambo" / "adaptive" / "timeseries.csv", nrows=5)
+    df = pd.read_parquet(study / "mambo" / "adaptive" / "timeseries.parquet").head(5)
     assert {"b_z_hat", "U1_applied", "w1"} <= set(df.columns)
     assert np.isfinite(df.to_numpy(dtype=float)).all()
     assert not math.isnan(float(df["t"].iloc[0]))
@@ -179,15 +193,16 @@ def test_baselines_section_is_measured_from_the_saved_series(study):
                 and e["controller"] == row["controller"]
                 and (e["main"] or e.get("group") == "baselines")
             )
-            df = pd.read_csv(study / key / "timeseries.csv")
+            df = pd.read_parquet(study / key / "timeseries.parquet")
             late = df["t"] >= 10.0
             err = np.sqrt(sum((df[a] - df[f"{a}_d"]) ** 2 for a in ("x", "y", "z")))
-            # the CSV keeps 9 digits; the table was computed from the same series
+            # the table was computed from the same float64 series (the CSV writer keeps 9
+            # digits of the table's numbers)
             assert row["max_pos_err_after_10s"] == pytest.approx(
-                err[late].max(), rel=1e-6, abs=1e-8
+                err[late].max(), rel=1e-8, abs=1e-12
             )
             rmse_x = math.sqrt(((df["x"] - df["x_d"]) ** 2).mean())
-            assert row["rmse_x"] == pytest.approx(rmse_x, rel=1e-6, abs=1e-9)
+            assert row["rmse_x"] == pytest.approx(rmse_x, rel=1e-8, abs=1e-12)
         base = rows[rows["group"] == "baselines"]
         assert set(base["status"]) == {"completed"}
         if variant == "mambo":  # the issue's target, with rotor limits
@@ -204,21 +219,22 @@ def test_baselines_section_is_measured_from_the_saved_series(study):
 # --- issue 18, item 2: Table II and the claims against the saved data -------------------------
 
 
-def test_table2_equals_an_rmse_written_here_from_the_saved_csv(study):
+def test_table2_equals_an_rmse_written_here_from_the_saved_series(study):
     """sqrt(mean((desired - actual)^2)) over every saved sample, angles in degrees,
-    computed from timeseries.csv with pandas alone (not quadblf.metrics)."""
+    computed from timeseries.parquet with pandas alone (not quadblf.metrics)."""
     with open(study / "tables" / "table2.csv") as fh:
         rows = list(csv.DictReader(fh))
     checked = 0
     for row in rows:
-        ts = pd.read_csv(study / row["variant"] / row["controller"] / "timeseries.csv")
+        ts = pd.read_parquet(study / row["variant"] / row["controller"] / "timeseries.parquet")
         a = row["axis"]
         e = (ts[f"{a}_d"] - ts[a]).to_numpy()
         if a in ("phi", "theta", "psi"):
             e = e * (180.0 / math.pi)
         mine = math.sqrt(float(np.sum(e * e)) / e.size)
-        # timeseries.csv keeps 9 significant digits; an N-1 mean changes the value by 1/(2N) ~ 2e-5
-        assert float(row["ours"]) == pytest.approx(mine, rel=2e-6, abs=1e-13), row
+        # float64 series; the table's CSV keeps 9 significant digits (relative 5e-10); an N-1
+        # mean changes the value by 1/(2N) ~ 2e-5
+        assert float(row["ours"]) == pytest.approx(mine, rel=2e-9, abs=1e-13), row
         checked += 1
     assert checked == 36
 
@@ -334,3 +350,71 @@ def test_every_claim_verdict_flips_with_data_made_to_flip_it(study):
             )[claim]
             == "does not hold"
         )
+
+
+# --- issue 12, item 5: the compact study (the default) --------------------------------------
+
+
+def _folder_bytes(path):
+    return sum(f.stat().st_size for f in path.rglob("*") if f.is_file())
+
+
+def test_the_default_study_folder_is_at_most_30_mb(compact_study, study):
+    size = _folder_bytes(compact_study)
+    assert size <= 30e6, f"{size / 1e6:.1f} MB"
+    assert size < 0.5 * _folder_bytes(study)  # and the full save is the larger by far
+
+
+def test_compact_tables_equal_those_recomputed_from_every_sample(compact_study, study):
+    """The compact study's tables, built from the numbers saved in metrics.json, are the
+    very tables the full-sample study recomputes from its float64 series."""
+    names = sorted(p.name for p in (study / "tables").glob("*.csv"))
+    assert {"table2.csv", "claims.csv", "runs.csv", "baselines_mambo.csv"} <= set(names)
+    for name in names:
+        assert (compact_study / "tables" / name).read_bytes() == (
+            study / "tables" / name
+        ).read_bytes(), name
+
+
+def test_compact_series_are_every_kth_sample_of_the_full_series(compact_study, study):
+    manifest = json.loads((study / "manifest.json").read_text())
+    for e in manifest["runs"]:
+        full = pd.read_parquet(study / e["key"] / "timeseries.parquet")
+        part = pd.read_parquet(compact_study / e["key"] / "timeseries.parquet")
+        n = len(full)
+        k = max(1, math.ceil((n - 1) / 3000))  # written here, not taken from quadblf.io
+        rows = sorted(set(range(0, n, k)) | {n - 1})
+        assert len(part) == len(rows) <= 3001
+        expect = full.iloc[rows].reset_index(drop=True)
+        assert list(part.columns) == list(expect.columns)
+        np.testing.assert_array_equal(part["t"].to_numpy(), expect["t"].to_numpy())
+        for c in expect.columns:
+            if expect[c].dtype == np.float64 and c != "t":
+                assert part[c].dtype == np.float32
+                np.testing.assert_array_equal(part[c].to_numpy(), expect[c].to_numpy(np.float32))
+        meta = json.loads((compact_study / e["key"] / "metrics.json").read_text())
+        assert meta["files"]["timeseries.parquet"]["every"] == k
+        assert load_result(compact_study / e["key"]).compact_every == k
+
+
+def test_a_compact_study_refuses_to_be_measured_against_other_bounds(compact_study):
+    from quadblf.errors import ConfigError
+
+    manifest, results = load_study(compact_study)
+    evaluate_claims(manifest, results)  # the bounds it was saved with
+    with pytest.raises(ConfigError, match="--timeseries parquet"):
+        evaluate_claims(manifest, results, constraints=Constraints(x=0.1))
+    with pytest.raises(ConfigError, match="convergence_tol"):
+        evaluate_claims(manifest, results, convergence_tol=2.0)
+
+
+def test_plot_rebuilds_the_compact_study_identically(compact_study, tmp_path):
+    import shutil
+
+    copy = tmp_path / "copy"
+    shutil.copytree(compact_study, copy)
+    for f in (copy / "tables").glob("*"):
+        f.unlink()
+    assert main(["plot", str(copy)]) == 0
+    for f in (compact_study / "tables").glob("*.csv"):
+        assert (copy / "tables" / f.name).read_bytes() == f.read_bytes(), f.name

@@ -119,7 +119,8 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     out = Path(args.out)
     result.save(out, metrics=metrics, timeseries=args.timeseries)
     print(_summary_text(metrics, cfg.controller.name, cfg.gains_source))
-    files = [] if args.timeseries == "none" else [str(out / f"timeseries.{args.timeseries}")]
+    suffix = "parquet" if args.timeseries == "compact" else args.timeseries
+    files = [] if args.timeseries == "none" else [str(out / f"timeseries.{suffix}")]
     print(f"wrote {' and '.join([*files, str(out / 'metrics.json')])}")
     return 0
 
@@ -198,10 +199,11 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
     tic = time.perf_counter()
     print(f"quadblf reproduce: {len(runs)} runs ({', '.join(variants)}) -> {out}")
     from ._progress import compiling
+    from ._warmup import warm
 
-    with compiling({type(r.controller): None for r in runs}, stream=sys.stdout):
-        for cls in {type(r.controller): None for r in runs}:  # compile first, then run
-            _warm(cls)
+    classes = list({type(r.controller): None for r in runs})
+    with compiling(classes, stream=sys.stdout):  # compile first (on every core), then run
+        warm(classes, report=print)
     run_study(runs, out, progress=print, timeseries=args.timeseries)
     if args.animations:
         from .experiments.report import write_report_animations
@@ -219,21 +221,6 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
                 file=sys.stderr,
             )
     return 0
-
-
-def _warm(cls: type, *, batch: bool = False) -> None:
-    """Compile (or load) a controller class's simulator with a run of two steps."""
-    from .control import registry
-    from .references import Hover
-    from .simulation import SimSettings, simulate
-
-    ctrl = registry.make(cls)
-    settings = SimSettings(duration=2e-3, dt=1e-3)
-    simulate(ctrl, Hover(position=(0.0, 0.0, 0.0)), settings=settings)
-    if batch:
-        from .batch import Run, simulate_batch
-
-        simulate_batch([Run(ctrl, Hover(position=(0.0, 0.0, 0.0)))], settings=settings)
 
 
 def _cmd_plot(args: argparse.Namespace) -> int:
@@ -333,9 +320,10 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
 
     classes = {type(c.controller): None for c in spec.controllers}
     # compiled before the sweep starts, so that its rates and ETA exclude the compile
+    from ._warmup import warm
+
     with compiling(classes, what="batch simulator", kernel="_batch_kernel"):
-        for cls in classes:
-            _warm(cls, batch=True)
+        warm(classes, batch=True, report=lambda line: print(line, file=sys.stderr, flush=True))
     tic = time.perf_counter()
     try:
         table = run_sweep(spec, out, scheduler=scheduler, resume=args.resume)
@@ -418,9 +406,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sim.add_argument(
         "--timeseries",
-        choices=("csv", "parquet", "none"),
+        choices=("csv", "parquet", "compact", "none"),
         default="csv",
-        help="how to save the time series (default csv: timeseries.csv)",
+        help="how to save the time series: csv (every sample, 9 digits; the default), parquet "
+        "(every sample, float64), compact (at most 3001 float32 samples for plotting, in "
+        "timeseries.parquet; metrics.json from every sample) or none",
     )
     sim.add_argument("--duration", type=float, default=None, help="final time in s (default 30)")
     sim.add_argument("--dt", type=float, default=None, help="RK4 step in s (default 0.001)")
@@ -453,10 +443,13 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--open", action="store_true", help="open report.html in a browser when done")
     rep.add_argument(
         "--timeseries",
-        choices=("csv", "parquet"),
-        default="csv",
-        help="format of every run's saved time series (parquet: full precision, ~60 %% of "
-        "the CSV's size); default csv",
+        choices=("compact", "parquet", "csv"),
+        default="compact",
+        help="every run's saved time series: compact (the default; at most 3001 float32 "
+        "samples per run for the figures, the tables' numbers computed from every sample and "
+        "kept in metrics.json: a folder of about 30 MB), parquet (every sample, float64, ~9 MB "
+        "per run) or csv (every sample, ~33 MB per run); only parquet and csv let the claims be "
+        "measured again against other bounds",
     )
     rep.add_argument(
         "--duration",

@@ -32,6 +32,8 @@ __all__ = [
     "to_jsonable",
     "check_output_dir",
     "TIMESERIES_FORMATS",
+    "COMPACT_SAMPLES",
+    "compact_rows",
 ]
 
 _UMASK = os.umask(0)
@@ -149,8 +151,57 @@ def write_json(path: Path, data: Any) -> None:
     write_text_atomic(path, json.dumps(to_jsonable(data), indent=2, allow_nan=False) + "\n")
 
 
-TIMESERIES_FORMATS = ("csv", "parquet", "none")
-"""Formats of a run's saved time series (``none``: metrics only)."""
+TIMESERIES_FORMATS = ("csv", "parquet", "compact", "none")
+"""Formats of a run's saved time series.
+
+``csv`` (9 significant digits) and ``parquet`` (full float64) keep every
+recorded sample; ``compact`` keeps at most :data:`COMPACT_SAMPLES` of them
+(every k-th and the last), in float32, for plotting: the metrics of such a run
+are those of ``metrics.json``, computed from every sample before saving;
+``none`` keeps the metrics only.
+"""
+
+COMPACT_SAMPLES = 3000
+"""The most samples (plus the last) a ``compact`` time series keeps: ten per
+millisecond-sampled second of a 30-s run, two per pixel of a 1400-px-wide figure."""
+
+
+def compact_rows(n: int, max_samples: int = COMPACT_SAMPLES) -> np.ndarray:
+    """Row indices a ``compact`` series keeps of ``n``: every k-th and the last.
+
+    ``k = ceil((n - 1) / max_samples)``, so at most ``max_samples + 1`` rows
+    and every row of a series already that short.
+    """
+    if n <= 0:
+        return np.zeros(0, dtype=np.int64)
+    every = max(1, -(-(n - 1) // max_samples))
+    return np.unique(np.r_[np.arange(0, n, every), n - 1])
+
+
+def _compact_parquet(df: Any) -> tuple[bytes, dict[str, int]]:
+    """The compact series (see :data:`TIMESERIES_FORMATS`) as Parquet bytes, and its layout."""
+    import io
+
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    n = len(df)
+    rows = compact_rows(n)
+    every = int(rows[1] - rows[0]) if rows.size > 1 else 1
+    part = df.iloc[rows]
+    floats = [c for c in part.columns if c != "t" and part[c].dtype == "float64"]
+    part = part.astype(dict.fromkeys(floats, "float32"))
+    buf = io.BytesIO()
+    # byte-stream-split separates the floats' bytes so zstd finds the slowly varying exponents
+    pq.write_table(
+        pa.Table.from_pandas(part, preserve_index=False),
+        buf,
+        compression="zstd",
+        compression_level=9,
+        use_byte_stream_split=True,
+        use_dictionary=False,
+    )
+    return buf.getvalue(), {"every": every, "samples": int(rows.size), "full_samples": n}
 
 
 def save_result(
@@ -177,17 +228,21 @@ def save_result(
         raise ConfigError("timeseries", timeseries, "one of " + ", ".join(TIMESERIES_FORMATS))
     directory.mkdir(parents=True, exist_ok=True)
     files: dict[str, Any] = {}
+    layout: dict[str, int] = {}
+    suffix = "parquet" if timeseries == "compact" else timeseries
     if timeseries != "none":
         df = result.to_dataframe()
         if timeseries == "csv":
             data_bytes = df.to_csv(index=False, float_format="%.9g").encode("utf-8")
-        else:
+        elif timeseries == "parquet":
             data_bytes = df.to_parquet(index=False, compression="zstd")
-        name = f"timeseries.{timeseries}"
-        files[name] = {"sha256": hashlib.sha256(data_bytes).hexdigest()}
+        else:
+            data_bytes, layout = _compact_parquet(df)
+        name = f"timeseries.{suffix}"
+        files[name] = {"sha256": hashlib.sha256(data_bytes).hexdigest(), **layout}
         write_bytes_atomic(directory / name, data_bytes)
     for fmt in ("csv", "parquet"):
-        if fmt != timeseries:
+        if fmt != suffix:
             (directory / f"timeseries.{fmt}").unlink(missing_ok=True)
     data = dict(metrics if metrics is not None else summary(result))
     data.setdefault("settings", result.settings)

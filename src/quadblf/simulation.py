@@ -766,6 +766,12 @@ class SimResult:
         How many times an integration step carried a projected controller
         state (adaptive estimate) outside its interval and it was put back on
         the bound; 0 when the smooth projection sufficed.
+    compact_every : int or None
+        None for every sample of the run; k for a run read back from a
+        ``compact`` save (:data:`quadblf.io.TIMESERIES_FORMATS`), which keeps
+        every k-th sample and the last, in float32, for plotting. The metrics
+        of such a run are those of its ``metrics.json`` (computed from every
+        sample before saving), not those of these samples.
     """
 
     t: np.ndarray
@@ -785,6 +791,7 @@ class SimResult:
     settings: dict[str, Any] = field(default_factory=dict)
     wall_time: float = 0.0
     projection_clips: int = 0
+    compact_every: int | None = None
 
     def __repr__(self) -> str:
         ctrl = self.settings.get("controller", {}).get("controller", "?")
@@ -1084,7 +1091,9 @@ def load_result(directory: str | Path) -> SimResult:
     What the files do not hold comes back as zeros: the reference's jerk and
     snap, and which rotor (not whether any rotor) was out of range (all four
     columns carry the "any rotor" flag). Values carry the CSV's 9 significant
-    digits, or the Parquet file's full float64.
+    digits, or the Parquet file's full float64; a ``compact`` series comes
+    back with its float32 samples and ``compact_every`` set (see
+    :class:`SimResult`).
 
     Raises
     ------
@@ -1156,7 +1165,16 @@ def load_result(directory: str | Path) -> SimResult:
         settings=settings,
         wall_time=0.0,
         projection_clips=int(meta.get("projection_clips", 0)),
+        compact_every=_compact_every(meta, series.name),
     )
+
+
+def _compact_every(meta: dict[str, Any], name: str) -> int | None:
+    """``every`` of a compact series as ``save_result`` recorded it, else None."""
+    info = dict(meta.get("files") or {}).get(name)
+    if isinstance(info, dict) and "full_samples" in info:
+        return int(info["every"])
+    return None
 
 
 _NO_METRICS = np.zeros(0)

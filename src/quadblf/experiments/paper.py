@@ -14,8 +14,13 @@ Two variants:
     :data:`~quadblf.control.BLF_MAMBO_GAINS`); the paper's gains are run too
     (``*_paper_gains``) so their failure is on record.
 
-Every number here is computed from saved time series, so
-``quadblf plot DIR`` rebuilds the same tables and figures from data alone.
+Every number here is computed from every sample of each run
+(:func:`report_quantities`): by ``quadblf reproduce`` before it saves a
+study, and again from the saved time series when they hold every sample
+(``--timeseries csv|parquet``). A ``compact`` study (the default) keeps
+the numbers in each run's ``metrics.json`` and a plotting sample of its
+series, so ``quadblf plot DIR`` rebuilds the same tables, and the same
+figures from the same samples, from data alone.
 """
 
 from __future__ import annotations
@@ -44,7 +49,7 @@ from ..control import (
 from ..dynamics import PlantSettings
 from ..errors import ConfigError
 from ..io import write_json
-from ..metrics import convergence_time, rmse, summary, thrust_peak, thrust_steady
+from ..metrics import convergence_time, summary, thrust_peak, thrust_steady
 from ..parameters import MAMBO, VehicleParams
 from ..references import PaperTrajectory, Reference
 from ..simulation import SimResult, SimSettings, Status, load_result, simulate
@@ -64,6 +69,7 @@ __all__ = [
     "baseline_names",
     "baseline_runs",
     "baselines_table",
+    "report_quantities",
 ]
 
 VARIANTS = ("paper", "mambo")
@@ -265,12 +271,17 @@ def run_study(
     out: Path,
     *,
     progress: Callable[[str], None] | None = None,
-    timeseries: str = "csv",
+    timeseries: str = "compact",
 ) -> dict[str, Any]:
-    """Simulate every run and save ``out/<variant>/<name>/{timeseries.csv,metrics.json}``.
+    """Simulate every run and save ``out/<variant>/<name>/{timeseries.*,metrics.json}``.
 
-    ``timeseries``: ``csv`` or ``parquet`` (full float64, about 60 % of the CSV's
-    size); the report is rebuilt from either.
+    ``timeseries``: ``compact`` (the default: at most 3001 float32 samples per
+    run for the figures, the tables' numbers computed from every sample and
+    kept in ``metrics.json``; a study of about 4 MB of series), ``parquet``
+    (every sample, float64, about 9 MB per 30-s run) or ``csv`` (every sample,
+    9 digits, about 33 MB per run). The report is rebuilt from any of them;
+    only ``csv`` and ``parquet`` let :func:`evaluate_claims` measure against
+    other bounds or tolerances later.
 
     Every run is simulated before anything is written, so an interruption
     while simulating (nearly all of the time) leaves a previous study in
@@ -281,10 +292,10 @@ def run_study(
 
     Returns the manifest (also written to ``out/manifest.json``).
     """
-    if timeseries not in ("csv", "parquet"):
-        from ..errors import ConfigError
-
-        raise ConfigError("timeseries", timeseries, "csv or parquet (the report reads them)")
+    if timeseries not in ("compact", "csv", "parquet"):
+        raise ConfigError(
+            "timeseries", timeseries, "compact, csv or parquet (the report reads them)"
+        )
     from .. import __version__
 
     tic = time.perf_counter()
@@ -322,7 +333,8 @@ def run_study(
             }
         )
     for (run, result), entry in zip(done, entries, strict=True):
-        result.save(out / run.key, timeseries=timeseries)
+        metrics = {**summary(result), "report": report_quantities(result)}
+        result.save(out / run.key, metrics=metrics, timeseries=timeseries)
         entry["metrics_sha256"] = hashlib.sha256(
             (out / run.key / "metrics.json").read_bytes()
         ).hexdigest()
@@ -348,6 +360,10 @@ def run_study(
 
 def load_study(out: Path) -> tuple[dict[str, Any], dict[str, SimResult]]:
     """Read ``manifest.json`` and every run's saved data (no simulation).
+
+    Each manifest entry gains ``"report"``: the numbers
+    :func:`report_quantities` gave for that run when it was saved (a study
+    saved before they were kept has none).
 
     Raises
     ------
@@ -382,7 +398,118 @@ def load_study(out: Path) -> tuple[dict[str, Any], dict[str, SimResult]]:
                 "while writing, or runs of another): run quadblf reproduce again",
             )
     results = {key: load_result(out / key) for key in keys}
+    for e in entries:
+        try:
+            meta = json.loads((out / str(e["key"]) / "metrics.json").read_text(encoding="utf-8"))
+        except (OSError, ValueError, RecursionError):  # load_result read it a moment ago
+            raise ConfigError("directory", str(out / str(e["key"])), allowed) from None
+        if isinstance(meta, dict) and isinstance(meta.get("report"), dict):
+            e["report"] = meta["report"]
     return manifest, results
+
+
+def _steady_error(r: SimResult, axis: str, last: float = 10.0) -> float:
+    m = r.t >= r.t[-1] - last
+    return float(np.max(np.abs(r.tracking_error(axis)[m])))
+
+
+def report_quantities(
+    r: SimResult,
+    *,
+    constraints: Constraints = PAPER_CONSTRAINTS,
+    convergence_tol: float = 0.05,
+) -> dict[str, Any]:
+    """Every number the study's tables and claims take from one run, as JSON data.
+
+    Computed from every sample of ``r``. Keys: ``constraints`` and
+    ``convergence_tol`` (what they were computed against), ``summary``
+    (:func:`~quadblf.metrics.summary` with the run's own bounds) and
+    ``summary_eval`` (against ``constraints``), ``u1_steady`` and
+    ``u1_peak`` (N), ``convergence_time`` and ``convergence_time_after_jump``
+    (s, or None), ``violations`` (against ``constraints``), ``steady_error``
+    (max |e| over the last 10 s, m, for x and z) and
+    ``max_pos_err_after_10s`` (m). Non-finite values are None, as in JSON.
+
+    Raises
+    ------
+    ConfigError
+        For a result read back from a ``compact`` save: its samples are a
+        plotting subset, and its numbers are those saved with it.
+    """
+    import json
+
+    from ..io import to_jsonable
+
+    if r.compact_every is not None:
+        raise ConfigError(
+            "result",
+            repr(r),
+            "a result with every sample (this one was saved compact: its numbers are in its "
+            "metrics.json)",
+        )
+    done = r.t.size > 0
+    late = r.t >= 10.0
+    pos = np.sqrt(sum(r.tracking_error(a) ** 2 for a in ("x", "y", "z"))) if done else r.t
+    q = {
+        "constraints": constraints.to_dict(),
+        "convergence_tol": convergence_tol,
+        "summary": summary(r),
+        "summary_eval": summary(r, constraints=constraints),
+        "u1_steady": thrust_steady(r) if done else math.nan,
+        "u1_peak": thrust_peak(r) if done else math.nan,
+        "convergence_time": convergence_time(r, tol=convergence_tol) if done else None,
+        "convergence_time_after_jump": (
+            convergence_time(r, tol=convergence_tol, after=3.0) if done else None
+        ),
+        "violations": constraint_violations(r, constraints),
+        "steady_error": {a: _steady_error(r, a) if done else math.nan for a in ("x", "z")},
+        "max_pos_err_after_10s": float(pos[late].max()) if late.any() else math.nan,
+    }
+    # through JSON and back, so numbers recomputed here equal those read from a compact save
+    return json.loads(json.dumps(to_jsonable(q), allow_nan=False))
+
+
+def _num(v: Any) -> float:
+    """A JSON number of :func:`report_quantities` as a float (None: NaN)."""
+    return math.nan if v is None else float(v)
+
+
+def _same_json(a: Any, b: Any) -> bool:
+    import json
+
+    from ..io import to_jsonable
+
+    return json.dumps(to_jsonable(a), sort_keys=True) == json.dumps(to_jsonable(b), sort_keys=True)
+
+
+def _quantities(
+    manifest: dict[str, Any],
+    results: dict[str, SimResult],
+    key: str,
+    constraints: Constraints = PAPER_CONSTRAINTS,
+    convergence_tol: float = 0.05,
+) -> dict[str, Any]:
+    """The numbers of run ``key``: recomputed from every sample, or those saved compact."""
+    r = results[key]
+    if r.compact_every is None:
+        return report_quantities(r, constraints=constraints, convergence_tol=convergence_tol)
+    entry: dict[str, Any] = next((e for e in manifest["runs"] if e["key"] == key), {})
+    q = entry.get("report")
+    if not isinstance(q, dict):
+        raise ConfigError(
+            "directory", key, "a run saved with its numbers (run quadblf reproduce again)"
+        )
+    if not _same_json(q.get("constraints"), constraints.to_dict()) or not _same_json(
+        q.get("convergence_tol"), convergence_tol
+    ):
+        raise ConfigError(
+            "constraints",
+            f"{constraints.to_dict()} with convergence_tol {convergence_tol}",
+            f"those this compact study was measured against ({q.get('constraints')} with "
+            f"convergence_tol {q.get('convergence_tol')}); for other bounds run "
+            "quadblf reproduce --timeseries parquet",
+        )
+    return q
 
 
 def _main(manifest: dict[str, Any], variant: str) -> dict[str, str]:
@@ -403,7 +530,10 @@ def table_ii(manifest: dict[str, Any], results: dict[str, SimResult]) -> list[di
         for ctrl, key in sorted(
             _main(manifest, variant).items(), key=lambda kv: CONTROLLER_ORDER.index(kv[0])
         ):
-            ours = rmse(results[key])
+            ours = {
+                a: _num(v)
+                for a, v in _quantities(manifest, results, key)["summary"].get("rmse", {}).items()
+            }
             for axis in AXES:
                 pv = paper_value(ctrl, axis)
                 rows.append(
@@ -412,10 +542,12 @@ def table_ii(manifest: dict[str, Any], results: dict[str, SimResult]) -> list[di
                         "controller": ctrl,
                         "axis": axis,
                         "unit": UNITS[axis],
-                        "ours": ours[axis],
+                        "ours": ours.get(axis, math.nan),
                         "paper": PAPER_TABLE_II[ctrl][axis],
                         "paper_value": pv,
-                        "ratio": ours[axis] / pv if pv and math.isfinite(pv) else math.nan,
+                        "ratio": (
+                            ours.get(axis, math.nan) / pv if pv and math.isfinite(pv) else math.nan
+                        ),
                         "status": results[key].status.value,
                     }
                 )
@@ -434,11 +566,6 @@ class Claim:
     reason: str
 
 
-def _steady_error(r: SimResult, axis: str, last: float = 10.0) -> float:
-    m = r.t >= r.t[-1] - last
-    return float(np.max(np.abs(r.tracking_error(axis)[m])))
-
-
 def evaluate_claims(
     manifest: dict[str, Any],
     results: dict[str, SimResult],
@@ -453,6 +580,10 @@ def evaluate_claims(
         if not all(c in main for c in CONTROLLER_ORDER):
             continue
         R = {c: results[main[c]] for c in CONTROLLER_ORDER}
+        Q = {
+            c: _quantities(manifest, results, main[c], constraints, convergence_tol)
+            for c in CONTROLLER_ORDER
+        }
         done = {c: R[c].status is Status.COMPLETED for c in CONTROLLER_ORDER}
         failed = [c for c in CONTROLLER_ORDER if not done[c]]
 
@@ -460,8 +591,8 @@ def evaluate_claims(
             return "not comparable", reason
 
         # 1. heave force
-        steady = {c: thrust_steady(R[c]) for c in CONTROLLER_ORDER}
-        peak = {c: thrust_peak(R[c]) for c in CONTROLLER_ORDER}
+        steady = {c: _num(Q[c]["u1_steady"]) for c in CONTROLLER_ORDER}
+        peak = {c: _num(Q[c]["u1_peak"]) for c in CONTROLLER_ORDER}
         measured = (
             "steady U1 (mean of last 1 s): "
             + ", ".join(f"{c} {steady[c]:.3f} N" for c in ("blf", "adaptive", "backstepping"))
@@ -500,10 +631,8 @@ def evaluate_claims(
         )
 
         # 2. BLF converges within 5 s
-        ct = convergence_time(R["blf"], tol=convergence_tol) if done["blf"] else None
-        ct_jump = (
-            convergence_time(R["blf"], tol=convergence_tol, after=3.0) if done["blf"] else None
-        )
+        ct = Q["blf"]["convergence_time"] if done["blf"] else None
+        ct_jump = Q["blf"]["convergence_time_after_jump"] if done["blf"] else None
         measured = (
             f"position error norm below {convergence_tol} m from t = {ct:.2f} s"
             if ct is not None
@@ -522,9 +651,11 @@ def evaluate_claims(
         )
 
         # 3./4. constraint violations
-        viol = {c: constraint_violations(R[c], constraints) for c in CONTROLLER_ORDER}
+        viol = {c: Q[c]["violations"] for c in CONTROLLER_ORDER}
         count = {c: sum(v["count"] for v in viol[c].values()) for c in CONTROLLER_ORDER}
-        peak_ratio = {c: max(v["peak_ratio"] for v in viol[c].values()) for c in CONTROLLER_ORDER}
+        peak_ratio = {
+            c: max(_num(v["peak_ratio"]) for v in viol[c].values()) for c in CONTROLLER_ORDER
+        }
         measured = "; ".join(
             f"{c}: {count[c]} violation(s), largest |e|/bound {peak_ratio[c]:.3f}"
             for c in CONTROLLER_ORDER
@@ -568,7 +699,10 @@ def evaluate_claims(
         )
 
         # 5. BLF smallest RMSE
-        rm = {c: rmse(R[c]) for c in CONTROLLER_ORDER}
+        rm = {
+            c: {a: _num(v) for a, v in Q[c]["summary"].get("rmse", {}).items()}
+            for c in CONTROLLER_ORDER
+        }
         not_smallest = [
             a for a in AXES if rm["blf"][a] > min(rm["backstepping"][a], rm["adaptive"][a])
         ]
@@ -601,13 +735,18 @@ def evaluate_claims(
         # 6. adaptive removes the classical x error (on the same plant as the adaptive run)
         same_plant = f"{variant}/backstepping_mismatch"
         classical = results[same_plant] if same_plant in results else R["backstepping"]
+        q_classical = (
+            _quantities(manifest, results, same_plant, constraints, convergence_tol)
+            if same_plant in results
+            else Q["backstepping"]
+        )
         ex = {
-            "backstepping": _steady_error(classical, "x"),
-            "adaptive": _steady_error(R["adaptive"], "x"),
+            "backstepping": _num(q_classical["steady_error"]["x"]),
+            "adaptive": _num(Q["adaptive"]["steady_error"]["x"]),
         }
         ez = {
-            "backstepping": _steady_error(classical, "z"),
-            "adaptive": _steady_error(R["adaptive"], "z"),
+            "backstepping": _num(q_classical["steady_error"]["z"]),
+            "adaptive": _num(Q["adaptive"]["steady_error"]["z"]),
         }
         measured = (
             f"max |e_x| over the last 10 s: backstepping {ex['backstepping']:.3g} m, "
@@ -645,21 +784,20 @@ def summarize_runs(manifest: dict[str, Any], results: dict[str, SimResult]) -> l
     """One summary row per run (status, RMSE, heave force, convergence, violations)."""
     rows = []
     for e in manifest["runs"]:
-        r = results[e["key"]]
-        s = summary(r)
+        s = _quantities(manifest, results, e["key"])["summary"]
         rows.append(
             {
                 "run": e["key"],
                 "status": s["status"],
                 "tracking": s.get("tracking", ""),
                 "t_end": s["t_end"],
-                **{f"rmse_{a}": s.get("rmse", {}).get(a, math.nan) for a in AXES},
-                "u1_peak": s.get("u1_peak", math.nan),
-                "u1_min": s.get("u1_min", math.nan),
-                "u1_steady": s.get("u1_steady", math.nan),
+                **{f"rmse_{a}": _num(s.get("rmse", {}).get(a)) for a in AXES},
+                "u1_peak": _num(s.get("u1_peak")),
+                "u1_min": _num(s.get("u1_min")),
+                "u1_steady": _num(s.get("u1_steady")),
                 "convergence_time": s.get("convergence_time"),
                 "violations": sum(v["count"] for v in s.get("constraint_violations", {}).values()),
-                "saturation_fraction": s.get("saturation_fraction", math.nan),
+                "saturation_fraction": _num(s.get("saturation_fraction")),
             }
         )
     return rows
@@ -683,10 +821,8 @@ def baselines_table(
     for e in manifest["runs"]:
         if e["variant"] != variant or not (e["main"] or e.get("group") == "baselines"):
             continue
-        r = results[e["key"]]
-        s = summary(r, constraints=constraints)
-        late = r.t >= 10.0
-        pos = np.sqrt(sum(r.tracking_error(a) ** 2 for a in ("x", "y", "z")))
+        q = _quantities(manifest, results, e["key"], constraints)
+        s = q["summary_eval"]
         rows.append(
             {
                 "controller": e["controller"],
@@ -694,12 +830,12 @@ def baselines_table(
                 "gains": e["note"],
                 "status": s["status"],
                 "tracking": s.get("tracking", ""),
-                **{f"rmse_{a}": s.get("rmse", {}).get(a, math.nan) for a in AXES},
-                "max_pos_err_after_10s": float(pos[late].max()) if late.any() else math.nan,
-                "effort": s.get("control_effort", math.nan),
-                "u1_peak": s.get("u1_peak", math.nan),
-                "u1_min": s.get("u1_min", math.nan),
-                "saturation_fraction": s.get("saturation_fraction", math.nan),
+                **{f"rmse_{a}": _num(s.get("rmse", {}).get(a)) for a in AXES},
+                "max_pos_err_after_10s": _num(q["max_pos_err_after_10s"]),
+                "effort": _num(s.get("control_effort")),
+                "u1_peak": _num(s.get("u1_peak")),
+                "u1_min": _num(s.get("u1_min")),
+                "saturation_fraction": _num(s.get("saturation_fraction")),
                 "violations": sum(v["count"] for v in s.get("constraint_violations", {}).values()),
             }
         )

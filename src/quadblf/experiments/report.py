@@ -17,6 +17,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import matplotlib
 from matplotlib.figure import Figure
 
 from .. import plots
@@ -94,14 +95,17 @@ def _fmt(v: Any, digits: int = 4) -> str:
 def _save(fig: Figure, path: Path) -> dict[str, str]:
     # through temporary files: an interrupted report never leaves a truncated figure,
     # and a symbolic link planted at a figure's path is replaced, not followed
-    png = write_figure(fig, path.with_suffix(".png"), dpi=PNG_DPI)
-    write_figure(fig, path.with_suffix(".svg"))
+    write_figure(fig, path.with_suffix(".png"), dpi=PNG_DPI)
+    # text as text (a third smaller than glyphs drawn as paths, and editable in a vector editor)
+    with matplotlib.rc_context({"svg.fonttype": "none"}):
+        svg = write_figure(fig, path.with_suffix(".svg"))
     return {
-        # shown at 100 px per inch of figure (the PNG has 200): sharp, and no larger than drawn
+        # the report embeds the SVG (sharp at any zoom and in print, and smaller than the
+        # 200-dpi PNG), shown 100 px per inch of figure wide
         "width": str(round(fig.get_size_inches()[0] * 100)),
         "png": str(path.with_suffix(".png")),
         "svg": str(path.with_suffix(".svg")),
-        "data": base64.b64encode(png).decode("ascii"),
+        "data": base64.b64encode(svg).decode("ascii"),
     }
 
 
@@ -673,9 +677,9 @@ def _html(
         for f in figs:
             parts.append(
                 f"<figure><img alt='{html.escape(f['title'])}' width='{f['width']}' "
-                f"src='data:image/png;base64,{f['data']}'>"
+                f"src='data:image/svg+xml;base64,{f['data']}'>"
                 f"<figcaption>{html.escape(f['explain'])} <span class='file'>"
-                f"{html.escape(Path(f['png']).name)}</span></figcaption></figure>"
+                f"{html.escape(Path(f['svg']).stem)}.svg|png</span></figcaption></figure>"
             )
     parts.append("<h2>Settings of every run</h2>")
     for e in manifest["runs"]:

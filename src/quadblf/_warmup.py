@@ -1,0 +1,105 @@
+"""Compiling controllers' simulators before a command's work, on every core.
+
+numba compiles one function at a time in one thread, and a controller's
+simulator takes about 15-20 s to compile on the project's 2-core machine
+(``docs/performance.md``). When a command needs several controllers and
+numba's disk cache is in use, :func:`warm` compiles them in worker processes,
+one controller per process, as many at once as there are cores; each worker
+writes the machine code to the cache, and the calling process then loads it
+from there in a fraction of a second. Controllers that a worker cannot import
+by name (a class defined in a user's plugin file, or in ``__main__``) and
+machines without a usable cache are compiled in the calling process, one after
+the other, as before.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable, Iterable
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from multiprocessing import get_context
+
+from . import _jit
+from ._progress import uncached
+from .control.base import Controller
+
+__all__ = ["warm", "warm_one"]
+
+
+def warm_one(cls: type[Controller], *, batch: bool = False) -> None:
+    """Compile (or load from the cache) ``cls``'s simulator with a run of two steps.
+
+    With ``batch``, the batch simulator too.
+    """
+    from .control import registry
+    from .references import Hover
+    from .simulation import SimSettings, simulate
+
+    ctrl = registry.make(cls)
+    settings = SimSettings(duration=2e-3, dt=1e-3)
+    simulate(ctrl, Hover(position=(0.0, 0.0, 0.0)), settings=settings)
+    if batch:
+        from .batch import Run, simulate_batch
+
+        simulate_batch([Run(ctrl, Hover(position=(0.0, 0.0, 0.0)))], settings=settings)
+
+
+def _warm_named(name: str, batch: bool) -> str:
+    """Worker: compile the registered controller ``name`` into numba's disk cache."""
+    from .control import registry
+
+    warm_one(registry.get(name), batch=batch)
+    return name
+
+
+def _importable(cls: type[Controller]) -> bool:
+    """True if a fresh process finds ``cls`` by its registered name (a built-in)."""
+    from .control import registry
+
+    return cls.__module__.startswith("quadblf.") and registry.REGISTERED.get(cls.name) is cls
+
+
+def _cores() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not Linux
+        return os.cpu_count() or 1
+
+
+def warm(
+    controllers: Iterable[type[Controller]],
+    *,
+    batch: bool = False,
+    workers: int | None = None,
+    report: Callable[[str], None] | None = None,
+) -> None:
+    """Compile every controller's simulator before it is needed, in parallel where possible.
+
+    Parameters
+    ----------
+    controllers : iterable of Controller classes
+        Duplicates are compiled once.
+    batch : bool
+        Compile the batch simulator (:func:`quadblf.simulate_batch`) too.
+    workers : int, optional
+        Processes compiling at once; default: the cores this process may use.
+    report : callable, optional
+        Called with a line as each worker finishes (``compiled blf``).
+    """
+    classes = list(dict.fromkeys(controllers))
+    kernel = "_batch_kernel" if batch else "run_kernel"
+    todo = set(uncached(classes, kernel))
+    parallel = [c for c in classes if c.name in todo and _importable(c)]
+    n = min(workers if workers is not None else _cores(), len(parallel))
+    if n >= 2 and _jit.CACHE:
+        with ProcessPoolExecutor(max_workers=n, mp_context=get_context("spawn")) as pool:
+            futures = [pool.submit(_warm_named, c.name, batch) for c in parallel]
+            for f in as_completed(futures):
+                try:
+                    line = f"  compiled {f.result()}"
+                except Exception as exc:  # noqa: BLE001 - compiled again below, where it raises
+                    line = f"  a compiling worker failed ({type(exc).__name__}): compiling here"
+                if report:
+                    report(line)
+    for cls in classes:  # from the cache where a worker compiled it
+        warm_one(cls, batch=batch)

@@ -447,9 +447,9 @@ def build_parser() -> argparse.ArgumentParser:
         default="compact",
         help="every run's saved time series: compact (the default; at most 3001 float32 "
         "samples per run for the figures, the tables' numbers computed from every sample and "
-        "kept in metrics.json: a folder of about 30 MB), parquet (every sample, float64, ~9 MB "
-        "per run) or csv (every sample, ~33 MB per run); only parquet and csv let the claims be "
-        "measured again against other bounds",
+        "kept in metrics.json: a folder of about 25 MB), parquet (every sample, float64, ~12 MB "
+        "per 30-s run) or csv (every sample, ~33 MB per 30-s run); only parquet and csv let the "
+        "claims be measured again against other bounds",
     )
     rep.add_argument(
         "--duration",

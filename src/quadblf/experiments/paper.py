@@ -278,8 +278,8 @@ def run_study(
     ``timeseries``: ``compact`` (the default: at most 3001 float32 samples per
     run for the figures, the tables' numbers computed from every sample and
     kept in ``metrics.json``; a study of about 4 MB of series), ``parquet``
-    (every sample, float64, about 9 MB per 30-s run) or ``csv`` (every sample,
-    9 digits, about 33 MB per run). The report is rebuilt from any of them;
+    (every sample, float64, about 12 MB per 30-s run) or ``csv`` (every sample,
+    9 digits, about 33 MB per 30-s run). The report is rebuilt from any of them;
     only ``csv`` and ``parquet`` let :func:`evaluate_claims` measure against
     other bounds or tolerances later.
 

@@ -31,9 +31,17 @@ import math
 import numpy as np
 
 from . import _layout as L
-from ._jit import kernel
+from ._jit import inline_kernel, kernel
 
-__all__ = ["metrics_start", "metrics_row", "metrics_finish", "ring_size", "RAD2DEG"]
+__all__ = [
+    "metrics_start",
+    "metrics_row",
+    "metrics_finish",
+    "ring_size",
+    "axis_errors",
+    "bound_ratio",
+    "RAD2DEG",
+]
 
 RAD2DEG = 180.0 / math.pi
 """The factor of ``numpy.degrees`` (``np.degrees(e) == e * RAD2DEG`` bit for bit)."""
@@ -64,8 +72,18 @@ def metrics_start(met: np.ndarray, acc: np.ndarray) -> None:
     acc[L.A_LAST_ABOVE] = -1.0
 
 
+@inline_kernel
+def bound_ratio(e: float, lower: float, upper: float) -> float:
+    """``e / upper`` for ``e >= 0``, ``e / lower`` below: 1 on the barrier, >= 1 outside.
+
+    The evaluator's verdict on one error ``e = actual - desired``
+    (:func:`quadblf.constraints.bound_fraction` on a recorded run).
+    """
+    return e / upper if e >= 0.0 else e / lower
+
+
 @kernel
-def _axis_errors(xm: np.ndarray, r: np.ndarray, diag: np.ndarray) -> tuple:
+def axis_errors(xm: np.ndarray, r: np.ndarray, diag: np.ndarray) -> tuple:
     """Errors ``desired - actual`` in AXES order (rad, m), as ``SimResult.tracking_error``."""
     return (
         diag[L.D_PHI_D] - xm[0],
@@ -98,7 +116,7 @@ def metrics_row(
     ``bounds`` (12,) holds ``[lower (6), upper (6)]`` of the constraints in
     AXES order; ``ring`` (2, n) receives ``(t, U1)`` of the latest rows.
     """
-    e = _axis_errors(xm, r, diag)
+    e = axis_errors(xm, r, diag)
     if i > 0:
         dt_prev = t - acc[L.A_PREV_T]
         acc[L.A_EFFORT] += acc[L.A_PREV_USQ] * dt_prev
@@ -116,7 +134,7 @@ def metrics_row(
             met[L.M_MAXERR + a] = abs(se)
         # constraints act on e = actual - desired
         ec = -ea
-        ratio = ec / bounds[6 + a] if ec >= 0.0 else ec / bounds[a]
+        ratio = bound_ratio(ec, bounds[a], bounds[6 + a])
         outside = ratio >= 1.0
         if outside:
             if acc[L.A_PREV_OUT + a] == 0.0:

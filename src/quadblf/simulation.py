@@ -296,6 +296,170 @@ def _stage(
         controller_eval(C, t, xm, yc, r, wr, u_cmd, False, u_scr, dyc, diag)
 
 
+@inline_kernel
+def _rk4_step(
+    t: float,
+    h: float,
+    y: np.ndarray,
+    yc: np.ndarray,
+    nxc: int,
+    P: np.ndarray,
+    C: np.ndarray,
+    R: np.ndarray,
+    u_cmd: np.ndarray,
+    u_app: np.ndarray,
+    w_held: np.ndarray,
+    sample: bool,
+    xcdot_s: np.ndarray,
+    diag: np.ndarray,
+    yt: np.ndarray,
+    yct: np.ndarray,
+    k1: np.ndarray,
+    k2: np.ndarray,
+    k3: np.ndarray,
+    k4: np.ndarray,
+    c1: np.ndarray,
+    c2: np.ndarray,
+    c3: np.ndarray,
+    c4: np.ndarray,
+    xm_s: np.ndarray,
+    r_s: np.ndarray,
+    u_scr: np.ndarray,
+    wind: np.ndarray,
+    noise: np.ndarray,
+    noisy: bool,
+) -> int:
+    """One RK4 step of the augmented state ``(y, yc)`` from ``t`` to ``t + h``, in place.
+
+    The input ``u_cmd``/``u_app``/``w_held`` is held over the step. At a
+    controller sample (``sample``) the controller-state derivatives of the
+    first stage are ``xcdot_s``, which the law wrote at the sample; otherwise
+    the first stage evaluates them. ``yt`` .. ``u_scr`` are work space. The
+    one step shared by :func:`run_kernel` (single runs and batches) and the
+    Gymnasium environments (:mod:`quadblf.envs`).
+
+    Returns
+    -------
+    int
+        -1, or the first augmented-state index that became non-finite.
+    """
+    hh = 0.5 * h
+    h6 = h / 6.0
+    _stage(
+        t,
+        y,
+        yc,
+        P,
+        C,
+        R,
+        u_cmd,
+        u_app,
+        w_held,
+        not sample,
+        False,
+        diag,
+        k1,
+        c1,
+        xm_s,
+        r_s,
+        u_scr,
+        wind,
+        noise,
+        noisy,
+    )
+    if sample:
+        for i in range(nxc):
+            c1[i] = xcdot_s[i]
+    for i in range(L.NXP):
+        yt[i] = y[i] + hh * k1[i]
+    for i in range(nxc):
+        yct[i] = yc[i] + hh * c1[i]
+    _stage(
+        t + hh,
+        yt,
+        yct,
+        P,
+        C,
+        R,
+        u_cmd,
+        u_app,
+        w_held,
+        True,
+        False,
+        diag,
+        k2,
+        c2,
+        xm_s,
+        r_s,
+        u_scr,
+        wind,
+        noise,
+        noisy,
+    )
+    for i in range(L.NXP):
+        yt[i] = y[i] + hh * k2[i]
+    for i in range(nxc):
+        yct[i] = yc[i] + hh * c2[i]
+    _stage(
+        t + hh,
+        yt,
+        yct,
+        P,
+        C,
+        R,
+        u_cmd,
+        u_app,
+        w_held,
+        True,
+        True,
+        diag,
+        k3,
+        c3,
+        xm_s,
+        r_s,
+        u_scr,
+        wind,
+        noise,
+        noisy,
+    )
+    for i in range(L.NXP):
+        yt[i] = y[i] + h * k3[i]
+    for i in range(nxc):
+        yct[i] = yc[i] + h * c3[i]
+    _stage(
+        t + h,
+        yt,
+        yct,
+        P,
+        C,
+        R,
+        u_cmd,
+        u_app,
+        w_held,
+        True,
+        False,
+        diag,
+        k4,
+        c4,
+        xm_s,
+        r_s,
+        u_scr,
+        wind,
+        noise,
+        noisy,
+    )
+    bad = -1
+    for i in range(L.NXP):
+        y[i] += h6 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+        if bad < 0 and not math.isfinite(y[i]):
+            bad = i
+    for i in range(nxc):
+        yc[i] += h6 * (c1[i] + 2.0 * c2[i] + 2.0 * c3[i] + c4[i])
+        if bad < 0 and not math.isfinite(yc[i]):
+            bad = L.NXP + i
+    return bad
+
+
 @engine
 def run_kernel(
     P: np.ndarray,
@@ -494,8 +658,6 @@ def _run_loop(
     ev_val = 0.0
     clips = 0
     h = dt
-    hh = 0.5 * h
-    h6 = h / 6.0
     to_sample = 0  # steps until the next controller sample
     to_record = 0 if record else -1  # steps until the next recorded row
     for k in range(n_steps + 1):
@@ -567,119 +729,10 @@ def _run_loop(
         to_record -= 1
         if k == n_steps:
             break
-        # RK4 with the input held over the step
-        _stage(
-            t,
-            y,
-            yc,
-            P,
-            C,
-            R,
-            u_cmd,
-            u_app,
-            w_held,
-            not sample,
-            False,
-            diag,
-            k1,
-            c1,
-            xm_s,
-            r_s,
-            u_scr,
-            wind,
-            noise,
-            noisy,
-        )
-        if sample:
-            for i in range(nxc):
-                c1[i] = xcdot_s[i]
-        for i in range(L.NXP):
-            yt[i] = y[i] + hh * k1[i]
-        for i in range(nxc):
-            yct[i] = yc[i] + hh * c1[i]
-        _stage(
-            t + hh,
-            yt,
-            yct,
-            P,
-            C,
-            R,
-            u_cmd,
-            u_app,
-            w_held,
-            True,
-            False,
-            diag,
-            k2,
-            c2,
-            xm_s,
-            r_s,
-            u_scr,
-            wind,
-            noise,
-            noisy,
-        )
-        for i in range(L.NXP):
-            yt[i] = y[i] + hh * k2[i]
-        for i in range(nxc):
-            yct[i] = yc[i] + hh * c2[i]
-        _stage(
-            t + hh,
-            yt,
-            yct,
-            P,
-            C,
-            R,
-            u_cmd,
-            u_app,
-            w_held,
-            True,
-            True,
-            diag,
-            k3,
-            c3,
-            xm_s,
-            r_s,
-            u_scr,
-            wind,
-            noise,
-            noisy,
-        )
-        for i in range(L.NXP):
-            yt[i] = y[i] + h * k3[i]
-        for i in range(nxc):
-            yct[i] = yc[i] + h * c3[i]
-        _stage(
-            t + h,
-            yt,
-            yct,
-            P,
-            C,
-            R,
-            u_cmd,
-            u_app,
-            w_held,
-            True,
-            False,
-            diag,
-            k4,
-            c4,
-            xm_s,
-            r_s,
-            u_scr,
-            wind,
-            noise,
-            noisy,
-        )
-        bad = -1
-        for i in range(L.NXP):
-            y[i] += h6 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
-            if bad < 0 and not math.isfinite(y[i]):
-                bad = i
-        for i in range(nxc):
-            yc[i] += h6 * (c1[i] + 2.0 * c2[i] + 2.0 * c3[i] + c4[i])
-            if bad < 0 and not math.isfinite(yc[i]):
-                bad = L.NXP + i
+        bad = _rk4_step(
+            t, h, y, yc, nxc, P, C, R, u_cmd, u_app, w_held, sample, xcdot_s, diag,
+            yt, yct, k1, k2, k3, k4, c1, c2, c3, c4, xm_s, r_s, u_scr, wind, noise, noisy,
+        )  # fmt: skip
         if bad >= 0:
             status = L.ST_NONFINITE
             t_event = t + h
@@ -712,7 +765,7 @@ def run_kernel_for(kernels: Kernels) -> Any:
         pass
     copies = instantiate(
         globals(),
-        ("_stage", "_run_loop", "run_kernel"),
+        ("_stage", "_rk4_step", "_run_loop", "run_kernel"),
         {"controller_eval": kernels.eval, "controller_constrain": kernels.constrain},
         kernels.tag,
     )

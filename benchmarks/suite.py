@@ -608,6 +608,142 @@ def _ab_only(rev: str, out: Path, *, smoke: bool) -> int:
     return 0
 
 
+# ---------------------------------------------------------------------------
+# Gymnasium environments (issue 15): quadblf's vector env and RotorPy's
+# ---------------------------------------------------------------------------
+
+_ENVS = """
+    import json, sys, time
+    import numpy as np
+    from quadblf import SimSettings
+    from quadblf.envs import MamboTrackVectorEnv
+    sizes = [int(s) for s in "SIZES".split(",")]
+    seconds = float("SECONDS")
+    out = []
+    for action in ("thrust_torques", "residual"):
+        for n in sizes:
+            env = MamboTrackVectorEnv(n, action=action,
+                                      simulation=SimSettings(duration=30.0, controller_rate=100.0))
+            env.reset(seed=0)
+            rng = np.random.default_rng(0)
+            amp = 0.1 if action == "thrust_torques" else 0.2
+            env.step(amp * rng.uniform(-1, 1, (n, 4)))  # compiled (or loaded) once
+            calls, ended = 0, 0
+            tic = time.perf_counter()
+            while time.perf_counter() - tic < seconds or calls < 3:
+                _, _, term, trunc, _ = env.step(amp * rng.uniform(-1, 1, (n, 4)))
+                ended += int(term.sum() + trunc.sum())
+                calls += 1
+            wall = time.perf_counter() - tic
+            out.append({"action": action, "n": n, "calls": calls, "wall_s": wall,
+                        "steps_per_s": n * calls / wall, "episodes_ended": ended})
+    print(json.dumps({"rows": out}))
+"""
+
+
+def bench_envs(sizes: list[int], seconds: float) -> dict[str, Any]:
+    """Steps/s of :class:`quadblf.envs.MamboTrackVectorEnv` (fresh process), 100 Hz agent."""
+    code = _ENVS.replace("SIZES", ",".join(map(str, sizes))).replace("SECONDS", str(seconds))
+    _, res = _run_python(code)
+    return res
+
+
+def bench_rotorpy_gym(python: str, sizes: list[int], seconds: float) -> dict[str, Any]:
+    """Steps/s of RotorPy's ``QuadrotorEnv`` (benchmarks/peers/rotorpy_gym.py)."""
+    cmd = [python, str(HERE / "peers" / "rotorpy_gym.py"), "--sizes", ",".join(map(str, sizes)),
+           "--seconds", str(seconds)]  # fmt: skip
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=7200)
+    try:
+        return json.loads(proc.stdout.strip().splitlines()[-1])
+    except (IndexError, json.JSONDecodeError):
+        return {"available": False, "reason": f"no result: {proc.stderr[-500:]}"}
+
+
+_ENVS_START = "<!-- envs:start -->"
+_ENVS_END = "<!-- envs:end -->"
+
+
+def render_envs(envs: dict[str, Any], peer: dict[str, Any], machine: dict[str, Any]) -> str:
+    """The markdown section of the environment benchmark."""
+    lines = [
+        "## Gymnasium environments: steps per second",
+        "",
+        "`quadblf.envs.MamboTrackVectorEnv` (one compiled call steps N drones, numba",
+        "`prange`; autoreset included) against RotorPy's batched `QuadrotorEnv`",
+        "(PyTorch, CPU), both at a 100 Hz agent, random actions, measured in the same",
+        "run (`quadblf bench --envs-only`). quadblf integrates 10 RK4 steps of 1 ms",
+        "per agent step (its controller-rate ZOH); RotorPy one RK4 step of 10 ms with",
+        "`aero=False`. A drone-step is one agent step of one drone.",
+        "",
+        "| N | quadblf thrust_torques | quadblf residual (BLF) | RotorPy cmd_ctbm |",
+        "| ---: | ---: | ---: | ---: |",
+    ]
+    rows = envs.get("rows", [])
+    peer_rows = {r["n"]: r for r in peer.get("rows", [])} if peer.get("available") else {}
+    for n in sorted({r["n"] for r in rows}):
+        cells = []
+        for action in ("thrust_torques", "residual"):
+            hit = [r for r in rows if r["n"] == n and r["action"] == action]
+            cells.append(f"{hit[0]['steps_per_s']:,.0f}" if hit else "")
+        pr = peer_rows.get(n)
+        cells.append(f"{pr['steps_per_s']:,.0f}" if pr else "n/a")
+        lines.append(f"| {n} | " + " | ".join(cells) + " |")
+    if not peer_rows:
+        lines += ["", f"RotorPy: {peer.get('reason', 'not measured')}."]
+    else:
+        lines += ["", f"RotorPy {peer.get('version')} with torch {peer.get('torch')} "
+                  f"({peer.get('threads')} threads)."]  # fmt: skip
+    lines += [
+        "",
+        f"Machine: {machine.get('cpu', '?')}; load average before/after: "
+        f"{envs.get('load_before')} / {envs.get('load_after')}.",
+        "",
+        "```json",
+        json.dumps({"quadblf": envs, "rotorpy": peer}, indent=1, default=str),
+        "```",
+    ]
+    return "\n".join(lines)
+
+
+def _with_envs_section(md: str, section: str) -> str:
+    block = f"{_ENVS_START}\n{section}\n{_ENVS_END}"
+    if _ENVS_START in md and _ENVS_END in md:
+        head, rest = md.split(_ENVS_START, 1)
+        return head + block + rest.split(_ENVS_END, 1)[1]
+    return md.rstrip() + "\n\n" + block + "\n"
+
+
+def _envs(args: argparse.Namespace, sizes: list[int]) -> dict[str, Any]:
+    seconds = 0.2 if args.smoke else 3.0
+    res: dict[str, Any] = {"load_before": _loadavg()}
+    res.update(bench_envs(sizes, seconds))
+    res["load_after"] = _loadavg()
+    peer: dict[str, Any] = {"available": False, "reason": "not requested (--no-rotorpy)"}
+    if not args.no_rotorpy:
+        py = args.rotorpy_python or sys.executable
+        probe = subprocess.run([py, "-c", "import rotorpy.learning"], capture_output=True)
+        if probe.returncode != 0:
+            py, how = _rotorpy_python(args.rotorpy_python, not args.no_install)
+            if py is None:
+                peer = {"available": False, "reason": how}
+        if py is not None:
+            print("RotorPy's Gymnasium environment ...", file=sys.stderr)
+            peer = bench_rotorpy_gym(py, sizes, seconds)
+    return {"quadblf": res, "rotorpy": peer}
+
+
+def _envs_only(args: argparse.Namespace, sizes: list[int]) -> int:
+    out = _envs(args, sizes)
+    section = render_envs(out["quadblf"], out["rotorpy"], machine_info())
+    print(section)
+    md = args.out.read_text() if args.out.is_file() else "# Performance\n"
+    tmp = args.out.with_name(args.out.name + ".tmp")
+    tmp.write_text(_with_envs_section(md, section))
+    tmp.replace(args.out)
+    print(f"wrote the environment section of {args.out}")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="quadblf bench", description=__doc__.split("\n\n")[0])
     ap.add_argument("--out", type=Path, default=REPO / "docs" / "performance.md")
@@ -628,7 +764,14 @@ def main(argv: list[str] | None = None) -> int:
         action="store_true",
         help="with --ab: only the A/B, written into the A/B section of --out",
     )
+    ap.add_argument(
+        "--envs-only",
+        action="store_true",
+        help="only the Gymnasium environments (and RotorPy's), into their section of --out",
+    )
     args = ap.parse_args(argv)
+    if args.envs_only:
+        return _envs_only(args, [1, 4] if args.smoke else [int(x) for x in args.sizes.split(",")])
     if args.ab_only:
         if not args.ab:
             ap.error("--ab-only needs --ab REV")
@@ -668,8 +811,13 @@ def main(argv: list[str] | None = None) -> int:
     if args.ab:
         print(f"A/B against {args.ab} ...", file=sys.stderr)
         res["ab"] = _ab(args.ab, smoke)
+    print("Gymnasium environments ...", file=sys.stderr)
+    res["envs"] = _envs(args, sizes)
     res["load_after"] = _loadavg()
     text, md = render(res)
+    md = _with_envs_section(
+        md, render_envs(res["envs"]["quadblf"], res["envs"]["rotorpy"], res["machine"])
+    )
     if "ab" in res:
         md = _with_ab_section(md, res["ab"])
     print(text)

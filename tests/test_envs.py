@@ -38,7 +38,12 @@ def _mixer() -> np.ndarray:
     """Eq. (3) as a matrix, written out here: squared rotor speeds -> U1..U4."""
     b, l, d = V.b, V.l, V.d
     return np.array(
-        [[b, b, b, b], [b * l, -b * l, -b * l, b * l], [b * l, b * l, -b * l, -b * l], [-d, d, -d, d]]
+        [
+            [b, b, b, b],
+            [b * l, -b * l, -b * l, b * l],
+            [b * l, b * l, -b * l, -b * l],
+            [-d, d, -d, d],
+        ]
     )
 
 
@@ -81,7 +86,7 @@ def _rollout(env: MamboTrackEnv, seed: int, n: int) -> list[np.ndarray]:
 def test_same_seed_same_rollout_with_noise_and_turbulence() -> None:
     from quadblf.wind import DrydenTurbulence, WindModel
 
-    wind = WindModel(turbulence=DrydenTurbulence.low_altitude(3.0))
+    wind = WindModel(turbulence=DrydenTurbulence.low_altitude(3.0, 1.0))
     s = EnvSettings(
         action="thrust_torques", simulation=SHORT, wind=wind,
         plant=PlantSettings(drag_area=0.008, noise_std={"phi": 0.01, "x": 0.02}),
@@ -182,7 +187,9 @@ def test_info_ratios_and_barrier_termination_match_the_state() -> None:
         _, _, term, trunc, info = env.step(a)
         e, ratio = _ratios(info, ref, cons)
         np.testing.assert_allclose([info["errors"][k] for k in AXES], e, rtol=1e-12, atol=1e-15)
-        np.testing.assert_allclose([info["bound_ratio"][k] for k in AXES], ratio, rtol=1e-12, atol=1e-15)
+        np.testing.assert_allclose(
+            [info["bound_ratio"][k] for k in AXES], ratio, rtol=1e-12, atol=1e-15
+        )
         assert term == bool(np.any(ratio >= 1.0))
         if term:
             break
@@ -240,3 +247,35 @@ def test_bad_settings_raise_config_error() -> None:
     env = MamboTrackEnv(action="thrust_torques", simulation=SHORT)
     with pytest.raises(ConfigError, match="reset"):
         env.step(np.zeros(4, dtype=np.float32))
+
+
+def _example(name: str):
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "examples" / f"{name}.py"
+    spec = importlib.util.spec_from_file_location(name, path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_random_policy_example_runs() -> None:
+    out = _example("random_policy").main(episodes=2, seed=3)
+    assert len(out) == 2
+    for ep in out:
+        assert ep["status"] in ("completed", "barrier_left", "tilt_limit")
+        # the episode's metrics come from the same evaluator as the per-step ratios
+        peak = max(v["peak_ratio"] for v in ep["violations"].values())
+        assert peak >= ep["peak_bound_ratio"] - 1e-12
+
+
+def test_sb3_residual_example_runs_a_few_hundred_steps() -> None:
+    pytest.importorskip(
+        "stable_baselines3",
+        reason="stable-baselines3 is not installed (pip install '.[rl]'; it is in the test extra)",
+    )
+    out = _example("train_residual_sb3").main(
+        total_timesteps=256, n_steps=128, duration=1.0, evaluate_after=False
+    )
+    assert out["model"].num_timesteps >= 256

@@ -170,7 +170,8 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     argv += ["--rotorpy-repeats", str(args.rotorpy_repeats)]
     if args.rotorpy_python:
         argv += ["--rotorpy-python", args.rotorpy_python]
-    for flag in ("no_rotorpy", "no_install", "rotorpy_batched", "simd", "smoke", "ab_only"):
+    flags = ("no_rotorpy", "no_install", "rotorpy_batched", "simd", "smoke", "ab_only")
+    for flag in (*flags, "envs_only"):
         if getattr(args, flag):
             argv.append("--" + flag.replace("_", "-"))
     if args.ab:
@@ -535,6 +536,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     bench.add_argument(
         "--ab-only", action="store_true", help="with --ab: only the A/B section of --out"
+    )
+    bench.add_argument(
+        "--envs-only", action="store_true", help="only the Gymnasium environments' steps/s"
     )
     bench.set_defaults(func=_cmd_bench)
     return parser

@@ -418,9 +418,10 @@ def _step_one(
         )
     # reward of the state reached (errors of the true state, ev)
     cost = rw[1] * (ev[3] ** 2 + ev[4] ** 2 + ev[5] ** 2)
-    cost += rw[2] * (
-        (xm[7] - r[L.REF_Z + 1]) ** 2 + (xm[9] - r[L.REF_X + 1]) ** 2 + (xm[11] - r[L.REF_Y + 1]) ** 2
-    )
+    evz = xm[7] - r[L.REF_Z + 1]
+    evx = xm[9] - r[L.REF_X + 1]
+    evy = xm[11] - r[L.REF_Y + 1]
+    cost += rw[2] * (evz**2 + evx**2 + evy**2)
     cost += rw[3] * (ev[0] ** 2 + ev[1] ** 2) + rw[4] * ev[2] ** 2 + rw[5] * effort
     f[F_REWARD] = rw[0] - cost
 

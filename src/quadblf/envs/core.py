@@ -80,9 +80,8 @@ def _state_vector(name: str, value: Any, *, allow_negative: bool) -> tuple[float
             raise ConfigError(name, value, "12 values (paper-state order)")
     for i, v in enumerate(out):
         if not math.isfinite(v) or (not allow_negative and v < 0.0):
-            raise ConfigError(
-                f"{name}.{STATE_NAMES[i]}", v, "a finite number" + ("" if allow_negative else " >= 0")
-            )
+            allowed = "a finite number" + ("" if allow_negative else " >= 0")
+            raise ConfigError(f"{name}.{STATE_NAMES[i]}", v, allowed)
     return tuple(out)
 
 
@@ -124,9 +123,10 @@ class EnvSettings:
         End an episode when an error reaches its bound. Default True.
     x0, x0_spread : 12 values or a table by state name
         Initial paper-form state; each episode starts at ``x0 + U(-spread,
-        spread)`` drawn from the environment's generator. Default: at rest
-        at the origin, 0.1 m spread in z (a horizontal offset at t = 0 makes
-        the BLF command more tilt than its attitude barrier admits).
+        spread)`` drawn from the environment's generator. Default: on the
+        reference at t = 0 (``reference.start_state()``), 0.1 m spread in z
+        (a horizontal offset at t = 0 makes the BLF command more tilt than
+        its attitude barrier admits).
     wind : WindModel or (n, 3) array, optional
         A :class:`~quadblf.wind.WindModel` (sampled afresh each episode from
         the environment's generator) or fixed samples every ``wind_dt`` s.
@@ -147,7 +147,7 @@ class EnvSettings:
     )
     constraints: Constraints | None = None
     terminate_on_barrier: bool = True
-    x0: Any = (0.0,) * 12
+    x0: Any = None
     x0_spread: Any = field(default_factory=lambda: {"z": 0.1})
     wind: Any = None
     wind_dt: float = WIND_DT
@@ -176,7 +176,10 @@ class EnvSettings:
             raise ConfigError("env.constraints", self.constraints, "a Constraints or None")
         if not isinstance(self.terminate_on_barrier, bool):
             raise ConfigError("env.terminate_on_barrier", self.terminate_on_barrier, "true/false")
-        x0 = _state_vector("env.x0", self.x0, allow_negative=True)
+        if self.x0 is None:
+            x0 = tuple(float(v) for v in self.reference.start_state(0.0))
+        else:
+            x0 = _state_vector("env.x0", self.x0, allow_negative=True)
         spread = _state_vector("env.x0_spread", self.x0_spread, allow_negative=False)
         object.__setattr__(self, "x0", x0)
         object.__setattr__(self, "x0_spread", spread)
@@ -386,8 +389,7 @@ class Engine:
             raise ConfigError(
                 f"env.x0.{axis}",
                 float(self.F[i, K.F_VALUE]),
-                "a start whose error lies inside the controller's barrier "
-                "(narrow env.x0_spread)",
+                "a start whose error lies inside the controller's barrier (narrow env.x0_spread)",
             )
 
     def step(self, actions: np.ndarray, index: np.ndarray) -> None:
@@ -443,7 +445,8 @@ class Engine:
         return out
 
     def _message(self, i: int, status: Status) -> str:
-        names = self.settings.controller.state_names() if self.residual else ()
+        ctrl = self.settings.controller
+        names = ctrl.state_names() if self.residual and ctrl is not None else ()
         quantity = event_quantity(status, int(self.O[i, K.O_AXIS]), names)
         t = float(self.F[i, K.F_EVENT]) if status is not Status.COMPLETED else self.t_final
         tilt = self.settings.simulation.tilt_limit

@@ -11,7 +11,7 @@ from gymnasium import spaces
 from ..errors import ConfigError
 from ..status import Status
 from . import _kernel as K
-from .core import EnvSettings, Engine
+from .core import Engine, EnvSettings
 
 __all__ = ["MamboTrackEnv", "observation_space", "action_space"]
 
@@ -75,7 +75,8 @@ class MamboTrackEnv(gym.Env[np.ndarray, np.ndarray]):
         if options and "x0" in options:
             x0 = np.asarray(options["x0"], dtype=float)
             tilt = self.settings.simulation.tilt_limit
-            if x0.shape != (12,) or not np.all(np.isfinite(x0)) or max(abs(x0[0]), abs(x0[2])) >= tilt:
+            ok = x0.shape == (12,) and bool(np.all(np.isfinite(x0)))
+            if not ok or max(abs(x0[0]), abs(x0[2])) >= tilt:
                 raise ConfigError(
                     "options.x0", options["x0"], f"12 finite values, |phi|, |theta| < {tilt:.4g}"
                 )

@@ -1,18 +1,17 @@
-"""``quadblf/MamboTrack-v0`` as a :class:`gymnasium.vector.VectorEnv`: N drones, one compiled call."""
+"""``quadblf/MamboTrack-v0`` as a :class:`gymnasium.vector.VectorEnv`: N drones in one call."""
 
 from __future__ import annotations
 
 from typing import Any
 
 import numpy as np
-from gymnasium import spaces
 from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from ..errors import ConfigError
 from . import _kernel as K
-from .core import EnvSettings, Engine
+from .core import Engine, EnvSettings
 from .env import action_space, observation_space
 
 __all__ = ["MamboTrackVectorEnv"]
@@ -106,9 +105,8 @@ class MamboTrackVectorEnv(VectorEnv):
         if options and "reset_mask" in options:
             mask = np.asarray(options["reset_mask"])
             if mask.shape != (self.num_envs,) or mask.dtype != np.bool_ or not mask.any():
-                raise ConfigError(
-                    "options.reset_mask", mask.shape, f"a bool array ({self.num_envs},), not all False"
-                )
+                allowed = f"a bool array ({self.num_envs},), not all False"
+                raise ConfigError("options.reset_mask", mask.shape, allowed)
             index = index[mask]
         self._engine.reset(index, self._rngs)
         self._ended[index] = False
@@ -162,7 +160,7 @@ class MamboTrackVectorEnv(VectorEnv):
             info = fresh
             self._ended[:] = False
         else:
-            self._ended = done | (ended_before & ~stepped)
+            self._ended = done
         return obs, rewards, terminated, truncated, info
 
     def _info(self, done: np.ndarray, index: np.ndarray) -> dict[str, Any]:

@@ -718,8 +718,8 @@ def _envs(args: argparse.Namespace, sizes: list[int]) -> dict[str, Any]:
     res: dict[str, Any] = {"load_before": _loadavg()}
     res.update(bench_envs(sizes, seconds))
     res["load_after"] = _loadavg()
-    peer: dict[str, Any] = {"available": False, "reason": "not requested (--no-rotorpy)"}
-    if not args.no_rotorpy:
+    peer: dict[str, Any] = {"available": False, "reason": "not requested (--no-rotorpy, --smoke)"}
+    if not (args.no_rotorpy or args.smoke):
         py = args.rotorpy_python or sys.executable
         probe = subprocess.run([py, "-c", "import rotorpy.learning"], capture_output=True)
         if probe.returncode != 0:

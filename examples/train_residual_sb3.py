@@ -1,9 +1,10 @@
 """Train a residual policy on top of the BLF controller with stable-baselines3 (PPO).
 
 The agent adds ``residual_scale * a * (m g, U2_max, U3_max, U4_max)`` to the
-BLF's command at 100 Hz (``action="residual"``); the plant is the Mambo with
-rotor saturation, a 20 ms motor lag and measurement noise, which the BLF was
-not designed for, so there is something for the residual to learn. The BLF's
+command of the BLF (with its Mambo gains, ``BLF_MAMBO_GAINS``) at 100 Hz
+(``action="residual"``); the plant is the Mambo with rotor saturation, a 20 ms
+motor lag and measurement noise, which the BLF was not designed for, so there
+is something for the residual to learn. The BLF's
 barriers stay in force (the episode terminates if an error reaches one), and
 every step's ``info`` measures the constraints with quadblf's evaluator.
 
@@ -23,7 +24,7 @@ import argparse
 import numpy as np
 
 from quadblf import PlantSettings, SimSettings
-from quadblf.control import BLF
+from quadblf.control import BLF, BLF_MAMBO_GAINS
 from quadblf.envs import EnvSettings, MamboTrackEnv
 from quadblf.references import Circle
 
@@ -32,7 +33,7 @@ def task(duration: float = 10.0) -> EnvSettings:
     """The task: a BLF tracking a circle on a lagged, saturated, noisy Mambo."""
     return EnvSettings(
         action="residual",
-        controller=BLF(),
+        controller=BLF(gains=BLF_MAMBO_GAINS),  # the paper's gains leave their barrier here
         residual_scale=0.1,
         reference=Circle(),
         plant=PlantSettings(

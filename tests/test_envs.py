@@ -22,7 +22,7 @@ from scipy.integrate import solve_ivp  # noqa: E402
 
 from quadblf import MAMBO, PlantSettings, SimSettings, simulate  # noqa: E402
 from quadblf.constraints import Constraints, constraint_violations  # noqa: E402
-from quadblf.control import BLF  # noqa: E402
+from quadblf.control import BLF, BLF_MAMBO_GAINS  # noqa: E402
 from quadblf.dynamics import paper_dynamics  # noqa: E402
 from quadblf.envs import EnvSettings, MamboTrackEnv, MamboTrackVectorEnv  # noqa: E402
 from quadblf.errors import ConfigError  # noqa: E402
@@ -138,7 +138,8 @@ def test_zero_residual_equals_simulate() -> None:
     plant = PlantSettings(model="rigid_body", rotor_saturation=True, motor_time_constant=0.02,
                           drag_area=0.008, noise_std={"phi": 0.002, "x": 0.005})  # fmt: skip
     ref = Circle()
-    env = MamboTrackEnv(action="residual", controller=BLF(), simulation=sim, reference=ref,
+    blf = BLF(gains=BLF_MAMBO_GAINS)  # the paper's gains leave their barrier with saturation
+    env = MamboTrackEnv(action="residual", controller=blf, simulation=sim, reference=ref,
                         plant=plant, wind=wind)  # fmt: skip
     obs, info = env.reset(seed=5)
     x0 = info["state"]
@@ -152,13 +153,13 @@ def test_zero_residual_equals_simulate() -> None:
     plant_n = PlantSettings(model="rigid_body", rotor_saturation=True, motor_time_constant=0.02,
                             drag_area=0.008, noise_std={"phi": 0.002, "x": 0.005},
                             noise_seed=info["noise_seed"])  # fmt: skip
-    res = simulate(BLF(), ref, plant=plant_n, settings=sim, x0=x0, wind=wind)
+    res = simulate(blf, ref, plant=plant_n, settings=sim, x0=x0, wind=wind)
     assert res.success
     np.testing.assert_allclose(np.array(states), res.x[::10], rtol=1e-12, atol=1e-12)
     m_env, m_sim = info["metrics"], res.metrics()
     for a in AXES:
         assert m_env["rmse"][a] == pytest.approx(m_sim["rmse"][a], rel=1e-9, abs=1e-12)
-    cv = constraint_violations(res, BLF().constraints)
+    cv = constraint_violations(res, blf.constraints)
     for a in AXES:
         got = m_env["constraint_violations"][a]
         assert got["count"] == cv[a]["count"]

@@ -280,3 +280,25 @@ def test_sb3_residual_example_runs_a_few_hundred_steps() -> None:
         total_timesteps=256, n_steps=128, duration=1.0, evaluate_after=False
     )
     assert out["model"].num_timesteps >= 256
+
+
+def test_same_step_autoreset_agrees_with_next_step() -> None:
+    """SAME_STEP returns in one step what NEXT_STEP returns in two: the final
+    observation (in info) and the next episode's first observation."""
+    s = EnvSettings(
+        action="thrust_torques", simulation=SimSettings(duration=0.03, controller_rate=100.0)
+    )
+    nxt = MamboTrackVectorEnv(2, s)
+    same = MamboTrackVectorEnv(2, s, autoreset_mode="SameStep")
+    nxt.reset(seed=4)
+    same.reset(seed=4)
+    a = np.zeros((2, 4), dtype=np.float32)
+    for _ in range(2):
+        np.testing.assert_array_equal(nxt.step(a)[0], same.step(a)[0])
+    o_n, _, _, trunc_n, _ = nxt.step(a)  # the third step ends both episodes (0.03 s)
+    o_s, _, _, trunc_s, info = same.step(a)
+    assert trunc_n.all() and trunc_s.all() and info["_final_obs"].all()
+    np.testing.assert_array_equal(np.stack(info["final_obs"]), o_n)
+    o_n2, r_n2, _, _, _ = nxt.step(a)  # NEXT_STEP resets now
+    np.testing.assert_array_equal(o_s, o_n2)
+    assert np.all(r_n2 == 0.0)

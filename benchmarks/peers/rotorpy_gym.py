@@ -24,7 +24,6 @@ def main() -> None:
     args = ap.parse_args()
     try:
         import numpy as np
-        import rotorpy
         import torch
         from rotorpy.learning.quadrotor_environments import QuadrotorEnv
         from rotorpy.vehicles.crazyflie_params import quad_params
@@ -54,7 +53,9 @@ def main() -> None:
             steps += 1
         wall = time.perf_counter() - tic
         rows.append({"n": n, "calls": steps, "wall_s": wall, "steps_per_s": n * steps / wall})
-    print(json.dumps({"available": True, "version": getattr(rotorpy, "__version__", "?"),
+    from importlib.metadata import version
+
+    print(json.dumps({"available": True, "version": version("rotorpy"),
                       "torch": torch.__version__, "threads": torch.get_num_threads(),
                       "rows": rows}))  # fmt: skip
 

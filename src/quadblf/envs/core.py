@@ -7,6 +7,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
+import numba
 import numpy as np
 
 from .. import _layout as L
@@ -229,6 +230,15 @@ class EnvSettings:
 
 _ENV_KERNELS: dict[str, dict[str, Any]] = {}
 
+DRONES_PER_THREAD = 256
+"""A call uses one thread per this many drones (at most numba's thread count): with
+fewer, waking the thread pool costs more than the work (0.06 ms a step of one drone
+on one thread, 1 to 20 ms on two threads of a loaded 2-core machine)."""
+
+
+def _threads(n_active: int) -> int:
+    return max(1, min(numba.get_num_threads(), n_active // DRONES_PER_THREAD))
+
 
 def environment_kernels(controller: Controller | None) -> dict[str, Any]:
     """The step and reset kernels bound to a controller's law (None: the direct modes)."""
@@ -377,7 +387,8 @@ class Engine:
             self.P[i, L.P_NSEED] = float(rng.integers(0, 2**52)) if s.plant.noise_std else 0.0
             if isinstance(s.wind, WindModel):
                 self.WIND[i] = s.wind.sample(self.wind_t, seed=rng)
-        self.kernels["reset_kernel"](
+        self._call(
+            "reset_kernel", index.size,
             self.P, self.C, self.R, self.X0, self.extra, self.Y, self.S, self.I, self.WK,
             self.MET, self.ACC, self.dt, self.residual, self.bounds, self.un, self.OBS, self.EV,
             self.F, self.O, index,
@@ -395,13 +406,23 @@ class Engine:
     def step(self, actions: np.ndarray, index: np.ndarray) -> None:
         """Advance drones ``index`` by one controller period with ``actions[index]``."""
         self.A[index] = actions[index] if actions.shape[0] == self.n else actions
-        self.kernels["step_kernel"](
+        self._call(
+            "step_kernel", index.size,
             self.P, self.C, self.R, self.Y, self.S, self.I, self.WK, self.MET, self.ACC,
             self.RING, self.WIND, self.A, self.amap, self.un, self.rw, self.mode, self.n_sub,
             self.n_steps, self.dt, self.settings.simulation.tilt_limit, self.bounds,
             self.settings.terminate_on_barrier, self.settings.tol, self.OBS, self.EV, self.F,
             self.O, index,
         )  # fmt: skip
+
+    def _call(self, name: str, n_active: int, *args: Any) -> None:
+        """Run a compiled kernel on as many threads as ``n_active`` drones are worth."""
+        before = numba.get_num_threads()
+        numba.set_num_threads(_threads(n_active))
+        try:
+            self.kernels[name](*args)
+        finally:
+            numba.set_num_threads(before)
 
     # -- what a step produced --------------------------------------------------------
     def state(self, i: int) -> np.ndarray:

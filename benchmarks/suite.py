@@ -598,13 +598,21 @@ _GPU_START = "<!-- gpu:start -->"
 _GPU_END = "<!-- gpu:end -->"
 
 
+_KEPT_SECTIONS = ("gpu", "cold")
+"""Marked sections of docs/performance.md written by other scripts or by hand (the GPU
+benchmark's; the cold-compile measurements), carried over when the suite rewrites the file."""
+
+
 def _keep_gpu_section(md: str, out: Path) -> str:
-    """``md`` with the GPU section of the file ``out`` (``benchmarks/gpu.py``'s) carried over."""
+    """``md`` with the kept sections (:data:`_KEPT_SECTIONS`) of the file ``out`` carried over."""
     old = out.read_text() if out.is_file() else ""
-    if _GPU_START not in old or _GPU_END not in old:
-        return md
-    block = _GPU_START + old.split(_GPU_START, 1)[1].split(_GPU_END, 1)[0] + _GPU_END
-    return md.rstrip() + "\n\n" + block + "\n"
+    for name in _KEPT_SECTIONS:
+        start, end = f"<!-- {name}:start -->", f"<!-- {name}:end -->"
+        if start not in old or end not in old or start in md:
+            continue
+        block = start + old.split(start, 1)[1].split(end, 1)[0] + end
+        md = md.rstrip() + "\n\n" + block + "\n"
+    return md
 
 
 def _ab_only(rev: str, out: Path, *, smoke: bool) -> int:

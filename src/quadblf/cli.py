@@ -515,6 +515,10 @@ def build_parser() -> argparse.ArgumentParser:
     swp.add_argument("--resume", action="store_true", help="finish an interrupted sweep in --out")
     swp.set_defaults(func=_cmd_sweep)
 
+    from .tune.cli import add_parser as add_tune_parser
+
+    add_tune_parser(sub)
+
     bench = sub.add_parser(
         "bench",
         help="run the benchmarks (benchmarks/suite.py): print a table, write docs/performance.md",

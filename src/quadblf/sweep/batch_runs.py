@@ -19,13 +19,14 @@ import pandas as pd
 from .. import _layout as L
 from .._names import STATE_NAMES, TABLE_AXES
 from ..batch import BatchInputs, Run, pack_runs, simulate_arrays
+from ..control import Controller
 from ..disturbances import WIND_DT, wind_series
 from ..dynamics import PlantSettings
 from ..errors import ConfigError
 from ..parameters import MAMBO
 from .spec import ControllerEntry, SweepSpec
 
-__all__ = ["metrics_for_runs", "METRIC_COLUMNS"]
+__all__ = ["metrics_for_runs", "metrics_for_scenarios", "METRIC_COLUMNS", "BACKENDS"]
 
 AXES = TABLE_AXES  # the order of the tables
 METRIC_COLUMNS = (
@@ -143,20 +144,82 @@ def metrics_for_runs(
     ``winds``: the runs' wind series ``(len(draws), n_w, 3)`` from :func:`chunk_winds`
     (sampled once per chunk and shared by the controllers); computed here if None.
     """
+    return metrics_for_scenarios([spec], [entry.controller], draws, threads=threads, winds=[winds])[
+        0
+    ][0]
+
+
+BACKENDS = ("cpu",)
+"""Batch backends :func:`metrics_for_scenarios` accepts (``quadblf tune --backend``)."""
+
+
+def metrics_for_scenarios(
+    specs: Sequence[SweepSpec],
+    controllers: Sequence[Controller],
+    draws: Sequence[dict[str, Any]],
+    *,
+    threads: int | None = None,
+    winds: Sequence[np.ndarray | None] | None = None,
+    backend: str = "cpu",
+) -> list[list[pd.DataFrame]]:
+    """Every controller on every scenario's drawn runs, in one batch call.
+
+    Parameters
+    ----------
+    specs : sequence of SweepSpec
+        Scenarios that differ at most in their reference (the integration
+        settings and constraint bounds of ``specs[0]`` serve every run).
+    controllers : sequence of Controller
+        E.g. the candidates of one generation of ``quadblf tune``.
+    draws : sequence of dict
+        :func:`~quadblf.sweep.run.draw_run` of each run: the same draws for
+        every scenario and controller (common random numbers).
+    threads : int, optional
+        Compiled-kernel threads; results do not depend on it.
+    winds : sequence, optional
+        Per scenario, the runs' wind series from :func:`chunk_winds` (computed
+        here where None).
+    backend : str
+        The batch backend; only ``"cpu"`` (:func:`quadblf.batch.simulate_arrays`
+        on this machine's cores) for now.
+
+    Returns
+    -------
+    list of list of DataFrame
+        ``out[c][s]``: controller ``c`` on scenario ``s``, one row per draw.
+    """
+    if backend not in BACKENDS:
+        raise ConfigError("backend", backend, "one of " + ", ".join(BACKENDS))
+    if not specs:
+        raise ConfigError("specs", specs, "at least one scenario")
+    base = specs[0]
+    for k, sp in enumerate(specs[1:], start=1):
+        if sp.settings != base.settings or sp.constraints != base.constraints:
+            raise ConfigError(
+                f"specs[{k}]", sp.name, "the integration settings and bounds of specs[0]"
+            )
+    winds = list(winds) if winds is not None else [None] * len(specs)
+    for k, sp in enumerate(specs):
+        if winds[k] is None and sp.wind.active:
+            winds[k] = chunk_winds(sp, draws)
     runs = []
-    for draw in draws:
-        rel = {k[4:]: v for k, v in draw.items() if k.startswith("unc_")}
-        x0 = np.zeros(len(STATE_NAMES))
-        for name, _ in spec.initial_state:
-            x0[STATE_NAMES.index(name)] = draw[f"x0_{name}"]
-        runs.append(
-            Run(entry.controller, spec.reference, MAMBO.with_errors(**rel), _plant(spec, draw), x0)
-        )
+    keys = []  # (controller, scenario, draw) of each run
+    for c, controller in enumerate(controllers):
+        for s, sp in enumerate(specs):
+            for d, draw in enumerate(draws):
+                rel = {k[4:]: v for k, v in draw.items() if k.startswith("unc_")}
+                x0 = np.zeros(len(STATE_NAMES))
+                for name, _ in sp.initial_state:
+                    x0[STATE_NAMES.index(name)] = draw[f"x0_{name}"]
+                runs.append(
+                    Run(controller, sp.reference, MAMBO.with_errors(**rel), _plant(sp, draw), x0)
+                )
+                keys.append((c, s, d))
     rows: list[dict[str, Any] | None] = [None] * len(runs)
     todo = list(range(len(runs)))
     while todo:  # a BLF start outside a barrier is a row of its own, not a failed chunk
         try:
-            packed = pack_runs([runs[j] for j in todo], constraints=spec.constraints)
+            packed = pack_runs([runs[j] for j in todo], constraints=base.constraints)
             break
         except ConfigError as exc:
             m = re.match(r"runs\[(\d+)\]\.x0\.(\w+)", exc.field)
@@ -167,18 +230,36 @@ def metrics_for_runs(
     if todo:
         P = packed.P.copy()
         wind = None
-        if spec.wind.active:
-            if winds is None:
-                winds = chunk_winds(spec, draws)
-            assert winds is not None
-            wind = np.ascontiguousarray(winds[todo])
-            P[:, L.P_WDT] = WIND_DT
+        wind_index = None
+        if any(sp.wind.active for sp in specs):
+            n_w = max(w.shape[1] for w in winds if w is not None)
+            still = np.zeros((len(draws), n_w, 3))
+            # one series per (scenario, draw), shared by the controllers
+            wind = np.ascontiguousarray(np.concatenate([still if w is None else w for w in winds]))
+            wind_index = np.array([keys[j][1] * len(draws) + keys[j][2] for j in todo])
+            active = np.array([specs[keys[j][1]].wind.active for j in todo])
+            P[active, L.P_WDT] = WIND_DT
         inputs = BatchInputs(
-            P=P, C=packed.C, R=packed.R, y0=packed.y0, bounds=packed.bounds, wind=wind
+            P=P,
+            C=packed.C,
+            R=packed.R,
+            y0=packed.y0,
+            bounds=packed.bounds,
+            wind=wind,
+            wind_index=wind_index,
         )
+        # the one call of the batch backend (backend="cuda" is wired here)
         batch = simulate_arrays(
-            inputs, settings=spec.settings, tol=spec.convergence_tol, threads=threads
+            inputs, settings=base.settings, tol=base.convergence_tol, threads=threads
         )
         for k, j in enumerate(todo):
             rows[j] = _row(batch.metrics(k))
-    return pd.DataFrame(rows, columns=list(METRIC_COLUMNS))
+    out: list[list[pd.DataFrame]] = []
+    n_d = len(draws)
+    for c in range(len(controllers)):
+        per = []
+        for s in range(len(specs)):
+            first = (c * len(specs) + s) * n_d
+            per.append(pd.DataFrame(rows[first : first + n_d], columns=list(METRIC_COLUMNS)))
+        out.append(per)
+    return out

@@ -24,7 +24,7 @@ import hashlib
 import math
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -64,6 +64,8 @@ __all__ = [
     "baseline_names",
     "baseline_runs",
     "baselines_table",
+    "tuned_runs",
+    "tuned_table",
 ]
 
 VARIANTS = ("paper", "mambo")
@@ -257,7 +259,33 @@ def study_runs(
             raise ConfigError("variant", v, "paper, mambo or all")
         if baselines:
             runs += baseline_runs(v, settings)
+    if baselines:
+        runs += tuned_runs(runs)
     return runs
+
+
+def tuned_runs(runs: Sequence[StudyRun]) -> list[StudyRun]:
+    """Each controller's ``tuned`` preset (equal-budget tuning, docs/tuning.md) in the mambo
+    variant, on the same vehicle, plant and reference as its hand-set run there."""
+    out = []
+    for r in runs:
+        if r.variant != "mambo" or not (r.main or r.group == "baselines"):
+            continue
+        cls = type(r.controller)
+        if "tuned" not in cls.presets:
+            continue
+        changes: dict[str, Any] = {"gains": registry.preset_gains(cls, "tuned")}
+        out.append(
+            replace(
+                r,
+                name=f"tuned_{cls.name}",
+                controller=replace(r.controller, **changes),
+                main=False,
+                group="tuned",
+                note=f"tuned preset (equal budget) beside {r.name}",
+            )
+        )
+    return out
 
 
 def run_study(
@@ -665,24 +693,60 @@ def summarize_runs(manifest: dict[str, Any], results: dict[str, SimResult]) -> l
     return rows
 
 
-def baselines_table(
+def tuned_table(
     manifest: dict[str, Any],
     results: dict[str, SimResult],
     variant: str,
     *,
     constraints: Constraints = PAPER_CONSTRAINTS,
 ) -> list[dict[str, Any]]:
-    """The paper's main runs beside the baselines of one variant, measured alike.
+    """Each controller's hand-set run beside its ``tuned`` preset on the same scenario.
 
-    RMSE per axis in Table II's units (m, deg) over the whole run, the largest
-    position error after 10 s (m), control effort, peak and lowest U1,
-    saturation fraction and constraint violations against the same
-    ``constraints`` for every controller.
+    The rows of :func:`baselines_table` (same columns, measured alike), in pairs:
+    the hand-set run (the paper's main runs, the baselines) then the run of the
+    controller's ``tuned`` preset.
     """
+    measured = {
+        (e["controller"], e.get("group", "paper")): row
+        for e, row in zip(
+            _measured_entries(manifest, variant, ("paper", "baselines", "tuned")),
+            _measured_rows(manifest, results, variant, ("paper", "baselines", "tuned"),
+                           constraints),
+            strict=True,
+        )
+    }  # fmt: skip
     rows = []
+    for (name, group), row in measured.items():
+        if group == "tuned":
+            hand = next((measured[k] for k in measured if k[0] == name and k[1] != "tuned"), None)
+            if hand is not None:
+                rows += [hand, row]
+    return rows
+
+
+def _measured_entries(
+    manifest: dict[str, Any], variant: str, groups: tuple[str, ...]
+) -> list[dict[str, Any]]:
+    """The variant's main runs (if ``paper`` is among ``groups``) and those of the other groups."""
+    out = []
     for e in manifest["runs"]:
-        if e["variant"] != variant or not (e["main"] or e.get("group") == "baselines"):
+        group = e.get("group", "paper")
+        if e["variant"] != variant or group not in groups:
             continue
+        if group != "paper" or e["main"]:
+            out.append(e)
+    return out
+
+
+def _measured_rows(
+    manifest: dict[str, Any],
+    results: dict[str, SimResult],
+    variant: str,
+    groups: tuple[str, ...],
+    constraints: Constraints,
+) -> list[dict[str, Any]]:
+    rows = []
+    for e in _measured_entries(manifest, variant, groups):
         r = results[e["key"]]
         s = summary(r, constraints=constraints)
         late = r.t >= 10.0
@@ -704,3 +768,20 @@ def baselines_table(
             }
         )
     return rows
+
+
+def baselines_table(
+    manifest: dict[str, Any],
+    results: dict[str, SimResult],
+    variant: str,
+    *,
+    constraints: Constraints = PAPER_CONSTRAINTS,
+) -> list[dict[str, Any]]:
+    """The paper's main runs beside the baselines of one variant, measured alike.
+
+    RMSE per axis in Table II's units (m, deg) over the whole run, the largest
+    position error after 10 s (m), control effort, peak and lowest U1,
+    saturation fraction and constraint violations against the same
+    ``constraints`` for every controller.
+    """
+    return _measured_rows(manifest, results, variant, ("paper", "baselines"), constraints)

@@ -37,6 +37,7 @@ from .paper import (
     load_study,
     summarize_runs,
     table_ii,
+    tuned_table,
 )
 
 __all__ = ["build_outputs", "write_report_animations", "FIGURE_NUMBERS"]
@@ -336,7 +337,7 @@ def build_outputs(
             )
             n_fig += 1
         for e in manifest["runs"]:
-            if e["variant"] != v or e["main"] or e.get("group") == "baselines":
+            if e["variant"] != v or e["main"] or e.get("group") in ("baselines", "tuned"):
                 continue
             r = results[e["key"]]
             name = e["key"].split("/", 1)[1]
@@ -396,6 +397,7 @@ def build_outputs(
         for v in variants
         if any(e["variant"] == v and e.get("group") == "baselines" for e in manifest["runs"])
     }
+    tuned: dict[str, list[dict[str, Any]]] = {}
     if baselines:
         bmd = [
             "# The paper's controllers beside the baselines\n\n",
@@ -413,6 +415,18 @@ def build_outputs(
                 f"\n## {v} variant\n\n",
                 _md_table(list(brows[0].keys()), [list(r.values()) for r in brows]),
             ]
+        tuned = {
+            v: tuned_table(manifest, results, v, constraints=constraints)
+            for v in variants
+            if any(e["variant"] == v and e.get("group") == "tuned" for e in manifest["runs"])
+        }
+        for v, trows in tuned.items():
+            write_text_atomic(tables / f"tuned_{v}.csv", _csv(trows))
+            bmd += [
+                f"\n## Each controller tuned with the same budget ({v} variant)\n\n",
+                TUNED_NOTE + "\n\n",
+                _md_table(list(trows[0].keys()), [list(r.values()) for r in trows]),
+            ]
         write_text_atomic(tables / "baselines.md", "".join(bmd))
     write_text_atomic(tables / "runs.csv", _csv(runs))
     write_text_atomic(
@@ -420,7 +434,7 @@ def build_outputs(
         "# Runs\n\n" + _md_table(list(runs[0].keys()), [list(r.values()) for r in runs]),
     )
     animations = _animations(out, variants)
-    report = _html(manifest, rows, claims, runs, figures, constraints, baselines, animations)
+    report = _html(manifest, rows, claims, runs, figures, constraints, baselines, animations, tuned)
     write_text_atomic(out / "report.html", report)
     if progress:
         progress(f"{n_fig} figures, tables and report.html written to {out}")
@@ -430,7 +444,17 @@ def build_outputs(
         "runs": runs,
         "figures": figures,
         "baselines": baselines,
+        "tuned": tuned,
     }
+
+
+TUNED_NOTE = (
+    "Each controller's hand-set preset (the rows above) beside its 'tuned' preset on the same "
+    "vehicle, plant and reference: presets found by quadblf tune with the same scenario set, "
+    "objective, optimiser and budget for every controller (examples/tune_equal_budget.toml: "
+    "the Mambo with rotor limits, mass error within +-20 %, CMA-ES; docs/tuning.md). Measured "
+    "as the rows above."
+)
 
 
 def _cell(name: str, v: Any, digits: int = 3) -> str:
@@ -595,6 +619,7 @@ def _html(
     constraints: Constraints,
     baselines: dict[str, list[dict[str, Any]]] | None = None,
     animations: list[dict[str, str]] | None = None,
+    tuned: dict[str, list[dict[str, Any]]] | None = None,
 ) -> str:
     parts = [
         "<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'>",
@@ -645,6 +670,12 @@ def _html(
                 f"<h3>{v} variant</h3>",
                 _html_table(list(brows[0].keys()), [list(r.values()) for r in brows]),
             ]
+    for v, trows in (tuned or {}).items():
+        parts += [
+            f"<h2>Each controller tuned with the same budget ({v} variant)</h2>",
+            f"<p class='note'>{html.escape(TUNED_NOTE)}</p>",
+            _html_table(list(trows[0].keys()), [list(r.values()) for r in trows]),
+        ]
     parts += [
         "<h2>The paper's claims, measured</h2>",
         _html_table(

@@ -14,8 +14,8 @@ its runs' scores. The optimisers receive the single number
 
     f = n_infeasible + S / (1 + S)
 
-(``S / (1 + S)`` in ``[0, 1)``; a score that could not be computed counts as
-the largest value below 1). A feasible candidate (``n_infeasible = 0``) has
+(``S / (1 + S)`` in ``[0, 1)``, at most :data:`BELOW_ONE`, which a score that
+could not be computed also gets). A feasible candidate (``n_infeasible = 0``) has
 ``f < 1``, a candidate with one infeasible run ``f >= 1``: no tracking score
 buys back a failure. CMA-ES and differential evolution only compare ``f``
 values (CMA-ES ranks them, DE keeps the better of two), so the monotone map
@@ -49,8 +49,10 @@ __all__ = [
     "BELOW_ONE",
 ]
 
-BELOW_ONE = float(np.nextafter(1.0, 0.0))
-"""The mapped score of a candidate whose score could not be computed (all NaN)."""
+BELOW_ONE = 1.0 - 2.0**-30
+"""The largest mapped score: that of a candidate whose score could not be computed (all
+NaN) or is so large that ``S / (1 + S)`` rounds to 1. Far enough below 1 that
+``n + BELOW_ONE < n + 1`` in floating point for any count of runs up to 2^22."""
 
 
 def run_scores(runs: pd.DataFrame, objective: Objective) -> np.ndarray:

@@ -334,3 +334,36 @@ def test_every_claim_verdict_flips_with_data_made_to_flip_it(study):
             )[claim]
             == "does not hold"
         )
+
+
+def test_tuned_table_pairs_hand_set_and_tuned_presets_measured_from_saved_series(study):
+    from quadblf.control import registry
+
+    manifest = json.loads((study / "manifest.json").read_text())
+    rows = pd.read_csv(study / "tables" / "tuned_mambo.csv")
+    tuned = [n for n in registry.names() if "tuned" in registry.get(n).presets]
+    assert tuned, "no controller declares a tuned preset"
+    assert list(rows["controller"]) == [n for n in tuned for _ in range(2)]
+    assert list(rows["group"][1::2]) == ["tuned"] * len(tuned)
+    assert "tuned" not in set(rows["group"][0::2])
+    for _, row in rows.iterrows():
+        entry = next(
+            e
+            for e in manifest["runs"]
+            if e["variant"] == "mambo"
+            and e["controller"] == row["controller"]
+            and (
+                e.get("group") == "tuned"
+                if row["group"] == "tuned"
+                else (e["main"] or e.get("group") == "baselines")
+            )
+        )
+        df = pd.read_csv(study / entry["key"] / "timeseries.csv")
+        rmse_z = math.sqrt(((df["z"] - df["z_d"]) ** 2).mean())
+        assert row["rmse_z"] == pytest.approx(rmse_z, rel=1e-6, abs=1e-9)
+    text = (study / "report.html").read_text()
+    assert "Each controller tuned with the same budget" in text
+    assert (
+        "Each controller tuned with the same budget"
+        in (study / "tables" / "baselines.md").read_text()
+    )

@@ -262,3 +262,39 @@ def test_bad_cli_values_exit_2_nothing_written(
         assert field in err and err.count("\n") == 1
         assert not out.exists()
     assert not any(f for f in os.listdir(tmp_path) if f != "t.toml")
+
+
+def test_tuned_presets_are_the_shipped_equal_budget_files() -> None:
+    """Every built-in controller declares the ``tuned`` preset of its package file, and
+    every file comes from one tuning: same optimiser, evaluations, seed and objective."""
+    import re
+    import tomllib
+
+    from quadblf.control import registry
+    from quadblf.control.tuned_presets import tuned_file
+
+    headers = set()
+    for name in registry.names():
+        cls = registry.get(name)
+        if cls.kind >= registry.USER_KIND_BASE:
+            continue
+        f = tuned_file(name)
+        text = f.read_text(encoding="utf-8")
+        data = tomllib.loads(text)
+        assert data["controller"] == name
+        # read back by the preset-file reader of simulate --gains FILE, independently
+        with resources_path(f) as path:
+            assert load_preset_file(path, cls) == cls.presets["tuned"]
+        assert cls.presets["tuned"].to_dict() == data["gains"]
+        assert cls.presets["tuned"] != registry.preset_gains(cls)  # the tuning moved them
+        first, objective = text.splitlines()[:2]
+        m = re.search(r"\('equal-budget'\): (\w+), (\d+) evaluations, seed (\d+)", first)
+        assert m is not None, first
+        headers.add((m.groups(), objective))
+    assert len(headers) == 1, headers
+
+
+def resources_path(traversable):  # a context manager giving a real path to package data
+    from importlib.resources import as_file
+
+    return as_file(traversable)

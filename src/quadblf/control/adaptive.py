@@ -46,6 +46,7 @@ from .backstepping import channel_law
 from .base import CascadeGains, Controller
 from .outer import attitude_command, desired_attitude, gains_of, write_outer_diagnostics
 from .registry import register
+from .tuned_presets import tuned_preset
 
 __all__ = [
     "Adaptive",
@@ -369,7 +370,11 @@ class Adaptive(Controller):
     states_need_plant = True
     extra_states = tuple(f"{n}_hat" for n in PARAMETER_NAMES)
     reference = "paper section 5, corrected as in docs/adaptive.md"
-    presets = {"paper": AdaptiveGains(), "mambo": MAMBO_LIMITS_GAINS}
+    presets = {
+        "paper": AdaptiveGains(),
+        "mambo": MAMBO_LIMITS_GAINS,
+        "tuned": tuned_preset("adaptive", AdaptiveGains),  # docs/tuning.md
+    }
     default_preset = "mambo"
     positive_slots = slice(L.C_K, L.C_K + 12)
     gains: AdaptiveGains = field(default_factory=AdaptiveGains)

@@ -23,6 +23,7 @@ from ..parameters import VehicleParams
 from .base import CascadeGains, Controller
 from .outer import attitude_command, desired_attitude, gains_of, write_outer_diagnostics
 from .registry import register
+from .tuned_presets import tuned_preset
 
 __all__ = ["Backstepping", "BacksteppingGains", "backstepping_eval"]
 
@@ -166,7 +167,10 @@ class Backstepping(Controller):
     kind = 0
     law = staticmethod(backstepping_eval)
     reference = "paper section 4; x/y laws: docs/design.md"
-    presets = {"paper": BacksteppingGains()}
+    presets = {
+        "paper": BacksteppingGains(),
+        "tuned": tuned_preset("backstepping", BacksteppingGains),  # docs/tuning.md
+    }
     default_preset = "paper"
     positive_slots = slice(L.C_K, L.C_K + 12)
     gains: BacksteppingGains = field(default_factory=BacksteppingGains)

@@ -33,6 +33,7 @@ from ..parameters import VehicleParams
 from .base import CascadeGains, Controller
 from .outer import attitude_command, desired_attitude, gains_of, write_outer_diagnostics
 from .registry import register
+from .tuned_presets import tuned_preset
 
 __all__ = ["BLF", "BLFGains", "BLF_MAMBO_GAINS", "blf_eval", "blf_channel"]
 
@@ -284,7 +285,11 @@ class BLF(Controller):
     kind = 2
     law = staticmethod(blf_eval)
     reference = "paper section 6; asymmetric barriers: Tee, Ge & Tay, Automatica 2009"
-    presets = {"paper": BLFGains(), "mambo": BLF_MAMBO_GAINS}
+    presets = {
+        "paper": BLFGains(),
+        "mambo": BLF_MAMBO_GAINS,
+        "tuned": tuned_preset("blf", BLFGains),  # docs/tuning.md
+    }
     default_preset = "mambo"
     positive_slots = slice(L.C_K, L.C_K + 12)
     gains: BLFGains = field(default_factory=BLFGains)

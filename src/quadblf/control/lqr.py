@@ -63,6 +63,7 @@ from .._jit import kernel
 from ..parameters import VehicleParams
 from .base import Controller, Gains
 from .registry import register
+from .tuned_presets import tuned_preset
 
 __all__ = ["LQR", "LQRGains", "MAMBO_LQR_GAINS", "hover_linearization", "lqr_gain", "lqr_eval"]
 
@@ -290,7 +291,10 @@ class LQR(Controller):
     law = staticmethod(lqr_eval)
     uses_command_filter = False
     reference = "LQR about hover on eq. (4) via python-control (docs/baselines/lqr.md)"
-    presets = {"mambo": MAMBO_LQR_GAINS}
+    presets = {
+        "mambo": MAMBO_LQR_GAINS,
+        "tuned": tuned_preset("lqr", LQRGains),  # docs/tuning.md
+    }
     default_preset = "mambo"
     gains: LQRGains = field(default_factory=LQRGains)
 

@@ -67,6 +67,7 @@ from ..parameters import VehicleParams
 from .base import Controller, Gains
 from .outer import attitude_command
 from .registry import register
+from .tuned_presets import tuned_preset
 
 __all__ = ["PID", "PIDGains", "MAMBO_PID_GAINS", "pid_eval", "pid_constrain", "PID_STATE_NAMES"]
 
@@ -323,7 +324,10 @@ class PID(Controller):
     uses_command_filter = False
     extra_states = PID_STATE_NAMES
     reference = "MathWorks Parrot Minidrone flight controller structure (docs/baselines/pid.md)"
-    presets = {"mambo": MAMBO_PID_GAINS}
+    presets = {
+        "mambo": MAMBO_PID_GAINS,
+        "tuned": tuned_preset("pid", PIDGains),  # docs/tuning.md
+    }
     default_preset = "mambo"
     gains: PIDGains = field(default_factory=PIDGains)
 

@@ -107,6 +107,7 @@ from ..errors import ConfigError, check_choice
 from ..parameters import VehicleParams
 from .base import Controller, Gains
 from .registry import register
+from .tuned_presets import tuned_preset
 
 __all__ = [
     "SE3",
@@ -509,7 +510,10 @@ class SE3(Controller):
     states_need_plant = False
     uses_command_filter = False
     extra_states = ()
-    presets = {"mambo": SE3_MAMBO_GAINS}
+    presets = {
+        "mambo": SE3_MAMBO_GAINS,
+        "tuned": tuned_preset("se3", SE3Gains),  # docs/tuning.md
+    }
     default_preset = "mambo"
     positive_slots = slice(E_GAINS, E_GAINS + N_GAINS)
     gains: SE3Gains = field(default_factory=SE3Gains)

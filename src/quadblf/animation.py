@@ -10,15 +10,22 @@ everything is drawn with height ``h = -z`` upwards.
 
 Nothing is written unless :func:`write_animation` is called; the frames are
 built on a :class:`matplotlib.figure.Figure` with the Agg canvas (no display).
-MP4 needs matplotlib's ffmpeg writer with the binary that ``imageio-ffmpeg``
-ships (``pip install "quadblf[video]"``); GIF needs only Pillow.
+The figure is drawn in full once; each frame then restores that picture and
+draws only what moves (the vehicle, the trace, the bound box, the clock and
+the time cursors: blitting), about thirty times cheaper than a full redraw,
+whose axes, ticks, legends and 3-D panes take ~0.3 s a frame. MP4 is encoded
+by the ffmpeg binary that ``imageio-ffmpeg`` ships (``pip install
+"quadblf[video]"``), fed the frames through ``imageio_ffmpeg.write_frames``;
+GIF needs only Pillow.
 """
 
 from __future__ import annotations
 
 import math
+import os
+import tempfile
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -37,6 +44,7 @@ __all__ = [
     "frame_times",
     "position_bounds",
     "AnimationFigure",
+    "make_figure",
     "write_animation",
 ]
 
@@ -129,19 +137,54 @@ class AnimationFigure:
     figure : Figure
         The figure (Agg canvas).
     update : callable
-        ``update(t)`` draws the state at simulated time ``t`` (s).
+        ``update(t)`` sets the moving artists to the state at simulated time
+        ``t`` (s); nothing is drawn.
     info : dict
         What the figure shows: the bounds' label, whether the bound box is
         drawn (``box_in_view``), the arm length used for the body frame (m).
+    moving : list of Artist
+        The artists that ``update`` changes (animated: a full draw of the
+        figure leaves them out; :meth:`frame` draws them over the rest).
     """
 
     figure: Figure
     update: Callable[[float], None]
     info: dict[str, Any]
+    moving: list[Any] = field(default_factory=list)
+    _background: Any = None
+
+    def frame(self, time: float) -> np.ndarray:
+        """The picture at simulated time ``time`` (s), as RGB pixels.
+
+        The first call draws the whole figure except the moving artists and
+        keeps that picture; every call restores it, sets the moving artists
+        to ``time`` and draws only them (blitting).
+
+        Returns
+        -------
+        numpy.ndarray
+            ``(height, width, 3)`` uint8 array (a copy), at the figure's dpi.
+        """
+        canvas = self.figure.canvas
+        if not isinstance(canvas, FigureCanvasAgg):
+            raise TypeError("AnimationFigure.frame needs the figure on an Agg canvas")
+        if self._background is None:
+            canvas.draw()
+            self._background = canvas.copy_from_bbox(self.figure.bbox)
+        self.update(time)
+        canvas.restore_region(self._background)
+        for artist in self.moving:
+            self.figure.draw_artist(artist)
+        return np.array(canvas.buffer_rgba())[..., :3]
 
 
 def make_figure(
-    result: SimResult, *, width: float = 9.6, height: float = 5.4, arm: float | None = None
+    result: SimResult,
+    *,
+    width: float = 9.6,
+    height: float = 5.4,
+    dpi: float = 100.0,
+    arm: float | None = None,
 ) -> AnimationFigure:
     """Build the animation's figure for ``result``; nothing is written.
 
@@ -151,6 +194,8 @@ def make_figure(
         The run (from :func:`quadblf.simulate` or :func:`quadblf.simulation.load_result`).
     width, height : float
         Figure size (inches); at 100 dpi 960 x 540 pixels.
+    dpi : float
+        Pixels per inch of the frames (:meth:`AnimationFigure.frame`).
     arm : float, optional
         Length (m) of the drawn body axes and arms; default a fifth of the
         flight's extent (the Mambo's 6-cm arm would be invisible).
@@ -177,7 +222,7 @@ def make_figure(
     bh = np.array([-bz[1], -bz[0]])  # an error of +e in z is -e in height
     box_in_view = max(bx[1] - bx[0], by[1] - by[0], bh[1] - bh[0]) <= 3.0 * extent
 
-    fig = Figure(figsize=(width, height), layout="constrained")
+    fig = Figure(figsize=(width, height), dpi=dpi, layout="constrained")
     FigureCanvasAgg(fig)
     grid = fig.add_gridspec(3, 2, width_ratios=(1.35, 1.0))
     ax3 = fig.add_subplot(grid[:, 0], projection="3d")
@@ -267,11 +312,14 @@ def make_figure(
         for c in cursors:
             c.set_xdata([t[i], t[i]])
 
+    moving = [trace, *body, arms, *box, clock, *cursors]
+    for artist in moving:
+        artist.set_animated(True)
     update(0.0)
-    fig.canvas.draw()  # lay out once; frames then only move artists
+    fig.canvas.draw()  # lay out once (constrained); frames then only move artists
     fig.set_layout_engine("none")
     info = {"bounds_label": bounds_label, "box_in_view": box_in_view, "arm": arm_len}
-    return AnimationFigure(fig, update, info)
+    return AnimationFigure(fig, update, info, moving)
 
 
 def write_animation(
@@ -281,24 +329,33 @@ def write_animation(
     fps: int = 15,
     speed: float = 1.0,
     dpi: int = 100,
+    width: float = 9.6,
+    height: float = 5.4,
     progress: Callable[[int, int], None] | None = None,
 ) -> Path:
     """Render ``result`` as an animation and write it to ``path`` (``.mp4`` or ``.gif``).
+
+    The file is written through a temporary file in the same folder and a
+    rename: an interrupted render leaves the old file or none, never half a
+    video.
 
     Parameters
     ----------
     result : SimResult
         The run.
     path : str or Path
-        Output file; the suffix picks the format: ``.mp4`` (H.264 through
-        matplotlib's ffmpeg writer and the binary of ``imageio-ffmpeg``) or
-        ``.gif`` (Pillow).
+        Output file; the suffix picks the format: ``.mp4`` (H.264, yuv420p,
+        by the ffmpeg binary of ``imageio-ffmpeg``) or ``.gif`` (Pillow).
     fps : int
         Frames per second of the video.
     speed : float
         Simulated seconds per video second (2 plays a 30-s run in 15 s).
     dpi : int
-        Pixels per inch of the 9.6 x 5.4-inch frame (100: 960 x 540).
+        Pixels per inch of the frame (100: 960 x 540 for 9.6 x 5.4 inches).
+        An MP4 frame of odd width or height loses its last column or row
+        (H.264 in yuv420p needs even sizes).
+    width, height : float
+        Figure size (inches).
     progress : callable, optional
         ``progress(frame, n_frames)`` after each frame.
 
@@ -310,14 +367,16 @@ def write_animation(
     Raises
     ------
     ConfigError
-        For another suffix, or ``.mp4`` without ``imageio-ffmpeg`` installed.
+        For another suffix, ``.mp4`` without ``imageio-ffmpeg`` installed, or
+        a ``dpi`` outside 10-1000.
     """
-    from matplotlib import animation as mpl_animation
-
     path = Path(path)
     suffix = path.suffix.lower()
+    if suffix not in (".mp4", ".gif"):
+        raise ConfigError("out", str(path), "a file ending in .mp4 or .gif")
+    if isinstance(dpi, bool) or not (10 <= dpi <= 1000):
+        raise ConfigError("dpi", dpi, "10 to 1000 (pixels per inch)")
     times = frame_times(result.t_end if result.t.size else 0.0, fps=fps, speed=speed)
-    writer: mpl_animation.AbstractMovieWriter
     if suffix == ".mp4":
         try:
             import imageio_ffmpeg
@@ -327,22 +386,68 @@ def write_animation(
                 str(path),
                 'a .gif, or .mp4 with imageio-ffmpeg installed (pip install "quadblf[video]")',
             ) from None
-        import matplotlib
+    anim = make_figure(result, width=width, height=height, dpi=dpi)
 
-        matplotlib.rcParams["animation.ffmpeg_path"] = imageio_ffmpeg.get_ffmpeg_exe()
-        writer = mpl_animation.FFMpegWriter(
-            fps=fps, codec="libx264", extra_args=["-pix_fmt", "yuv420p", "-preset", "veryfast"]
-        )
-    elif suffix == ".gif":
-        writer = mpl_animation.PillowWriter(fps=fps)
-    else:
-        raise ConfigError("out", str(path), "a file ending in .mp4 or .gif")
-    anim = make_figure(result)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with writer.saving(anim.figure, str(path), dpi=dpi):
+    def frames() -> Any:
         for n, time in enumerate(times):
-            anim.update(float(time))
-            writer.grab_frame()
+            yield anim.frame(float(time))
             if progress:
                 progress(n + 1, len(times))
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp_name = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=suffix)
+    os.close(fd)
+    tmp = Path(tmp_name)
+    try:
+        if suffix == ".gif":
+            _write_gif(tmp, frames(), fps)
+        else:
+            _write_mp4(tmp, frames(), fps, imageio_ffmpeg)
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
     return path
+
+
+def _write_gif(path: Path, frames: Any, fps: int) -> None:
+    from PIL import Image
+
+    pixels = list(frames)
+    # one palette for every frame, from the first, middle and last frames: quantizing
+    # to a given palette is fast, and frames that share one are stored as the
+    # rectangles that changed (Pillow's GIF writer), a fraction of a full frame
+    sample = np.concatenate([pixels[0], pixels[len(pixels) // 2], pixels[-1]], axis=0)
+    palette = Image.fromarray(sample).quantize(colors=256, method=Image.Quantize.MEDIANCUT)
+    images = [
+        Image.fromarray(f).quantize(palette=palette, dither=Image.Dither.NONE) for f in pixels
+    ]
+    images[0].save(
+        path,
+        format="GIF",
+        save_all=True,
+        append_images=images[1:],
+        duration=int(1000 / fps),
+        loop=0,
+    )
+
+
+def _write_mp4(path: Path, frames: Any, fps: int, imageio_ffmpeg: Any) -> None:
+    writer = None
+    for f in frames:
+        h, w = f.shape[0] - f.shape[0] % 2, f.shape[1] - f.shape[1] % 2
+        if writer is None:
+            writer = imageio_ffmpeg.write_frames(
+                str(path),
+                (w, h),
+                fps=fps,
+                codec="libx264",
+                pix_fmt_in="rgb24",
+                pix_fmt_out="yuv420p",
+                macro_block_size=1,
+                output_params=["-preset", "veryfast"],
+            )
+            writer.send(None)  # start ffmpeg
+        writer.send(np.ascontiguousarray(f[:h, :w]))
+    if writer is not None:
+        writer.close()

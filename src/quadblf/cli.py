@@ -203,10 +203,12 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
         for cls in {type(r.controller): None for r in runs}:  # compile first, then run
             _warm(cls)
     run_study(runs, out, progress=print, timeseries=args.timeseries)
-    if args.animations:
-        from .experiments.report import write_report_animations
+    from .experiments.report import remove_report_animations, write_report_animations
 
+    if args.animations:
         write_report_animations(out, progress=print)
+    else:
+        remove_report_animations(out)  # none of an earlier run's in this report
     info = build_outputs(out, progress=print)
     _print_study_summary(info)
     print(f"done in {time.perf_counter() - tic:.1f} s; open {out / 'report.html'}")
@@ -466,8 +468,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     rep.add_argument(
         "--animations",
-        action="store_true",
-        help="also render one GIF per controller into the report (3-D flight; about 20 s each)",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="one GIF per controller of the first variant in the report (3-D flight, about "
+        "200 kB and a few seconds each); default on, --no-animations to leave them out",
     )
     rep.set_defaults(func=_cmd_reproduce)
 

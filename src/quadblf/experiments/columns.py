@@ -227,8 +227,10 @@ def format_angle(rad: float) -> str:
     return deg_text
 
 
-def format_bound(axis: str, bound: float | tuple[float, float] | list[float]) -> str:
-    """One constraint bound as HTML: ``|e_φ| < π/10 (18°)`` or ``−1 m < e_x < 2 m``.
+def format_bound(
+    axis: str, bound: float | tuple[float, float] | list[float], *, text: bool = False
+) -> str:
+    """One constraint bound in words: ``|e_φ| < π/10 (18°)`` or ``−1 m < e_x < 2 m``.
 
     Parameters
     ----------
@@ -236,13 +238,18 @@ def format_bound(axis: str, bound: float | tuple[float, float] | list[float]) ->
         Axis name (``phi``, ..., ``y``).
     bound : float or (float, float)
         Symmetric ``eps`` or ``(lower, upper)``; rad for angles, m for positions.
+    text : bool
+        False (default): HTML, escaped, the error's symbol as ``e`` with a
+        subscript; True: plain text with ``e_φ`` (for CSV and Markdown).
 
     Returns
     -------
     str
-        HTML (escaped) with the error's symbol as ``e`` with a subscript.
     """
-    sym = f"e<sub>{html.escape(AXIS_SYMBOLS.get(axis, axis))}</sub>"
+    name = AXIS_SYMBOLS.get(axis, axis)
+    sym = f"e_{name}" if text else f"e<sub>{html.escape(name)}</sub>"
+    esc = (lambda v: v) if text else html.escape
+    lt = "<" if text else "&lt;"
 
     def one(v: float) -> str:
         if axis in ANGLE_AXES:
@@ -251,5 +258,5 @@ def format_bound(axis: str, bound: float | tuple[float, float] | list[float]) ->
 
     if isinstance(bound, list | tuple):
         lo, hi = bound
-        return f"{html.escape(one(lo))} &lt; {sym} &lt; {html.escape(one(hi))}"
-    return f"|{sym}| &lt; {html.escape(one(bound))}"
+        return f"{esc(one(lo))} {lt} {sym} {lt} {esc(one(hi))}"
+    return f"|{sym}| {lt} {esc(one(bound))}"

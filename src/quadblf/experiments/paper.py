@@ -48,6 +48,7 @@ from ..metrics import convergence_time, rmse, summary, thrust_peak, thrust_stead
 from ..parameters import MAMBO, VehicleParams
 from ..references import PaperTrajectory, Reference
 from ..simulation import SimResult, SimSettings, Status, load_result, simulate
+from .columns import format_bound
 
 __all__ = [
     "StudyRun",
@@ -535,7 +536,9 @@ def evaluate_claims(
             verdict, reason = nc(f"BLF run ended early: {R['blf'].message}")
         else:
             verdict = "holds" if count["blf"] == 0 else "does not hold"
-            reason = "errors (actual − desired) against the bounds " + str(constraints.to_dict())
+            reason = "errors (actual − desired) against the bounds " + ", ".join(
+                format_bound(axis, b, text=True) for axis, b in constraints.to_dict().items()
+            )
         claims.append(
             Claim(
                 variant,

@@ -170,8 +170,51 @@ def _table_ii_wide(rows: list[dict[str, Any]], variant: str) -> tuple[list[str],
     return headers, body
 
 
-ANIMATION_SETTINGS = {"fps": 5, "speed": 3.0, "dpi": 64}
-"""The report's animations: 5 frames per second, 3 s of flight per second, 614 x 346 px GIFs."""
+def _run_length(manifest: dict[str, Any]) -> tuple[str, str]:
+    """The study's run length in words, and a caution where it is not the paper's 30 s.
+
+    Returns
+    -------
+    (str, str)
+        ``"whole 12-s run"`` (or ``"whole run (6 to 30 s)"`` if the runs
+        differ) and ``""`` or a sentence saying that the paper's values are
+        over 30 s.
+    """
+    durations = sorted(
+        {float(e["settings"]["simulation"]["duration"]) for e in manifest["runs"]}
+        or {PAPER_DURATION}
+    )
+    if len(durations) == 1:
+        words = f"whole {durations[0]:g}-s run"
+    else:
+        words = f"whole run ({durations[0]:g} to {durations[-1]:g} s)"
+    caution = (
+        ""
+        if durations == [PAPER_DURATION]
+        else f" The paper's values are over its {PAPER_DURATION:g}-s runs: the ratios compare "
+        "runs of different lengths."
+    )
+    return words, caution
+
+
+PAPER_DURATION = 30.0
+"""Length of the paper's runs (s, section 7)."""
+
+
+ANIMATION_SETTINGS = {"fps": 6, "speed": 3.0, "dpi": 85, "width": 7.2, "height": 4.05}
+"""The report's animations: 6 frames per second, 3 s of flight per second (61 frames for a
+30-s run), 612 x 344 px GIFs (a 7.2 x 4.05-inch figure at 85 dpi: its text larger than
+the full-size MP4's at the same pixel count)."""
+
+
+def _animation_paths(out: Path, manifest: dict[str, Any]) -> list[tuple[str, Path]]:
+    """(run key, GIF path) of every animation the report holds: the first variant's main runs."""
+    variants = sorted({e["variant"] for e in manifest["runs"]}, key=VARIANTS.index)
+    return [
+        (e["key"], out / e["variant"] / "animations" / f"{e['controller']}.gif")
+        for e in manifest["runs"]
+        if e["variant"] == variants[0] and e["main"]
+    ]
 
 
 def write_report_animations(
@@ -198,17 +241,33 @@ def write_report_animations(
     from ..animation import write_animation
 
     manifest, results = load_study(out)
-    variants = sorted({e["variant"] for e in manifest["runs"]}, key=VARIANTS.index)
     written = []
-    for e in manifest["runs"]:
-        if e["variant"] != variants[0] or not e["main"]:
-            continue
-        path = out / e["variant"] / "animations" / f"{e['controller']}.gif"
-        write_animation(results[e["key"]], path, **ANIMATION_SETTINGS)  # type: ignore[arg-type]
+    for key, path in _animation_paths(out, manifest):
+        write_animation(results[key], path, **ANIMATION_SETTINGS)  # type: ignore[arg-type]
         written.append(path)
         if progress:
             progress(f"animation {path} ({path.stat().st_size / 1e3:.0f} kB)")
     return written
+
+
+def remove_report_animations(out: Path) -> list[Path]:
+    """Remove the study's GIFs from an earlier run into ``out`` (``reproduce --no-animations``).
+
+    A report built without animations must not embed those of another run;
+    only the files :func:`write_report_animations` would write are removed.
+
+    Returns
+    -------
+    list of Path
+        The files removed.
+    """
+    removed = []
+    manifest = json.loads((out / "manifest.json").read_text(encoding="utf-8"))
+    for _key, path in _animation_paths(out, manifest):
+        if path.is_file():
+            path.unlink()
+            removed.append(path)
+    return removed
 
 
 def _animations(out: Path, variants: list[str]) -> list[dict[str, str]]:
@@ -365,14 +424,15 @@ def build_outputs(
             progress(f"figures for the {v} variant written")
 
     rows = table_ii(manifest, results)
+    length, caution = _run_length(manifest)
     claims = evaluate_claims(manifest, results, constraints=constraints)
     runs = summarize_runs(manifest, results)
     tables = out / "tables"
     write_text_atomic(tables / "table2.csv", _csv(rows))
     md = [
         "# Table II: RMSE between real and reference states\n",
-        "Ours recomputed from the saved time series (positions in m, angles in deg, whole 30-s run); "
-        "paper values as printed; ratio = ours / paper.\n",
+        f"Ours recomputed from the saved time series (positions in m, angles in deg, {length}); "
+        f"paper values as printed; ratio = ours / paper.{caution}\n",
     ]
     tex = []
     for v in variants:
@@ -596,6 +656,7 @@ def _html(
     baselines: dict[str, list[dict[str, Any]]] | None = None,
     animations: list[dict[str, str]] | None = None,
 ) -> str:
+    length, caution = _run_length(manifest)
     parts = [
         "<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'>",
         "<title>quadblf: reproduction of Khadhraoui, Zouaoui &amp; Saad (2023)</title>",
@@ -621,8 +682,9 @@ def _html(
         "<h3>What the columns mean</h3>",
         _glossary(list(runs[0].keys()) + [k for b in (baselines or {}).values() for k in b[0]]),
         "<h2>Table II: RMSE between real and reference states</h2>",
-        "<p class='note'>Ours: whole 30-s run, recomputed from the saved time series; positions in m, angles in "
-        "deg. Paper: as printed (its typos kept, e.g. <code>01,037</code>). Ratio = ours / paper.</p>",
+        f"<p class='note'>Ours: {html.escape(length)}, recomputed from the saved time series; positions in m, angles in "
+        "deg. Paper: as printed (its typos kept, e.g. <code>01,037</code>). Ratio = ours / paper."
+        f"{html.escape(caution)}</p>",
     ]
     for v in figures:
         parts += [f"<h3>{v} variant</h3>", _html_table_ii(rows, v)]

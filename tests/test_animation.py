@@ -118,3 +118,41 @@ def test_animate_refuses_a_wrong_folder_or_suffix(run_dir, tmp_path, capsys):
     assert main(["animate", str(run_dir), "--out", str(tmp_path / "x.avi")]) == 2
     assert not (tmp_path / "x.avi").exists()
     assert "--out" in capsys.readouterr().err
+
+
+def test_blitted_frames_equal_full_redraws():
+    # a frame draws only the moving artists over the kept picture of the rest; a full
+    # redraw of the same figure (nothing animated) at the same time is the reference
+    r = simulate(Backstepping(), settings=SimSettings(duration=2.0))
+    anim = make_figure(r, dpi=40)
+    times = (0.0, 0.7, 1.234, 2.0)
+    blitted = [anim.frame(t) for t in times]
+    for artist in anim.moving:
+        artist.set_animated(False)
+    canvas = anim.figure.canvas
+    for t, got in zip(times, blitted, strict=True):
+        anim.update(t)
+        canvas.draw()
+        full = np.asarray(canvas.buffer_rgba())[..., :3]
+        assert got.shape == full.shape == (216, 384, 3)
+        differs = np.any(got != full, axis=-1)
+        # drawing order may differ where a moving artist crosses a legend: a few pixels
+        assert differs.mean() < 0.002, (t, differs.mean())
+    # and the frames do move: the vehicle, the trace and the cursors
+    assert np.any(blitted[0] != blitted[-1], axis=-1).mean() > 0.005
+
+
+def test_gif_frames_keep_the_rendered_pixels(tmp_path):
+    from quadblf.animation import write_animation
+
+    r = simulate(Backstepping(), settings=SimSettings(duration=1.0))
+    path = write_animation(r, tmp_path / "a.gif", fps=4, dpi=40)
+    frames = iio.mimread(path)
+    times = frame_times(1.0, fps=4)
+    assert len(frames) == len(times) == 5
+    anim = make_figure(r, dpi=40)
+    for t, f in zip(times, frames, strict=True):
+        # one shared 256-colour palette, no dithering: nearly every pixel exact
+        err = np.abs(f[..., :3].astype(int) - anim.frame(float(t)).astype(int))
+        assert err.mean() < 1.0 and np.mean(err.max(-1) > 24) < 0.01
+    assert not list(tmp_path.glob(".a.gif.*"))  # the temporary file was renamed

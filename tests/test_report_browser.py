@@ -69,8 +69,22 @@ return Array.from(document.images).map(i => ({ok: i.complete && i.naturalWidth >
 @pytest.fixture(scope="module")
 def report(tmp_path_factory):
     out = tmp_path_factory.mktemp("browser") / "study"
-    assert main(["reproduce", "--duration", "5", "--animations", "--out", str(out)]) == 0
+    assert main(["reproduce", "--duration", "5", "--out", str(out)]) == 0  # animations: default
     return out
+
+
+def test_report_words_follow_the_study(report):
+    page = (report / "report.html").read_text(encoding="utf-8")
+    table2 = (report / "tables" / "table2.md").read_text(encoding="utf-8")
+    # Table II's note gives this study's 5-s runs, and says the paper's are 30 s
+    for text in (page, table2):
+        assert "whole 5-s run" in text and "whole 30-s" not in text
+        assert "The paper's values are over its 30-s runs" in text
+    # the claims' reason gives the bounds in words and units, never a dict of radians
+    claims = (report / "tables" / "claims.md").read_text(encoding="utf-8")
+    for text in (page, claims):
+        assert "|e_φ| < π/10 (18°)" in text.replace("&lt;", "<")
+        assert "{'phi'" not in text and "0.314159" not in text.split("Settings of every run")[0]
 
 
 @pytest.fixture(scope="module")

@@ -92,3 +92,81 @@ def test_html_table_groups_headers_converts_units_and_keeps_the_raw_names_in_the
     gloss = _glossary(names)
     assert gloss.count("<dt>") == 5  # the two RMSE columns share one entry
     assert "<code>saturation_fraction</code>" in gloss
+
+
+def test_bounds_in_plain_words_for_csv_and_markdown():
+    assert format_bound("phi", math.pi / 10, text=True) == "|e_φ| < π/10 (18°)"
+    assert format_bound("z", (-1.5, 0.3), text=True) == "−1.5 m < e_z < 0.3 m"
+    # the claims' reason: every bound in words, no dict or raw radians
+    from quadblf.constraints import PAPER_CONSTRAINTS
+    from quadblf.experiments.paper import evaluate_claims, study_runs
+    from quadblf.simulation import simulate
+
+    runs = [r for r in study_runs(("paper",), duration=0.05, baselines=False) if r.main]
+    assert sorted(r.controller.name for r in runs) == ["adaptive", "backstepping", "blf"]
+    results = {
+        f"paper/{r.name}": simulate(
+            r.controller, r.reference, vehicle=r.vehicle, plant=r.plant, settings=r.settings
+        )
+        for r in runs
+    }
+    manifest = {
+        "runs": [
+            {
+                "key": f"paper/{r.name}",
+                "variant": "paper",
+                "controller": r.controller.name,
+                "main": True,
+            }
+            for r in runs
+        ]
+    }
+    claims = evaluate_claims(manifest, results, constraints=PAPER_CONSTRAINTS)
+    reason = next(c.reason for c in claims if c.claim == "BLF never violates its constraints")
+    assert reason == (
+        "errors (actual − desired) against the bounds |e_φ| < π/10 (18°), "
+        "|e_θ| < π/10 (18°), |e_ψ| < π (180°), |e_z| < 3 m, |e_x| < 5 m, |e_y| < 5 m"
+    )
+
+
+def _manifest(durations):
+    return {
+        "runs": [
+            {"key": f"paper/c{i}", "settings": {"simulation": {"duration": d}}}
+            for i, d in enumerate(durations)
+        ]
+    }
+
+
+def test_table_ii_note_gives_the_study_run_length():
+    from quadblf.experiments.report import _run_length
+
+    assert _run_length(_manifest([30.0, 30.0])) == ("whole 30-s run", "")
+    words, caution = _run_length(_manifest([12.0, 12.0]))
+    assert words == "whole 12-s run" and "30-s runs" in caution
+    assert _run_length(_manifest([6.0, 30.0]))[0] == "whole run (6 to 30 s)"
+
+
+def test_no_animations_removes_only_the_study_gifs(tmp_path):
+    import json
+
+    from quadblf.experiments.report import remove_report_animations
+
+    runs = [
+        {"key": f"{v}/{c}", "variant": v, "controller": c, "main": c != "blf_paper_gains"}
+        for v in ("paper", "mambo")
+        for c in ("backstepping", "adaptive", "blf", "blf_paper_gains")
+    ]
+    (tmp_path / "manifest.json").write_text(json.dumps({"runs": runs}))
+    files = {}
+    for v in ("paper", "mambo"):
+        for c in ("backstepping", "adaptive", "blf", "blf_paper_gains", "mine"):
+            p = tmp_path / v / "animations" / f"{c}.gif"
+            p.parent.mkdir(parents=True, exist_ok=True)
+            p.write_bytes(b"GIF89a")
+            files[(v, c)] = p
+    removed = remove_report_animations(tmp_path)
+    gone = {(v, c) for (v, c), p in files.items() if not p.exists()}
+    # the report embeds the first variant's main runs: those, and nothing else, go
+    assert gone == {("paper", "backstepping"), ("paper", "adaptive"), ("paper", "blf")}
+    assert sorted(removed) == sorted(files[k] for k in gone)

@@ -74,10 +74,31 @@ def test_html_is_self_contained(study):
     text = (study / "report.html").read_text()
     srcs = re.findall(r"""src=['"]([^'"]+)['"]""", text)
     assert len(srcs) >= 38
-    assert all(s.startswith("data:image/png;base64,") for s in srcs)
+    assert all(s.startswith(("data:image/png;base64,", "data:image/gif;base64,")) for s in srcs)
     assert "http://" not in text and "https://" not in text
     assert "<link" not in text and "<script" not in text
     assert "Table II" in text and "claims" in text
+
+
+def test_report_embeds_one_animation_per_controller_by_default(study):
+    import base64
+    import io
+
+    from PIL import Image
+
+    text = (study / "report.html").read_text()
+    gifs = re.findall(r"""src=['"]data:image/gif;base64,([^'"]+)['"]""", text)
+    assert len(gifs) == 3  # backstepping, adaptive, BLF of the paper variant
+    total = 0
+    for data in gifs:
+        raw = base64.b64decode(data)
+        total += len(raw)
+        with Image.open(io.BytesIO(raw)) as im:
+            # 6 frames a second at 3 s of flight per second: a frame every 0.5 s, 0 to 30 s
+            assert im.n_frames == 61 and im.size == (612, 344)
+            assert im.info["duration"] == 166  # ms a frame (1000 / 6)
+    assert total < 900e3  # about 200 kB each (stated under each in the report)
+    assert text.count("figure class='animation'") == 3
 
 
 def test_manifest_lists_every_setting(study):

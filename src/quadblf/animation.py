@@ -226,6 +226,9 @@ def make_figure(
     FigureCanvasAgg(fig)
     grid = fig.add_gridspec(3, 2, width_ratios=(1.35, 1.0))
     ax3 = fig.add_subplot(grid[:, 0], projection="3d")
+    # a little smaller than its box: the 3-D tick and axis labels, which the layout does
+    # not see, stay clear of the panels on the right
+    ax3.set_box_aspect(None, zoom=0.88)
     k = max(1, t.size // 3000)
     ax3.plot(xd[::k], yd[::k], hd[::k], "k--", lw=0.9, label="reference path")
     (trace,) = ax3.plot([], [], [], color="tab:orange", lw=1.4, label="flown")

@@ -203,13 +203,8 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
         for cls in {type(r.controller): None for r in runs}:  # compile first, then run
             _warm(cls)
     run_study(runs, out, progress=print, timeseries=args.timeseries)
-    from .experiments.report import remove_report_animations, write_report_animations
-
-    if args.animations:
-        write_report_animations(out, progress=print)
-    else:
-        remove_report_animations(out)  # none of an earlier run's in this report
-    info = build_outputs(out, progress=print)
+    # --no-animations also removes an earlier run's GIFs: none of them in this report
+    info = build_outputs(out, progress=print, animations=args.animations)
     _print_study_summary(info)
     print(f"done in {time.perf_counter() - tic:.1f} s; open {out / 'report.html'}")
     if args.open:

@@ -238,9 +238,18 @@ def write_report_animations(
     list of Path
         The GIFs written.
     """
+    manifest, results = load_study(out)
+    return _write_animations(out, manifest, results, progress)
+
+
+def _write_animations(
+    out: Path,
+    manifest: dict[str, Any],
+    results: dict[str, SimResult],
+    progress: Callable[[str], None] | None,
+) -> list[Path]:
     from ..animation import write_animation
 
-    manifest, results = load_study(out)
     written = []
     for key, path in _animation_paths(out, manifest):
         write_animation(results[key], path, **ANIMATION_SETTINGS)  # type: ignore[arg-type]
@@ -296,12 +305,33 @@ def build_outputs(
     *,
     constraints: Constraints = PAPER_CONSTRAINTS,
     progress: Callable[[str], None] | None = None,
+    animations: bool | None = None,
 ) -> dict[str, Any]:
     """Write figures (PNG and SVG), tables (CSV, Markdown, LaTeX) and ``report.html``.
 
-    Returns a dict with the table rows, the claims and the figure paths.
+    Parameters
+    ----------
+    out : Path
+        A folder written by :func:`~quadblf.experiments.paper.run_study`.
+    constraints : Constraints
+        The bounds every run is measured against (default the paper's).
+    progress : callable, optional
+        Called with a line per step.
+    animations : bool, optional
+        True: render the report's GIFs first (:func:`write_report_animations`);
+        False: remove those of an earlier run (:func:`remove_report_animations`);
+        None (default): embed the GIFs found in ``<variant>/animations/``.
+
+    Returns
+    -------
+    dict
+        The table rows, the claims and the figure paths.
     """
     manifest, results = load_study(out)
+    if animations:
+        _write_animations(out, manifest, results, progress)
+    elif animations is not None:
+        remove_report_animations(out)
     variants = sorted({e["variant"] for e in manifest["runs"]}, key=VARIANTS.index)
     figures: dict[str, list[dict[str, str]]] = {v: [] for v in variants}
     n_fig = 0

@@ -9,6 +9,7 @@ strict: true
 
 theme:
   name: material
+  font: false          # system fonts: the site makes no request to a font service
   features:
     - navigation.sections
     - navigation.indexes
@@ -44,6 +45,8 @@ plugins:
         python:
           paths: [src]
           options:
+            extensions:
+              - tools/griffe_sphinx_roles.py   # :func:`x` roles shown as `x`
             docstring_style: numpy
             show_source: false
             show_root_heading: true

@@ -17,6 +17,7 @@ installs them where missing) and ``selenium`` (the ``test`` extra).
 from __future__ import annotations
 
 import base64
+import html
 import json
 import os
 import shutil
@@ -74,16 +75,17 @@ def report(tmp_path_factory):
 
 
 def test_report_words_follow_the_study(report):
-    page = (report / "report.html").read_text(encoding="utf-8")
+    raw = (report / "report.html").read_text(encoding="utf-8")
+    page = html.unescape(raw.replace("<wbr>", ""))  # the tables' break opportunities
     table2 = (report / "tables" / "table2.md").read_text(encoding="utf-8")
     # Table II's note gives this study's 5-s runs, and says the paper's are 30 s
     for text in (page, table2):
         assert "whole 5-s run" in text and "whole 30-s" not in text
         assert "The paper's values are over its 30-s runs" in text
     # the claims' reason gives the bounds in words and units, never a dict of radians
-    claims = (report / "tables" / "claims.md").read_text(encoding="utf-8")
+    claims = (report / "tables" / "claims.md").read_text(encoding="utf-8").replace("\\|", "|")
     for text in (page, claims):
-        assert "|e_φ| < π/10 (18°)" in text.replace("&lt;", "<")
+        assert "|e_φ| < π/10 (18°)" in text
         assert "{'phi'" not in text and "0.314159" not in text.split("Settings of every run")[0]
 
 

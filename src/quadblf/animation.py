@@ -403,7 +403,7 @@ def write_animation(
     tmp = Path(tmp_name)
     try:
         if suffix == ".gif":
-            _write_gif(tmp, frames(), fps)
+            _write_gif(tmp, frames(), fps, _artist_colours(anim.figure))
         else:
             _write_mp4(tmp, frames(), fps, imageio_ffmpeg)
         os.replace(tmp, path)
@@ -413,18 +413,55 @@ def write_animation(
     return path
 
 
-def _write_gif(path: Path, frames: Any, fps: int) -> None:
+def _pack_rgb(pixels: np.ndarray) -> np.ndarray:
+    """RGB pixels ``(..., 3)`` uint8 as one uint32 each (``r << 16 | g << 8 | b``)."""
+    return pixels.reshape(-1, 3).astype(np.uint32) @ np.array([65536, 256, 1], np.uint32)
+
+
+def _artist_colours(fig: Figure) -> np.ndarray:
+    """The exact colours of every line and text of ``fig``, packed (see :func:`_pack_rgb`)."""
+    from matplotlib.colors import to_rgb
+    from matplotlib.lines import Line2D
+    from matplotlib.text import Text
+
+    found = [to_rgb(a.get_color()) for a in fig.findobj(lambda a: isinstance(a, Line2D | Text))]
+    rgb = np.rint(np.array(found, dtype=float).reshape(-1, 3) * 255).astype(np.uint8)
+    return np.unique(_pack_rgb(rgb))
+
+
+def _write_gif(path: Path, frames: Any, fps: int, keep: np.ndarray) -> None:
     from PIL import Image
 
     pixels = list(frames)
-    # one palette for every frame, from the first, middle and last frames: quantizing
-    # to a given palette is fast, and frames that share one are stored as the
-    # rectangles that changed (Pillow's GIF writer), a fraction of a full frame
+    # One palette for every frame, so that Pillow stores each frame as the rectangle
+    # that changed: the colours of the figure's lines and texts (``keep``, however few
+    # their pixels), then the most frequent exact colours of the first, middle and last
+    # frames (white, the greys, anti-aliased shades). Pillow maps each pixel to one of
+    # them, fast and without dithering, but through a coarse colour cache that sends
+    # white to a 252-grey entry; each entry is then set to the mean of the sample's
+    # pixels that map to it (one k-means step), which gives white back exactly.
     sample = np.concatenate([pixels[0], pixels[len(pixels) // 2], pixels[-1]], axis=0)
-    palette = Image.fromarray(sample).quantize(colors=256, method=Image.Quantize.MEDIANCUT)
-    images = [
-        Image.fromarray(f).quantize(palette=palette, dither=Image.Dither.NONE) for f in pixels
-    ]
+    colours, counts = np.unique(_pack_rgb(sample), return_counts=True)
+    frequent = colours[np.argsort(counts, kind="stable")[::-1]]
+    top = np.concatenate([keep, frequent[~np.isin(frequent, keep)]])[:256]
+    rgb = np.stack([top >> 16, (top >> 8) & 255, top & 255], axis=1).astype(np.float64)
+    palette = Image.new("P", (1, 1))
+    palette.putpalette(rgb.astype(np.uint8).ravel().tolist())
+
+    def quantize(f: np.ndarray) -> Image.Image:
+        return Image.fromarray(f).quantize(palette=palette, dither=Image.Dither.NONE)
+
+    index = np.asarray(quantize(sample)).ravel()
+    n = np.bincount(index, minlength=top.size)[: top.size]
+    for k in range(3):
+        total = np.bincount(index, weights=sample[..., k].ravel(), minlength=top.size)
+        rgb[n > 0, k] = total[: top.size][n > 0] / n[n > 0]
+    refined = np.rint(rgb).astype(np.uint8).ravel().tolist()
+    images = []
+    for f in pixels:
+        im = quantize(f)
+        im.putpalette(refined)
+        images.append(im)
     images[0].save(
         path,
         format="GIF",

@@ -119,7 +119,8 @@ def _figure(kind: str, r: SimResult, title: str, constraints: Constraints) -> Fi
 
 def _md_table(headers: list[str], rows: list[list[Any]]) -> str:
     out = ["| " + " | ".join(headers) + " |", "|" + "|".join("---" for _ in headers) + "|"]
-    out += ["| " + " | ".join(_fmt(v) for v in row) + " |" for row in rows]
+    # a | inside a cell (|e|/bound) would end the cell: escaped, as Markdown tables need
+    out += ["| " + " | ".join(_fmt(v).replace("|", "\\|") for v in row) + " |" for row in rows]
     return "\n".join(out) + "\n"
 
 

@@ -30,7 +30,7 @@ from ..errors import ConfigError, escape
 from ..io import replace_atomic, to_jsonable, write_json
 from .spec import SweepSpec, parse_sweep
 
-__all__ = ["draw_run", "simulate_chunk", "run_sweep", "sweep_fingerprint", "RESULT_KEYS"]
+__all__ = ["draw_run", "simulate_chunk", "run_sweep", "collect", "sweep_fingerprint", "RESULT_KEYS"]
 
 RESULT_KEYS = ("run", "controller")
 AXES = TABLE_AXES  # the order of the tables

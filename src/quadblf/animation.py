@@ -424,7 +424,11 @@ def _artist_colours(fig: Figure) -> np.ndarray:
     from matplotlib.lines import Line2D
     from matplotlib.text import Text
 
-    found = [to_rgb(a.get_color()) for a in fig.findobj(lambda a: isinstance(a, Line2D | Text))]
+    found = [
+        to_rgb(a.get_color())
+        for a in fig.findobj(lambda a: isinstance(a, Line2D | Text))
+        if isinstance(a, Line2D | Text)  # (for the type checker: findobj returns Artists)
+    ]
     rgb = np.rint(np.array(found, dtype=float).reshape(-1, 3) * 255).astype(np.uint8)
     return np.unique(_pack_rgb(rgb))
 

@@ -510,8 +510,8 @@ def build_outputs(
         tables / "runs.md",
         "# Runs\n\n" + _md_table(list(runs[0].keys()), [list(r.values()) for r in runs]),
     )
-    animations = _animations(out, variants)
-    report = _html(manifest, rows, claims, runs, figures, constraints, baselines, animations)
+    embedded = _animations(out, variants)
+    report = _html(manifest, rows, claims, runs, figures, constraints, baselines, embedded)
     write_text_atomic(out / "report.html", report)
     if progress:
         progress(f"{n_fig} figures, tables and report.html written to {out}")

@@ -76,9 +76,11 @@ nav:
       - Robustness sweeps: sweeps.md
       - Sweep summary (example): sweep_robustness_summary.md
       - Reliability: reliability.md
+      - GPU batches: gpu.md
   - Background:
       - Design: design.md
       - Paper errata: paper-errata.md
+      - Validation against RotorPy: validation.md
       - Performance: performance.md
       - Testing: testing.md
   - API reference:

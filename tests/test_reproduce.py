@@ -110,9 +110,9 @@ def test_report_embeds_one_animation_per_controller_by_default(study):
         raw = base64.b64decode(data)
         total += len(raw)
         with Image.open(io.BytesIO(raw)) as im:
-            # 6 frames a second at 3 s of flight per second: a frame every 0.5 s, 0 to 30 s
-            assert im.n_frames == 61 and im.size == (612, 344)
-            assert im.info["duration"] == 166  # ms a frame (1000 / 6)
+            # 5 frames a second at 3 s of flight per second: a frame every 0.6 s, 0 to 30 s
+            assert im.n_frames == 51 and im.size == (612, 344)
+            assert im.info["duration"] == 200  # ms a frame (1000 / 5)
     assert total < 900e3  # about 200 kB each (stated under each in the report)
     assert text.count("figure class='animation'") == 3
 

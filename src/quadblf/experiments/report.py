@@ -206,10 +206,11 @@ PAPER_DURATION = 30.0
 """Length of the paper's runs (s, section 7)."""
 
 
-ANIMATION_SETTINGS = {"fps": 6, "speed": 3.0, "dpi": 85, "width": 7.2, "height": 4.05}
-"""The report's animations: 6 frames per second, 3 s of flight per second (61 frames for a
-30-s run), 612 x 344 px GIFs (a 7.2 x 4.05-inch figure at 85 dpi: its text larger than
-the full-size MP4's at the same pixel count)."""
+ANIMATION_SETTINGS = {"fps": 5, "speed": 3.0, "dpi": 85, "width": 7.2, "height": 4.05}
+"""The report's animations: 5 frames per second (a GIF's delays are whole 10 ms: 200 ms
+exactly), 3 s of flight per second (51 frames for a 30-s run), 612 x 344 px GIFs (a
+7.2 x 4.05-inch figure at 85 dpi: its text larger than the full-size MP4's at the same
+pixel count)."""
 
 
 def _animation_paths(out: Path, manifest: dict[str, Any]) -> list[tuple[str, Path]]:

@@ -10,15 +10,22 @@ everything is drawn with height ``h = -z`` upwards.
 
 Nothing is written unless :func:`write_animation` is called; the frames are
 built on a :class:`matplotlib.figure.Figure` with the Agg canvas (no display).
-MP4 needs matplotlib's ffmpeg writer with the binary that ``imageio-ffmpeg``
-ships (``pip install "quadblf[video]"``); GIF needs only Pillow.
+The figure is drawn in full once; each frame then restores that picture and
+draws only what moves (the vehicle, the trace, the bound box, the clock and
+the time cursors: blitting), about thirty times cheaper than a full redraw,
+whose axes, ticks, legends and 3-D panes take ~0.3 s a frame. MP4 is encoded
+by the ffmpeg binary that ``imageio-ffmpeg`` ships (``pip install
+"quadblf[video]"``), fed the frames through ``imageio_ffmpeg.write_frames``;
+GIF needs only Pillow.
 """
 
 from __future__ import annotations
 
 import math
+import os
+import tempfile
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -37,6 +44,7 @@ __all__ = [
     "frame_times",
     "position_bounds",
     "AnimationFigure",
+    "make_figure",
     "write_animation",
 ]
 
@@ -129,19 +137,54 @@ class AnimationFigure:
     figure : Figure
         The figure (Agg canvas).
     update : callable
-        ``update(t)`` draws the state at simulated time ``t`` (s).
+        ``update(t)`` sets the moving artists to the state at simulated time
+        ``t`` (s); nothing is drawn.
     info : dict
         What the figure shows: the bounds' label, whether the bound box is
         drawn (``box_in_view``), the arm length used for the body frame (m).
+    moving : list of Artist
+        The artists that ``update`` changes (animated: a full draw of the
+        figure leaves them out; :meth:`frame` draws them over the rest).
     """
 
     figure: Figure
     update: Callable[[float], None]
     info: dict[str, Any]
+    moving: list[Any] = field(default_factory=list)
+    _background: Any = None
+
+    def frame(self, time: float) -> np.ndarray:
+        """The picture at simulated time ``time`` (s), as RGB pixels.
+
+        The first call draws the whole figure except the moving artists and
+        keeps that picture; every call restores it, sets the moving artists
+        to ``time`` and draws only them (blitting).
+
+        Returns
+        -------
+        numpy.ndarray
+            ``(height, width, 3)`` uint8 array (a copy), at the figure's dpi.
+        """
+        canvas = self.figure.canvas
+        if not isinstance(canvas, FigureCanvasAgg):
+            raise TypeError("AnimationFigure.frame needs the figure on an Agg canvas")
+        if self._background is None:
+            canvas.draw()
+            self._background = canvas.copy_from_bbox(self.figure.bbox)
+        self.update(time)
+        canvas.restore_region(self._background)
+        for artist in self.moving:
+            self.figure.draw_artist(artist)
+        return np.array(canvas.buffer_rgba())[..., :3]
 
 
 def make_figure(
-    result: SimResult, *, width: float = 9.6, height: float = 5.4, arm: float | None = None
+    result: SimResult,
+    *,
+    width: float = 9.6,
+    height: float = 5.4,
+    dpi: float = 100.0,
+    arm: float | None = None,
 ) -> AnimationFigure:
     """Build the animation's figure for ``result``; nothing is written.
 
@@ -151,6 +194,8 @@ def make_figure(
         The run (from :func:`quadblf.simulate` or :func:`quadblf.simulation.load_result`).
     width, height : float
         Figure size (inches); at 100 dpi 960 x 540 pixels.
+    dpi : float
+        Pixels per inch of the frames (:meth:`AnimationFigure.frame`).
     arm : float, optional
         Length (m) of the drawn body axes and arms; default a fifth of the
         flight's extent (the Mambo's 6-cm arm would be invisible).
@@ -177,10 +222,13 @@ def make_figure(
     bh = np.array([-bz[1], -bz[0]])  # an error of +e in z is -e in height
     box_in_view = max(bx[1] - bx[0], by[1] - by[0], bh[1] - bh[0]) <= 3.0 * extent
 
-    fig = Figure(figsize=(width, height), layout="constrained")
+    fig = Figure(figsize=(width, height), dpi=dpi, layout="constrained")
     FigureCanvasAgg(fig)
     grid = fig.add_gridspec(3, 2, width_ratios=(1.35, 1.0))
     ax3 = fig.add_subplot(grid[:, 0], projection="3d")
+    # a little smaller than its box: the 3-D tick and axis labels, which the layout does
+    # not see, stay clear of the panels on the right
+    ax3.set_box_aspect(None, zoom=0.88)
     k = max(1, t.size // 3000)
     ax3.plot(xd[::k], yd[::k], hd[::k], "k--", lw=0.9, label="reference path")
     (trace,) = ax3.plot([], [], [], color="tab:orange", lw=1.4, label="flown")
@@ -267,11 +315,14 @@ def make_figure(
         for c in cursors:
             c.set_xdata([t[i], t[i]])
 
+    moving = [trace, *body, arms, *box, clock, *cursors]
+    for artist in moving:
+        artist.set_animated(True)
     update(0.0)
-    fig.canvas.draw()  # lay out once; frames then only move artists
+    fig.canvas.draw()  # lay out once (constrained); frames then only move artists
     fig.set_layout_engine("none")
     info = {"bounds_label": bounds_label, "box_in_view": box_in_view, "arm": arm_len}
-    return AnimationFigure(fig, update, info)
+    return AnimationFigure(fig, update, info, moving)
 
 
 def write_animation(
@@ -281,24 +332,33 @@ def write_animation(
     fps: int = 15,
     speed: float = 1.0,
     dpi: int = 100,
+    width: float = 9.6,
+    height: float = 5.4,
     progress: Callable[[int, int], None] | None = None,
 ) -> Path:
     """Render ``result`` as an animation and write it to ``path`` (``.mp4`` or ``.gif``).
+
+    The file is written through a temporary file in the same folder and a
+    rename: an interrupted render leaves the old file or none, never half a
+    video.
 
     Parameters
     ----------
     result : SimResult
         The run.
     path : str or Path
-        Output file; the suffix picks the format: ``.mp4`` (H.264 through
-        matplotlib's ffmpeg writer and the binary of ``imageio-ffmpeg``) or
-        ``.gif`` (Pillow).
+        Output file; the suffix picks the format: ``.mp4`` (H.264, yuv420p,
+        by the ffmpeg binary of ``imageio-ffmpeg``) or ``.gif`` (Pillow).
     fps : int
         Frames per second of the video.
     speed : float
         Simulated seconds per video second (2 plays a 30-s run in 15 s).
     dpi : int
-        Pixels per inch of the 9.6 x 5.4-inch frame (100: 960 x 540).
+        Pixels per inch of the frame (100: 960 x 540 for 9.6 x 5.4 inches).
+        An MP4 frame of odd width or height loses its last column or row
+        (H.264 in yuv420p needs even sizes).
+    width, height : float
+        Figure size (inches).
     progress : callable, optional
         ``progress(frame, n_frames)`` after each frame.
 
@@ -310,14 +370,16 @@ def write_animation(
     Raises
     ------
     ConfigError
-        For another suffix, or ``.mp4`` without ``imageio-ffmpeg`` installed.
+        For another suffix, ``.mp4`` without ``imageio-ffmpeg`` installed, or
+        a ``dpi`` outside 10-1000.
     """
-    from matplotlib import animation as mpl_animation
-
     path = Path(path)
     suffix = path.suffix.lower()
+    if suffix not in (".mp4", ".gif"):
+        raise ConfigError("out", str(path), "a file ending in .mp4 or .gif")
+    if isinstance(dpi, bool) or not (10 <= dpi <= 1000):
+        raise ConfigError("dpi", dpi, "10 to 1000 (pixels per inch)")
     times = frame_times(result.t_end if result.t.size else 0.0, fps=fps, speed=speed)
-    writer: mpl_animation.AbstractMovieWriter
     if suffix == ".mp4":
         try:
             import imageio_ffmpeg
@@ -327,22 +389,109 @@ def write_animation(
                 str(path),
                 'a .gif, or .mp4 with imageio-ffmpeg installed (pip install "quadblf[video]")',
             ) from None
-        import matplotlib
+    anim = make_figure(result, width=width, height=height, dpi=dpi)
 
-        matplotlib.rcParams["animation.ffmpeg_path"] = imageio_ffmpeg.get_ffmpeg_exe()
-        writer = mpl_animation.FFMpegWriter(
-            fps=fps, codec="libx264", extra_args=["-pix_fmt", "yuv420p", "-preset", "veryfast"]
-        )
-    elif suffix == ".gif":
-        writer = mpl_animation.PillowWriter(fps=fps)
-    else:
-        raise ConfigError("out", str(path), "a file ending in .mp4 or .gif")
-    anim = make_figure(result)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with writer.saving(anim.figure, str(path), dpi=dpi):
+    def frames() -> Any:
         for n, time in enumerate(times):
-            anim.update(float(time))
-            writer.grab_frame()
+            yield anim.frame(float(time))
             if progress:
                 progress(n + 1, len(times))
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp_name = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=suffix)
+    os.close(fd)
+    tmp = Path(tmp_name)
+    try:
+        if suffix == ".gif":
+            _write_gif(tmp, frames(), fps, _artist_colours(anim.figure))
+        else:
+            _write_mp4(tmp, frames(), fps, imageio_ffmpeg)
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
     return path
+
+
+def _pack_rgb(pixels: np.ndarray) -> np.ndarray:
+    """RGB pixels ``(..., 3)`` uint8 as one uint32 each (``r << 16 | g << 8 | b``)."""
+    return pixels.reshape(-1, 3).astype(np.uint32) @ np.array([65536, 256, 1], np.uint32)
+
+
+def _artist_colours(fig: Figure) -> np.ndarray:
+    """The exact colours of every line and text of ``fig``, packed (see :func:`_pack_rgb`)."""
+    from matplotlib.colors import to_rgb
+    from matplotlib.lines import Line2D
+    from matplotlib.text import Text
+
+    found = [
+        to_rgb(a.get_color())
+        for a in fig.findobj(lambda a: isinstance(a, Line2D | Text))
+        if isinstance(a, Line2D | Text)  # (for the type checker: findobj returns Artists)
+    ]
+    rgb = np.rint(np.array(found, dtype=float).reshape(-1, 3) * 255).astype(np.uint8)
+    return np.unique(_pack_rgb(rgb))
+
+
+def _write_gif(path: Path, frames: Any, fps: int, keep: np.ndarray) -> None:
+    from PIL import Image
+
+    pixels = list(frames)
+    # One palette for every frame, so that Pillow stores each frame as the rectangle
+    # that changed: the colours of the figure's lines and texts (``keep``, however few
+    # their pixels), then the most frequent exact colours of the first, middle and last
+    # frames (white, the greys, anti-aliased shades). Pillow maps each pixel to one of
+    # them, fast and without dithering, but through a coarse colour cache that sends
+    # white to a 252-grey entry; each entry is then set to the mean of the sample's
+    # pixels that map to it (one k-means step), which gives white back exactly.
+    sample = np.concatenate([pixels[0], pixels[len(pixels) // 2], pixels[-1]], axis=0)
+    colours, counts = np.unique(_pack_rgb(sample), return_counts=True)
+    frequent = colours[np.argsort(counts, kind="stable")[::-1]]
+    top = np.concatenate([keep, frequent[~np.isin(frequent, keep)]])[:256]
+    rgb = np.stack([top >> 16, (top >> 8) & 255, top & 255], axis=1).astype(np.float64)
+    palette = Image.new("P", (1, 1))
+    palette.putpalette(rgb.astype(np.uint8).ravel().tolist())
+
+    def quantize(f: np.ndarray) -> Image.Image:
+        return Image.fromarray(f).quantize(palette=palette, dither=Image.Dither.NONE)
+
+    index = np.asarray(quantize(sample)).ravel()
+    n = np.bincount(index, minlength=top.size)[: top.size]
+    for k in range(3):
+        total = np.bincount(index, weights=sample[..., k].ravel(), minlength=top.size)
+        rgb[n > 0, k] = total[: top.size][n > 0] / n[n > 0]
+    refined = np.rint(rgb).astype(np.uint8).ravel().tolist()
+    images = []
+    for f in pixels:
+        im = quantize(f)
+        im.putpalette(refined)
+        images.append(im)
+    images[0].save(
+        path,
+        format="GIF",
+        save_all=True,
+        append_images=images[1:],
+        duration=int(1000 / fps),
+        loop=0,
+    )
+
+
+def _write_mp4(path: Path, frames: Any, fps: int, imageio_ffmpeg: Any) -> None:
+    writer = None
+    for f in frames:
+        h, w = f.shape[0] - f.shape[0] % 2, f.shape[1] - f.shape[1] % 2
+        if writer is None:
+            writer = imageio_ffmpeg.write_frames(
+                str(path),
+                (w, h),
+                fps=fps,
+                codec="libx264",
+                pix_fmt_in="rgb24",
+                pix_fmt_out="yuv420p",
+                macro_block_size=1,
+                output_params=["-preset", "veryfast"],
+            )
+            writer.send(None)  # start ffmpeg
+        writer.send(np.ascontiguousarray(f[:h, :w]))
+    if writer is not None:
+        writer.close()

@@ -53,6 +53,7 @@ from ..metrics import convergence_time, summary, thrust_peak, thrust_steady
 from ..parameters import MAMBO, VehicleParams
 from ..references import PaperTrajectory, Reference
 from ..simulation import SimResult, SimSettings, Status, load_result, simulate
+from .columns import format_bound
 
 __all__ = [
     "StudyRun",
@@ -694,7 +695,9 @@ def evaluate_claims(
             verdict, reason = nc(f"BLF run ended early: {R['blf'].message}")
         else:
             verdict = "holds" if count["blf"] == 0 else "does not hold"
-            reason = "errors (actual − desired) against the bounds " + str(constraints.to_dict())
+            reason = "errors (actual − desired) against the bounds " + ", ".join(
+                format_bound(axis, b, text=True) for axis, b in constraints.to_dict().items()
+            )
         claims.append(
             Claim(
                 variant,

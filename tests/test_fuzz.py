@@ -352,7 +352,7 @@ argv_strategy = st.tuples(
 
 @budget(150)
 @given(argv_strategy)
-def test_cli_arguments_exit_2_with_one_line_or_reach_the_work(argv_parts):
+def test_cli_arguments_exit_2_or_1_with_one_line_or_reach_the_work(argv_parts):
     command, pairs = argv_parts
     if any(flag in ("-h", "--help") for flag, _ in pairs):
         return  # help prints many lines and exits 0, as argparse does
@@ -375,7 +375,8 @@ def test_cli_arguments_exit_2_with_one_line_or_reach_the_work(argv_parts):
                 event("reached the work")
                 return
         event(f"exit {rc}")
-        assert rc == 2, (argv, err)
+        # an unusable --out is status 1 (a bad folder), every other refusal status 2
+        assert rc == 2 or (rc == 1 and "--out" in err), (argv, err)
         _one_line_error(err)
         assert sorted(os.listdir(".")) == before
 

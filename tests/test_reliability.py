@@ -208,7 +208,8 @@ def test_unusable_out_is_refused_before_computing(tmp_path, capsys, kind):
         "devnull": Path(os.devnull),
     }[kind]
     before = _files(tmp_path)
-    assert main(["simulate", "--duration", "0.01", "--out", str(out)]) == 2
+    # a bad folder is exit status 1, as a full disk or a refused permission (issue 16)
+    assert main(["simulate", "--duration", "0.01", "--out", str(out)]) == 1
     assert "--out" in _one_line(capsys.readouterr().err)
     assert _files(tmp_path) == before and f.read_text() == "keep"
 

@@ -2,11 +2,11 @@
 
 Every failure is one line on stderr:
 
-* an input error (a configuration entry, an argument, an unusable output
-  folder, an unreachable scheduler): exit status 2, before anything is
-  computed or written;
-* an error of the system while working (a full disk, a permission refused):
-  exit status 1, naming the path;
+* an input error (a configuration entry, an argument, an unreachable
+  scheduler): exit status 2, before anything is computed or written;
+* a bad output folder (a file, not writable, a symbolic link planted inside
+  it; found before anything is computed) or an error of the system while
+  working (a full disk, a permission refused): exit status 1, naming the path;
 * Ctrl-C: exit status 130;
 * a closed standard output (``quadblf ... | head``): quiet, exit status 141
   (as a shell reports a SIGPIPE).
@@ -21,7 +21,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from .errors import ConfigError, escape
+from .errors import ConfigError, OutputFolderError, escape
 from .io import check_output_dir
 
 __all__ = ["main", "format_table"]
@@ -198,16 +198,24 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
     tic = time.perf_counter()
     print(f"quadblf reproduce: {len(runs)} runs ({', '.join(variants)}) -> {out}")
     from ._progress import compiling
+    from .io import committed_folder
 
-    with compiling({type(r.controller): None for r in runs}, stream=sys.stdout):
-        for cls in {type(r.controller): None for r in runs}:  # compile first, then run
-            _warm(cls)
-    run_study(runs, out, progress=print, timeseries=args.timeseries)
-    if args.animations:
-        from .experiments.report import write_report_animations
+    # everything is written into a fresh folder beside --out that replaces it at once
+    # when complete: an interruption at any point leaves the previous output or the new one
+    with committed_folder(out) as stage:
+        with compiling({type(r.controller): None for r in runs}, stream=sys.stdout):
+            for cls in {type(r.controller): None for r in runs}:  # compile first, then run
+                _warm(cls)
 
-        write_report_animations(out, progress=print)
-    info = build_outputs(out, progress=print)
+        def say(line: str) -> None:
+            print(line.replace(str(stage), str(out)))
+
+        run_study(runs, stage, progress=say, timeseries=args.timeseries)
+        if args.animations:
+            from .experiments.report import write_report_animations
+
+            write_report_animations(stage, progress=say)
+        info = build_outputs(stage, progress=say)
     _print_study_summary(info)
     print(f"done in {time.perf_counter() - tic:.1f} s; open {out / 'report.html'}")
     if args.open:
@@ -565,6 +573,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser = build_parser()
         args = parser.parse_args(argv)
         return int(args.func(args))
+    except OutputFolderError as exc:  # a bad output folder: as a permission refused
+        print(f"quadblf: error: {exc}", file=sys.stderr)
+        return 1
     except ConfigError as exc:
         print(f"quadblf: error: {exc}", file=sys.stderr)
         return 2

@@ -16,6 +16,7 @@ from numpy import bool_ as np_bool
 
 __all__ = [
     "ConfigError",
+    "OutputFolderError",
     "check_finite",
     "check_positive",
     "check_range",
@@ -92,6 +93,17 @@ class ConfigError(ValueError):
         super().__init__(
             f"{escape(field)} = {safe_repr(value)} is not allowed: expected {escape(allowed)}"
         )
+
+
+class OutputFolderError(ConfigError):
+    """An output folder cannot be used: a file, not writable, a name too long, a
+    symbolic link planted where a folder of the output goes, or a folder with files
+    that are not a command's own output.
+
+    A :class:`ConfigError` (so a :class:`ValueError`), found before anything is
+    computed or written; the command line reports it in one line, naming the
+    path, with exit status 1, as a full disk or a refused permission.
+    """
 
 
 def check_finite(field: str, value: Any) -> float:

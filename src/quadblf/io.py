@@ -8,11 +8,15 @@ symbolic link planted at the destination is replaced, never followed.
 
 from __future__ import annotations
 
+import errno
 import hashlib
 import json
 import math
 import os
+import shutil
 import tempfile
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -31,6 +35,8 @@ __all__ = [
     "write_figure",
     "to_jsonable",
     "check_output_dir",
+    "ensure_dir",
+    "committed_folder",
     "TIMESERIES_FORMATS",
 ]
 
@@ -67,10 +73,11 @@ def check_output_dir(path: str | Path, *, field: str = "--out") -> Path:
 
     Raises
     ------
-    ConfigError
-        Naming the path and what is wrong with it.
+    OutputFolderError
+        A :class:`~quadblf.errors.ConfigError` naming the path and what is wrong
+        with it (the command line exits with status 1).
     """
-    from .errors import ConfigError
+    from .errors import OutputFolderError as ConfigError
 
     p = Path(path)
     if str(p) == "" or "\0" in str(p):
@@ -94,6 +101,177 @@ def check_output_dir(path: str | Path, *, field: str = "--out") -> Path:
         if len(os.fsencode(name)) > name_max:
             raise ConfigError(field, str(p), f"{allowed} (a name longer than {name_max} bytes)")
     return p
+
+
+def ensure_dir(path: str | Path, *, root: str | Path) -> Path:
+    """Create the folder ``path`` inside the output folder ``root``, never through a link.
+
+    ``root`` (the user's ``--out``; it may itself be a link the user gave) is
+    created if needed; below it, a component of ``path`` that is a symbolic
+    link (planted to send the output elsewhere) or not a folder is refused,
+    never followed.
+
+    Raises
+    ------
+    OutputFolderError
+        Naming the component.
+    """
+    from .errors import OutputFolderError
+
+    root, path = Path(root), Path(path)
+    rel = Path(os.path.relpath(path.absolute(), root.absolute()))
+    if rel.parts[:1] == ("..",):
+        raise ValueError(f"{path} is not inside {root}")
+    root.mkdir(parents=True, exist_ok=True)
+    cur = root
+    for part in () if rel == Path(".") else rel.parts:
+        cur = cur / part
+        if cur.is_symlink():
+            raise OutputFolderError(
+                "--out", str(cur), "a folder, not a symbolic link (it is never followed: remove it)"
+            )
+        try:
+            cur.mkdir()
+        except FileExistsError:
+            if not cur.is_dir():
+                raise OutputFolderError("--out", str(cur), "a folder (this is a file)") from None
+    return path
+
+
+_STAGE = ".quadblf-new-"
+_OLD = ".quadblf-old"
+
+
+def _exchange(a: Path, b: Path) -> bool:
+    """Swap two paths atomically (Linux ``renameat2(RENAME_EXCHANGE)``); False where the
+    system or the file system cannot."""
+    import sys
+
+    if not sys.platform.startswith("linux"):
+        return False
+    import ctypes
+
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        fn = libc.renameat2
+    except (OSError, AttributeError):
+        return False
+    at_fdcwd, rename_exchange = -100, 2
+    rc = fn(at_fdcwd, os.fsencode(a), at_fdcwd, os.fsencode(b), ctypes.c_uint(rename_exchange))
+    if rc == 0:
+        return True
+    err = ctypes.get_errno()
+    if err in (errno.EINVAL, errno.ENOSYS, errno.ENOTSUP, errno.EOPNOTSUPP):
+        return False
+    raise OSError(err, os.strerror(err), str(a), None, str(b))
+
+
+def _recover(target: Path) -> None:
+    """Undo what a process killed inside :func:`committed_folder` left beside ``target``
+    (folders named ``.NAME.quadblf-*``, which only it creates)."""
+    old = target.with_name(f".{target.name}{_OLD}")
+    if old.is_dir() and not old.is_symlink():
+        if not os.path.lexists(target):  # killed between the two renames: put it back
+            os.rename(old, target)
+        else:  # killed while removing the previous output
+            shutil.rmtree(old)
+    for stale in target.parent.glob(f".{target.name}{_STAGE}*"):
+        if stale.is_dir() and not stale.is_symlink():
+            shutil.rmtree(stale)
+
+
+@contextmanager
+def committed_folder(out: str | Path, *, owned: str = "manifest.json") -> Iterator[Path]:
+    """Write a whole output folder and commit it at once: the previous one or the new one.
+
+    Yields a fresh, empty staging folder beside ``out`` (``.NAME.quadblf-new-*``).
+    When the block ends normally, the staging folder takes ``out``'s place in
+    one atomic step (Linux: ``renameat2(RENAME_EXCHANGE)``; elsewhere two
+    renames, the second undone if it fails, and a process killed between them
+    is repaired by the next call) and the previous output is removed. If the
+    block raises (Ctrl-C included), the staging folder is removed and ``out``
+    is left exactly as it was.
+
+    ``out`` belongs to the command: an existing ``out`` must be empty or hold
+    ``owned`` at its top (the output of an earlier run), and it is replaced as a
+    whole. A link given as ``out`` is followed (it is the user's argument); a
+    link inside is never followed (the new output is written into a fresh folder).
+
+    Raises
+    ------
+    OutputFolderError
+        Before anything is written, for an ``out`` that holds other files, that
+        is the working directory or one of its parents, or whose parent cannot
+        be written.
+    """
+    from .errors import OutputFolderError
+
+    given = Path(out)
+    target = Path(os.path.realpath(given))
+    _recover(target)
+    if target.exists():
+        if not target.is_dir():
+            raise OutputFolderError("--out", str(given), "a folder (this is a file)")
+        cwd = Path.cwd().resolve()
+        if target == cwd or target in cwd.parents:
+            raise OutputFolderError(
+                "--out",
+                str(given),
+                "a folder other than the working directory and its parents (it is replaced "
+                "as a whole)",
+            )
+        if any(target.iterdir()) and not (target / owned).is_file():
+            raise OutputFolderError(
+                "--out",
+                str(given),
+                f"a new or empty folder, or the output of an earlier run (with {owned}): it "
+                "holds other files, and is replaced as a whole",
+            )
+    created = [p for p in reversed(target.parents) if not os.path.lexists(p)]
+    for p in created:  # removed again if nothing is committed
+        p.mkdir()
+    stage = None
+    try:
+        if not os.access(target.parent, os.W_OK | os.X_OK):
+            raise OutputFolderError(
+                "--out", str(given), f"a folder in a writable folder ({target.parent} is not)"
+            )
+        stage = Path(tempfile.mkdtemp(dir=target.parent, prefix=f".{target.name}{_STAGE}"))
+        os.chmod(stage, 0o777 & ~_UMASK)
+        yield stage
+        _commit(stage, target)
+    except BaseException:
+        if stage is not None and os.path.lexists(stage):
+            shutil.rmtree(stage, ignore_errors=True)
+        for p in reversed(created):
+            if not os.path.lexists(target):
+                try:
+                    p.rmdir()
+                except OSError:
+                    break
+        raise
+
+
+def _commit(stage: Path, target: Path) -> None:
+    """Put ``stage`` in ``target``'s place at once; remove what was there."""
+    if not os.path.lexists(target):
+        os.rename(stage, target)
+        return
+    old = target.with_name(f".{target.name}{_OLD}")
+    if _exchange(stage, target):  # stage now holds the previous output
+        os.rename(stage, old)
+    else:
+        os.rename(target, old)
+        try:
+            os.rename(stage, target)
+        except BaseException:
+            os.rename(old, target)
+            raise
+    try:  # committed: the previous output goes, even if interrupted while it goes
+        shutil.rmtree(old)
+    except BaseException:
+        shutil.rmtree(old, ignore_errors=True)
+        raise
 
 
 def replace_atomic(path: Path, write: Any) -> None:

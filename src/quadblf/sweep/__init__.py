@@ -10,7 +10,7 @@ from typing import Any
 
 import pandas as pd
 
-from ..io import write_figure, write_json, write_text_atomic
+from ..io import ensure_dir, write_figure, write_json, write_text_atomic
 from .run import collect, draw_run, run_sweep, simulate_chunk
 from .spec import SweepSpec, load_sweep, parse_sweep
 from .summary import (
@@ -41,7 +41,7 @@ def report(table: pd.DataFrame, out: Path, *, title: str = "Sweep summary") -> d
     write_json(out / "summary.json", s)
     write_text_atomic(out / "summary.md", summary_markdown(s, title=title))
     figs = out / "figures"
-    figs.mkdir(parents=True, exist_ok=True)
+    ensure_dir(figs, root=out)  # a symbolic link planted at figures/ is refused
     for name, fig in (
         ("rmse_distributions", plot_rmse_distributions(table)),
         ("violation_rate", plot_violation_rate(table)),

@@ -27,7 +27,7 @@ import pandas as pd
 
 from .._names import STATE_NAMES, TABLE_AXES
 from ..errors import ConfigError, escape
-from ..io import replace_atomic, to_jsonable, write_json
+from ..io import ensure_dir, replace_atomic, to_jsonable, write_json
 from .spec import SweepSpec, parse_sweep
 
 __all__ = ["draw_run", "simulate_chunk", "run_sweep", "sweep_fingerprint", "RESULT_KEYS"]
@@ -275,7 +275,10 @@ def run_sweep(
     meta_path = out / "sweep.json"
     fp = sweep_fingerprint(spec)
     check_resumable(spec, out, resume=resume)
-    chunk_dir.mkdir(parents=True, exist_ok=True)
+    # a symbolic link planted at chunks/ or figures/ is refused, never followed
+    if (out / "figures").is_symlink():
+        ensure_dir(out / "figures", root=out)  # refuses it before anything is written
+    ensure_dir(chunk_dir, root=out)
     write_json(
         meta_path,
         {

@@ -1,5 +1,6 @@
 """Adaptive backstepping (section 5): laws vs sympy, Lyapunov decrease, adaptation, projection."""
 
+import functools
 import math
 
 import numpy as np
@@ -14,7 +15,11 @@ from quadblf.parameters import MAMBO
 from quadblf.references import AttitudeTrajectory, Circle, Lemniscate, PaperTrajectory
 from quadblf.simulation import SimSettings, Status, simulate
 
+from .golden.measured import load as load_measured
+from .golden.measured import rtol as measured_rtol
 from .symbolic import adaptive_law
+
+MEASURED = load_measured()  # measured anchors with their provenance: tests/golden/measured.py
 
 k1, k2 = sp.symbols("k1 k2", positive=True)
 r1, r2, g_s = sp.symbols("r1 r2 g_s", real=True)
@@ -245,6 +250,11 @@ def test_roll_channel_composite_lyapunov_non_increasing():
 
 @pytest.fixture(scope="module")
 def mismatch_runs():
+    return mismatch_runs_()
+
+
+@functools.lru_cache(maxsize=1)
+def mismatch_runs_():
     true = MAMBO.with_errors(m=0.3, Ix=0.2, Iy=-0.2, Iz=0.2)
     settings = SimSettings(duration=30.0)
     ad = simulate(
@@ -264,11 +274,19 @@ def steady(r, axis):
 def test_adaptive_beats_classical_with_the_same_wrong_model(mismatch_runs):
     true, ad, bs = mismatch_runs
     assert ad.success and bs.success
-    # classical backstepping keeps a large altitude offset with a 30 % mass error ...
-    assert steady(bs, "z") > 0.5
-    # ... the adaptive law removes it and is no worse on x
-    assert steady(ad, "z") < 1e-3 * steady(bs, "z")
-    assert steady(ad, "x") < 1.0 * steady(bs, "x")
+    # classical backstepping keeps the altitude offset section 4.2's U1 implies with a 30 %
+    # mass error: e7 = g (1 - m/m_hat) / (1 + k7 k8) (tests/test_data_checks.py derives it);
+    # the transient of the 1 m start has decayed as exp(-1.4 t) by t = 20 s (1.4 1/s: the
+    # slower z pole), to ~1e-12 m
+    k7, k8 = 2.7, 1.4
+    offset = MAMBO.g * (1.0 - true.m / MAMBO.m) / (1.0 + k7 * k8)
+    assert np.max(np.abs(bs.tracking_error("z")[bs.t >= 20.0] - offset)) < 1e-9 * abs(offset)
+    # ... the adaptive law removes it (to 7e-8 m, recorded) and is no worse on x, where
+    # the error is the lag behind the moving x_d, not the model: the recorded steady errors
+    assert steady(ad, "x") <= steady(bs, "x")
+    for which, r, axis in (("ad", ad, "x"), ("bs", bs, "x"), ("ad", ad, "z")):
+        name = f"mismatch_{which}_steady_{axis}"
+        assert steady(r, axis) == pytest.approx(MEASURED[name], rel=measured_rtol(name)), name
 
 
 def test_altitude_estimate_converges_to_the_true_inverse_mass(mismatch_runs):

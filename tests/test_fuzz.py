@@ -34,6 +34,7 @@ from quadblf.control import OuterLoopSettings
 from quadblf.errors import ConfigError
 from quadblf.references import REFERENCES
 from quadblf.simulation import load_result
+from quadblf.status import Status
 from quadblf.sweep import draw_run, load_sweep, parse_sweep, run_sweep
 from quadblf.sweep.batch_runs import chunk_winds
 from quadblf.sweep.run import sweep_fingerprint
@@ -301,6 +302,58 @@ def test_sweep_grammar_accepts_or_raises_config_error(data):
     assert all(math.isfinite(v) for v in draws[0].values())
     if spec.settings.duration <= 60:
         chunk_winds(spec, draws)
+
+
+def _small_sweep(data: dict) -> dict | None:
+    """The same sweep, made small enough to run: 20 ms of simulated time (None: no
+    scenario table to shrink, the grammar test covers it)."""
+    import copy
+
+    d = copy.deepcopy(data)
+    sc = d.setdefault("scenario", {})
+    if not isinstance(sc, dict):
+        return None
+    sc["duration"] = 0.02
+    return d
+
+
+@budget(25)
+@given(st.one_of(plausible_sweep, plausible_sweep, hostile_sweep))  # most accepted, some hostile
+def test_accepted_sweeps_run_to_a_complete_table(data):
+    """The run path fuzzed too (issue 16): an accepted sweep, shrunk to 2 runs of 20 ms,
+    runs in this process to a table of runs x controllers rows whose statuses are known,
+    whose metrics are finite for completed runs (NaN never cast into an integer
+    column), that is the table saved in results.parquet, with no temporary file left;
+    or it is refused in one line (a ConfigError) before anything is written."""
+    small = _small_sweep(data)
+    if small is None:
+        return
+    try:
+        spec = parse_sweep(small, runs=2)
+    except ConfigError:
+        event("refused when shrunk")
+        return
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp) / "out"
+        try:
+            table = run_sweep(spec, out, progress=False)
+        except ConfigError as exc:
+            event("refused at run time")
+            assert len(str(exc).splitlines()) == 1 and str(exc).isprintable()
+            assert not (out / "results.parquet").exists()
+            return
+        event("ran")
+        assert len(table) == spec.runs * len(spec.controllers)
+        assert set(table["status"]) <= {s.value for s in Status}, table["status"]
+        done = table["status"] == "completed"
+        for col in [c for c in table.columns if c.startswith("rmse_")]:
+            assert table.loc[done, col].notna().all() and (table.loc[done, col] >= 0).all(), col
+        for col in table.columns:
+            if pd.api.types.is_integer_dtype(table[col]):
+                assert (table[col].dropna() > -(2**62)).all(), col  # never a cast NaN
+        saved = pd.read_parquet(out / "results.parquet")
+        pd.testing.assert_frame_equal(saved.reset_index(drop=True), table.reset_index(drop=True))
+        assert not [p for p in out.rglob("*") if p.name.endswith(".tmp")]
 
 
 @budget(40)

@@ -1,5 +1,6 @@
 """Closed-loop runs of classical backstepping: tracking, Lyapunov decrease, statuses."""
 
+import functools
 import math
 
 import numpy as np
@@ -14,6 +15,11 @@ from quadblf.parameters import MAMBO
 from quadblf.references import Circle, Hover, PaperTrajectory
 from quadblf.simulation import STATE_NAMES, SimSettings, Status, simulate
 
+from .golden.measured import load as load_measured
+from .golden.measured import rtol as measured_rtol
+
+MEASURED = load_measured()  # measured anchors with their provenance: tests/golden/measured.py
+
 
 @pytest.fixture(scope="module")
 def paper_run():
@@ -25,18 +31,23 @@ def test_paper_scenario_completes_and_tracks(paper_run):
     assert r.status is Status.COMPLETED and r.success
     assert r.t[-1] == pytest.approx(30.0) and r.t.size == 30001
     assert np.all(np.isfinite(r.x)) and np.all(np.isfinite(r.u))
+    # the measured figures of docs/reproduction.md, each with its provenance and tolerance
+    # in tests/golden/measured.json (one labelled place)
     e = rmse(r)
-    # measured (see docs/reproduction.md); bounds leave ~30 % headroom
-    assert e["x"] < 0.03 and e["y"] < 0.11 and e["z"] < 0.18
-    assert e["phi"] < 0.01 and e["theta"] < 0.002 and e["psi"] < 1e-3
+    for axis in ("x", "y", "z", "phi", "theta", "psi"):
+        name = f"paper_backstepping_rmse_{axis}"
+        assert e[axis] == pytest.approx(MEASURED[name], rel=measured_rtol(name)), axis
     # at the end the drone is on the reference
     tail = r.t >= 25.0
     for axis in ("x", "y", "z"):
-        assert np.max(np.abs(r.tracking_error(axis)[tail])) < 5e-3
+        name = f"paper_backstepping_tail_max_{axis}"
+        got = np.max(np.abs(r.tracking_error(axis)[tail]))
+        assert got == pytest.approx(MEASURED[name], rel=measured_rtol(name)), axis
     # steady heave force is the weight
     assert r.u[-1, 0] == pytest.approx(MAMBO.m * MAMBO.g, rel=1e-3)
+    name = "paper_backstepping_convergence_time"
     ct = convergence_time(r, tol=0.05)
-    assert ct is not None and 3.0 < ct < 8.0
+    assert ct == pytest.approx(MEASURED[name], rel=measured_rtol(name))
 
 
 def test_attitude_lyapunov_non_increasing_from_an_attitude_error():
@@ -102,12 +113,34 @@ def test_controller_at_200_hz_tracks_like_every_step(paper_run):
     assert rmse(r)["z"] == pytest.approx(rmse(paper_run)["z"], rel=0.02)
 
 
-def test_rigid_body_plant_close_to_paper_model(paper_run):
-    r = simulate(Backstepping(), plant=PlantSettings(model="rigid_body"))
-    assert r.success
-    # small tilts: the near-hover simplification is good here
-    for axis in ("x", "y", "z"):
-        assert np.max(np.abs(r.state(axis) - paper_run.state(axis))) < 1e-3
+@functools.lru_cache(maxsize=4)
+def rigid_vs_paper(scale: float) -> dict[str, float]:
+    """max |position(rigid body) - position(paper plant)| per axis, for the paper scenario
+    with its x/y amplitude and offset multiplied by ``scale``."""
+    ref = PaperTrajectory(amplitude=0.5 * scale, y_offset=0.5 * scale)
+    a = simulate(Backstepping(), ref)
+    b = simulate(Backstepping(), ref, plant=PlantSettings(model="rigid_body"))
+    assert a.success and b.success
+    return {ax: float(np.max(np.abs(b.state(ax) - a.state(ax)))) for ax in ("x", "y", "z")}
+
+
+def test_rigid_body_plant_close_to_paper_model():
+    """The two plants share the translational rows and the Coriolis terms of eq. (2); they
+    differ only in the kinematics (Euler rates = body rates in the paper's), by terms such
+    as s(phi) t(theta) q: of third order in (angles, rates). Tilts and rates scale with the
+    reference's size in this near-linear regime, so the gap between the two runs must
+    shrink as scale^3: halving the scale divides it by ~8 (a term of first or second order,
+    e.g. a wrong inertia or kinematic index, divides it by 2 or 4). The next order is the
+    fifth (the terms are odd), so the ratio tends to 8 from below as the scale falls."""
+    d1, d2, d4 = rigid_vs_paper(1.0), rigid_vs_paper(0.5), rigid_vs_paper(0.25)
+    for axis in ("x", "y"):
+        r12, r24 = d1[axis] / d2[axis], d2[axis] / d4[axis]
+        assert 7.0 < r12 < 8.5 and 7.0 < r24 < 8.5, (axis, r12, r24)
+        assert abs(r24 - 8.0) < abs(r12 - 8.0), (axis, r12, r24)  # converging to the cubic law
+    # z follows from the tilt (cos of it), far below x and y
+    assert d1["z"] < 1e-3 * d1["x"]
+    name = "rigid_body_vs_paper_plant_max_x"
+    assert d1["x"] == pytest.approx(MEASURED[name], rel=measured_rtol(name))
 
 
 def test_rotor_saturation_limits_applied_thrust():

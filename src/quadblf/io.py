@@ -4,6 +4,9 @@
 Every file is written to a temporary name in the target directory and renamed
 into place, so an interrupted write never leaves a partial file, and a
 symbolic link planted at the destination is replaced, never followed.
+A whole output folder (``quadblf reproduce``) is committed at once by
+:func:`committed_folder`; :func:`ensure_dir` creates folders inside an output
+folder without following a link planted there.
 """
 
 from __future__ import annotations

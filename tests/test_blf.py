@@ -15,7 +15,11 @@ from quadblf.parameters import MAMBO
 from quadblf.references import AttitudeTrajectory, Circle, Hover, PaperTrajectory
 from quadblf.simulation import SimSettings, Status, simulate
 
+from .golden.measured import load as load_measured
+from .golden.measured import rtol as measured_rtol
 from .symbolic import blf_law
+
+MEASURED = load_measured()  # measured anchors with their provenance: tests/golden/measured.py
 
 k1, k2 = sp.symbols("k1 k2", positive=True)
 fx, gx = sp.symbols("fx gx", real=True)
@@ -277,7 +281,10 @@ def test_barrier_left_status_under_rotor_saturation():
     r = simulate(BLF(), PaperTrajectory(), plant=PlantSettings(rotor_saturation=True))
     assert r.status is Status.BARRIER_LEFT
     assert r.event["quantity"] in ("phi", "theta")
-    assert 3.0 < r.event["time"] < 4.0
+    # the same event as run 6 of tests/test_batch.py (4 s of the same scenario): its time is
+    # recorded, with its provenance and tolerance, in tests/golden/measured.json
+    name = "batch_blf_saturated_barrier_time"
+    assert r.event["time"] == pytest.approx(MEASURED[name], rel=measured_rtol(name))
     eps = math.pi / 10
     assert abs(r.event["value"]) >= eps
     # the recorded samples end before the barrier, never NaN
@@ -290,8 +297,13 @@ def test_paper_run_inside_all_barriers_without_saturation():
     assert r.success
     v = constraint_violations(r)
     assert all(v[a]["count"] == 0 for a in v)
-    # docs/blf.md: the printed gains ask for a negative heave force right away
-    assert np.min(r.u[:, 0]) < -4.0 and np.max(r.u[:, 0]) > 2.0
+    # docs/blf.md: the printed gains ask for a negative heave force right away. At t = 0
+    # (level, at rest, z = 0, z_d = 1: e7 = -1, eps = 3, k7 = 1, k8 = 10) eq. (38) gives
+    # alpha8 = -k7 (eps^2 - e7^2) e7 = 8, e8 = 0 - 8, alpha8' = 0, and eq. (43) with g:
+    # U1 = m [g + k8 e8 - alpha8' + e7 / (eps^2 - e7^2)] = m (g - 80 - 1/8)
+    u1_0 = MAMBO.m * (MAMBO.g + 10.0 * (-8.0) - 0.0 + (-1.0) / (9.0 - 1.0))
+    assert r.u[0, 0] == pytest.approx(u1_0, rel=1e-12) and u1_0 < -4.0
+    assert np.max(r.u[:, 0]) > MAMBO.m * MAMBO.g  # and more than the weight later
     for name in ("V1", "V2", "margin_x", "margin_z"):
         assert name in r.diagnostics
 

@@ -94,7 +94,8 @@ ENTRIES = {
         _batch_blf_barrier_event_time,
         "time (s) at which BLF with paper gains on the saturated Mambo leaves its pitch "
         "barrier after the t = 3 s jump: run 6 of tests/test_batch.py RUNS, 4 s at 1 ms",
-        "tests/test_batch.py::test_metric_arrays_and_dataframe",
+        "tests/test_batch.py::test_metric_arrays_and_dataframe, "
+        "tests/test_blf.py::test_barrier_left_status_under_rotor_saturation (30 s run)",
         SAMPLE_TIME,
     ),
     **{

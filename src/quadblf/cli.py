@@ -119,7 +119,8 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     out = Path(args.out)
     result.save(out, metrics=metrics, timeseries=args.timeseries)
     print(_summary_text(metrics, cfg.controller.name, cfg.gains_source))
-    files = [] if args.timeseries == "none" else [str(out / f"timeseries.{args.timeseries}")]
+    suffix = "parquet" if args.timeseries == "compact" else args.timeseries
+    files = [] if args.timeseries == "none" else [str(out / f"timeseries.{suffix}")]
     print(f"wrote {' and '.join([*files, str(out / 'metrics.json')])}")
     return 0
 
@@ -170,7 +171,8 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     argv += ["--rotorpy-repeats", str(args.rotorpy_repeats)]
     if args.rotorpy_python:
         argv += ["--rotorpy-python", args.rotorpy_python]
-    for flag in ("no_rotorpy", "no_install", "rotorpy_batched", "simd", "smoke", "ab_only"):
+    flags = ("no_rotorpy", "no_install", "rotorpy_batched", "simd", "smoke", "ab_only")
+    for flag in (*flags, "envs_only"):
         if getattr(args, flag):
             argv.append("--" + flag.replace("_", "-"))
     if args.ab:
@@ -198,14 +200,15 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
     tic = time.perf_counter()
     print(f"quadblf reproduce: {len(runs)} runs ({', '.join(variants)}) -> {out}")
     from ._progress import compiling
+    from ._warmup import warm
     from .io import committed_folder
 
     # everything is written into a fresh folder beside --out that replaces it at once
     # when complete: an interruption at any point leaves the previous output or the new one
     with committed_folder(out) as stage:
-        with compiling({type(r.controller): None for r in runs}, stream=sys.stdout):
-            for cls in {type(r.controller): None for r in runs}:  # compile first, then run
-                _warm(cls)
+        classes = list({type(r.controller): None for r in runs})
+        with compiling(classes, stream=sys.stdout):  # compile first (on every core), then run
+            warm(classes, report=print)
 
         def say(line: str) -> None:
             print(line.replace(str(stage), str(out)))
@@ -227,21 +230,6 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
                 file=sys.stderr,
             )
     return 0
-
-
-def _warm(cls: type, *, batch: bool = False) -> None:
-    """Compile (or load) a controller class's simulator with a run of two steps."""
-    from .control import registry
-    from .references import Hover
-    from .simulation import SimSettings, simulate
-
-    ctrl = registry.make(cls)
-    settings = SimSettings(duration=2e-3, dt=1e-3)
-    simulate(ctrl, Hover(position=(0.0, 0.0, 0.0)), settings=settings)
-    if batch:
-        from .batch import Run, simulate_batch
-
-        simulate_batch([Run(ctrl, Hover(position=(0.0, 0.0, 0.0)))], settings=settings)
 
 
 def _cmd_plot(args: argparse.Namespace) -> int:
@@ -332,7 +320,15 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     out = check_output_dir(args.out)
     scheduler = check_scheduler(None if args.scheduler in (None, "none") else args.scheduler)
     check_resumable(spec, out, resume=args.resume)
-    backend = "this machine's cores" if scheduler is None else f"Dask at {scheduler}"
+    if args.backend == "cuda":
+        from .gpu import require_cuda
+
+        if scheduler is not None:
+            raise ConfigError("--scheduler", scheduler, "none with --backend cuda")
+        require_cuda()
+        backend = "this machine's GPU (CUDA)"
+    else:
+        backend = "this machine's cores" if scheduler is None else f"Dask at {scheduler}"
     print(
         f"quadblf sweep {spec.name!r}: {spec.runs} runs x {len(spec.controllers)} controllers "
         f"({', '.join(c.name for c in spec.controllers)}), seed {spec.seed}, on {backend} -> {out}"
@@ -341,12 +337,16 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
 
     classes = {type(c.controller): None for c in spec.controllers}
     # compiled before the sweep starts, so that its rates and ETA exclude the compile
-    with compiling(classes, what="batch simulator", kernel="_batch_kernel"):
-        for cls in classes:
-            _warm(cls, batch=True)
+    if args.backend == "cpu":
+        from ._warmup import warm
+
+        with compiling(classes, what="batch simulator", kernel="_batch_kernel"):
+            warm(classes, batch=True, report=lambda line: print(line, file=sys.stderr, flush=True))
+    else:  # the GPU kernels are compiled on their first launch (not cached on disk)
+        print(f"compiling the GPU batch kernels of {len(classes)} controller(s) on first use")
     tic = time.perf_counter()
     try:
-        table = run_sweep(spec, out, scheduler=scheduler, resume=args.resume)
+        table = run_sweep(spec, out, scheduler=scheduler, resume=args.resume, backend=args.backend)
     except KeyboardInterrupt:
         print(
             f"interrupted: finished chunks are kept in {out / 'chunks'}; rerun with --resume",
@@ -426,9 +426,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sim.add_argument(
         "--timeseries",
-        choices=("csv", "parquet", "none"),
+        choices=("csv", "parquet", "compact", "none"),
         default="csv",
-        help="how to save the time series (default csv: timeseries.csv)",
+        help="how to save the time series: csv (every sample, 9 digits; the default), parquet "
+        "(every sample, float64), compact (at most 3001 float32 samples for plotting, in "
+        "timeseries.parquet; metrics.json from every sample) or none",
     )
     sim.add_argument("--duration", type=float, default=None, help="final time in s (default 30)")
     sim.add_argument("--dt", type=float, default=None, help="RK4 step in s (default 0.001)")
@@ -461,10 +463,13 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--open", action="store_true", help="open report.html in a browser when done")
     rep.add_argument(
         "--timeseries",
-        choices=("csv", "parquet"),
-        default="csv",
-        help="format of every run's saved time series (parquet: full precision, ~60 %% of "
-        "the CSV's size); default csv",
+        choices=("compact", "parquet", "csv"),
+        default="compact",
+        help="every run's saved time series: compact (the default; at most 3001 float32 "
+        "samples per run for the figures, the tables' numbers computed from every sample and "
+        "kept in metrics.json: a folder of about 25 MB), parquet (every sample, float64, ~12 MB "
+        "per 30-s run) or csv (every sample, ~33 MB per 30-s run); only parquet and csv let the "
+        "claims be measured again against other bounds",
     )
     rep.add_argument(
         "--duration",
@@ -521,6 +526,13 @@ def build_parser() -> argparse.ArgumentParser:
         "default: the batch kernel on this machine",
     )
     swp.add_argument("--resume", action="store_true", help="finish an interrupted sweep in --out")
+    swp.add_argument(
+        "--backend",
+        choices=("cpu", "cuda"),
+        default="cpu",
+        help="where the batch kernel runs: this machine's cores (default) or its NVIDIA GPU "
+        "(needs pip install 'quadblf[cuda]'; see docs/gpu.md)",
+    )
     swp.set_defaults(func=_cmd_sweep)
 
     bench = sub.add_parser(
@@ -543,6 +555,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     bench.add_argument(
         "--ab-only", action="store_true", help="with --ab: only the A/B section of --out"
+    )
+    bench.add_argument(
+        "--envs-only", action="store_true", help="only the Gymnasium environments' steps/s"
     )
     bench.set_defaults(func=_cmd_bench)
     return parser

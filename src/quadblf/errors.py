@@ -17,6 +17,7 @@ from numpy import bool_ as np_bool
 __all__ = [
     "ConfigError",
     "OutputFolderError",
+    "BackendUnavailableError",
     "check_finite",
     "check_positive",
     "check_range",
@@ -103,6 +104,15 @@ class OutputFolderError(ConfigError):
     A :class:`ConfigError` (so a :class:`ValueError`), found before anything is
     computed or written; the command line reports it in one line, naming the
     path, with exit status 1, as a full disk or a refused permission.
+    """
+
+
+class BackendUnavailableError(ConfigError):
+    """A compute backend was asked for that this machine cannot run.
+
+    Raised, before anything is computed, for ``backend="cuda"`` without
+    numba-cuda, without a CUDA driver or without a CUDA device;
+    ``allowed`` says what is missing and how to get it.
     """
 
 

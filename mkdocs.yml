@@ -67,6 +67,7 @@ nav:
   - User guide:
       - Reproducing the paper: reproduction.md
       - Controllers: controllers.md
+      - Gain tuning: tuning.md
       - Adaptive backstepping: adaptive.md
       - BLF backstepping: blf.md
       - Baselines:
@@ -77,6 +78,7 @@ nav:
       - Sweep summary (example): sweep_robustness_summary.md
       - Reliability: reliability.md
       - GPU batches: gpu.md
+      - Gymnasium environments: envs.md
   - Background:
       - Design: design.md
       - Paper errata: paper-errata.md
@@ -96,3 +98,7 @@ nav:
       - Sweeps: api/sweep.md
       - The paper study: api/experiments.md
       - Errors and files: api/errors.md
+      - Gain tuning: api/tune.md
+      - Gymnasium environments: api/envs.md
+      - GPU backend: api/gpu.md
+      - RotorPy bridge: api/rotorpy.md

@@ -44,6 +44,10 @@ API_MODULES = (
     "quadblf.experiments",
     "quadblf.errors",
     "quadblf.io",
+    "quadblf.tune",
+    "quadblf.envs",
+    "quadblf.gpu",
+    "quadblf.bridges.rotorpy",
 )
 
 

@@ -2,11 +2,11 @@
 
 Every failure is one line on stderr:
 
-* an input error (a configuration entry, an argument, an unusable output
-  folder, an unreachable scheduler): exit status 2, before anything is
-  computed or written;
-* an error of the system while working (a full disk, a permission refused):
-  exit status 1, naming the path;
+* an input error (a configuration entry, an argument, an unreachable
+  scheduler): exit status 2, before anything is computed or written;
+* a bad output folder (a file, not writable, a symbolic link planted inside
+  it; found before anything is computed) or an error of the system while
+  working (a full disk, a permission refused): exit status 1, naming the path;
 * Ctrl-C: exit status 130;
 * a closed standard output (``quadblf ... | head``): quiet, exit status 141
   (as a shell reports a SIGPIPE).
@@ -21,7 +21,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from .errors import ConfigError, escape
+from .errors import ConfigError, OutputFolderError, escape
 from .io import check_output_dir
 
 __all__ = ["main", "format_table"]
@@ -201,13 +201,20 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
     print(f"quadblf reproduce: {len(runs)} runs ({', '.join(variants)}) -> {out}")
     from ._progress import compiling
     from ._warmup import warm
+    from .io import committed_folder
 
-    classes = list({type(r.controller): None for r in runs})
-    with compiling(classes, stream=sys.stdout):  # compile first (on every core), then run
-        warm(classes, report=print)
-    run_study(runs, out, progress=print, timeseries=args.timeseries)
-    # --no-animations also removes an earlier run's GIFs: none of them in this report
-    info = build_outputs(out, progress=print, animations=args.animations)
+    # everything is written into a fresh folder beside --out that replaces it at once
+    # when complete: an interruption at any point leaves the previous output or the new one
+    with committed_folder(out) as stage:
+        classes = list({type(r.controller): None for r in runs})
+        with compiling(classes, stream=sys.stdout):  # compile first (on every core), then run
+            warm(classes, report=print)
+
+        def say(line: str) -> None:
+            print(line.replace(str(stage), str(out)))
+
+        run_study(runs, stage, progress=say, timeseries=args.timeseries)
+        info = build_outputs(stage, progress=say, animations=args.animations)
     _print_study_summary(info)
     print(f"done in {time.perf_counter() - tic:.1f} s; open {out / 'report.html'}")
     if args.open:
@@ -583,6 +590,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser = build_parser()
         args = parser.parse_args(argv)
         return int(args.func(args))
+    except OutputFolderError as exc:  # a bad output folder: as a permission refused
+        print(f"quadblf: error: {exc}", file=sys.stderr)
+        return 1
     except ConfigError as exc:
         print(f"quadblf: error: {exc}", file=sys.stderr)
         return 2

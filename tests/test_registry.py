@@ -349,3 +349,23 @@ m = { dist = "uniform", low = -0.2, high = 0.2 }
     b = run_sweep(spec, tmp_path / "b", progress=False, scheduler="local", n_workers=2)
     cols = [c for c in a.columns if c != "wall_time"]
     assert a[cols].equals(b[cols])
+
+
+def test_a_plugin_file_imported_as_a_plugin_and_run_as_a_script_share_no_cache_entries():
+    """numba names cache entries after the file, not the module: a controller file loaded
+    by load_plugin (module quadblf_plugin_...) and the same file run under another module
+    name (a script) must not load each other's compiled code (that failed with
+    ModuleNotFoundError: the second process re-imports the module the first recorded)."""
+    example = str(Path(__file__).parent.parent / "examples" / "custom_controller.py")
+    fly = (
+        "from quadblf import SimSettings, simulate; from quadblf.references import Hover; "
+        "r = simulate(C(), Hover(), settings=SimSettings(duration=0.02)); "
+        "assert r.status.value == 'completed', r"
+    )
+    as_plugin = f"from quadblf.plugins import load_plugin; C = load_plugin({example!r}).PDHover; "
+    as_script = (
+        f"import runpy; C = runpy.run_path({example!r}, run_name='a_user_script')['PDHover']; "
+    )
+    for code in (as_plugin, as_script, as_plugin):
+        out = subprocess.run([sys.executable, "-c", code + fly], capture_output=True, text=True)
+        assert out.returncode == 0, out.stderr[-2000:]

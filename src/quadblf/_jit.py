@@ -174,9 +174,35 @@ def caching_available(probe: Any = _cache_probe) -> bool:
 CACHE = caching_available()
 """Whether the kernels are cached on disk (:func:`caching_available`)."""
 
-kernel = numba.njit(cache=CACHE, error_model="numpy", **_NO_REFCOUNT)
-engine = numba.njit(cache=CACHE, error_model="numpy")
-inline_kernel = numba.njit(cache=CACHE, error_model="numpy", inline="always", **_NO_REFCOUNT)
+
+def _cached_per_module(decorate: Any) -> Any:
+    """``decorate`` (a ``numba.njit(...)`` decorator), caching a function apart for each
+    module name it is imported under.
+
+    numba names a function's cache entries after its file and qualified name,
+    not its module. A user's controller file imported as a plugin (module
+    ``quadblf_plugin_NAME_HASH``, :func:`quadblf.plugins.load_plugin`) and the
+    same file run as a script (``__main__``) would share entries, and each
+    process would then fail to load the other's (numba re-imports the module
+    it recorded: ``ModuleNotFoundError``). Outside the package, the module
+    name is therefore appended to the qualified name numba caches under; the
+    package's own kernels keep theirs.
+    """
+
+    def wrap(fn: Any) -> Any:
+        module = str(getattr(fn, "__module__", "") or "")
+        if module != "quadblf" and not module.startswith("quadblf."):
+            fn.__qualname__ = f"{fn.__qualname__}__in_{module.replace('.', '_')}"
+        return decorate(fn)
+
+    return wrap
+
+
+kernel = _cached_per_module(numba.njit(cache=CACHE, error_model="numpy", **_NO_REFCOUNT))
+engine = _cached_per_module(numba.njit(cache=CACHE, error_model="numpy"))
+inline_kernel = _cached_per_module(
+    numba.njit(cache=CACHE, error_model="numpy", inline="always", **_NO_REFCOUNT)
+)
 
 __all__ = [
     "CACHE",

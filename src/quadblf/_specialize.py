@@ -54,13 +54,16 @@ def law_tag(name: str, functions: Iterable[Any]) -> str:
     """A tag naming the compiled copies of a controller's simulator.
 
     ``name`` followed by 12 hex digits of the SHA-256 of quadblf's sources and of
-    the source files that define ``functions`` (the law and its constraint
-    hook): the copies are compiled again whenever one of them changes.
+    the modules and source files that define ``functions`` (the law and its
+    constraint hook): the copies are compiled again whenever one of them changes.
     """
     h = hashlib.sha256(_jit.SOURCE_DIGEST.encode())
     for f in functions:
         if f is None:
             continue
+        # the module too: a plugin file imported as a plugin and run as __main__ compiles
+        # copies that must not share cache entries (see quadblf._jit._cached_per_module)
+        h.update(str(getattr(_py_func(f), "__module__", "")).encode() + b"\0")
         try:
             path = inspect.getsourcefile(_py_func(f))
         except TypeError:  # a builtin: nothing to hash

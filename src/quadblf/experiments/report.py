@@ -772,7 +772,11 @@ def _html(
         parts += [
             f"<h2>Each controller tuned with the same budget ({v} variant)</h2>",
             f"<p class='note'>{html.escape(TUNED_NOTE)}</p>",
-            _html_table(list(trows[0].keys()), [list(r.values()) for r in trows]),
+            # the group column tells the pair apart; the gains notes are in tuned_<variant>.csv
+            _html_table(
+                [k for k in trows[0] if k != "gains"],
+                [[v for k, v in r.items() if k != "gains"] for r in trows],
+            ),
         ]
     parts += [
         "<h2>The paper's claims, measured</h2>",

@@ -47,8 +47,8 @@ def add_parser(sub: Any) -> None:
 
 def cmd_tune(args: argparse.Namespace) -> int:
     """Run ``quadblf tune``; every check happens before anything is written."""
+    from .._text import format_table
     from .._warmup import warm
-    from ..cli import format_table
     from ..io import check_output_dir
     from ..sweep.batch_runs import BACKENDS
     from ..sweep.run import check_scheduler

@@ -303,3 +303,34 @@ def resources_path(traversable):  # a context manager giving a real path to pack
     from importlib.resources import as_file
 
     return as_file(traversable)
+
+
+def test_the_example_tune_files_parse_to_what_docs_tuning_md_describes() -> None:
+    """The two commented examples are read by the same parser as a user's file, and say
+    what docs/tuning.md reports for them (a typo in an example is caught here, not by a
+    user)."""
+    from quadblf.control import registry
+    from quadblf.tune.spec import load_tune
+
+    examples = Path(__file__).parent.parent / "examples"
+    blf = load_tune(examples / "tune_blf_mambo.toml")
+    assert [s.name for s in blf.searches] == ["blf"]
+    assert (blf.optimizer, blf.budget, blf.population, blf.seed, blf.runs) == (
+        "cma",
+        480,
+        12,
+        1,
+        12,
+    )
+    assert blf.generations == 40
+    assert [sc.reference.__class__.__name__ for sc in blf.scenarios] == [
+        "PaperTrajectory",
+        "Circle",
+        "Step",
+    ]
+    assert all(sc.plant.rotor_saturation for sc in blf.scenarios)
+    equal = load_tune(examples / "tune_equal_budget.toml")
+    assert sorted(s.name for s in equal.searches) == sorted(
+        n for n in registry.names() if "tuned" in registry.get(n).presets
+    )
+    assert (equal.budget, equal.runs) == (300, 6)

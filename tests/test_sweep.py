@@ -262,3 +262,31 @@ def test_tables_are_bit_identical_across_chunk_sizes(sweep_file, reference_table
     pd.testing.assert_frame_equal(t, reference_table, check_exact=True)
     num = reference_table.select_dtypes("number").columns
     assert np.array_equal(t[num].to_numpy(), reference_table[num].to_numpy(), equal_nan=True)
+
+
+def test_gain_set_reads_a_preset_file_as_simulate_gains_does(tmp_path, monkeypatch):
+    """A tuned preset file (quadblf tune's output format) in a sweep's gain_set: its gains,
+    on top of the preset it names, with single [gains] overriding it; another controller's
+    file is refused naming the file."""
+    from quadblf.control import BLF_MAMBO_GAINS
+
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "tuned").mkdir()
+    (tmp_path / "tuned" / "blf.toml").write_text(
+        'controller = "blf"\npreset = "mambo"\n[gains]\nk1 = 123.0\nk12 = 2.75\n'
+    )
+    text = (
+        "[[controllers]]\n"
+        'type = "blf"\ngain_set = "tuned/blf.toml"\n'
+        "[[controllers]]\n"
+        'name = "blf_k2"\ntype = "blf"\ngain_set = "tuned/blf.toml"\ngains = { k2 = 9.0 }\n'
+    )
+    import tomllib
+
+    spec = parse_sweep(tomllib.loads(text))
+    expect = dict(BLF_MAMBO_GAINS.to_dict(), k1=123.0, k12=2.75)  # written out here
+    assert spec.controllers[0].controller.gains.to_dict() == expect
+    assert spec.controllers[1].controller.gains.to_dict() == dict(expect, k2=9.0)
+    (tmp_path / "tuned" / "pid.toml").write_text('controller = "pid"\n[gains]\n')
+    with pytest.raises(ConfigError, match="pid.toml"):
+        parse_sweep(tomllib.loads('[[controllers]]\ntype = "blf"\ngain_set = "tuned/pid.toml"\n'))

@@ -18,8 +18,10 @@ A sweep file::
     [[controllers]]
     name = "adaptive"
     type = "adaptive"
-    gain_set = "mambo"        # a preset of the controller (quadblf gains lists them); default
-                              # its default preset; single gains in a [controllers.gains] table
+    gain_set = "mambo"        # a preset of the controller (quadblf gains lists them) or a
+                              # preset file ("tune-blf/blf.toml", as simulate --gains reads it);
+                              # default its default preset; single gains in a
+                              # [controllers.gains] table
     gamma = 0.05              # any adaptive setting
     [[controllers]]
     type = "blf"
@@ -254,10 +256,23 @@ def _controller(i: int, table: Any) -> ControllerEntry:
         names = ", ".join(cls.gains_class().names())
         raise ConfigError(f"{prefix}.gains", gains_table, f"a table of gains ({names})")
     if gain_set is not None and not isinstance(gain_set, str):
-        raise ConfigError(f"{prefix}.gain_set", gain_set, "a preset name")
-    kwargs["gains"] = registry.preset_gains(
-        cls, gain_set, gains_table, prefix=f"{prefix}.gains", preset_field=f"{prefix}.gain_set"
-    )
+        raise ConfigError(
+            f"{prefix}.gain_set", gain_set, "a preset name or a preset file (e.g. quadblf tune's)"
+        )
+    if isinstance(gain_set, str) and (gain_set.endswith(".toml") or "/" in gain_set):
+        # a preset file, as simulate --gains FILE reads it (relative to the working folder)
+        from ..config import load_preset_file
+
+        base = load_preset_file(gain_set, cls)
+        kwargs["gains"] = (
+            cls.gains_class().from_dict(dict(gains_table), prefix=f"{prefix}.gains", base=base)
+            if gains_table
+            else base
+        )
+    else:
+        kwargs["gains"] = registry.preset_gains(
+            cls, gain_set, gains_table, prefix=f"{prefix}.gains", preset_field=f"{prefix}.gain_set"
+        )
     outer = t.pop("outer_loop", None)
     if outer is not None:
         if not isinstance(outer, Mapping):

@@ -29,7 +29,7 @@ import pandas as pd
 
 from ..io import write_figure, write_json, write_text_atomic
 from ..sweep.run import _write_parquet_atomic
-from .objective import score_runs, simulate_candidates
+from .objective import score_runs, simulate_candidates, summary_row
 from .spec import TuneSpec
 
 __all__ = ["write_outputs", "preset_text", "validation_rows", "VALIDATION_COLUMNS"]
@@ -88,23 +88,13 @@ def validation_rows(
             sub = runs[runs["scenario"].isin(refs)]
             ev = score_runs(sub, len(ctrls), spec.objective)
             for c, label in enumerate(labels):
-                m = sub["candidate"].to_numpy() == c
-                r = sub[m]
                 rows.append(
                     {
                         "controller": name,
                         "gains": label,
                         "set": set_name,
                         "reference": ref,
-                        "runs": int(m.sum()),
-                        "infeasible": int(ev.n_infeasible[c]),
-                        "barrier_left": int((r["status"] == "barrier_left").sum()),
-                        "violations": int(r["violations"].fillna(0).sum()),
-                        "score": float(ev.score[c]),
-                        "objective": float(ev.value[c]),
-                        "tracking": float(ev.tracking[c]),
-                        "effort": float(ev.effort[c]),
-                        "saturation": float(ev.saturation[c]),
+                        **summary_row(ev, c),
                     }
                 )
     return rows

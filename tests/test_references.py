@@ -116,6 +116,7 @@ def test_reference_from_dict():
         "helix",
         "lemniscate",
         "attitude",
+        "table",
     }
 
 

@@ -133,6 +133,7 @@ def _fly_both(
     integrator=TIGHT,
     command="motor_speeds",
     exact_reference=False,
+    rotorpy_trajectory=None,
 ):
     ctrl = registry.make(name)
     res = simulate(
@@ -147,7 +148,7 @@ def _fly_both(
     bridge = B.RotorPyController(
         ctrl, vehicle=NO_JR, command=command, reference=reference if exact_reference else None
     )
-    traj = B.ReferenceTrajectory(reference)
+    traj = rotorpy_trajectory or B.ReferenceTrajectory(reference)
     s0 = B.paper_to_rotorpy_state(x0)
     s0["rotor_speeds"] = bridge.initial_rotor_speeds(0.0, s0, traj.update(0.0))
     mr = B.make_multirotor(
@@ -204,6 +205,19 @@ def test_closed_loop_circle_agrees_for_every_controller(name: str) -> None:
     tol = 1e-5 if registry.get(name).states_need_plant else 1e-7
     assert pos <= tol, pos
     assert att <= 100 * tol, att
+
+
+@pytest.mark.parametrize("name", ["backstepping", "blf"])
+def test_closed_loop_on_a_minimum_snap_trajectory_agrees(name: str) -> None:
+    """RotorPy flies its own minimum-snap trajectory; quadblf flies the table sampled
+    from it every 20 ms (the whole 4.5 s, from rest at the first waypoint)."""
+    traj = _minsnap()
+    ref = B.reference_from_rotorpy(traj)
+    x0 = ref.start_state(0.0)
+    pos, att, tracking = _fly_both(name, ref, x0, 4.4, rotorpy_trajectory=traj)
+    assert tracking > 1e-3  # a real manoeuvre
+    assert pos <= 1e-7, pos
+    assert att <= 1e-5, att
 
 
 def test_closed_loop_thrust_and_moment_commands_agree() -> None:
@@ -268,16 +282,79 @@ def test_reference_from_rotorpy_reproduces_its_flat_outputs(traj) -> None:
         assert got["yaw"] == want["yaw"] and got["yaw_dot"] == want["yaw_dot"]
 
 
-def test_reference_from_rotorpy_refuses_what_it_cannot_reproduce() -> None:
+def _minsnap():
+    from rotorpy.trajectories.minsnap import MinSnap
+
+    points = np.array([[0, 0, 0], [1, 0, 0.5], [1, 1, 1], [0, 1, 0.5], [0, 0, 0]], float)
+    return MinSnap(points, v_avg=1.0, verbose=False)
+
+
+def _sampled_trajectories():
     from rotorpy.trajectories.circular_traj import ThreeDCircularTraj
     from rotorpy.trajectories.lissajous_traj import TwoDLissajous
     from rotorpy.trajectories.speed_traj import ConstantSpeed
 
-    for traj, match in (
-        (ThreeDCircularTraj(), "horizontal circle"),  # default: radius 1 in z too
-        (ThreeDCircularTraj(radius=np.array([1, 1, 0]), yaw_bool=True), "yaw law"),
-        (TwoDLissajous(A=1, B=1, a=1, b=3), "figure-eight"),
-        (ConstantSpeed(np.zeros(3)), "ConstantSpeed"),
-    ):
-        with pytest.raises(ConfigError, match=match):
-            B.reference_from_rotorpy(traj)
+    return [
+        (_minsnap(), None),  # its own end: the last keyframe
+        (TwoDLissajous(A=1, B=1, a=1, b=3, height=1.0), 10.0),  # not a figure-eight
+        (ThreeDCircularTraj(radius=np.array([1.0, 1.0, 0.0]), freq=np.array([0.2, 0.2, 0.0])),
+         10.0),  # closed form, sampled here to test the sampling
+        (ConstantSpeed(np.zeros(3), dist=2.0, speed=1.0), 1.9),  # with a yaw law
+    ]  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    ("traj", "t_end"), _sampled_trajectories(), ids=lambda t: type(t).__name__ if t else "-"
+)
+def test_sampled_rotorpy_trajectories_follow_their_flat_outputs_between_samples(traj, t_end):
+    """RotorPy's ``update(t)`` at random times between the samples (every 20 ms)
+    against quadblf's compiled table: degree-9 Hermite pieces through exact
+    derivatives, so the error of the m-th derivative is rounding amplified by
+    about 1/h^m (see ``hermite_pieces``) plus (w h)^(10 - m), tiny here."""
+    ref = B.sampled_reference(traj, t_end=t_end)
+    end = t_end if t_end is not None else float(traj.t_keyframes[-1])
+    assert ref.t_end == pytest.approx(end, abs=1e-12)
+    mine = B.ReferenceTrajectory(ref)
+    tol = {"x": 1e-12, "x_dot": 1e-10, "x_ddot": 1e-8, "x_dddot": 1e-6, "x_ddddot": 1e-4}
+    for t in np.random.default_rng(7).uniform(0.0, end, 200):
+        want, got = traj.update(t), mine.update(t)
+        for key, atol in tol.items():
+            np.testing.assert_allclose(got[key], want[key], rtol=0, atol=atol, err_msg=key)
+        # yaw unwrapped in the table, RotorPy's wraps at +-pi
+        assert abs(math.remainder(got["yaw"] - float(want["yaw"]), 2 * math.pi)) < 1e-10
+        assert abs(got["yaw_dot"] - float(want["yaw_dot"])) < 1e-8
+
+
+def test_a_closed_form_trajectory_stays_exact_and_others_are_sampled() -> None:
+    from rotorpy.trajectories.circular_traj import ThreeDCircularTraj
+    from rotorpy.trajectories.lissajous_traj import TwoDLissajous
+
+    from quadblf.references import Circle as QCircle
+    from quadblf.references import Tabulated
+
+    horizontal = ThreeDCircularTraj(radius=np.array([1.0, 1.0, 0.0]))
+    assert isinstance(B.reference_from_rotorpy(horizontal), QCircle)
+    assert isinstance(B.reference_from_rotorpy(_minsnap()), Tabulated)
+    assert isinstance(B.reference_from_rotorpy(TwoDLissajous(b=3), t_end=2.0), Tabulated)
+    with pytest.raises(ConfigError, match="t_end"):  # no end of its own
+        B.reference_from_rotorpy(TwoDLissajous(b=3))
+    with pytest.raises(ConfigError, match="spacing"):
+        B.reference_from_rotorpy(_minsnap(), spacing=0.0)
+
+
+def test_inconsistent_flat_outputs_are_reported() -> None:
+    """RotorPy 3.0's ThreeDCircularTraj gives the z jerk with the wrong sign (z = c
+    + r sin(wt), jerk + r w^3 cos(wt)) and, with ``yaw_bool``, the yaw acceleration
+    with the wrong sign too; a constant-speed trajectory jumps at its turn. Each is
+    reported, naming the output."""
+    from rotorpy.trajectories.circular_traj import ThreeDCircularTraj
+    from rotorpy.trajectories.speed_traj import ConstantSpeed
+
+    with pytest.warns(RuntimeWarning, match=r"x_dddot\[2\]"):
+        B.sampled_reference(ThreeDCircularTraj(), t_end=5.0)  # default: radius 1 in z
+    with pytest.warns(RuntimeWarning, match="yaw_ddot"):
+        B.sampled_reference(
+            ThreeDCircularTraj(radius=np.array([1.0, 1.0, 0.0]), yaw_bool=True), t_end=5.0
+        )
+    with pytest.warns(RuntimeWarning, match=r"x_dot\[0\]"):
+        B.sampled_reference(ConstantSpeed(np.zeros(3), dist=2.0, speed=1.0), t_end=3.0)

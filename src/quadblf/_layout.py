@@ -64,6 +64,11 @@ REF_CIRCLE = 3
 REF_HELIX = 4
 REF_LEMNISCATE = 5
 REF_ATTITUDE = 6
+REF_TABLE = 7  # piecewise polynomial; its table follows the NR header slots
+REF_KINDS = 8
+# table header slots of a REF_TABLE vector R (its breaks and coefficients start at R[NR])
+R_TAB_N = 6  # number of segments n
+R_TAB_K = 7  # coefficients per polynomial (degree + 1)
 
 # --- controller vector C ----------------------------------------------------
 C_KIND = 0

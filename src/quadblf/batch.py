@@ -138,8 +138,10 @@ class BatchInputs:
         Plant vectors (:func:`~quadblf.dynamics.pack_plant`).
     C : (N, NC)
         Controller vectors (:meth:`Controller.pack`).
-    R : (N, NR)
-        Reference vectors (:meth:`Reference.pack`).
+    R : (N, >= NR)
+        Reference vectors (:meth:`Reference.pack`); a table reference
+        (:class:`~quadblf.references.Tabulated`) is longer than ``NR``, and
+        shorter rows are zero-padded to the longest.
     y0 : (N, NY)
         Augmented initial states: 16 plant states (rigid-body slots 1, 3, 5 hold
         body rates with the rigid-body plant), then ``C[:, C_NXC]`` controller
@@ -207,7 +209,7 @@ def pack_runs(
         raise ConfigError("runs", runs, "at least one Run")
     P = np.empty((n, L.NP))
     C = np.empty((n, L.NC))
-    R = np.empty((n, L.NR))
+    packed: list[np.ndarray] = []
     x0 = np.empty((n, L.NX))
     extra = np.zeros((n, L.NXC_MAX - L.NXC_FILTER))
     bounds = np.empty((n, 6, 2))
@@ -230,7 +232,7 @@ def pack_runs(
         ref, plant = run.reference, run.plant
         P[i] = cached(("P", veh, plant), lambda veh=veh, plant=plant: pack_plant(veh, plant))
         C[i] = cached(("C", ctrl, veh), lambda ctrl=ctrl, veh=veh: ctrl.pack(veh))
-        R[i] = cached(("R", ref), ref.pack)
+        packed.append(cached(("R", ref), ref.pack))
         x0[i] = run.x0
         ex = cached(("X", ctrl, veh), lambda ctrl=ctrl, veh=veh: ctrl.extra_initial_state(veh))
         extra[i, : ex.size] = ex
@@ -238,6 +240,10 @@ def pack_runs(
             ("B", ctrl, constraints),
             lambda ctrl=ctrl: _default_constraints(ctrl, constraints).bounds(),
         )
+    # a table reference is longer than NR: every row as wide as the widest, zero-padded
+    R = np.zeros((n, max(len(r) for r in packed)))
+    for i, r in enumerate(packed):
+        R[i, : len(r)] = r
     y0 = initial_states(P, C, R, x0, extra, t0=t0)
     return BatchInputs(P=P, C=C, R=R, y0=y0, bounds=bounds)
 
@@ -443,6 +449,24 @@ def _wind_inputs(inputs: BatchInputs, P: np.ndarray) -> tuple[np.ndarray, np.nda
     return wind, index
 
 
+def _check_tables(R: np.ndarray) -> None:
+    """Each table reference's header against its row: the kernel reads what it says."""
+    names = {L.R_TAB_N: "segments", L.R_TAB_K: "coefficients per segment"}
+    for i in np.nonzero(R[:, L.R_KIND] == L.REF_TABLE)[0]:
+        n, k = R[i, L.R_TAB_N], R[i, L.R_TAB_K]
+        for j, v in ((L.R_TAB_N, n), (L.R_TAB_K, k)):
+            if not (v >= 1 and v == int(v)):
+                raise ConfigError(f"R[{i}, {names[j]}]", float(v), "an integer >= 1")
+        need = L.NR + int(n) + 1 + 4 * int(n) * int(k)
+        if R.shape[1] < need:
+            raise ConfigError(
+                f"R[{i}]", R.shape[1], f">= {need} columns (its table of {int(n)} segments)"
+            )
+        breaks = R[i, L.NR : L.NR + int(n) + 1]
+        if not np.all(np.diff(breaks) > 0.0):
+            raise ConfigError(f"R[{i}, breaks]", breaks.tolist()[:5], "strictly increasing times")
+
+
 def _validate(
     P: np.ndarray, C: np.ndarray, R: np.ndarray, y0: np.ndarray, bounds: np.ndarray, tilt: float
 ) -> list[tuple[type[Controller], np.ndarray]]:
@@ -487,8 +511,9 @@ def _validate(
     mt = C[:, L.C_MAXTILT]
     _check_col("C", C, L.C_MAXTILT, _C_NAMES, (mt > 0.0) & (mt < math.pi / 2), "in (0, pi/2)")
     rk = R[:, L.R_KIND]
-    ok = np.isin(rk, np.arange(L.REF_ATTITUDE + 1))
-    _check_col("R", R, L.R_KIND, {L.R_KIND: "kind"}, ok, f"a REF_* kind in [0, {L.REF_ATTITUDE}]")
+    ok = np.isin(rk, np.arange(L.REF_KINDS))
+    _check_col("R", R, L.R_KIND, {L.R_KIND: "kind"}, ok, f"a REF_* kind in [0, {L.REF_KINDS - 1}]")
+    _check_tables(R)
     lo, hi = bounds[:, :, 0], bounds[:, :, 1]
     bad = np.argwhere(~((lo < 0.0) & (hi > 0.0)))
     if bad.size:
@@ -1051,7 +1076,7 @@ def simulate_arrays(
     if n == 0:
         raise ConfigError("P", P.shape, "at least one run")
     C = _as_stack("C", inputs.C, n, L.NC)
-    R = _as_stack("R", inputs.R, n, L.NR)
+    R = _as_stack("R", inputs.R, n, L.NR, at_least=True)
     y0 = _as_stack("y0", inputs.y0, n, L.NXP + int(np.max(C[:, L.C_NXC], initial=0)), at_least=True)
     if y0.shape[1] > NY:
         raise ConfigError("y0", y0.shape, f"at most {NY} columns")
@@ -1063,6 +1088,10 @@ def simulate_arrays(
     if bounds.shape != (n, 6, 2):
         raise ConfigError("bounds", bounds.shape, f"shape ({n}, 6, 2)")
     groups = _validate(P, C, R, y0, bounds, settings.tilt_limit)
+    if backend == "cuda" and R.shape[1] > L.NR:  # the GPU kernel holds R in NR registers
+        raise ConfigError(
+            "R", R.shape, f"{L.NR} columns on backend 'cuda' (a table reference runs on 'cpu')"
+        )
     wind, wind_index = _wind_inputs(inputs, P)
     tol = check_positive("tol", tol, "m")
     steady_last = check_positive("steady_last", steady_last, "s")

@@ -13,6 +13,7 @@ the simulator can call it inside its compiled loop.
 
 from __future__ import annotations
 
+import hashlib
 import math
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, fields
@@ -33,6 +34,7 @@ __all__ = [
     "Helix",
     "Lemniscate",
     "AttitudeTrajectory",
+    "Tabulated",
     "REFERENCES",
     "reference_from_dict",
 ]
@@ -137,9 +139,64 @@ def reference_kernel(R: np.ndarray, t: float, r: np.ndarray) -> None:
         _const_axis(r, L.REF_Z, R[3])
         _sin3(r, L.REF_ATT, R[6], R[7], R[7] * t + R[8])
         _sin3(r, L.REF_ATT + 3, R[9], R[10], R[10] * t + R[11])
+    elif kind == L.REF_TABLE:
+        _table(R, t, r)
     else:
         for j in range(L.NREF):
             r[j] = math.nan
+
+
+@jit
+def _poly_derivative(R: np.ndarray, base: int, k: int, s: float, m: int) -> float:
+    """The ``m``-th derivative at ``s`` of ``sum_j R[base + j] s**j`` (``j < k``)."""
+    acc = 0.0
+    for j in range(k - 1, m - 1, -1):
+        f = 1.0
+        for i in range(j - m + 1, j + 1):
+            f *= i
+        acc = acc * s + f * R[base + j]
+    return acc
+
+
+@jit
+def _table(R: np.ndarray, t: float, r: np.ndarray) -> None:
+    """A :class:`Tabulated` reference: ``R[NR:]`` holds the ``n + 1`` breaks, then
+    the ascending-power coefficients (``k`` per segment, in the segment's own
+    ``s = (t - t_i) / (t_{i+1} - t_i)``) of x, y, z and yaw, segment after
+    segment. Outside the breaks it holds the end point, with zero derivatives."""
+    n = int(R[L.R_TAB_N])
+    k = int(R[L.R_TAB_K])
+    b = L.NR
+    hold = t < R[b] or t >= R[b + n]
+    if t < R[b]:
+        i = 0
+        s = 0.0
+    elif t >= R[b + n]:
+        i = n - 1
+        s = 1.0
+    else:  # breaks[i] <= t < breaks[i + 1], by bisection
+        lo = 0
+        hi = n
+        while hi - lo > 1:
+            mid = (lo + hi) // 2
+            if R[b + mid] <= t:
+                lo = mid
+            else:
+                hi = mid
+        i = lo
+        s = (t - R[b + i]) / (R[b + i + 1] - R[b + i])
+    inv_h = 1.0 / (R[b + i + 1] - R[b + i])
+    c0 = b + n + 1
+    for ch in range(4):
+        base = c0 + (ch * n + i) * k
+        slot = L.REF_PSI if ch == 3 else L.REF_X + 5 * ch
+        scale = 1.0
+        for m in range(3 if ch == 3 else 5):
+            if hold and m > 0:
+                r[slot + m] = 0.0
+            else:
+                r[slot + m] = scale * _poly_derivative(R, base, k, s, m)
+            scale *= inv_h
 
 
 @dataclass(frozen=True)
@@ -502,9 +559,322 @@ class AttitudeTrajectory(Reference):
         )
 
 
+_TABLE_COLUMNS = {
+    # column -> (channel, derivative order); channels x, y, z, yaw
+    **{a: (i, 0) for i, a in enumerate("xyz")},
+    **{f"{p}{a}": (i, m) for m, p in enumerate("vajs", 1) for i, a in enumerate("xyz")},
+    "yaw": (3, 0),
+    "yaw_rate": (3, 1),
+    "yaw_acceleration": (3, 2),
+}
+_SPLINE_DEGREE = 5  # samples without derivatives: a C4 quintic spline (snap continuous)
+
+
+@dataclass(frozen=True, eq=False)
+class Tabulated(Reference):
+    """A reference given by samples: a piecewise polynomial through them.
+
+    ``file`` names a CSV file with a header row: ``t`` (s, increasing) and ``x, y,
+    z`` (m, z positive down) are required; ``yaw`` (rad) is optional (default
+    0). Samples with derivatives (``vx, vy, vz``, then ``ax .. az``, ``jx .. jz``,
+    ``sx .. sz``; ``yaw_rate``, ``yaw_acceleration``) are joined by Hermite
+    polynomials matching every given derivative at both ends of each interval
+    (degree 9 with all four); positions alone by a quintic interpolating spline.
+    Before the first sample and after the last the reference holds that point
+    with zero derivatives. A relative ``file`` is read from the current folder
+    (as a preset file is). In Python, :meth:`from_samples` builds one from arrays.
+    """
+
+    kind: ClassVar[int] = L.REF_TABLE
+    name: ClassVar[str] = "table"
+    file: str = ""
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.file, str):
+            raise ConfigError("reference.file", self.file, "the path of a CSV file (a string)")
+        if getattr(self, "_breaks", None) is not None:  # built by from_samples
+            return
+        if not self.file:
+            raise ConfigError(
+                "reference.file", self.file, "a CSV file with columns t, x, y, z [, yaw, ...]"
+            )
+        t, channels = _read_table_file(self.file)
+        self._set(*_fit_table(t, channels, "reference.file"))
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, Tabulated):
+            return NotImplemented
+        return self.file == other.file and np.array_equal(self.pack(), other.pack())
+
+    def __hash__(self) -> int:
+        return hash((self.file, self.pack().tobytes()))
+
+    def _set(self, breaks: np.ndarray, coef: np.ndarray) -> None:
+        object.__setattr__(self, "_breaks", breaks)
+        object.__setattr__(self, "_coef", coef)
+
+    @classmethod
+    def from_samples(
+        cls,
+        t: Any,
+        position: Any,
+        *,
+        velocity: Any = None,
+        acceleration: Any = None,
+        jerk: Any = None,
+        snap: Any = None,
+        yaw: Any = None,
+        yaw_rate: Any = None,
+        yaw_acceleration: Any = None,
+    ) -> Tabulated:
+        """The reference through samples given as arrays (see the class for how).
+
+        Parameters
+        ----------
+        t : (n,) s
+            Strictly increasing sample times.
+        position : (n, 3) m
+            ``(x, y, z)``, z positive down.
+        velocity, acceleration, jerk, snap : (n, 3), optional
+            Derivatives at the samples; each needs the ones before it.
+        yaw, yaw_rate, yaw_acceleration : (n,), optional
+            rad, rad/s, rad/s^2 (default: yaw 0).
+
+        Raises
+        ------
+        ConfigError
+            Naming the first array that is not finite, of the wrong shape, or
+            given without the derivatives below it.
+        """
+        tt = _float_array("t", t)
+        n = tt.shape[0] if tt.ndim == 1 else 0
+        channels: dict[tuple[int, int], np.ndarray] = {}
+        for m, (key, value) in enumerate(
+            zip(("position", "velocity", "acceleration", "jerk", "snap"),
+                (position, velocity, acceleration, jerk, snap), strict=True)
+        ):  # fmt: skip
+            if value is None:
+                continue
+            a = _float_array(key, value)
+            if a.shape != (n, 3):
+                raise ConfigError(key, a.shape, f"shape ({n}, 3), one row per time in t")
+            for i in range(3):
+                channels[(i, m)] = a[:, i]
+        for m, (key, value) in enumerate(
+            zip(("yaw", "yaw_rate", "yaw_acceleration"), (yaw, yaw_rate, yaw_acceleration),
+                strict=True)
+        ):  # fmt: skip
+            if value is not None:
+                a = _float_array(key, value)
+                if a.shape != (n,):
+                    raise ConfigError(key, a.shape, f"shape ({n},), one value per time in t")
+                channels[(3, m)] = a
+        if (0, 0) not in channels:
+            raise ConfigError("position", None, "the (n, 3) positions at the times t")
+        self = cls.__new__(cls)
+        object.__setattr__(self, "file", "")
+        self._set(*_fit_table(tt, channels, "t"))
+        return self
+
+    @property
+    def breaks(self) -> np.ndarray:
+        """The sample times: the polynomial pieces' ends (s)."""
+        return self._breaks.copy()  # type: ignore[attr-defined]
+
+    @property
+    def t_end(self) -> float:
+        """The last sample's time (s), after which the reference holds its end point."""
+        return float(self._breaks[-1])  # type: ignore[attr-defined]
+
+    @property
+    def discontinuities(self) -> tuple[float, ...]:
+        end = self.evaluate(np.nextafter(self.t_end, -np.inf))
+        moving = [end.velocity, end.acceleration, end.jerk, end.snap, end.yaw_rate]
+        return (self.t_end,) if any(np.any(v != 0.0) for v in moving) else ()
+
+    def _base(self) -> tuple[float, float, float]:
+        c = self._coef  # type: ignore[attr-defined]
+        return (float(c[0, 0, 0]), float(c[1, 0, 0]), float(c[2, 0, 0]))
+
+    def pack(self) -> np.ndarray:
+        """The parameter vector: the NR header slots, then breaks and coefficients
+        (see :func:`_table`), shape ``(NR + n + 1 + 4 n k,)``."""
+        b, c = self._breaks, self._coef  # type: ignore[attr-defined]
+        n, k = c.shape[1], c.shape[2]
+        R = np.zeros(L.NR + n + 1 + c.size)
+        R[L.R_KIND] = self.kind
+        R[1:4] = self._base()
+        R[4] = c[3, 0, 0]
+        R[L.R_TAB_N] = n
+        R[L.R_TAB_K] = k
+        R[L.NR : L.NR + n + 1] = b
+        R[L.NR + n + 1 :] = c.ravel()
+        return R
+
+    def to_dict(self) -> dict[str, Any]:
+        """``type`` and ``file``, with the SHA-256 of the packed table (what was flown)."""
+        digest = hashlib.sha256(self.pack().tobytes()).hexdigest()
+        return {"type": self.name, "file": self.file, "sha256": digest}
+
+
+def _float_array(name: str, value: Any) -> np.ndarray:
+    try:
+        return np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise ConfigError(name, type(value).__name__, "an array of numbers") from None
+
+
+def _read_table_file(path: str) -> tuple[np.ndarray, dict[tuple[int, int], np.ndarray]]:
+    """A :class:`Tabulated` reference's CSV file: times and columns by (channel, order)."""
+    import csv
+
+    try:
+        with open(path, newline="", encoding="utf-8") as fh:
+            rows = list(csv.reader(fh))
+    except (OSError, UnicodeDecodeError) as exc:
+        detail = getattr(exc, "strerror", None) or type(exc).__name__
+        raise ConfigError("reference.file", path, f"a readable CSV file ({detail})") from None
+    if not rows:
+        raise ConfigError("reference.file", path, "a CSV file with a header row t, x, y, z")
+    header = [h.strip() for h in rows[0]]
+    for h in header:
+        if h != "t" and h not in _TABLE_COLUMNS:
+            allowed = "t, " + ", ".join(_TABLE_COLUMNS)
+            raise ConfigError(f"reference.file column {h!r}", path, f"columns among {allowed}")
+    if len(set(header)) != len(header):
+        raise ConfigError("reference.file", path, "each column once")
+    for need in ("t", "x", "y", "z"):
+        if need not in header:
+            raise ConfigError(f"reference.file column {need!r}", path, "a column t, x, y and z")
+    data = np.empty((len(rows) - 1, len(header)))
+    for r, row in enumerate(rows[1:], start=2):
+        if len(row) != len(header):
+            raise ConfigError(f"reference.file line {r}", path, f"{len(header)} values")
+        for j, v in enumerate(row):
+            try:
+                data[r - 2, j] = float(v)
+            except ValueError:
+                raise ConfigError(f"reference.file line {r}, {header[j]}", v, "a number") from None
+    cols = dict(zip(header, data.T, strict=True))
+    t = cols.pop("t")
+    return t, {_TABLE_COLUMNS[h]: v for h, v in cols.items()}
+
+
+def _fit_table(
+    t: np.ndarray, channels: dict[tuple[int, int], np.ndarray], where: str
+) -> tuple[np.ndarray, np.ndarray]:
+    """Breaks ``(n + 1,)`` and ascending coefficients ``(4, n, k)`` through the samples.
+
+    ``channels[(c, m)]``: the ``m``-th derivative of channel ``c`` (x, y, z,
+    yaw) at ``t``. Each channel's orders must be 0, 1, .. without gaps; a
+    channel with derivatives is joined by Hermite polynomials
+    (:func:`hermite_pieces`), one without by a quintic interpolating spline
+    (:func:`scipy.interpolate.make_interp_spline`), written as its Hermite
+    pieces through its value, slope and curvature at the samples.
+    """
+    from scipy.interpolate import make_interp_spline
+
+    if t.ndim != 1 or t.size < 2:
+        raise ConfigError(where, t.shape, "at least two sample times")
+    if not np.all(np.isfinite(t)) or not np.all(np.diff(t) > 0.0):
+        raise ConfigError(where, "t", "finite, strictly increasing sample times (s)")
+    for (c, m), v in channels.items():
+        if not np.all(np.isfinite(v)):
+            i = int(np.argmin(np.isfinite(v)))
+            name = (*"xyz", "yaw")[c] + (f" derivative {m}" if m else "")
+            raise ConfigError(f"{where}: {name} at t = {t[i]:g} s", float(v[i]), "a finite number")
+    ders: list[np.ndarray | None] = []  # per channel: (n + 1, q + 1) derivatives at t
+    for c in range(4):
+        orders = sorted(m for (cc, m) in channels if cc == c)
+        if not orders:  # yaw not given: zero
+            ders.append(None)
+            continue
+        if orders != list(range(len(orders))):
+            name = (*"xyz", "yaw")[c]
+            raise ConfigError(
+                where, f"{name} derivatives {orders}", "every derivative below the highest given"
+            )
+        if len(orders) == 1:
+            if t.size <= _SPLINE_DEGREE:
+                raise ConfigError(
+                    where, t.size, f"at least {_SPLINE_DEGREE + 1} samples (or their derivatives)"
+                )
+            # the quintic spline's value, slope and curvature at the samples determine
+            # each of its pieces: the Hermite pieces below are that spline
+            spl = make_interp_spline(t, channels[(c, 0)], k=_SPLINE_DEGREE)
+            ders.append(np.stack([channels[(c, 0)], spl(t, nu=1), spl(t, nu=2)], axis=1))
+        else:
+            ders.append(np.stack([channels[(c, m)] for m in orders], axis=1))
+    k = max(2 * d.shape[1] for d in ders if d is not None)
+    coef = np.zeros((4, t.size - 1, k))
+    for c, d in enumerate(ders):
+        if d is not None:
+            coef[c, :, : 2 * d.shape[1]] = hermite_pieces(t, d)
+    return t.copy(), coef
+
+
+def hermite_pieces(t: np.ndarray, d: np.ndarray) -> np.ndarray:
+    """Coefficients of the Hermite pieces through derivatives ``d`` at times ``t``.
+
+    Parameters
+    ----------
+    t : (n + 1,)
+        Strictly increasing times.
+    d : (n + 1, q + 1)
+        ``d[i, m]``: the ``m``-th derivative at ``t[i]``.
+
+    Returns
+    -------
+    (n, 2 q + 2)
+        Piece ``i`` is ``sum_j a[i, j] s**j`` in ``s = (t - t_i) / h_i``
+        (``h_i = t_{i+1} - t_i``), the polynomial of degree ``2 q + 1`` with
+        the given derivatives at both ends.
+
+    Notes
+    -----
+    Each piece is solved in its own scaled variable and relative to its start
+    value (the end's value enters only as the difference ``d[i+1, 0] -
+    d[i, 0]``), so the high coefficients come from the small differences of
+    the data and not from cancellation between large numbers: a degree-9
+    piece of 20 ms through positions of order 1 m then gives its fourth
+    derivative to about 1e-5 m/s^4 instead of 1e-3 (power or Bernstein
+    coefficients of the unshifted positions).
+    """
+    q = d.shape[1] - 1
+    h = np.diff(t)[:, None]
+    scale = h ** np.arange(q + 1)  # d^m/ds^m = h^m d^m/dt^m
+    d0, d1 = d[:-1] * scale, d[1:] * scale
+    fact = np.array([math.factorial(m) for m in range(q + 1)], dtype=float)
+    lo = d0 / fact  # a_m = (d^m f/ds^m)(0) / m!, m <= q
+    lo[:, 0] = 0.0  # relative to the start value
+    end = d1.copy()
+    end[:, 0] -= d[:-1, 0]
+    # at s = 1: sum_j a_j j!/(j-m)! = end_m; the unknowns are a_{q+1} .. a_{2q+1}
+    j_hi = np.arange(q + 1, 2 * q + 2)
+    j_lo = np.arange(q + 1)
+
+    def falling(j: np.ndarray) -> np.ndarray:
+        return np.array([[math.perm(int(jj), m) for jj in j] for m in range(q + 1)], dtype=float)
+
+    rhs = end - lo @ falling(j_lo).T
+    a_hi = np.linalg.solve(falling(j_hi), rhs.T).T
+    out = np.concatenate([lo, a_hi], axis=1)
+    out[:, 0] = d[:-1, 0]
+    return out
+
+
 REFERENCES: dict[str, type[Reference]] = {
     cls.name: cls
-    for cls in (Hover, Step, PaperTrajectory, Circle, Helix, Lemniscate, AttitudeTrajectory)
+    for cls in (
+        Hover,
+        Step,
+        PaperTrajectory,
+        Circle,
+        Helix,
+        Lemniscate,
+        AttitudeTrajectory,
+        Tabulated,
+    )
 }
 """Reference classes by their CLI/config name."""
 
@@ -513,11 +883,14 @@ def reference_from_dict(data: dict[str, Any], *, default: str = "paper") -> Refe
     """Build a reference from a mapping such as a TOML table.
 
     ``type`` names the reference (one of :data:`REFERENCES`); other keys are
-    its fields. Unknown keys raise :class:`ConfigError`.
+    its fields. Unknown keys raise :class:`ConfigError`. A ``table`` may carry
+    the ``sha256`` its :meth:`Tabulated.to_dict` recorded: a file that has
+    changed since is refused.
     """
     data = dict(data)
     name = check_name("reference.type", data.pop("type", default), REFERENCES)
     cls = REFERENCES[name]
+    digest = data.pop("sha256", None) if cls is Tabulated else None
     known = {f.name for f in fields(cls)}
     for key, value in data.items():
         if key not in known:
@@ -526,7 +899,15 @@ def reference_from_dict(data: dict[str, Any], *, default: str = "paper") -> Refe
                 value,
                 f"a field of the {name!r} reference: " + ", ".join(sorted(known)),
             )
-    return cls(**data)
+    ref = cls(**data)
+    if digest is not None and ref.to_dict()["sha256"] != digest:
+        raise ConfigError(
+            "reference.sha256",
+            digest,
+            f"the digest of the table in {ref.to_dict()['file']!r} "
+            "(the file has changed since the run that recorded it)",
+        )
+    return ref
 
 
 def markdown_table() -> str:
@@ -537,7 +918,9 @@ def markdown_table() -> str:
     rows = ["| `type` | keys (defaults) | what it is |", "| --- | --- | --- |"]
     for name, cls in REFERENCES.items():
         keys = ", ".join(
-            f"`{f.name}` = {list(f.default) if isinstance(f.default, tuple) else f.default}"
+            f"`{f.name}` (required)"
+            if f.default == ""
+            else f"`{f.name}` = {list(f.default) if isinstance(f.default, tuple) else f.default}"
             for f in fields(cls)
         )
         doc = (cls.__doc__ or "").strip().split("\n\n")[0].replace("\n", " ")

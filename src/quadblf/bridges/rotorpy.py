@@ -30,6 +30,7 @@ only numpy.
 from __future__ import annotations
 
 import math
+import warnings
 from collections.abc import Mapping
 from typing import Any, Literal
 
@@ -42,7 +43,7 @@ from ..control.registry import check_registered
 from ..dynamics import PlantSettings, actuate, body_to_euler_rates, euler_to_body_rates, pack_plant
 from ..errors import ConfigError, check_positive
 from ..parameters import MAMBO, VehicleParams
-from ..references import Circle, Hover, Lemniscate, Reference, reference_kernel
+from ..references import Circle, Hover, Lemniscate, Reference, Tabulated, reference_kernel
 from ..status import Status
 
 __all__ = [
@@ -55,6 +56,7 @@ __all__ = [
     "paper_to_rotorpy_state",
     "rotorpy_to_paper_state",
     "reference_vector",
+    "sampled_reference",
     "rotor_positions",
     "rotorpy_params",
     "make_multirotor",
@@ -421,23 +423,44 @@ class ReferenceTrajectory:
         return flat_output_of(self._r)
 
 
-def reference_from_rotorpy(trajectory: Any) -> Reference:
-    """The quadblf reference that reproduces a RotorPy trajectory exactly.
+def reference_from_rotorpy(
+    trajectory: Any, *, t_end: float | None = None, spacing: float = 0.02
+) -> Reference:
+    """The quadblf reference that follows a RotorPy trajectory (z flips sign).
 
-    Supported: ``HoverTraj`` (fixed yaw) -> :class:`~quadblf.references.Hover`;
-    ``ThreeDCircularTraj`` with equal x and y radii and frequencies, no
-    vertical motion and fixed yaw -> :class:`~quadblf.references.Circle`;
-    ``TwoDLissajous`` with ``B = A/2``, ``b = 2a``, ``delta = 0`` and fixed yaw
-    (a figure-eight) -> :class:`~quadblf.references.Lemniscate`. z flips sign.
-    The compiled references have no kind for RotorPy's other trajectories
-    (minimum snap, other Lissajous figures, constant speed, yaw laws); a
-    :class:`RotorPyController` follows any of them in RotorPy, since it reads
-    the flat output RotorPy hands it.
+    Exact closed forms where quadblf has one: ``HoverTraj`` (fixed yaw) ->
+    :class:`~quadblf.references.Hover`; ``ThreeDCircularTraj`` with equal x
+    and y radii and frequencies, no vertical motion and fixed yaw ->
+    :class:`~quadblf.references.Circle`; ``TwoDLissajous`` with ``B = A/2``,
+    ``b = 2a``, ``delta = 0`` and fixed yaw (a figure-eight) ->
+    :class:`~quadblf.references.Lemniscate`.
+
+    Any other trajectory (minimum snap, other Lissajous figures, constant
+    speed, yaw laws, a class of your own with ``update(t)``) becomes a
+    :class:`~quadblf.references.Tabulated` reference: its flat output is
+    sampled every ``spacing`` seconds from 0 to ``t_end`` (and at a
+    minimum-snap trajectory's keyframes), and the samples are joined by
+    degree-9 Hermite polynomials matching position, velocity, acceleration,
+    jerk and snap (yaw, its rate and acceleration by quintic ones) at both ends
+    of each interval. A smooth trajectory is then followed to rounding error
+    between samples; a jump (a constant-speed trajectory's reversal) is
+    smoothed over one interval. Yaw is unwrapped first.
+
+    Parameters
+    ----------
+    trajectory : RotorPy trajectory
+        Anything with ``update(t)`` returning RotorPy's flat output.
+    t_end : float, optional
+        Last sample time (s); default a minimum-snap trajectory's last
+        keyframe. Needed for any other sampled trajectory.
+    spacing : float
+        Sample spacing (s), > 0.
 
     Raises
     ------
     ConfigError
-        For a trajectory this function cannot reproduce, saying why.
+        For a ``t_end`` or ``spacing`` out of range, or a flat output that is
+        not finite.
     """
     kind = type(trajectory).__name__
     yaw_law = getattr(trajectory, "_yaw_traj", None) is not None or getattr(
@@ -456,11 +479,6 @@ def reference_from_rotorpy(trajectory: Any) -> Reference:
                 radius=float(rad[0]),
                 omega=float(2.0 * math.pi * freq[0]),
             )
-        raise ConfigError(
-            "trajectory",
-            f"ThreeDCircularTraj(radius={rad.tolist()}, freq={freq.tolist()})",
-            "a horizontal circle: equal x and y radius and frequency, zero z radius",
-        )
     if kind == "TwoDLissajous" and not yaw_law:
         amp_x, amp_y = float(trajectory.A), float(trajectory.B)
         wx, wy = float(trajectory.a), float(trajectory.b)
@@ -474,17 +492,81 @@ def reference_from_rotorpy(trajectory: Any) -> Reference:
                 a=amp_x,
                 omega=wx,
             )
-        raise ConfigError(
-            "trajectory",
-            f"TwoDLissajous(A={amp_x}, B={amp_y}, a={wx}, b={wy}, delta={trajectory.delta})",
-            "a figure-eight: B = A/2, b = 2a, delta = 0 (quadblf's Lemniscate)",
+    return sampled_reference(trajectory, t_end=t_end, spacing=spacing)
+
+
+INCONSISTENT = 1e-2
+"""Largest mismatch, relative to the derivative's own size over one interval,
+between a flat output's derivative and the change of the output below it (see
+:func:`sampled_reference`)."""
+
+
+def _check_consistent(t: np.ndarray, f: np.ndarray, df: np.ndarray, key: str, kind: str) -> None:
+    """Warn where the samples of ``df`` are not the derivative of those of ``f``.
+
+    By the trapezoidal rule, ``f[i+1] - f[i] = h (df[i] + df[i+1]) / 2`` up to
+    ``h^3/12`` times the largest second derivative of ``df``: for a smooth
+    trajectory sampled finely the mismatch is a small fraction (about
+    ``(w h)^2 / 12`` at frequency ``w``) of ``h max|df|``; a derivative of the
+    wrong sign or a jump makes it of order 1.
+    """
+    h = np.diff(t).reshape((-1,) + (1,) * (f.ndim - 1))
+    gap = np.abs(np.diff(f, axis=0) - 0.5 * h * (df[1:] + df[:-1]))
+    size = np.max(h * 0.5 * (np.abs(df[1:]) + np.abs(df[:-1])), axis=0)
+    size = np.maximum(size, np.max(np.abs(f), axis=0) * 1e-12 + 1e-300)
+    ratio = np.atleast_1d(np.max(gap, axis=0) / size)
+    worst = int(np.argmax(ratio))
+    if ratio[worst] > INCONSISTENT:
+        comp = f"[{worst}]" if f.ndim > 1 else ""
+        i = int(np.argmax(gap[:, worst] if f.ndim > 1 else gap))
+        warnings.warn(
+            f"{kind}'s {key}{comp} is not the derivative of the output below it (mismatch "
+            f"{ratio[worst]:.2g} of its size, largest near t = {t[i]:.4g} s): the flat outputs "
+            "are inconsistent, or jump, or the spacing is too coarse; the table follows the "
+            "samples as given (z in quadblf's z-down frame)",
+            RuntimeWarning,
+            stacklevel=3,
         )
-    raise ConfigError(
-        "trajectory",
-        kind + (" with a yaw law" if yaw_law else ""),
-        "HoverTraj, a horizontal ThreeDCircularTraj or a figure-eight TwoDLissajous, with "
-        "fixed yaw (no compiled quadblf reference reproduces the others; fly them with "
-        "RotorPyController, which reads RotorPy's flat output)",
+
+
+def sampled_reference(
+    trajectory: Any, *, t_end: float | None = None, spacing: float = 0.02
+) -> Tabulated:
+    """A RotorPy trajectory sampled into a :class:`~quadblf.references.Tabulated`
+    reference (what :func:`reference_from_rotorpy` does for the trajectories it
+    has no closed form for; same arguments)."""
+    spacing = check_positive("spacing", spacing, "s")
+    keys = np.asarray(getattr(trajectory, "t_keyframes", []), dtype=float).ravel()
+    if t_end is None:
+        if keys.size < 2 or not np.all(np.isfinite(keys)):
+            raise ConfigError(
+                "t_end",
+                None,
+                f"the end time (s) of the samples of a {type(trajectory).__name__} "
+                "(only a minimum-snap trajectory gives its own)",
+            )
+        t_end = float(keys[-1])
+    t_end = check_positive("t_end", t_end, "s")
+    n = max(1, math.ceil(t_end / spacing - 1e-9))
+    t = np.union1d(np.linspace(0.0, t_end, n + 1), keys[(keys > 0.0) & (keys < t_end)])
+    t = t[np.r_[True, np.diff(t) > 1e-9 * spacing]]  # a keyframe on the grid, once
+    rows = np.array([reference_vector(trajectory.update(float(ti))) for ti in t])
+    d = [rows[:, [L.REF_X + m, L.REF_Y + m, L.REF_Z + m]] for m in range(5)]
+    yaw = np.unwrap(rows[:, L.REF_PSI])
+    yaws = [yaw, rows[:, L.REF_PSI + 1], rows[:, L.REF_PSI + 2]]
+    for chain, names in ((d, _FLAT_KEYS), (yaws, ("yaw", "yaw_dot", "yaw_ddot"))):
+        for m in range(1, len(chain)):
+            _check_consistent(t, chain[m - 1], chain[m], names[m], type(trajectory).__name__)
+    return Tabulated.from_samples(
+        t,
+        d[0],
+        velocity=d[1],
+        acceleration=d[2],
+        jerk=d[3],
+        snap=d[4],
+        yaw=yaw,
+        yaw_rate=rows[:, L.REF_PSI + 1],
+        yaw_acceleration=rows[:, L.REF_PSI + 2],
     )
 
 

@@ -345,109 +345,48 @@ def _rk4_step(
     """
     hh = 0.5 * h
     h6 = h / 6.0
-    _stage(
-        t,
-        y,
-        yc,
-        P,
-        C,
-        R,
-        u_cmd,
-        u_app,
-        w_held,
-        not sample,
-        False,
-        diag,
-        k1,
-        c1,
-        xm_s,
-        r_s,
-        u_scr,
-        wind,
-        noise,
-        noisy,
-    )
-    if sample:
-        for i in range(nxc):
-            c1[i] = xcdot_s[i]
-    for i in range(L.NXP):
-        yt[i] = y[i] + hh * k1[i]
-    for i in range(nxc):
-        yct[i] = yc[i] + hh * c1[i]
-    _stage(
-        t + hh,
-        yt,
-        yct,
-        P,
-        C,
-        R,
-        u_cmd,
-        u_app,
-        w_held,
-        True,
-        False,
-        diag,
-        k2,
-        c2,
-        xm_s,
-        r_s,
-        u_scr,
-        wind,
-        noise,
-        noisy,
-    )
-    for i in range(L.NXP):
-        yt[i] = y[i] + hh * k2[i]
-    for i in range(nxc):
-        yct[i] = yc[i] + hh * c2[i]
-    _stage(
-        t + hh,
-        yt,
-        yct,
-        P,
-        C,
-        R,
-        u_cmd,
-        u_app,
-        w_held,
-        True,
-        True,
-        diag,
-        k3,
-        c3,
-        xm_s,
-        r_s,
-        u_scr,
-        wind,
-        noise,
-        noisy,
-    )
-    for i in range(L.NXP):
-        yt[i] = y[i] + h * k3[i]
-    for i in range(nxc):
-        yct[i] = yc[i] + h * c3[i]
-    _stage(
-        t + h,
-        yt,
-        yct,
-        P,
-        C,
-        R,
-        u_cmd,
-        u_app,
-        w_held,
-        True,
-        False,
-        diag,
-        k4,
-        c4,
-        xm_s,
-        r_s,
-        u_scr,
-        wind,
-        noise,
-        noisy,
-    )
+    # one stage call in a loop, not four inlined copies: a quarter of the stage code
+    # for numba and LLVM to compile, per controller
+    for st in range(4):
+        if st == 0:
+            ts, yy, yyc, kk, cc = t, y, yc, k1, c1
+        elif st == 1:
+            ts, yy, yyc, kk, cc = t + hh, yt, yct, k2, c2
+        elif st == 2:
+            ts, yy, yyc, kk, cc = t + hh, yt, yct, k3, c3
+        else:
+            ts, yy, yyc, kk, cc = t + h, yt, yct, k4, c4
+        _stage(
+            ts,
+            yy,
+            yyc,
+            P,
+            C,
+            R,
+            u_cmd,
+            u_app,
+            w_held,
+            st > 0 or not sample,
+            st == 2,
+            diag,
+            kk,
+            cc,
+            xm_s,
+            r_s,
+            u_scr,
+            wind,
+            noise,
+            noisy,
+        )
+        if st == 0 and sample:
+            for i in range(nxc):
+                c1[i] = xcdot_s[i]
+        f = h if st == 2 else hh
+        if st < 3:
+            for i in range(L.NXP):
+                yt[i] = y[i] + f * kk[i]
+            for i in range(nxc):
+                yct[i] = yc[i] + f * cc[i]
     bad = -1
     for i in range(L.NXP):
         y[i] += h6 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])

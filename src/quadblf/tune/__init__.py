@@ -11,9 +11,40 @@
 ``docs/tuning.md`` explains it all.
 """
 
-from .objective import candidate_value, evaluate_controllers, feasible, run_scores
-from .run import Evaluator, TuneResult, check_resumable, run_tune, tune_controller
-from .spec import ControllerSearch, Objective, TuneSpec, load_tune, parse_tune
+from importlib import import_module
+from typing import Any
+
+# imported on first use (PEP 562): the CLI builds its parser from quadblf.tune.cli
+# without paying for the optimisers, sweeps and SciPy's statistics (about 1 s)
+_WHERE = {
+    "candidate_value": "objective",
+    "evaluate_controllers": "objective",
+    "feasible": "objective",
+    "run_scores": "objective",
+    "Evaluator": "run",
+    "TuneResult": "run",
+    "check_resumable": "run",
+    "run_tune": "run",
+    "tune_controller": "run",
+    "ControllerSearch": "spec",
+    "Objective": "spec",
+    "TuneSpec": "spec",
+    "load_tune": "spec",
+    "parse_tune": "spec",
+}
+
+
+def __getattr__(name: str) -> Any:
+    if name in _WHERE:
+        value = getattr(import_module(f"{__name__}.{_WHERE[name]}"), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted([*globals(), *_WHERE])
+
 
 __all__ = [
     "ControllerSearch",

@@ -105,6 +105,13 @@ def test_the_compiled_table_equals_scipys_own_interpolants():
             np.testing.assert_allclose(
                 getattr(h_got, key)[:, a], want_h, rtol=1e-9, atol=1e-9 * np.max(np.abs(want_h))
             )
+    # at a break the piece that starts there is in force (as for the paper's jump, and
+    # as SciPy evaluates): the velocity-only pieces' acceleration jumps at the breaks
+    at = hermite.evaluate(t[1:-1]).acceleration
+    for a in range(3):
+        bp = BPoly.from_derivatives(t, np.stack([pos[:, a], vel[:, a]], axis=1))
+        np.testing.assert_allclose(at[:, a], bp(t[1:-1], nu=2), rtol=1e-9, atol=1e-9)
+        assert np.max(np.abs(bp(t[1:-1], nu=2) - bp(t[1:-1] - 1e-9, nu=2))) > 1.0  # it jumps
     by = make_interp_spline(t, yaw, k=5)
     np.testing.assert_allclose(s_got.yaw, by(tq), rtol=1e-10, atol=1e-12)
     np.testing.assert_allclose(s_got.yaw_rate, by(tq, nu=1), rtol=1e-9, atol=1e-10)
@@ -245,3 +252,27 @@ def test_the_cli_asks_for_the_file_of_a_table(tmp_path, capsys):
             Tabulated.from_samples([0.0, 1.0], bad)
     with pytest.raises(ConfigError, match="velocity"):
         Tabulated.from_samples([0.0, 1.0], np.zeros((2, 3)), velocity=np.zeros((3, 3)))
+
+
+def test_an_environment_on_the_table_of_a_circle_is_the_environment_on_the_circle():
+    gym = pytest.importorskip("gymnasium")
+    import quadblf.envs  # noqa: F401  (registers the environments)
+
+    c = Circle(radius=0.5, omega=0.5)
+    t = np.linspace(0.0, 6.0, 61)
+    s = c.evaluate(t)
+    tab = Tabulated.from_samples(
+        t, s.position, velocity=s.velocity, acceleration=s.acceleration, jerk=s.jerk, snap=s.snap
+    )
+    sim = SimSettings(duration=5.0, dt=1e-3, controller_rate=100.0)
+    out = []
+    for ref in (c, tab):
+        env = gym.make("quadblf/MamboTrack-v0", action="residual", reference=ref, simulation=sim)
+        obs, _ = env.reset(seed=3)
+        total = 0.0
+        for _ in range(200):
+            obs, reward, *_ = env.step(np.zeros(env.action_space.shape, dtype=np.float32))
+            total += float(reward)
+        out.append((total, obs))
+    assert out[0][0] == pytest.approx(out[1][0], rel=1e-9)
+    np.testing.assert_allclose(out[0][1], out[1][1], rtol=1e-6, atol=1e-6)

@@ -355,7 +355,8 @@ def test_a_plugin_file_imported_as_a_plugin_and_run_as_a_script_share_no_cache_e
     """numba names cache entries after the file, not the module: a controller file loaded
     by load_plugin (module quadblf_plugin_...) and the same file run under another module
     name (a script) must not load each other's compiled code (that failed with
-    ModuleNotFoundError: the second process re-imports the module the first recorded)."""
+    ModuleNotFoundError: the second process re-imports the module the first recorded), and
+    a file run by runpy.run_path must not leave cache entries the next run cannot load."""
     example = str(Path(__file__).parent.parent / "examples" / "custom_controller.py")
     fly = (
         "from quadblf import SimSettings, simulate; from quadblf.references import Hover; "
@@ -366,6 +367,8 @@ def test_a_plugin_file_imported_as_a_plugin_and_run_as_a_script_share_no_cache_e
     as_script = (
         f"import runpy; C = runpy.run_path({example!r}, run_name='a_user_script')['PDHover']; "
     )
-    for code in (as_plugin, as_script, as_plugin):
+    # the script twice: a file run by runpy.run_path is a module only while it runs, and
+    # kernels numba cached for it could not be loaded by the next process
+    for code in (as_plugin, as_script, as_script, as_plugin):
         out = subprocess.run([sys.executable, "-c", code + fly], capture_output=True, text=True)
         assert out.returncode == 0, out.stderr[-2000:]

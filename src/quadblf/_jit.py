@@ -175,9 +175,9 @@ CACHE = caching_available()
 """Whether the kernels are cached on disk (:func:`caching_available`)."""
 
 
-def _cached_per_module(decorate: Any) -> Any:
-    """``decorate`` (a ``numba.njit(...)`` decorator), caching a function apart for each
-    module name it is imported under.
+def _cached_per_module(**options: Any) -> Any:
+    """``numba.njit(**options)``, caching a function apart for each module name it is
+    imported under, and not at all where no later process could load it.
 
     numba names a function's cache entries after its file and qualified name,
     not its module. A user's controller file imported as a plugin (module
@@ -187,21 +187,32 @@ def _cached_per_module(decorate: Any) -> Any:
     it recorded: ``ModuleNotFoundError``). Outside the package, the module
     name is therefore appended to the qualified name numba caches under; the
     package's own kernels keep theirs.
+
+    A file executed by :func:`runpy.run_path` under a name of its own is a
+    module only while it runs (it has no import spec and leaves
+    ``sys.modules`` afterwards): numba records its kernels under a module it
+    calls ``<dynamic>``, and the next process fails loading them with
+    ``ModuleNotFoundError``. Such kernels are compiled without the disk cache.
     """
+    import sys
 
     def wrap(fn: Any) -> Any:
         module = str(getattr(fn, "__module__", "") or "")
+        opts = dict(options)
         if module != "quadblf" and not module.startswith("quadblf."):
             fn.__qualname__ = f"{fn.__qualname__}__in_{module.replace('.', '_')}"
-        return decorate(fn)
+            spec = getattr(sys.modules.get(module), "__spec__", None)
+            if module != "__main__" and spec is None:
+                opts["cache"] = False
+        return numba.njit(**opts)(fn)
 
     return wrap
 
 
-kernel = _cached_per_module(numba.njit(cache=CACHE, error_model="numpy", **_NO_REFCOUNT))
-engine = _cached_per_module(numba.njit(cache=CACHE, error_model="numpy"))
+kernel = _cached_per_module(cache=CACHE, error_model="numpy", **_NO_REFCOUNT)
+engine = _cached_per_module(cache=CACHE, error_model="numpy")
 inline_kernel = _cached_per_module(
-    numba.njit(cache=CACHE, error_model="numpy", inline="always", **_NO_REFCOUNT)
+    cache=CACHE, error_model="numpy", inline="always", **_NO_REFCOUNT
 )
 
 __all__ = [

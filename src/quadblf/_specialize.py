@@ -104,6 +104,10 @@ def instantiate(
     """
     g = dict(module_globals)
     g.update(overrides)
+    # a copy calling an uncached kernel (a law from a file run by runpy.run_path, see
+    # quadblf._jit._cached_per_module) is not cached either: it would hold that law's code
+    # under a module no other process can import
+    cached = all(_cached(v) for v in overrides.values() if hasattr(v, "py_func"))
     out: dict[str, Any] = {}
     for name in names:
         template = module_globals[name]
@@ -118,11 +122,15 @@ def instantiate(
         if hasattr(template, "py_func"):
             options = dict(template.targetoptions)
             options.pop("nopython", None)
-            cached = type(template._cache).__name__ != "NullCache"
-            copy = numba.njit(cache=cached, **options)(fn)
+            copy = numba.njit(cache=cached and _cached(template), **options)(fn)
         g[name] = copy
         out[name] = copy
     return out
+
+
+def _cached(dispatcher: Any) -> bool:
+    """Whether a numba dispatcher caches its machine code on disk."""
+    return type(getattr(dispatcher, "_cache", None)).__name__ not in ("NullCache", "NoneType")
 
 
 def is_cached(tag: str, kernel: str = "run_kernel") -> bool:

@@ -141,18 +141,18 @@ def controller_start(
     if filtered:
         for i in range(L.NXC_FILTER):
             xc[i] = 0.0
+    code, axis, value = 0, -1, 0.0
+    # one call site, so that the law is compiled into this function once: with a
+    # filter, the first evaluation gives the commanded attitude the filter starts at
+    for k in range(2 if filtered else 1):
         for i in range(4):
             u[i] = 0.0
         for i in range(L.ND):
             diag[i] = 0.0
-        controller_eval(C, t0, x, xc, r, 0.0, u, True, u, xcdot, diag)
-        xc[L.XC_PHI_F] = diag[L.D_PHI_C]
-        xc[L.XC_THETA_F] = diag[L.D_THETA_C]
-    for i in range(4):
-        u[i] = 0.0
-    for i in range(L.ND):
-        diag[i] = 0.0
-    code, axis, value = controller_eval(C, t0, x, xc, r, 0.0, u, True, u, xcdot, diag)
+        code, axis, value = controller_eval(C, t0, x, xc, r, 0.0, u, True, u, xcdot, diag)
+        if filtered and k == 0:
+            xc[L.XC_PHI_F] = diag[L.D_PHI_C]
+            xc[L.XC_THETA_F] = diag[L.D_THETA_C]
     return code, axis, value
 
 

@@ -14,9 +14,10 @@ from .control.base import Controller
 
 __all__ = ["compiling", "uncached"]
 
-COMPILE_SECONDS = 15
-"""About how long one controller's simulator takes to compile on this project's
-2-core machine (``docs/performance.md``); the batch kernels about as long again."""
+COMPILE_SECONDS = {"run_kernel": 13, "_batch_kernel": 20}
+"""About how long one controller's simulator (``run_kernel``), or its batch
+simulator with the single-run one, takes to compile on one core of this
+project's 2-core machine (``docs/performance.md``, "Cold start")."""
 
 
 def uncached(controllers: Iterable[type[Controller]], kernel: str = "run_kernel") -> list[str]:
@@ -36,10 +37,13 @@ def compiling(
     every: float = 4.0,
     what: str = "simulator",
     kernel: str = "run_kernel",
+    workers: int = 1,
 ) -> Iterator[None]:
     """Announce the compile of uncached controllers, and tick every ``every`` s until done.
 
     Nothing is printed when every controller's ``kernel`` copy is cached.
+    ``workers``: controllers compiled at once (:func:`quadblf._warmup.warm`),
+    for the estimate of the wall time.
     """
     out = sys.stderr if stream is None else stream
     names = uncached(controllers, kernel)
@@ -47,9 +51,10 @@ def compiling(
         yield
         return
     n = len(names)
+    rounds = -(-n // max(1, min(workers, n)))
     print(
         f"compiling the {what} of {', '.join(names)} (once per install and controller "
-        f"version; about {COMPILE_SECONDS * n} s on 2 cores) ...",
+        f"version; about {COMPILE_SECONDS.get(kernel, 15) * rounds} s on 2 cores) ...",
         file=out,
         flush=True,
     )

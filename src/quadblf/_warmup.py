@@ -23,7 +23,7 @@ from . import _jit
 from ._progress import uncached
 from .control.base import Controller
 
-__all__ = ["warm", "warm_one"]
+__all__ = ["warm", "warm_one", "warm_workers"]
 
 
 def warm_one(cls: type[Controller], *, batch: bool = False) -> None:
@@ -64,6 +64,13 @@ def _cores() -> int:
         return len(os.sched_getaffinity(0))
     except AttributeError:  # not Linux
         return os.cpu_count() or 1
+
+
+def warm_workers(controllers: Iterable[type[Controller]], workers: int | None = None) -> int:
+    """How many of ``controllers`` :func:`warm` compiles at once (1: one after another)."""
+    parallel = [c for c in dict.fromkeys(controllers) if _importable(c)]
+    n = min(workers if workers is not None else _cores(), len(parallel))
+    return n if n >= 2 and _jit.CACHE else 1
 
 
 def warm(

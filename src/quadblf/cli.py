@@ -184,14 +184,15 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
     tic = time.perf_counter()
     print(f"quadblf reproduce: {len(runs)} runs ({', '.join(variants)}) -> {out}")
     from ._progress import compiling
-    from ._warmup import warm
+    from ._warmup import warm, warm_workers
     from .io import committed_folder
 
     # everything is written into a fresh folder beside --out that replaces it at once
     # when complete: an interruption at any point leaves the previous output or the new one
     with committed_folder(out) as stage:
         classes = list({type(r.controller): None for r in runs})
-        with compiling(classes, stream=sys.stdout):  # compile first (on every core), then run
+        # compile first (on every core), then run
+        with compiling(classes, stream=sys.stdout, workers=warm_workers(classes)):
             warm(classes, report=print)
 
         def say(line: str) -> None:
@@ -318,9 +319,11 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     classes = {type(c.controller): None for c in spec.controllers}
     # compiled before the sweep starts, so that its rates and ETA exclude the compile
     if args.backend == "cpu":
-        from ._warmup import warm
+        from ._warmup import warm, warm_workers
 
-        with compiling(classes, what="batch simulator", kernel="_batch_kernel"):
+        with compiling(
+            classes, what="batch simulator", kernel="_batch_kernel", workers=warm_workers(classes)
+        ):
             warm(classes, batch=True, report=lambda line: print(line, file=sys.stderr, flush=True))
     else:  # the GPU kernels are compiled on their first launch (not cached on disk)
         print(f"compiling the GPU batch kernels of {len(classes)} controller(s) on first use")

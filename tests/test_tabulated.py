@@ -213,6 +213,15 @@ def test_a_csv_file_of_samples_through_a_config_file_and_the_cli(tmp_path, capsy
     assert recorded["type"] == "table" and recorded["file"] == str(f)
     assert reference_from_dict(recorded) == ref  # the digest still matches the file
     assert "tracking: converged" in capsys.readouterr().out
+    out2 = tmp_path / "run2"  # the same through --trajectory-file
+    argv = ["simulate", "--trajectory-file", str(f), "--duration", "10", "--timeseries", "none"]
+    assert main([*argv, "--out", str(out2)]) == 0
+    m2 = json.loads((out2 / "metrics.json").read_text())
+    assert m2["rmse"] == m["rmse"] and m2["settings"]["reference"] == recorded
+    capsys.readouterr()
+    assert main([*argv, "--trajectory", "circle", "--out", str(tmp_path / "run3")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "trajectory_file" in err[0] and not (tmp_path / "run3").exists()
     rows[5, 1] += 1e-3  # the file changes: the recorded digest no longer matches
     _write_csv(f, ["t", "x", "y", "z", "vx", "vy", "vz", "yaw"], rows)
     with pytest.raises(ConfigError, match="reference.sha256"):

@@ -83,6 +83,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         args.config,
         controller=args.controller,
         trajectory=args.trajectory,
+        trajectory_file=args.trajectory_file,
         duration=args.duration,
         dt=args.dt,
         gains=args.gains,
@@ -392,6 +393,14 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sim.add_argument(
         "--trajectory", choices=sorted(REFERENCES), default=None, help="default: paper (eqs. 48-49)"
+    )
+    sim.add_argument(
+        "--trajectory-file",
+        type=Path,
+        default=None,
+        metavar="CSV",
+        help="fly samples from a CSV file (columns t, x, y, z [, yaw, vx, ...]; the table "
+        "reference, README)",
     )
     sim.add_argument(
         "--gains",

@@ -137,7 +137,8 @@ def build_config(data: dict[str, Any], **overrides: Any) -> RunConfig:
     **overrides
         ``controller`` (name), ``trajectory`` (reference type), ``duration``,
         ``dt`` (s), ``gains`` (a preset name or a preset file), ``start``
-        (``auto``, ``origin``, ``reference``); ``None`` values are ignored.
+        (``auto``, ``origin``, ``reference``), ``trajectory_file`` (the CSV
+        file of a ``table`` reference); ``None`` values are ignored.
         Overrides win over the file.
     """
     for key, value in data.items():
@@ -169,6 +170,11 @@ def build_config(data: dict[str, Any], **overrides: Any) -> RunConfig:
     ref_table = _table(data, "reference")
     if overrides.get("trajectory") is not None:
         ref_table["type"] = overrides["trajectory"]
+    if overrides.get("trajectory_file") is not None:  # a table reference from a CSV file
+        if ref_table.get("type", "table") != "table":
+            path = str(overrides["trajectory_file"])
+            raise ConfigError("trajectory_file", path, "a file for --trajectory table")
+        ref_table = {"type": "table", "file": str(overrides["trajectory_file"])}
     reference = reference_from_dict(ref_table)
 
     plant = _dataclass_from(PlantSettings, _table(data, "plant"), "plant")

@@ -9,20 +9,32 @@ from __future__ import annotations
 
 import base64
 import csv
+import glob
 import html
 import io
 import json
 import math
+import multiprocessing
+import multiprocessing.connection
+import os
+import signal
+import threading
+from collections import deque
 from collections.abc import Callable
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import matplotlib
 from matplotlib.figure import Figure
 
 from .. import plots
+from .._warmup import _cores
 from ..constraints import PAPER_CONSTRAINTS, Constraints
 from ..control.adaptive import PARAMETER_NAMES, true_parameters
+from ..errors import check_int
 from ..io import write_figure, write_text_atomic
 from ..parameters import VehicleParams
 from ..simulation import SimResult
@@ -97,6 +109,16 @@ def _save(fig: Figure, path: Path) -> dict[str, str]:
     # through temporary files: an interrupted report never leaves a truncated figure,
     # and a symbolic link planted at a figure's path is replaced, not followed
     write_figure(fig, path.with_suffix(".png"), dpi=PNG_DPI)
+    # constrained layout has placed everything (axes, labels, legends) for the PNG: the SVG
+    # keeps that layout (positions are fractions of the figure; one of its own, measured at
+    # 72 dpi, moves an axes edge by at most 0.8 pt) instead of computing it again, and with
+    # no layout engine left, savefig skips the extra draw it makes to lay out: the SVG then
+    # takes about 40 % of the time it took. The rc settings make None mean "no engine"
+    # whatever the user's matplotlibrc says.
+    with matplotlib.rc_context(
+        {"figure.autolayout": False, "figure.constrained_layout.use": False}
+    ):
+        fig.set_layout_engine(None)
     # text as text (a third smaller than glyphs drawn as paths, and editable in a vector editor)
     with matplotlib.rc_context({"svg.fonttype": "none"}):
         svg = write_figure(fig, path.with_suffix(".svg"))
@@ -225,7 +247,10 @@ def _animation_paths(out: Path, manifest: dict[str, Any]) -> list[tuple[str, Pat
 
 
 def write_report_animations(
-    out: Path, *, progress: Callable[[str], None] | None = None
+    out: Path,
+    *,
+    progress: Callable[[str], None] | None = None,
+    workers: int | None = None,
 ) -> list[Path]:
     """One GIF per controller of the study's first variant, to ``<variant>/animations/``.
 
@@ -239,31 +264,21 @@ def write_report_animations(
         A folder written by :func:`~quadblf.experiments.paper.run_study`.
     progress : callable, optional
         Called with a line per animation written.
+    workers : int, optional
+        Processes drawing at once, as for :func:`build_outputs`.
 
     Returns
     -------
     list of Path
         The GIFs written.
     """
+    workers = _workers(workers)
     manifest, results = load_study(out)
-    return _write_animations(out, manifest, results, progress)
-
-
-def _write_animations(
-    out: Path,
-    manifest: dict[str, Any],
-    results: dict[str, SimResult],
-    progress: Callable[[str], None] | None,
-) -> list[Path]:
-    from ..animation import write_animation
-
-    written = []
-    for key, path in _animation_paths(out, manifest):
-        write_animation(results[key], path, **ANIMATION_SETTINGS)  # type: ignore[arg-type]
-        written.append(path)
-        if progress:
-            progress(f"animation {path} ({path.stat().st_size / 1e3:.0f} kB)")
-    return written
+    jobs = _animation_jobs(out, manifest)
+    done = None if progress is None else _ordered_progress(jobs, progress)
+    # the bounds are not drawn in the GIFs
+    _render_all(jobs, out, (manifest, results, PAPER_CONSTRAINTS), workers=workers, done=done)
+    return [job.path for job in jobs]
 
 
 def remove_report_animations(out: Path) -> list[Path]:
@@ -307,14 +322,318 @@ def _animations(out: Path, variants: list[str]) -> list[dict[str, str]]:
     return found
 
 
+@dataclass(frozen=True)
+class _Job:
+    """One figure (or GIF) of the report: what to draw, from which runs, and where.
+
+    ``kind`` is a member of :data:`KINDS` (a figure of run ``key``), a
+    variant's comparison figure (``compare_errors``, ``adaptive_estimates``,
+    ``baselines_thrust``, ...), ``failure`` or ``failure_controls`` (the two
+    figures of the run ``key`` that is not a main run), or ``animation`` (the
+    GIF of run ``key``). ``path`` has no suffix for a figure (a PNG and an
+    SVG are written) and is the GIF's path for an animation.
+    """
+
+    kind: str
+    variant: str
+    key: str
+    path: Path
+    title: str = ""
+    explain: str = ""
+
+
+BASELINE_FIGURES = ("baselines_errors", "baselines_thrust")
+
+
+def _animation_jobs(out: Path, manifest: dict[str, Any]) -> list[_Job]:
+    variants = {e["key"]: e["variant"] for e in manifest["runs"]}
+    return [
+        _Job("animation", variants[key], key, path) for key, path in _animation_paths(out, manifest)
+    ]
+
+
+def _figure_jobs(out: Path, manifest: dict[str, Any], variants: list[str]) -> list[_Job]:
+    """Every figure of the report, in the report's order."""
+    jobs = []
+    for e in manifest["runs"]:
+        if not e["main"]:
+            continue
+        c, v = e["controller"], e["variant"]
+        for num, kind in zip(FIGURE_NUMBERS[c], KINDS, strict=True):
+            title = f"Fig. {num}: {CAPTIONS[kind]} ({NAMES[c]}, {v} variant)"
+            path = out / v / "figures" / f"fig{num:02d}_{c}_{kind}"
+            jobs.append(_Job(kind, v, e["key"], path, title, EXPLAIN[kind]))
+    for v in variants:
+        runs = [e for e in manifest["runs"] if e["variant"] == v]
+        extra = {
+            "compare_errors": f"Tracking errors, all controllers ({v} variant)",
+            "compare_thrust": f"Heave force U1, all controllers ({v} variant)",
+            "compare_margins": f"Barrier margins ({v} variant)",
+        }
+        if any(e["main"] and e["controller"] == "adaptive" for e in runs):
+            extra["adaptive_estimates"] = (
+                f"Adaptive estimates against their true values ({v} variant)"
+            )
+        if any(e.get("group") == "baselines" for e in runs):
+            extra["baselines_errors"] = (
+                f"Tracking errors, the paper's controllers and the baselines ({v})"
+            )
+            extra["baselines_thrust"] = (
+                f"Heave force U1, the paper's controllers and the baselines ({v})"
+            )
+        for name, title in extra.items():
+            jobs.append(_Job(name, v, "", out / v / "figures" / name, title, EXPLAIN[name]))
+        for e in runs:
+            if e["main"] or e.get("group") in ("baselines", "tuned"):
+                continue
+            name = e["key"].split("/", 1)[1]
+            figs = out / v / "figures"
+            jobs += [
+                _Job(
+                    "failure",
+                    v,
+                    e["key"],
+                    figs / f"run_{name}",
+                    f"Run {e['key']} ({e['note']})",
+                    EXPLAIN["failure"],
+                ),
+                _Job(
+                    "failure_controls",
+                    v,
+                    e["key"],
+                    figs / f"run_{name}_controls",
+                    f"Inputs of run {e['key']}",
+                    EXPLAIN["controls"],
+                ),
+            ]
+    return jobs
+
+
+def _draw(
+    job: _Job, manifest: dict[str, Any], results: dict[str, SimResult], constraints: Constraints
+) -> Figure:
+    """The figure of ``job``, from the loaded study."""
+    if job.kind in KINDS:
+        return _figure(job.kind, results[job.key], job.title, constraints)
+    if job.kind == "failure":
+        return plots.plot_run_failure(results[job.key], constraints=constraints, title=job.title)
+    if job.kind == "failure_controls":
+        return plots.plot_controls(results[job.key], title=job.title)
+    runs = [e for e in manifest["runs"] if e["variant"] == job.variant]
+    main = {e["controller"]: results[e["key"]] for e in runs if e["main"]}
+    ordered = {c: main[c] for c in CONTROLLER_ORDER if c in main}
+    if job.kind == "adaptive_estimates":
+        e_ad = next(e for e in runs if e["main"] and e["controller"] == "adaptive")
+        true = VehicleParams.from_dict(e_ad["settings"]["vehicle"])
+        tv = dict(zip(PARAMETER_NAMES, true_parameters(true), strict=True))
+        return plots.plot_estimates(main["adaptive"], true_values=tv, title=job.title)
+    if job.kind in BASELINE_FIGURES:
+        others = {e["controller"]: results[e["key"]] for e in runs if e.get("group") == "baselines"}
+        ordered = {**ordered, **others}
+    if job.kind in ("compare_errors", "baselines_errors"):
+        return plots.plot_compare_errors(ordered, constraints=constraints, title=job.title)
+    if job.kind in ("compare_thrust", "baselines_thrust"):
+        return plots.plot_compare_thrust(ordered, hover=None, title=job.title)
+    if job.kind == "compare_margins":
+        return plots.plot_compare_margins(ordered, constraints=constraints, title=job.title)
+    raise ValueError(f"no figure of kind {job.kind!r}")  # a _figure_jobs bug, not input
+
+
+Study = tuple[dict[str, Any], dict[str, SimResult], Constraints]
+"""What a job is drawn from: the manifest, the loaded runs and the bounds."""
+
+
+def _render(job: _Job, study: Study) -> dict[str, str]:
+    """Draw and write ``job``; its entry of the report (a figure) or its GIF's size."""
+    manifest, results, constraints = study
+    if job.kind == "animation":
+        from ..animation import write_animation
+
+        write_animation(results[job.key], job.path, **ANIMATION_SETTINGS)  # type: ignore[arg-type]
+        return {"gif": str(job.path), "size": str(job.path.stat().st_size)}
+    fig = _draw(job, manifest, results, constraints)
+    saved = _save(fig, job.path)
+    # the main runs' figures are listed by the title given; the others by the one drawn
+    title = job.title if job.kind in KINDS else fig.get_suptitle() or job.path.name
+    return {"title": title, "explain": job.explain, **saved}
+
+
+_WORKER_STUDY: list[Study] = []
+"""In a drawing worker process: the study it draws from (read once, at its start)."""
+
+
+def _worker_start(out: str, constraints: Constraints) -> None:
+    # Ctrl-C reaches the whole process group: the main process stops the workers itself
+    # (before the staging folder they write into is removed)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    parent = multiprocessing.parent_process()
+    if parent is not None:  # a main process killed outright takes its workers with it
+        threading.Thread(target=_exit_with, args=(parent.sentinel,), daemon=True).start()
+    manifest, results = load_study(Path(out))
+    _WORKER_STUDY.append((manifest, results, constraints))
+
+
+def _exit_with(sentinel: int) -> None:
+    multiprocessing.connection.wait([sentinel])
+    os._exit(1)
+
+
+def _worker_render(job: _Job) -> dict[str, str]:
+    return _render(job, _WORKER_STUDY[0])
+
+
+def _outputs(job: _Job) -> list[Path]:
+    return (
+        [job.path]
+        if job.kind == "animation"
+        else [job.path.with_suffix(x) for x in (".png", ".svg")]
+    )
+
+
+def _remove_temporaries(job: _Job) -> None:
+    """Remove the temporary files a worker stopped while writing ``job`` left.
+
+    ``quadblf.io.replace_atomic`` and ``write_animation`` name them
+    ``.<file name>.<random>``, beside the file, and remove them themselves
+    unless the process is ended from outside.
+    """
+    for target in _outputs(job):
+        for tmp in target.parent.glob(f".{glob.escape(target.name)}.*"):
+            tmp.unlink(missing_ok=True)
+
+
+def _stop_workers(pool: ProcessPoolExecutor, jobs: list[_Job]) -> None:
+    """End the workers at once (not after their current figure), wait until they have, and
+    remove what the ``jobs`` they were drawing left half written."""
+    terminate = getattr(pool, "terminate_workers", None)  # Python >= 3.14
+    if terminate is not None:
+        terminate()
+    else:
+        for proc in list((getattr(pool, "_processes", None) or {}).values()):
+            proc.terminate()
+    pool.shutdown(wait=True, cancel_futures=True)
+    for job in jobs:
+        _remove_temporaries(job)
+
+
+MAX_WORKERS = 8
+"""Most processes drawing by default: each reads the whole study (about 150 MB with
+Matplotlib) and takes about a second to start, and the report has about 50 figures."""
+
+
+def _workers(workers: int | None) -> int:
+    if workers is None:
+        return min(_cores(), MAX_WORKERS)
+    return check_int("workers", workers, 1)
+
+
+def _render_all(
+    jobs: list[_Job],
+    out: Path,
+    study: Study,
+    *,
+    workers: int,
+    done: Callable[[int, dict[str, str]], None] | None = None,
+) -> list[dict[str, str]]:
+    """Render every job, on ``workers`` processes (this one included); records in job order.
+
+    Workers take jobs from the front of the list, this process from the back,
+    so the longest (the GIFs, first) go to the workers. A job that raises
+    (a full disk, a bug) raises here, after the workers are stopped; a worker
+    that cannot start or dies leaves its jobs to this process. ``done(i, record)``
+    is called as each job ends.
+    """
+    records: list[dict[str, str] | None] = [None] * len(jobs)
+    todo = deque(range(len(jobs)))
+    n_pool = min(workers - 1, len(jobs) - 1)
+    pool = None
+    if n_pool >= 1:
+        pool = ProcessPoolExecutor(
+            max_workers=n_pool,
+            mp_context=multiprocessing.get_context("spawn"),
+            initializer=_worker_start,
+            initargs=(str(out), study[2]),
+        )
+    running: dict[Future[dict[str, str]], int] = {}
+
+    def finish(i: int, rec: dict[str, str]) -> None:
+        records[i] = rec
+        if done is not None:
+            done(i, rec)
+
+    try:
+        while todo or running:
+            if pool is not None:
+                # two jobs queued per worker, so that none waits while this process draws
+                try:
+                    while todo and len(running) < 2 * n_pool:
+                        running[pool.submit(_worker_render, jobs[todo[0]])] = todo[0]
+                        todo.popleft()
+                except (OSError, BrokenProcessPool):  # no worker could be started
+                    pool.shutdown(wait=True, cancel_futures=True)
+                    pool = None
+            if todo:
+                i = todo.pop()
+                finish(i, _render(jobs[i], study))
+            elif running:
+                wait(running, return_when=FIRST_COMPLETED)
+            for f in [f for f in running if f.done()]:
+                i = running.pop(f)
+                try:
+                    rec = f.result()
+                except BrokenProcessPool:  # the worker died: this process draws it
+                    todo.append(i)
+                    continue
+                finish(i, rec)
+    except BaseException:
+        if pool is not None:
+            _stop_workers(pool, [jobs[i] for i in running.values()])
+            pool = None
+        raise
+    finally:
+        if pool is not None:
+            pool.shutdown(wait=True)
+    assert all(r is not None for r in records)  # the loop ends when every job has
+    return cast(list[dict[str, str]], records)
+
+
+def _ordered_progress(
+    jobs: list[_Job], progress: Callable[[str], None]
+) -> Callable[[int, dict[str, str]], None]:
+    """A ``done`` for :func:`_render_all` that reports in job order, whatever order jobs end in."""
+    ended: dict[int, dict[str, str]] = {}
+    last_of = {job.variant: i for i, job in enumerate(jobs) if job.kind != "animation"}
+    reported = 0
+
+    def done(i: int, rec: dict[str, str]) -> None:
+        nonlocal reported
+        ended[i] = rec
+        while reported in ended:
+            job, rec = jobs[reported], ended.pop(reported)
+            if job.kind == "animation":
+                progress(f"animation {rec['gif']} ({int(rec['size']) / 1e3:.0f} kB)")
+            elif last_of[job.variant] == reported:
+                progress(f"figures for the {job.variant} variant written")
+            reported += 1
+
+    return done
+
+
 def build_outputs(
     out: Path,
     *,
     constraints: Constraints = PAPER_CONSTRAINTS,
     progress: Callable[[str], None] | None = None,
     animations: bool | None = None,
+    workers: int | None = None,
 ) -> dict[str, Any]:
     """Write figures (PNG and SVG), tables (CSV, Markdown, LaTeX) and ``report.html``.
+
+    The figures and animations are drawn on ``workers`` processes at once:
+    this one and ``workers - 1`` worker processes (started with ``spawn``),
+    each reading the study from ``out`` itself; every file is the same, and
+    ``report.html`` the same, whatever their number. If a worker cannot be
+    started or dies, this process draws what it left.
 
     Parameters
     ----------
@@ -328,137 +647,35 @@ def build_outputs(
         True: render the report's GIFs first (:func:`write_report_animations`);
         False: remove those of an earlier run (:func:`remove_report_animations`);
         None (default): embed the GIFs found in ``<variant>/animations/``.
+    workers : int, optional
+        Processes drawing figures at once (>= 1; 1: all in this process, no
+        worker started); default: the cores this process may use, at most
+        :data:`MAX_WORKERS`.
 
     Returns
     -------
     dict
         The table rows, the claims and the figure paths.
     """
+    workers = _workers(workers)
     manifest, results = load_study(out)
-    if animations:
-        _write_animations(out, manifest, results, progress)
-    elif animations is not None:
+    if animations is not None and not animations:
         remove_report_animations(out)
     variants = sorted({e["variant"] for e in manifest["runs"]}, key=VARIANTS.index)
+    jobs = _animation_jobs(out, manifest) if animations else []
+    jobs += _figure_jobs(out, manifest, variants)
+    records = _render_all(
+        jobs,
+        out,
+        (manifest, results, constraints),
+        workers=workers,
+        done=None if progress is None else _ordered_progress(jobs, progress),
+    )
     figures: dict[str, list[dict[str, str]]] = {v: [] for v in variants}
-    n_fig = 0
-    for e in manifest["runs"]:
-        if not e["main"]:
-            continue
-        r = results[e["key"]]
-        c = e["controller"]
-        for num, kind in zip(FIGURE_NUMBERS[c], KINDS, strict=True):
-            title = f"Fig. {num}: {CAPTIONS[kind]} ({NAMES[c]}, {e['variant']} variant)"
-            fig = _figure(kind, r, title, constraints)
-            saved = _save(fig, out / e["variant"] / "figures" / f"fig{num:02d}_{c}_{kind}")
-            figures[e["variant"]].append({"title": title, "explain": EXPLAIN[kind], **saved})
-            n_fig += 1
-    for v in variants:
-        main = {
-            e["controller"]: results[e["key"]]
-            for e in manifest["runs"]
-            if e["variant"] == v and e["main"]
-        }
-        ordered = {c: main[c] for c in CONTROLLER_ORDER if c in main}
-        extra = [
-            (
-                "compare_errors",
-                plots.plot_compare_errors(
-                    ordered,
-                    constraints=constraints,
-                    title=f"Tracking errors, all controllers ({v} variant)",
-                ),
-            ),
-            (
-                "compare_thrust",
-                plots.plot_compare_thrust(
-                    ordered, hover=None, title=f"Heave force U1, all controllers ({v} variant)"
-                ),
-            ),
-            (
-                "compare_margins",
-                plots.plot_compare_margins(
-                    ordered, constraints=constraints, title=f"Barrier margins ({v} variant)"
-                ),
-            ),
-        ]
-        if "adaptive" in main:
-            e_ad = next(
-                e
-                for e in manifest["runs"]
-                if e["variant"] == v and e["main"] and e["controller"] == "adaptive"
-            )
-            true = VehicleParams.from_dict(e_ad["settings"]["vehicle"])
-            tv = dict(zip(PARAMETER_NAMES, true_parameters(true), strict=True))
-            extra.append(
-                (
-                    "adaptive_estimates",
-                    plots.plot_estimates(
-                        main["adaptive"],
-                        true_values=tv,
-                        title=f"Adaptive estimates against their true values ({v} variant)",
-                    ),
-                )
-            )
-        others = {
-            e["controller"]: results[e["key"]]
-            for e in manifest["runs"]
-            if e["variant"] == v and e.get("group") == "baselines"
-        }
-        if others:
-            everyone = {**ordered, **others}
-            extra += [
-                (
-                    "baselines_errors",
-                    plots.plot_compare_errors(
-                        everyone,
-                        constraints=constraints,
-                        title=f"Tracking errors, the paper's controllers and the baselines ({v})",
-                    ),
-                ),
-                (
-                    "baselines_thrust",
-                    plots.plot_compare_thrust(
-                        everyone,
-                        hover=None,
-                        title=f"Heave force U1, the paper's controllers and the baselines ({v})",
-                    ),
-                ),
-            ]
-        for name, fig in extra:
-            saved = _save(fig, out / v / "figures" / name)
-            figures[v].append(
-                {"title": fig.get_suptitle() or name, "explain": EXPLAIN[name], **saved}
-            )
-            n_fig += 1
-        for e in manifest["runs"]:
-            if e["variant"] != v or e["main"] or e.get("group") in ("baselines", "tuned"):
-                continue
-            r = results[e["key"]]
-            name = e["key"].split("/", 1)[1]
-            extra_failure = [
-                (
-                    f"run_{name}",
-                    plots.plot_run_failure(
-                        r,
-                        constraints=constraints,
-                        title=f"Run {e['key']} ({e['note']})",
-                    ),
-                ),
-                (
-                    f"run_{name}_controls",
-                    plots.plot_controls(r, title=f"Inputs of run {e['key']}"),
-                ),
-            ]
-            for fname, fig in extra_failure:
-                saved = _save(fig, out / v / "figures" / fname)
-                explain = EXPLAIN["failure" if fname.endswith(name) else "controls"]
-                figures[v].append(
-                    {"title": fig.get_suptitle() or fname, "explain": explain, **saved}
-                )
-                n_fig += 1
-        if progress:
-            progress(f"figures for the {v} variant written")
+    for job, rec in zip(jobs, records, strict=True):
+        if job.kind != "animation":
+            figures[job.variant].append(rec)
+    n_fig = sum(len(f) for f in figures.values())
 
     rows = table_ii(manifest, results)
     length, caution = _run_length(manifest)

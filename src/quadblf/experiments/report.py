@@ -656,6 +656,14 @@ def build_outputs(
     -------
     dict
         The table rows, the claims and the figure paths.
+
+    Notes
+    -----
+    The workers are started with ``spawn``, which imports the calling script
+    again in each of them: a script that calls this function must keep its
+    own work under ``if __name__ == "__main__":`` (as for any use of
+    :mod:`multiprocessing` with ``spawn``), or pass ``workers=1``. The
+    ``quadblf`` command and ``python -m quadblf`` need nothing.
     """
     workers = _workers(workers)
     manifest, results = load_study(out)

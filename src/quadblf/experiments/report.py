@@ -548,12 +548,15 @@ def _render_all(
     n_pool = min(workers - 1, len(jobs) - 1)
     pool = None
     if n_pool >= 1:
-        pool = ProcessPoolExecutor(
-            max_workers=n_pool,
-            mp_context=multiprocessing.get_context("spawn"),
-            initializer=_worker_start,
-            initargs=(str(out), study[2]),
-        )
+        try:
+            pool = ProcessPoolExecutor(
+                max_workers=n_pool,
+                mp_context=multiprocessing.get_context("spawn"),
+                initializer=_worker_start,
+                initargs=(str(out), study[2]),
+            )
+        except (OSError, ImportError):  # no process queues here (no /dev/shm): one process
+            pool = None
     running: dict[Future[dict[str, str]], int] = {}
 
     def finish(i: int, rec: dict[str, str]) -> None:

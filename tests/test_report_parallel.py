@@ -246,3 +246,36 @@ def test_each_figure_is_laid_out_once_and_its_svg_keeps_the_png_layout(tmp_path,
         alone.savefig(io.BytesIO(), format="svg")
     own = np.array([ax.get_position().bounds for ax in alone.axes])
     assert np.max(np.abs(own - np.array(png_layout))[:, [0, 2]]) * w > 0.05
+
+
+def test_progress_keeps_job_order_and_counts_aloud_after_a_silence(monkeypatch):
+    """Lines in job order whatever order the jobs end in, and a count when TICK seconds
+    passed without a line (the main process draws from the end of the list)."""
+    import time
+    from pathlib import Path
+
+    from quadblf.experiments import report
+
+    clock = [100.0]
+    monkeypatch.setattr(time, "monotonic", lambda: clock[0])
+    jobs = [
+        report._Job("animation", "paper", "paper/blf", Path("a.gif")),
+        report._Job("positions", "paper", "paper/blf", Path("f1")),
+        report._Job("controls", "paper", "paper/blf", Path("f2")),
+        report._Job("positions", "mambo", "mambo/blf", Path("f3")),
+    ]
+    lines: list[str] = []
+    done = report._ordered_progress(jobs, lines.append)
+    clock[0] += 1.0
+    done(3, {})  # the last job first: nothing in order yet, and no silence
+    assert lines == []
+    clock[0] += report.TICK
+    done(2, {})  # still waiting for job 0, after TICK s: a count
+    assert lines == ["  ... 2 of 4 figures and animations drawn"]
+    done(0, {"gif": "a.gif", "size": "2000"})
+    done(1, {})
+    assert lines[1:] == [
+        "animation a.gif (2 kB)",
+        "figures for the paper variant written",
+        "figures for the mambo variant written",
+    ]

@@ -603,23 +603,42 @@ def _render_all(
 def _ordered_progress(
     jobs: list[_Job], progress: Callable[[str], None]
 ) -> Callable[[int, dict[str, str]], None]:
-    """A ``done`` for :func:`_render_all` that reports in job order, whatever order jobs end in."""
+    """A ``done`` for :func:`_render_all` that reports in job order, whatever order jobs end in,
+    with a count of the jobs done whenever :data:`TICK` seconds passed without a line (the
+    main process draws from the end of the list, so lines in order can wait)."""
+    import time
+
     ended: dict[int, dict[str, str]] = {}
     last_of = {job.variant: i for i, job in enumerate(jobs) if job.kind != "animation"}
     reported = 0
+    count = 0
+    last_line = time.monotonic()
+
+    def say(line: str) -> None:
+        nonlocal last_line
+        progress(line)
+        last_line = time.monotonic()
 
     def done(i: int, rec: dict[str, str]) -> None:
-        nonlocal reported
+        nonlocal reported, count
         ended[i] = rec
+        count += 1
+        before = reported
         while reported in ended:
             job, rec = jobs[reported], ended.pop(reported)
             if job.kind == "animation":
-                progress(f"animation {rec['gif']} ({int(rec['size']) / 1e3:.0f} kB)")
+                say(f"animation {rec['gif']} ({int(rec['size']) / 1e3:.0f} kB)")
             elif last_of[job.variant] == reported:
-                progress(f"figures for the {job.variant} variant written")
+                say(f"figures for the {job.variant} variant written")
             reported += 1
+        if reported == before and time.monotonic() - last_line >= TICK:
+            say(f"  ... {count} of {len(jobs)} figures and animations drawn")
 
     return done
+
+
+TICK = 3.0
+"""Seconds without a progress line after which a finished figure is counted aloud."""
 
 
 def build_outputs(

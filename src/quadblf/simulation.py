@@ -613,17 +613,16 @@ def _run_loop(
             reference_kernel(R, t, r)
             plant_to_paper_state(y, P, xm)
             wr = _omega_r(y, P, w_held)
+            xs = xm  # what the controller measures
             if noisy:
                 for i in range(L.NX):
                     xn[i] = xm[i]
                 add_measurement_noise(P, k, xn, noise)
-                code, axis, value = controller_eval(
-                    C, t, xn, yc, r, wr, u_cmd, True, u_new, xcdot_s, diag
-                )
-            else:
-                code, axis, value = controller_eval(
-                    C, t, xm, yc, r, wr, u_cmd, True, u_new, xcdot_s, diag
-                )
+                xs = xn
+            # one call site: the law is compiled into the loop once
+            code, axis, value = controller_eval(
+                C, t, xs, yc, r, wr, u_cmd, True, u_new, xcdot_s, diag
+            )
             if code == L.CODE_BARRIER:
                 status = L.ST_BARRIER
                 t_event = t

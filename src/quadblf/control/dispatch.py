@@ -95,7 +95,10 @@ def controller_eval(
         if C[L.C_FILTER] != 0.0:
             filtered_attitude(C, xc, diag[L.D_PHI_C], diag[L.D_THETA_C], xcdot)
         return L.CODE_OK, -1, 0.0
-    return controller_law(C, t, x, xc, r, wr, u_held, at_sample, u_out, xcdot, diag)
+    # ``not not``: a run-time bool, so that the law compiles once, not once for each literal
+    # True (samples) and False (RK4 stages) its callers pass (numba specialises on literals)
+    write = not not at_sample
+    return controller_law(C, t, x, xc, r, wr, u_held, write, u_out, xcdot, diag)
 
 
 @kernel

@@ -1,7 +1,7 @@
 """Compiling controllers' simulators before a command's work, on every core.
 
 numba compiles one function at a time in one thread, and a controller's
-simulator takes about 15-20 s to compile on the project's 2-core machine
+simulator takes about 10-15 s to compile on the project's 2-core machine
 (``docs/performance.md``). When a command needs several controllers and
 numba's disk cache is in use, :func:`warm` compiles them in worker processes,
 one controller per process, as many at once as there are cores; each worker

@@ -156,3 +156,11 @@ def test_gif_frames_keep_the_rendered_pixels(tmp_path):
         err = np.abs(f[..., :3].astype(int) - anim.frame(float(t)).astype(int))
         assert err.mean() < 1.0 and np.mean(err.max(-1) > 24) < 0.01
     assert not list(tmp_path.glob(".a.gif.*"))  # the temporary file was renamed
+
+
+def test_the_clock_never_reads_minus_zero():
+    from quadblf.animation import _clock_text
+
+    assert _clock_text(0.0, -0.001) == "t =  0.00 s\nheight 0.00 m"
+    assert _clock_text(1.5, -0.006) == "t =  1.50 s\nheight -0.01 m"
+    assert _clock_text(12.25, 1.0) == "t = 12.25 s\nheight 1.00 m"

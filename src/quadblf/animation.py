@@ -178,6 +178,13 @@ class AnimationFigure:
         return np.array(canvas.buffer_rgba())[..., :3]
 
 
+def _clock_text(t: float, height: float) -> str:
+    """The animation's clock: time and height, to 0.01 (a height just below zero
+    reads ``0.00``, not ``-0.00``)."""
+    h = round(float(height), 2) + 0.0  # -0.0 + 0.0 is 0.0
+    return f"t = {t:5.2f} s\nheight {h:.2f} m"
+
+
 def make_figure(
     result: SimResult,
     *,
@@ -311,7 +318,7 @@ def make_figure(
             for line, (u, v) in zip(box, _BOX_EDGES, strict=True):
                 seg = corners[[u, v]]
                 line.set_data_3d(seg[:, 0], seg[:, 1], seg[:, 2])
-        clock.set_text(f"t = {t[i]:5.2f} s\nheight {h[i]:.2f} m")
+        clock.set_text(_clock_text(t[i], h[i]))
         for c in cursors:
             c.set_xdata([t[i], t[i]])
 

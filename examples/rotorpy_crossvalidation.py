@@ -15,6 +15,7 @@ from dataclasses import replace
 
 import numpy as np
 from rotorpy.environments import Environment
+from rotorpy.trajectories.minsnap import MinSnap
 
 from quadblf import SimSettings, simulate
 from quadblf import _layout as L
@@ -30,8 +31,12 @@ RATE = 200.0
 TIGHT = {"method": "RK45", "rtol": 1e-10, "atol": 1e-12}
 
 
-def fly(name: str, reference, x0: np.ndarray, duration: float, integrator) -> tuple[float, float]:
-    """Largest position (m) and roll/pitch (rad) difference over the run."""
+def fly(
+    name: str, reference, x0: np.ndarray, duration: float, integrator, traj=None
+) -> tuple[float, float]:
+    """Largest position (m) and roll/pitch (rad) difference over the run.
+
+    RotorPy flies ``traj`` (default: the quadblf reference as a RotorPy trajectory)."""
     ctrl = registry.make(name)
     res = simulate(
         ctrl,
@@ -42,7 +47,7 @@ def fly(name: str, reference, x0: np.ndarray, duration: float, integrator) -> tu
         x0=x0,
     )
     bridge = B.RotorPyController(ctrl, vehicle=VEHICLE)
-    traj = B.ReferenceTrajectory(reference)
+    traj = traj or B.ReferenceTrajectory(reference)
     s0 = B.paper_to_rotorpy_state(x0)
     s0["rotor_speeds"] = bridge.initial_rotor_speeds(0.0, s0, traj.update(0.0))
     mr = B.make_multirotor(
@@ -68,21 +73,32 @@ def main() -> None:
     args = ap.parse_args()
     circle = Circle(center=(0.0, 0.0, 1.0), radius=0.5, omega=1.0)
     x_circle = circle.start_state(0.0)
+    # RotorPy's own minimum-snap trajectory in RotorPy; quadblf flies its table reference
+    waypoints = np.array([[0, 0, 0], [1, 0, 0.5], [1, 1, 1], [0, 1, 0.5], [0, 0, 0]], float)
+    minsnap = MinSnap(waypoints, v_avg=1.0, verbose=False)
+    table = B.reference_from_rotorpy(minsnap)
     cases = [
-        ("paper, jump at 3 s", PaperTrajectory(), np.zeros(L.NX)),
-        ("paper, jump at 3.0025 s", PaperTrajectory(t_jump=3.0 + 0.5 / RATE), np.zeros(L.NX)),
-        ("circle", circle, x_circle),
+        ("paper, jump at 3 s", PaperTrajectory(), np.zeros(L.NX), None),
+        (
+            "paper, jump at 3.0025 s",
+            PaperTrajectory(t_jump=3.0 + 0.5 / RATE),
+            np.zeros(L.NX),
+            None,
+        ),
+        ("circle", circle, x_circle, None),
+        ("minimum snap (table in quadblf)", table, table.start_state(0.0), minsnap),
     ]
     print("| controller | reference | RotorPy solver | position (m) | roll/pitch (rad) |")
     print("| --- | --- | --- | --- | --- |")
     for name in args.controllers.split(","):
-        for label, ref, x0 in cases:
+        for label, ref, x0, traj in cases:
             solvers = [("RK45 rtol 1e-10", TIGHT)]
             if label != "paper, jump at 3 s":
                 solvers.append(("RK45 default", None))
             for solver, kw in solvers:
                 tic = time.perf_counter()
-                pos, ang = fly(name, ref, x0, args.duration, kw)
+                duration = min(args.duration, 4.4) if traj is not None else args.duration
+                pos, ang = fly(name, ref, x0, duration, kw, traj)
                 print(
                     f"| {name} | {label} | {solver} | {pos:.2e} | {ang:.2e} |"
                     f" <!-- {time.perf_counter() - tic:.1f} s -->",

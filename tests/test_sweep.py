@@ -1,5 +1,6 @@
 """Monte Carlo sweeps: determinism across backends, interruption and resume, worker death, bad files."""
 
+import json
 import os
 import signal
 import subprocess
@@ -12,6 +13,7 @@ import pytest
 
 from quadblf.errors import ConfigError
 from quadblf.sweep import draw_run, load_sweep, parse_sweep, run_sweep
+from quadblf.sweep.run import check_resumable
 
 SWEEP = """
 [sweep]
@@ -111,6 +113,15 @@ def test_interrupt_and_resume(sweep_file, reference_table, tmp_path):
         run_sweep(spec, tmp_path, progress=False)  # refuses to overwrite without --resume
     with pytest.raises(ConfigError, match="resume"):
         run_sweep(load_sweep(sweep_file, seed=99), tmp_path, resume=True, progress=False)
+    # a sweep is finished on the backend it started on (cpu and cuda agree to rounding only)
+    meta = json.loads((tmp_path / "sweep.json").read_text())
+    assert meta["backend"] == "cpu"
+    with pytest.raises(ConfigError, match="backend = 'cuda'.*'cpu', the backend"):
+        check_resumable(spec, tmp_path, resume=True, backend="cuda")
+    (tmp_path / "sweep.json").write_text(json.dumps({**meta, "backend": "cuda"}))
+    with pytest.raises(ConfigError, match="'cuda', the backend the interrupted sweep"):
+        run_sweep(spec, tmp_path, resume=True, progress=False)
+    (tmp_path / "sweep.json").write_text(json.dumps(meta))
     t = run_sweep(spec, tmp_path, resume=True, chunk_size=3, progress=False)
     pd.testing.assert_frame_equal(t, reference_table)
 

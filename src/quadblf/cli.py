@@ -301,7 +301,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     spec = load_sweep(args.sweep, runs=args.runs, seed=args.seed)
     out = check_output_dir(args.out)
     scheduler = check_scheduler(None if args.scheduler in (None, "none") else args.scheduler)
-    check_resumable(spec, out, resume=args.resume)
+    check_resumable(spec, out, resume=args.resume, backend=args.backend)
     if args.backend == "cuda":
         from .gpu import require_cuda
 

@@ -304,7 +304,7 @@ def run_sweep(
     chunk_dir = out / "chunks"
     meta_path = out / "sweep.json"
     fp = sweep_fingerprint(spec)
-    check_resumable(spec, out, resume=resume)
+    check_resumable(spec, out, resume=resume, backend=backend)
     # a symbolic link planted at chunks/ or figures/ is refused, never followed
     if (out / "figures").is_symlink():
         ensure_dir(out / "figures", root=out)  # refuses it before anything is written
@@ -316,6 +316,7 @@ def run_sweep(
             "runs": spec.runs,
             "seed": spec.seed,
             "fingerprint": fp,
+            "backend": backend,
             "controllers": [c.name for c in spec.controllers],
             "source": spec.source,
         },
@@ -364,15 +365,22 @@ def _stderr(line: str) -> None:
     print(line, file=sys.stderr, flush=True)
 
 
-def check_resumable(spec: SweepSpec, out: Path, *, resume: bool) -> None:
+def check_resumable(
+    spec: SweepSpec, out: Path, *, resume: bool, backend: str | None = None
+) -> None:
     """Refuse, before anything is written, an output folder the sweep cannot use.
+
+    ``backend``: the one this run uses; a sweep is finished on the backend
+    it started on (``cpu`` and ``cuda`` agree to rounding, not bit for bit,
+    and a table should not mix them). None skips that check.
 
     Raises
     ------
     ConfigError
         ``chunks`` or ``sweep.json`` not what a sweep writes; finished chunks
         there without ``resume``; a ``sweep.json`` that is not JSON, or from
-        another sweep (file, ``--runs`` or ``--seed``).
+        another sweep (file, ``--runs`` or ``--seed``), or from another
+        backend.
     """
     chunk_dir = Path(out) / "chunks"
     meta_path = Path(out) / "sweep.json"
@@ -400,6 +408,14 @@ def check_resumable(spec: SweepSpec, out: Path, *, resume: bool) -> None:
             "resume",
             str(out),
             "the same sweep file, --runs and --seed as the interrupted sweep stored there",
+        )
+    started = stored.get("backend", "cpu")  # sweeps written before it was stored ran on cpu
+    if backend is not None and backend != started:
+        raise ConfigError(
+            "backend",
+            backend,
+            f"{started!r}, the backend the interrupted sweep in {out} ran on (cpu and cuda "
+            "results agree to rounding, not bit for bit; one table does not mix them)",
         )
 
 

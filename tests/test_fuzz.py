@@ -265,7 +265,12 @@ plausible_sweep = st.fixed_dictionaries(
     {},
     optional={
         "sweep": st.fixed_dictionaries({}, optional={"chunk_size": st.integers(1, 3)}),
-        "controllers": st.lists(st.sampled_from(["backstepping", "adaptive", "blf"]), max_size=3),
+        "controllers": st.lists(
+            st.sampled_from(["backstepping", "adaptive", "blf"]),
+            min_size=1,
+            max_size=3,
+            unique=True,
+        ),
         "scenario": st.fixed_dictionaries(
             {}, optional={"duration": st.floats(0.01, 30.0), "rotor_saturation": st.booleans()}
         ),

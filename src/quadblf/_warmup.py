@@ -15,15 +15,17 @@ the other, as before.
 from __future__ import annotations
 
 import os
+import sys
 from collections.abc import Callable, Iterable
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from multiprocessing import get_context
+from typing import TextIO
 
 from . import _jit
-from ._progress import uncached
+from ._progress import compiling, uncached
 from .control.base import Controller
 
-__all__ = ["warm", "warm_one", "warm_workers"]
+__all__ = ["warm", "warm_announced", "warm_one", "warm_workers"]
 
 
 def warm_one(cls: type[Controller], *, batch: bool = False) -> None:
@@ -73,6 +75,28 @@ def warm_workers(controllers: Iterable[type[Controller]], workers: int | None = 
     return n if n >= 2 and _jit.CACHE else 1
 
 
+def warm_announced(
+    controllers: Iterable[type[Controller]],
+    *,
+    batch: bool = False,
+    backend: str = "cpu",
+    stream: TextIO | None = None,
+) -> None:
+    """:func:`warm`, announced as it happens (:func:`quadblf._progress.compiling`) on
+    ``stream`` (default stderr): what a command does before its clock starts, so that
+    its rates and ETA exclude the compile. With ``backend="cuda"`` only the notice
+    (the GPU kernels compile at their first launch and are not cached on disk)."""
+    out = sys.stderr if stream is None else stream
+    classes = list(dict.fromkeys(controllers))
+    if backend == "cuda":
+        print(f"compiling the GPU batch kernels of {len(classes)} controller(s) on first use")
+        return
+    kernel = "_batch_kernel" if batch else "run_kernel"
+    what = "batch simulator" if batch else "simulator"
+    with compiling(classes, stream=out, what=what, kernel=kernel, workers=warm_workers(classes)):
+        warm(classes, batch=batch, report=lambda line: print(line, file=out, flush=True))
+
+
 def warm(
     controllers: Iterable[type[Controller]],
     *,
@@ -97,8 +121,8 @@ def warm(
     kernel = "_batch_kernel" if batch else "run_kernel"
     todo = set(uncached(classes, kernel))
     parallel = [c for c in classes if c.name in todo and _importable(c)]
-    n = min(workers if workers is not None else _cores(), len(parallel))
-    if n >= 2 and _jit.CACHE:
+    n = warm_workers(parallel, workers)
+    if n >= 2:
         with ProcessPoolExecutor(max_workers=n, mp_context=get_context("spawn")) as pool:
             futures = [pool.submit(_warm_named, c.name, batch) for c in parallel]
             for f in as_completed(futures):

@@ -184,17 +184,14 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
     out = check_output_dir(args.out)
     tic = time.perf_counter()
     print(f"quadblf reproduce: {len(runs)} runs ({', '.join(variants)}) -> {out}")
-    from ._progress import compiling
-    from ._warmup import warm, warm_workers
+    from ._warmup import warm_announced
     from .io import committed_folder
 
     # everything is written into a fresh folder beside --out that replaces it at once
     # when complete: an interruption at any point leaves the previous output or the new one
     with committed_folder(out) as stage:
         classes = list({type(r.controller): None for r in runs})
-        # compile first (on every core), then run
-        with compiling(classes, stream=sys.stdout, workers=warm_workers(classes)):
-            warm(classes, report=print)
+        warm_announced(classes, stream=sys.stdout)  # compile first (on every core), then run
 
         def say(line: str) -> None:
             print(line.replace(str(stage), str(out)))
@@ -315,19 +312,10 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
         f"quadblf sweep {spec.name!r}: {spec.runs} runs x {len(spec.controllers)} controllers "
         f"({', '.join(c.name for c in spec.controllers)}), seed {spec.seed}, on {backend} -> {out}"
     )
-    from ._progress import compiling
+    from ._warmup import warm_announced
 
-    classes = {type(c.controller): None for c in spec.controllers}
     # compiled before the sweep starts, so that its rates and ETA exclude the compile
-    if args.backend == "cpu":
-        from ._warmup import warm, warm_workers
-
-        with compiling(
-            classes, what="batch simulator", kernel="_batch_kernel", workers=warm_workers(classes)
-        ):
-            warm(classes, batch=True, report=lambda line: print(line, file=sys.stderr, flush=True))
-    else:  # the GPU kernels are compiled on their first launch (not cached on disk)
-        print(f"compiling the GPU batch kernels of {len(classes)} controller(s) on first use")
+    warm_announced([type(c.controller) for c in spec.controllers], batch=True, backend=args.backend)
     tic = time.perf_counter()
     try:
         table = run_sweep(spec, out, scheduler=scheduler, resume=args.resume, backend=args.backend)

@@ -604,14 +604,26 @@ class Tabulated(Reference):
     def __eq__(self, other: object) -> bool:
         if not isinstance(other, Tabulated):
             return NotImplemented
-        return self.file == other.file and np.array_equal(self.pack(), other.pack())
+        return self.file == other.file and np.array_equal(self._R, other._R)  # type: ignore[attr-defined]
 
     def __hash__(self) -> int:
-        return hash((self.file, self.pack().tobytes()))
+        return hash((self.file, self._digest))  # type: ignore[attr-defined]
 
     def _set(self, breaks: np.ndarray, coef: np.ndarray) -> None:
+        """Keep the table, and pack it once (batches hash and pack every run's reference)."""
         object.__setattr__(self, "_breaks", breaks)
         object.__setattr__(self, "_coef", coef)
+        n, k = coef.shape[1], coef.shape[2]
+        R = np.zeros(L.NR + n + 1 + coef.size)
+        R[L.R_KIND] = self.kind
+        R[1:4] = coef[:3, 0, 0]
+        R[4] = coef[3, 0, 0]
+        R[L.R_TAB_N] = n
+        R[L.R_TAB_K] = k
+        R[L.NR : L.NR + n + 1] = breaks
+        R[L.NR + n + 1 :] = coef.ravel()
+        object.__setattr__(self, "_R", R)
+        object.__setattr__(self, "_digest", hashlib.sha256(R.tobytes()).hexdigest())
 
     @classmethod
     def from_samples(
@@ -699,22 +711,11 @@ class Tabulated(Reference):
     def pack(self) -> np.ndarray:
         """The parameter vector: the NR header slots, then breaks and coefficients
         (see :func:`_table`), shape ``(NR + n + 1 + 4 n k,)``."""
-        b, c = self._breaks, self._coef  # type: ignore[attr-defined]
-        n, k = c.shape[1], c.shape[2]
-        R = np.zeros(L.NR + n + 1 + c.size)
-        R[L.R_KIND] = self.kind
-        R[1:4] = self._base()
-        R[4] = c[3, 0, 0]
-        R[L.R_TAB_N] = n
-        R[L.R_TAB_K] = k
-        R[L.NR : L.NR + n + 1] = b
-        R[L.NR + n + 1 :] = c.ravel()
-        return R
+        return self._R.copy()  # type: ignore[attr-defined]
 
     def to_dict(self) -> dict[str, Any]:
         """``type`` and ``file``, with the SHA-256 of the packed table (what was flown)."""
-        digest = hashlib.sha256(self.pack().tobytes()).hexdigest()
-        return {"type": self.name, "file": self.file, "sha256": digest}
+        return {"type": self.name, "file": self.file, "sha256": self._digest}  # type: ignore[attr-defined]
 
 
 def _float_array(name: str, value: Any) -> np.ndarray:

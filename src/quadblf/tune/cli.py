@@ -48,7 +48,7 @@ def add_parser(sub: Any) -> None:
 def cmd_tune(args: argparse.Namespace) -> int:
     """Run ``quadblf tune``; every check happens before anything is written."""
     from .._text import format_table
-    from .._warmup import warm, warm_workers
+    from .._warmup import warm_announced
     from ..io import check_output_dir
     from ..sweep.batch_runs import BACKENDS
     from ..sweep.run import check_scheduler
@@ -76,16 +76,7 @@ def cmd_tune(args: argparse.Namespace) -> int:
         f"{spec.optimizer}, {spec.generations} generations x {spec.population} candidates x "
         f"{n_runs} runs each, seed {spec.seed}, on {where} -> {out}"
     )
-    from .._progress import compiling
-
-    classes = {type(s.base): None for s in spec.searches}
-    if args.backend == "cpu":
-        with compiling(
-            classes, what="batch simulator", kernel="_batch_kernel", workers=warm_workers(classes)
-        ):
-            warm(classes, batch=True, report=lambda line: print(line, file=sys.stderr, flush=True))
-    else:  # the GPU kernels are compiled on their first launch (not cached on disk)
-        print(f"compiling the GPU batch kernels of {len(classes)} controller(s) on first use")
+    warm_announced([type(s.base) for s in spec.searches], batch=True, backend=args.backend)
     tic = time.perf_counter()
     try:
         results = run_tune(

@@ -136,7 +136,9 @@ def test_simulated_gpu_kernel_equals_cpu_backend(simulated, name):
 
 
 @pytest.mark.skipif(
-    not HAS_NUMBA_CUDA or gpu.missing() is not None, reason="no CUDA device on this machine"
+    gpu.missing() is not None,
+    # what is missing, by name: a GPU machine that lacks numba-cuda or a driver says so
+    reason=f"needs a usable CUDA GPU: {gpu.missing()}",
 )
 @pytest.mark.parametrize("name", registry.names())
 def test_gpu_hardware_agrees_with_cpu_backend(name):

@@ -15,6 +15,10 @@ inline, while passing their dozen arrays (seven machine words each) at every
 RK4 stage cost more than their arithmetic. Called from Python they behave
 like ``kernel``.
 
+``loop_kernel`` is ``kernel`` releasing the GIL: the time loop, which
+:func:`quadblf.simulate` calls from Python, so that threads run several
+simulations at once.
+
 ``engine`` compiles the functions that allocate (the simulation loops); they
 keep NRT.
 
@@ -214,6 +218,9 @@ engine = _cached_per_module(cache=CACHE, error_model="numpy")
 inline_kernel = _cached_per_module(
     cache=CACHE, error_model="numpy", inline="always", **_NO_REFCOUNT
 )
+loop_kernel = _cached_per_module(cache=CACHE, error_model="numpy", nogil=True, **_NO_REFCOUNT)
+"""``kernel`` that releases the GIL while it runs, called from Python: the time loop, so
+that threads run several simulations at once (``quadblf reproduce`` does)."""
 
 __all__ = [
     "CACHE",
@@ -222,6 +229,7 @@ __all__ = [
     "kernel",
     "engine",
     "inline_kernel",
+    "loop_kernel",
     "kernel_cache_dirs",
     "refresh_kernel_cache",
     "source_digest",

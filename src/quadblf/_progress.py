@@ -14,13 +14,14 @@ from .control.base import Controller
 
 __all__ = ["compiling", "uncached"]
 
-COMPILE_SECONDS = {"run_kernel": 13, "_batch_kernel": 20}
-"""About how long one controller's simulator (``run_kernel``), or its batch
-simulator with the single-run one, takes to compile on one core of this
-project's 2-core machine (``docs/performance.md``, "Cold start")."""
+COMPILE_SECONDS = {"_run_loop": 11, "_batch_kernel": 20}
+"""About how long one controller's simulator (``_run_loop``, the time loop
+:func:`~quadblf.simulate` runs), or its batch simulator with the single-run one,
+takes to compile on one core of this project's 2-core machine
+(``docs/performance.md``, "Cold start")."""
 
 
-def uncached(controllers: Iterable[type[Controller]], kernel: str = "run_kernel") -> list[str]:
+def uncached(controllers: Iterable[type[Controller]], kernel: str = "_run_loop") -> list[str]:
     """Names of the controller classes whose ``kernel`` copy is not in numba's disk cache."""
     seen: dict[str, None] = {}
     for cls in controllers:
@@ -36,7 +37,7 @@ def compiling(
     stream: TextIO | None = None,
     every: float = 4.0,
     what: str = "simulator",
-    kernel: str = "run_kernel",
+    kernel: str = "_run_loop",
     workers: int = 1,
 ) -> Iterator[None]:
     """Announce the compile of uncached controllers, and tick every ``every`` s until done.

@@ -133,7 +133,7 @@ def _cached(dispatcher: Any) -> bool:
     return type(getattr(dispatcher, "_cache", None)).__name__ not in ("NullCache", "NoneType")
 
 
-def is_cached(tag: str, kernel: str = "run_kernel") -> bool:
+def is_cached(tag: str, kernel: str = "_run_loop") -> bool:
     """True if numba's disk cache holds the copy of ``kernel`` named by ``tag`` (so the
     controller's simulator loads in a fraction of a second instead of compiling)."""
     dirs = _jit.kernel_cache_dirs()

@@ -91,7 +91,7 @@ def warm_announced(
     if backend == "cuda":
         print(f"compiling the GPU batch kernels of {len(classes)} controller(s) on first use")
         return
-    kernel = "_batch_kernel" if batch else "run_kernel"
+    kernel = "_batch_kernel" if batch else "_run_loop"
     what = "batch simulator" if batch else "simulator"
     with compiling(classes, stream=out, what=what, kernel=kernel, workers=warm_workers(classes)):
         warm(classes, batch=batch, report=lambda line: print(line, file=out, flush=True))
@@ -118,19 +118,23 @@ def warm(
         Called with a line as each worker finishes (``compiled blf``).
     """
     classes = list(dict.fromkeys(controllers))
-    kernel = "_batch_kernel" if batch else "run_kernel"
+    kernel = "_batch_kernel" if batch else "_run_loop"
     todo = set(uncached(classes, kernel))
     parallel = [c for c in classes if c.name in todo and _importable(c)]
     n = warm_workers(parallel, workers)
     if n >= 2:
         with ProcessPoolExecutor(max_workers=n, mp_context=get_context("spawn")) as pool:
-            futures = [pool.submit(_warm_named, c.name, batch) for c in parallel]
+            futures = {pool.submit(_warm_named, c.name, batch): c for c in parallel}
             for f in as_completed(futures):
                 try:
                     line = f"  compiled {f.result()}"
+                    ok = True
                 except Exception as exc:  # noqa: BLE001 - compiled again below, where it raises
                     line = f"  a compiling worker failed ({type(exc).__name__}): compiling here"
+                    ok = False
                 if report:
                     report(line)
-    for cls in classes:  # from the cache where a worker compiled it
+                if ok:  # loaded from the cache now, while the workers compile the others
+                    warm_one(futures[f], batch=batch)
+    for cls in classes:  # the others (and, at once, those loaded above)
         warm_one(cls, batch=batch)

@@ -19,6 +19,7 @@ one, never NaN.
 from __future__ import annotations
 
 import math
+import threading
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -27,7 +28,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from . import _layout as L
-from ._jit import engine, inline_kernel, kernel
+from ._jit import engine, inline_kernel, kernel, loop_kernel
 from ._names import AXES, REF_NAMES, STATE_NAMES
 from ._specialize import instantiate
 from .control.base import Controller
@@ -464,12 +465,7 @@ def run_kernel(
     clips : int
         Total number of controller-state components moved by constraints.
     """
-    record = rec.shape[1] > 0
-    measure = met.shape[0] > 0
-    W = np.zeros((_W_ROWS, _W_WIDTH))
-    buf = np.empty((_CHUNK if record else 1, rec.shape[0]))
-    acc = np.zeros(L.NA)
-    ring = np.zeros((2, ring_size(steady_last, dt) if measure else 1))
+    W, buf, acc, ring = work_arrays(rec, met, dt, steady_last)
     return _run_loop(
         P,
         C,
@@ -525,7 +521,25 @@ _W_WIDTH = max(L.NXP, L.NXC_MAX, L.NREF, L.ND)
 _W_ROWS = 25
 
 
-@kernel
+@engine
+def work_arrays(rec: np.ndarray, met: np.ndarray, dt: float, steady_last: float) -> tuple:
+    """The work arrays :func:`_run_loop` takes after the arguments of :func:`run_kernel`.
+
+    ``W`` (the loop's state, stages and scratch, one row each), ``buf`` (the
+    record's chunk buffer), ``acc`` and ``ring`` (the online metrics'
+    accumulators): allocated by :func:`run_kernel` for each run of a batch, and
+    by :func:`simulate`, which calls the loop itself.
+    """
+    record = rec.shape[1] > 0
+    measure = met.shape[0] > 0
+    W = np.zeros((_W_ROWS, _W_WIDTH))
+    buf = np.empty((_CHUNK if record else 1, rec.shape[0]))
+    acc = np.zeros(L.NA)
+    ring = np.zeros((2, ring_size(steady_last, dt) if measure else 1))
+    return W, buf, acc, ring
+
+
+@loop_kernel
 def _run_loop(
     P: np.ndarray,
     C: np.ndarray,
@@ -590,12 +604,14 @@ def _run_loop(
     l = P[L.P_L]
     d = P[L.P_D]
     mask = 0
-    n_rec = 0
+    # int(0), not 0: a literal 0 makes numba compile the callees these reach (_flush,
+    # metrics_finish) once more, for the literal, before the loop's type is settled
+    n_rec = int(0)  # noqa: UP018
     status = L.ST_COMPLETED
     t_event = n_steps * dt
     ev_axis = -1
     ev_val = 0.0
-    clips = 0
+    clips = int(0)  # noqa: UP018
     h = dt
     to_sample = 0  # steps until the next controller sample
     to_record = 0 if record else -1  # steps until the next recorded row
@@ -687,6 +703,7 @@ def _run_loop(
 
 
 _RUN_KERNELS: dict[str, Any] = {}
+_COPYING = threading.Lock()
 
 
 def run_kernel_for(kernels: Kernels) -> Any:
@@ -701,15 +718,17 @@ def run_kernel_for(kernels: Kernels) -> Any:
         return _RUN_KERNELS[kernels.tag]
     except KeyError:
         pass
-    copies = instantiate(
-        globals(),
-        ("_stage", "_rk4_step", "_run_loop", "run_kernel"),
-        {"controller_eval": kernels.eval, "controller_constrain": kernels.constrain},
-        kernels.tag,
-    )
-    _RUN_KERNELS[kernels.tag] = copies["run_kernel"]
-    _RUN_LOOPS[kernels.tag] = copies["_run_loop"]
-    return copies["run_kernel"]
+    with _COPYING:  # threads simulating at once make one copy (compiled once), not one each
+        if kernels.tag not in _RUN_KERNELS:
+            copies = instantiate(
+                globals(),
+                ("_stage", "_rk4_step", "_run_loop", "run_kernel"),
+                {"controller_eval": kernels.eval, "controller_constrain": kernels.constrain},
+                kernels.tag,
+            )
+            _RUN_LOOPS[kernels.tag] = copies["_run_loop"]
+            _RUN_KERNELS[kernels.tag] = copies["run_kernel"]
+    return _RUN_KERNELS[kernels.tag]
 
 
 _RUN_LOOPS: dict[str, Any] = {}
@@ -1050,9 +1069,12 @@ def simulate(
     n_rec_max = check_record_size(controller, settings, max_record_bytes)
     # signal-major: each recorded signal is one contiguous row, handed out as a view
     rec = np.empty((L.REC_XC + nxc, n_rec_max))
-    kernel = run_kernel_for(cls.kernels())
+    # the time loop itself, not run_kernel: one compiled layer (a second of compile per
+    # controller, docs/performance.md) less, for the price of allocating its work here
+    loop = run_loop_for(cls.kernels())
+    work = work_arrays(rec, _NO_METRICS, settings.dt, 0.0)
     tic = time.perf_counter()
-    code, n_rec, t_event, axis, value, clips = kernel(
+    code, n_rec, t_event, axis, value, clips = loop(
         P,
         C,
         R,
@@ -1068,6 +1090,7 @@ def simulate(
         _NO_BOUNDS,
         0.0,
         0.0,
+        *work,
     )
     wall = time.perf_counter() - tic
     return _result(

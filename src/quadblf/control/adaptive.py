@@ -132,7 +132,8 @@ def _pairs(field_name: str, value: Any, allowed: tuple[str, ...]) -> tuple[tuple
     return tuple(sorted(out))
 
 
-@jit
+# inlined: called with constant offsets, which numba would compile a copy for, one per constant
+@inline_kernel
 def _eleven(a: np.ndarray, o: int) -> tuple:
     """``a[o:o+11]`` as a tuple (no array view on the hot path)."""
     return (
@@ -192,7 +193,10 @@ def adaptive_constrain(C: np.ndarray, xc: np.ndarray) -> int:
     return n
 
 
-@inline_kernel
+# a kernel of its own, as every other law, not inlined into its callers: numba then types
+# and lowers it once instead of in the loop and in controller_start (5 s less compile, for
+# a run about 3 % slower; docs/performance.md)
+@jit
 def adaptive_eval(
     C: np.ndarray,
     t: float,

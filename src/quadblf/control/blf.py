@@ -37,6 +37,7 @@ from .tuned_presets import tuned_preset
 
 __all__ = ["BLF", "BLFGains", "BLF_MAMBO_GAINS", "blf_eval", "blf_channel"]
 
+from .._jit import inline_kernel
 from .._jit import kernel as jit
 
 E_LO = L.C_EXTRA
@@ -92,7 +93,8 @@ ask for U1 between -4.4 and 2.3 N and leave the pitch barrier under rotor
 saturation (``docs/blf.md``)."""
 
 
-@jit
+# inlined: called with constant offsets, which numba would compile a copy for, one per constant
+@inline_kernel
 def _six(C: np.ndarray, o: int) -> tuple:
     """``C[o:o+6]`` as a tuple (no array view on the hot path)."""
     return C[o], C[o + 1], C[o + 2], C[o + 3], C[o + 4], C[o + 5]

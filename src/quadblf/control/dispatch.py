@@ -15,6 +15,7 @@ command non-finite, so a run that somehow reached them would end with a
 
 from __future__ import annotations
 
+import threading
 from dataclasses import dataclass
 from typing import Any
 
@@ -187,6 +188,7 @@ class Kernels:
 
 
 _KERNELS: dict[tuple[str, Any, Any], Kernels] = {}
+_MAKING = threading.Lock()
 
 
 def controller_kernels(name: str, law: Any, constraint: Any = None) -> Kernels:
@@ -206,16 +208,22 @@ def controller_kernels(name: str, law: Any, constraint: Any = None) -> Kernels:
         return _KERNELS[key]
     except KeyError:
         pass
-    hook = no_constraint if constraint is None else constraint
-    tag = law_tag(name, (law, constraint))
-    k = instantiate(
-        globals(),
-        _TEMPLATES,
-        {"controller_law": law, "controller_state_constraint": hook},
-        tag,
-    )
-    out = Kernels(
-        k["controller_eval"], k["controller_constrain"], k["controller_start"], law, hook, tag
-    )
-    _KERNELS[key] = out
-    return out
+    with _MAKING:  # threads simulating at once make one set of copies, not one each
+        if key not in _KERNELS:
+            hook = no_constraint if constraint is None else constraint
+            tag = law_tag(name, (law, constraint))
+            k = instantiate(
+                globals(),
+                _TEMPLATES,
+                {"controller_law": law, "controller_state_constraint": hook},
+                tag,
+            )
+            _KERNELS[key] = Kernels(
+                k["controller_eval"],
+                k["controller_constrain"],
+                k["controller_start"],
+                law,
+                hook,
+                tag,
+            )
+    return _KERNELS[key]

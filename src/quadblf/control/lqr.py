@@ -59,7 +59,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .. import _layout as L
-from .._jit import kernel
+from .._jit import inline_kernel, kernel
 from ..parameters import VehicleParams
 from .base import Controller, Gains
 from .registry import register
@@ -166,7 +166,8 @@ def _lqr_gain_cached(
     return np.asarray(K, dtype=float)
 
 
-@kernel
+# inlined: called with constant rows, which numba would compile a copy for, one per constant
+@inline_kernel
 def _k_row(C: np.ndarray, k: int, d: tuple) -> float:
     """``(K delta)_k`` for the 12-tuple ``d``."""
     o = E_K + 12 * k

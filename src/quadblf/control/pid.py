@@ -62,7 +62,7 @@ from typing import ClassVar
 import numpy as np
 
 from .. import _layout as L
-from .._jit import kernel
+from .._jit import inline_kernel, kernel
 from ..parameters import VehicleParams
 from .base import Controller, Gains
 from .outer import attitude_command
@@ -270,7 +270,8 @@ def pid_eval(
     return L.CODE_OK, -1, 0.0
 
 
-@kernel
+# inlined: called with constant indices, which numba would compile a copy for, one per constant
+@inline_kernel
 def _clamp_state(xc: np.ndarray, j: int, limit: float) -> int:
     v = xc[j]
     if v > limit:

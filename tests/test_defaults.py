@@ -5,6 +5,9 @@ from __future__ import annotations
 
 import json
 import math
+import os
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -147,6 +150,25 @@ def test_a_start_outside_a_barrier_is_one_line(tmp_path, capsys):
     msg = capsys.readouterr().err
     assert all(f in msg for f in err_fields)
     assert "(-0.3142, 0.3142) rad" in msg
+
+
+def test_a_start_outside_a_barrier_is_one_line_before_any_compile(tmp_path):
+    # a fresh process with an empty kernel cache: the start is refused before the notice
+    # that the simulator compiles (and before it compiles)
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "cache")}
+    argv = ["simulate", "--controller", "blf", "--gains", "paper", "--trajectory", "circle"]
+    out = tmp_path / "o"
+    p = subprocess.run(
+        [sys.executable, "-m", "quadblf", *argv, "--start", "origin", "--out", str(out)],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert p.returncode == 2, p.stderr
+    lines = p.stderr.strip().splitlines()
+    assert len(lines) == 1 and "initial phi error" in lines[0], lines
+    assert p.stdout == "" and not out.exists()
 
 
 def test_a_bad_preset_name_is_one_line(tmp_path, capsys):

@@ -31,7 +31,7 @@ import quadblf.experiments.report as report
 from quadblf import Backstepping, SimSettings, simulate
 from quadblf.cli import main
 from quadblf.constraints import Constraints
-from quadblf.experiments import build_outputs, load_study
+from quadblf.experiments import DrawingWorkers, build_outputs, load_study
 from quadblf.plots import plot_attitude_errors
 
 
@@ -113,6 +113,53 @@ def test_two_processes_write_the_same_report_as_one(study, tmp_path, monkeypatch
     titles = [f["title"] for f in a["figures"]["paper"]]
     assert titles[0] == "Fig. 4: Real and reference positions (backstepping, paper variant)"
     assert "Barrier margins (paper variant)" in titles
+    assert multiprocessing.active_children() == []
+
+
+def test_workers_started_before_the_study_is_written_draw_the_same_report(
+    study, tmp_path, monkeypatch
+):
+    # quadblf reproduce starts its drawing workers before it simulates: they must read
+    # the study when they draw, not when they start
+    one, two = tmp_path / "one", tmp_path / "two"
+    with DrawingWorkers(two, workers=2) as pool:
+        assert not two.exists() and pool.executor is not None
+        for d in (one, two):
+            shutil.copytree(study, d)
+            for f in _files(d).values():
+                f.unlink()
+        drawn_here = []
+        real_render = report._render
+
+        def counted(job, s):
+            drawn_here.append(job.path.name)
+            return real_render(job, s)
+
+        monkeypatch.setattr(report, "_render", counted)  # this process only
+        b = build_outputs(two, pool=pool, animations=True)
+        monkeypatch.undo()
+        assert pool.executor is not None  # left running for its owner
+    assert pool.executor is None
+    a = build_outputs(one, workers=1, animations=True)
+    n_jobs = sum(len(f) for f in b["figures"].values()) + 3
+    assert 0 < len(drawn_here) < n_jobs  # the early workers drew their share
+    fa, fb = _files(one), _files(two)
+    assert list(fa) == list(fb)
+    for name, pa in fa.items():
+        if name.endswith((".png", ".gif")):
+            assert pa.read_bytes() == fb[name].read_bytes(), name
+        elif name.endswith(".svg"):
+            assert _normal_svg(pa.read_text()) == _normal_svg(fb[name].read_text()), name
+        else:
+            assert _normal_html(pa.read_text(), one) == _normal_html(fb[name].read_text(), two)
+    assert a["table2"] == b["table2"]
+    assert multiprocessing.active_children() == []
+
+
+def test_workers_started_for_another_folder_are_refused(study, tmp_path):
+    with DrawingWorkers(tmp_path / "elsewhere", workers=2) as pool:
+        with pytest.raises(ValueError, match="pool"):
+            build_outputs(study, pool=pool)
     assert multiprocessing.active_children() == []
 
 

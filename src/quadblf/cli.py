@@ -91,10 +91,14 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     )
     check_output_dir(args.out)
     check_record_size(cfg.controller, cfg.settings)  # before the compile notice, if any
+    kwargs = cfg.simulate_kwargs()
+    # a start the controller refuses (an error beyond a barrier) too: one line, not the
+    # notice and a compile first (the check compiles only the start of a run, 2-3 s)
+    cfg.controller.initial_state(kwargs["x0"], kwargs["reference"], kwargs["vehicle"])
     from ._progress import compiling
 
     with compiling([type(cfg.controller)]):
-        result = simulate(cfg.controller, **cfg.simulate_kwargs())
+        result = simulate(cfg.controller, **kwargs)
     metrics = result.metrics(constraints=cfg.constraints)
     metrics["gains_source"] = cfg.gains_source
     metrics["start"] = cfg.start
@@ -177,7 +181,7 @@ class _Parser(argparse.ArgumentParser):
 def _cmd_reproduce(args: argparse.Namespace) -> int:
     import time
 
-    from .experiments import build_outputs, run_study, study_runs
+    from .experiments import DrawingWorkers, build_outputs, run_study, study_runs
 
     variants = ("paper", "mambo") if args.variant == "all" else (args.variant,)
     runs = study_runs(variants, duration=args.duration)
@@ -196,8 +200,10 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
         def say(line: str) -> None:
             print(line.replace(str(stage), str(out)))
 
-        run_study(runs, stage, progress=say, timeseries=args.timeseries)
-        info = build_outputs(stage, progress=say, animations=args.animations)
+        # the figure workers start (a second or two each) while this process simulates
+        with DrawingWorkers(stage) as pool:
+            run_study(runs, stage, progress=say, timeseries=args.timeseries)
+            info = build_outputs(stage, progress=say, animations=args.animations, pool=pool)
     _print_study_summary(info)
     print(f"done in {time.perf_counter() - tic:.1f} s; open {out / 'report.html'}")
     if args.open:

@@ -29,6 +29,7 @@ import hashlib
 import math
 import time
 from collections.abc import Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -36,6 +37,7 @@ from typing import Any
 import numpy as np
 
 from .._names import TABLE_AXES
+from .._warmup import _cores
 from ..constraints import PAPER_CONSTRAINTS, Constraints, constraint_violations
 from ..control import (
     BLF,
@@ -47,7 +49,7 @@ from ..control import (
     registry,
 )
 from ..dynamics import PlantSettings
-from ..errors import ConfigError
+from ..errors import ConfigError, check_int
 from ..io import write_json
 from ..metrics import convergence_time, summary, thrust_peak, thrust_steady
 from ..parameters import MAMBO, VehicleParams
@@ -301,6 +303,7 @@ def run_study(
     *,
     progress: Callable[[str], None] | None = None,
     timeseries: str = "compact",
+    workers: int | None = None,
 ) -> dict[str, Any]:
     """Simulate every run and save ``out/<variant>/<name>/{timeseries.*,metrics.json}``.
 
@@ -311,6 +314,11 @@ def run_study(
     9 digits, about 33 MB per 30-s run). The report is rebuilt from any of them;
     only ``csv`` and ``parquet`` let :func:`evaluate_claims` measure against
     other bounds or tolerances later.
+
+    ``workers``: runs simulated at once, in threads (the compiled time loop
+    releases the GIL); default: the cores this process may use; 1: one after
+    another. Each run is independent, so the results are the same whatever
+    their number, and the progress lines come in the order of ``runs``.
 
     Every run is simulated before anything is written, so an interruption
     while simulating (nearly all of the time) leaves a previous study in
@@ -327,46 +335,45 @@ def run_study(
         )
     from .. import __version__
 
+    n_threads = min(_cores() if workers is None else check_int("workers", workers, 1), len(runs))
     tic = time.perf_counter()
     entries = []
     done = []
-    for i, run in enumerate(runs, 1):
-        t0 = time.perf_counter()
-        result = simulate(
-            run.controller,
-            run.reference,
-            vehicle=run.vehicle,
-            plant=run.plant,
-            settings=run.settings,
-        )
-        done.append((run, result))
-        dt = time.perf_counter() - t0
-        if progress:
-            progress(f"[{i}/{len(runs)}] {run.key:<32} {result.status.value:<13} {dt:6.2f} s")
-        entries.append(
-            {
-                "key": run.key,
-                "variant": run.variant,
-                "name": run.name,
-                "controller": run.kind,
-                "main": run.main,
-                "group": run.group,
-                "note": run.note,
-                "status": result.status.value,
-                "message": result.message,
-                "wall_time_s": dt,
-                "settings": {
-                    **result.settings,
-                    "vehicle_nominal": asdict(run.controller.model(run.vehicle)),
-                },
-            }
-        )
-    for (run, result), entry in zip(done, entries, strict=True):
-        metrics = {**summary(result), "report": report_quantities(result)}
-        result.save(out / run.key, metrics=metrics, timeseries=timeseries)
-        entry["metrics_sha256"] = hashlib.sha256(
-            (out / run.key / "metrics.json").read_bytes()
-        ).hexdigest()
+    with ThreadPoolExecutor(max_workers=max(1, n_threads)) as pool:
+        futures = [pool.submit(_simulate_run, run) for run in runs]
+        try:
+            for i, (run, future) in enumerate(zip(runs, futures, strict=True), 1):
+                result, dt = future.result()
+                done.append((run, result))
+                if progress:
+                    progress(
+                        f"[{i}/{len(runs)}] {run.key:<32} {result.status.value:<13} {dt:6.2f} s"
+                    )
+                entries.append(
+                    {
+                        "key": run.key,
+                        "variant": run.variant,
+                        "name": run.name,
+                        "controller": run.kind,
+                        "main": run.main,
+                        "group": run.group,
+                        "note": run.note,
+                        "status": result.status.value,
+                        "message": result.message,
+                        "wall_time_s": dt,
+                        "settings": {
+                            **result.settings,
+                            "vehicle_nominal": asdict(run.controller.model(run.vehicle)),
+                        },
+                    }
+                )
+        except BaseException:  # the runs not yet started are dropped; those running end
+            pool.shutdown(wait=True, cancel_futures=True)
+            raise
+        # saved in the threads too (Parquet and NumPy work without the GIL)
+        digests = list(pool.map(lambda d: _save_run(d[0], d[1], out, timeseries), done))
+    for entry, digest in zip(entries, digests, strict=True):
+        entry["metrics_sha256"] = digest
     import platform
 
     import numba
@@ -385,6 +392,26 @@ def run_study(
     }
     write_json(out / "manifest.json", manifest)
     return manifest
+
+
+def _simulate_run(run: StudyRun) -> tuple[SimResult, float]:
+    """Simulate one study run; its result and wall time (s)."""
+    t0 = time.perf_counter()
+    result = simulate(
+        run.controller,
+        run.reference,
+        vehicle=run.vehicle,
+        plant=run.plant,
+        settings=run.settings,
+    )
+    return result, time.perf_counter() - t0
+
+
+def _save_run(run: StudyRun, result: SimResult, out: Path, timeseries: str) -> str:
+    """Save one study run; the SHA-256 of its ``metrics.json``."""
+    metrics = {**summary(result), "report": report_quantities(result)}
+    result.save(out / run.key, metrics=metrics, timeseries=timeseries)
+    return hashlib.sha256((out / run.key / "metrics.json").read_bytes()).hexdigest()
 
 
 def load_study(out: Path) -> tuple[dict[str, Any], dict[str, SimResult]]:

@@ -53,7 +53,7 @@ from .paper import (
     tuned_table,
 )
 
-__all__ = ["build_outputs", "write_report_animations", "FIGURE_NUMBERS"]
+__all__ = ["build_outputs", "DrawingWorkers", "write_report_animations", "FIGURE_NUMBERS"]
 
 # paper figure numbers per controller: positions, controls, 3-D, position errors, attitude errors
 FIGURE_NUMBERS = {
@@ -106,19 +106,26 @@ def _fmt(v: Any, digits: int = 4) -> str:
 
 
 def _save(fig: Figure, path: Path) -> dict[str, str]:
-    # through temporary files: an interrupted report never leaves a truncated figure,
-    # and a symbolic link planted at a figure's path is replaced, not followed
-    write_figure(fig, path.with_suffix(".png"), dpi=PNG_DPI)
-    # constrained layout has placed everything (axes, labels, legends) for the PNG: the SVG
-    # keeps that layout (positions are fractions of the figure; one of its own, measured at
-    # 72 dpi, moves an axes edge by at most 0.8 pt) instead of computing it again, and with
-    # no layout engine left, savefig skips the extra draw it makes to lay out: the SVG then
-    # takes about 40 % of the time it took. The rc settings make None mean "no engine"
-    # whatever the user's matplotlibrc says.
+    # The layout (constrained: axes, labels, legends) is computed once, at the PNG's
+    # resolution, as savefig would for the PNG, and both files keep it (positions are
+    # fractions of the figure; the SVG's own, measured at 72 dpi, would move an axes edge by
+    # at most 0.8 pt). With no layout engine left, savefig skips the extra draw it makes
+    # to lay out: the PNG is byte for byte the same, 5 % sooner, and the SVG takes about
+    # 40 % of the time it took. The rc settings make None mean "no engine" whatever the
+    # user's matplotlibrc says.
+    engine = fig.get_layout_engine()
+    if engine is not None:
+        dpi = fig.get_dpi()
+        fig.set_dpi(PNG_DPI)
+        engine.execute(fig)
+        fig.set_dpi(dpi)
     with matplotlib.rc_context(
         {"figure.autolayout": False, "figure.constrained_layout.use": False}
     ):
         fig.set_layout_engine(None)
+    # through temporary files: an interrupted report never leaves a truncated figure,
+    # and a symbolic link planted at a figure's path is replaced, not followed
+    write_figure(fig, path.with_suffix(".png"), dpi=PNG_DPI)
     # text as text (a third smaller than glyphs drawn as paths, and editable in a vector editor)
     with matplotlib.rc_context({"svg.fonttype": "none"}):
         svg = write_figure(fig, path.with_suffix(".svg"))
@@ -462,6 +469,10 @@ _WORKER_STUDY: list[Study] = []
 """In a drawing worker process: the study it draws from (read once, at its start)."""
 
 
+_WORKER_SOURCE: list[tuple[str, Constraints]] = []
+"""In a drawing worker process: the folder and the bounds it draws from."""
+
+
 def _worker_start(out: str, constraints: Constraints) -> None:
     # Ctrl-C reaches the whole process group: the main process stops the workers itself
     # (before the staging folder they write into is removed)
@@ -469,8 +480,14 @@ def _worker_start(out: str, constraints: Constraints) -> None:
     parent = multiprocessing.parent_process()
     if parent is not None:  # a main process killed outright takes its workers with it
         threading.Thread(target=_exit_with, args=(parent.sentinel,), daemon=True).start()
-    manifest, results = load_study(Path(out))
-    _WORKER_STUDY.append((manifest, results, constraints))
+    # the study is read at the first job: a pool started early (DrawingWorkers) starts
+    # before it is written
+    _WORKER_SOURCE.append((out, constraints))
+
+
+def _worker_ready() -> int:
+    """A first job that makes a pool start its process (the pool starts them on demand)."""
+    return os.getpid()
 
 
 def _exit_with(sentinel: int) -> None:
@@ -479,6 +496,10 @@ def _exit_with(sentinel: int) -> None:
 
 
 def _worker_render(job: _Job) -> dict[str, str]:
+    if not _WORKER_STUDY:
+        out, constraints = _WORKER_SOURCE[0]
+        manifest, results = load_study(Path(out))
+        _WORKER_STUDY.append((manifest, results, constraints))
     return _render(job, _WORKER_STUDY[0])
 
 
@@ -527,6 +548,71 @@ def _workers(workers: int | None) -> int:
     return check_int("workers", workers, 1)
 
 
+def _start_pool(n_pool: int, out: Path, constraints: Constraints) -> ProcessPoolExecutor | None:
+    """``n_pool`` drawing processes for the study in ``out``; None where none can be made."""
+    if n_pool < 1:
+        return None
+    try:
+        return ProcessPoolExecutor(
+            max_workers=n_pool,
+            mp_context=multiprocessing.get_context("spawn"),
+            initializer=_worker_start,
+            initargs=(str(out), constraints),
+        )
+    except (OSError, ImportError):  # no process queues here (no /dev/shm): one process
+        return None
+
+
+class DrawingWorkers:
+    """The processes :func:`build_outputs` draws on, started before the study is written.
+
+    A worker takes a second or two to start (a new interpreter importing
+    Matplotlib and quadblf); started while the caller still simulates (as
+    ``quadblf reproduce`` does), they are ready when the figures are. They
+    read the study in ``out`` at their first figure. Use as a context
+    manager, and pass to :func:`build_outputs` as ``pool``.
+
+    Parameters
+    ----------
+    out : Path
+        The folder :func:`build_outputs` will be called on.
+    constraints : Constraints
+        The bounds it will be called with.
+    workers : int, optional
+        As :func:`build_outputs`' ``workers`` (this process included).
+    """
+
+    def __init__(
+        self,
+        out: Path,
+        *,
+        constraints: Constraints = PAPER_CONSTRAINTS,
+        workers: int | None = None,
+    ) -> None:
+        self.out = Path(out)
+        self.constraints = constraints
+        self.workers = _workers(workers)
+        self.executor = _start_pool(self.workers - 1, self.out, constraints)
+        if self.executor is not None:
+            try:
+                for _ in range(self.workers - 1):  # the pool starts a process per job queued
+                    self.executor.submit(_worker_ready)
+            except (OSError, BrokenProcessPool):  # none could be started: build_outputs draws
+                self.close()
+
+    def close(self) -> None:
+        """Stop the workers (after the figures they are drawing)."""
+        if self.executor is not None:
+            self.executor.shutdown(wait=True, cancel_futures=True)
+            self.executor = None
+
+    def __enter__(self) -> DrawingWorkers:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
 def _render_all(
     jobs: list[_Job],
     out: Path,
@@ -534,6 +620,7 @@ def _render_all(
     *,
     workers: int,
     done: Callable[[int, dict[str, str]], None] | None = None,
+    started: DrawingWorkers | None = None,
 ) -> list[dict[str, str]]:
     """Render every job, on ``workers`` processes (this one included); records in job order.
 
@@ -541,22 +628,16 @@ def _render_all(
     so the longest (the GIFs, first) go to the workers. A job that raises
     (a full disk, a bug) raises here, after the workers are stopped; a worker
     that cannot start or dies leaves its jobs to this process. ``done(i, record)``
-    is called as each job ends.
+    is called as each job ends. ``started``: workers started already (their
+    number replaces ``workers``); they are left running for their owner to close.
     """
     records: list[dict[str, str] | None] = [None] * len(jobs)
     todo = deque(range(len(jobs)))
-    n_pool = min(workers - 1, len(jobs) - 1)
-    pool = None
-    if n_pool >= 1:
-        try:
-            pool = ProcessPoolExecutor(
-                max_workers=n_pool,
-                mp_context=multiprocessing.get_context("spawn"),
-                initializer=_worker_start,
-                initargs=(str(out), study[2]),
-            )
-        except (OSError, ImportError):  # no process queues here (no /dev/shm): one process
-            pool = None
+    if started is not None:
+        pool, n_pool, own = started.executor, started.workers - 1, False
+    else:
+        n_pool = min(workers - 1, len(jobs) - 1)
+        pool, own = _start_pool(n_pool, out, study[2]), True
     running: dict[Future[dict[str, str]], int] = {}
 
     def finish(i: int, rec: dict[str, str]) -> None:
@@ -567,14 +648,19 @@ def _render_all(
     try:
         while todo or running:
             if pool is not None:
-                # two jobs queued per worker, so that none waits while this process draws
+                # two jobs queued per worker, so that none waits while this process draws;
+                # one at the end, so that this process is not left waiting for a worker's
+                # second job when the list is done
+                depth = 2 if len(todo) > 2 * n_pool else 1
                 try:
-                    while todo and len(running) < 2 * n_pool:
+                    while todo and len(running) < depth * n_pool:
                         running[pool.submit(_worker_render, jobs[todo[0]])] = todo[0]
                         todo.popleft()
                 except (OSError, BrokenProcessPool):  # no worker could be started
                     pool.shutdown(wait=True, cancel_futures=True)
                     pool = None
+                    if started is not None:
+                        started.executor = None
             if todo:
                 i = todo.pop()
                 finish(i, _render(jobs[i], study))
@@ -592,9 +678,11 @@ def _render_all(
         if pool is not None:
             _stop_workers(pool, [jobs[i] for i in running.values()])
             pool = None
+            if started is not None:
+                started.executor = None
         raise
     finally:
-        if pool is not None:
+        if pool is not None and own:
             pool.shutdown(wait=True)
     assert all(r is not None for r in records)  # the loop ends when every job has
     return cast(list[dict[str, str]], records)
@@ -648,6 +736,7 @@ def build_outputs(
     progress: Callable[[str], None] | None = None,
     animations: bool | None = None,
     workers: int | None = None,
+    pool: DrawingWorkers | None = None,
 ) -> dict[str, Any]:
     """Write figures (PNG and SVG), tables (CSV, Markdown, LaTeX) and ``report.html``.
 
@@ -673,6 +762,9 @@ def build_outputs(
         Processes drawing figures at once (>= 1; 1: all in this process, no
         worker started); default: the cores this process may use, at most
         :data:`MAX_WORKERS`.
+    pool : DrawingWorkers, optional
+        Workers started ahead for this folder and these bounds (their number
+        replaces ``workers``); they are left running.
 
     Returns
     -------
@@ -688,6 +780,10 @@ def build_outputs(
     ``quadblf`` command and ``python -m quadblf`` need nothing.
     """
     workers = _workers(workers)
+    if pool is not None and (Path(pool.out) != Path(out) or pool.constraints != constraints):
+        raise ValueError(
+            f"pool: workers started for {pool.out} and other bounds cannot draw {out}"
+        )  # a caller's bug, not input
     manifest, results = load_study(out)
     if animations is not None and not animations:
         remove_report_animations(out)
@@ -700,6 +796,7 @@ def build_outputs(
         (manifest, results, constraints),
         workers=workers,
         done=None if progress is None else _ordered_progress(jobs, progress),
+        started=pool,
     )
     figures: dict[str, list[dict[str, str]]] = {v: [] for v in variants}
     for job, rec in zip(jobs, records, strict=True):

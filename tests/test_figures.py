@@ -1,5 +1,7 @@
 """Figures that show the point: bounds readable, distinct series, applied inputs, failures marked."""
 
+import re
+
 import numpy as np
 import pytest
 from matplotlib.colors import to_rgba
@@ -159,3 +161,45 @@ def test_report_pngs_are_200_dpi(nominal, tmp_path):
         assert im.info["dpi"][0] == pytest.approx(200, abs=0.5)
         assert im.size[0] >= 7.0 * 200 - 1  # a 7-inch-wide figure
     assert (tmp_path / "fig.svg").stat().st_size > 1000
+
+
+def _sup(n: str) -> str:
+    return "".join("⁰¹²³⁴⁵⁶⁷⁸⁹"[int(c)] if c.isdigit() else "⁻" for c in n)
+
+
+def _mathtext_as_plain(label: str) -> str:
+    # written here, apart from quadblf.plots: Matplotlib's log labels -> plain text
+    m = re.fullmatch(r"\$\\mathdefault\{(?:([0-9.]+)\\times)?10\^\{(-?\d+)\}\}\$", label)
+    if m:
+        return (m.group(1) + "×" if m.group(1) else "") + "10" + _sup(m.group(2))
+    m = re.fullmatch(r"\$\\mathdefault\{([0-9.]+)\}\$", label)
+    return m.group(1) if m else label
+
+
+@pytest.mark.parametrize("lims", [(1e-6, 2.0), (0.02, 2.0), (0.3, 2.0)])
+def test_log_panels_label_the_ticks_matplotlib_labels_in_plain_text(lims):
+    # the fraction panels' labels: Matplotlib's own (which ticks, which numbers), written
+    # without mathtext (10⁻², 2×10⁻¹); over 0.3 ... 2, less than a decade, minor ticks too
+    from matplotlib.figure import Figure
+
+    import quadblf.plots as plots
+
+    def labels(plain: bool) -> list[str]:
+        fig = Figure()
+        ax = fig.add_subplot()
+        ax.plot([0.0, 1.0], list(lims))
+        if plain:
+            plots._fraction_axes(ax)
+        else:
+            ax.set_yscale("log")
+        ax.set_ylim(*lims)
+        fig.draw_without_rendering()
+        return [t.get_text() for t in ax.get_yticklabels(which="both")]
+
+    ours, matplotlibs = labels(True), labels(False)
+    assert ours == [_mathtext_as_plain(t) for t in matplotlibs]
+    assert all("$" not in t for t in ours) and sum(t != "" for t in ours) >= 2
+    if lims[0] == 1e-6:
+        assert "10⁻⁶" in ours and "10⁰" in ours
+    if lims[0] == 0.3:
+        assert any("×10⁻¹" in t for t in ours)  # a minor tick labelled

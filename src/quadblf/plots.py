@@ -13,6 +13,7 @@ from collections.abc import Mapping, Sequence
 
 import numpy as np
 from matplotlib.figure import Figure
+from matplotlib.ticker import LogFormatterSciNotation
 
 from ._names import AXES
 from .constraints import PAPER_CONSTRAINTS, Constraints, bound_fraction
@@ -355,8 +356,33 @@ def _raw_error_axes(
     ax.set_ylim(-span, span)
 
 
+_SUPERSCRIPT = str.maketrans("-0123456789", "⁻⁰¹²³⁴⁵⁶⁷⁸⁹")
+
+
+class _PlainLogFormatter(LogFormatterSciNotation):
+    """Matplotlib's log-axis labels (``10⁻²``, ``2×10⁻¹``), as plain text, not mathtext.
+
+    The same labels on the same ticks as :class:`~matplotlib.ticker.LogFormatterSciNotation`
+    (it decides which), written with Unicode superscripts: Matplotlib's mathtext
+    parser took a quarter of the time of drawing a figure with such an axis
+    (and more, as its cache of 50 parsed labels overflows across figures).
+    """
+
+    def __call__(self, x: float, pos: int | None = None) -> str:
+        label = super().__call__(x, pos)
+        if not (label.startswith("$\\mathdefault{") and label.endswith("}$")):
+            return label  # '' (an unlabelled tick), or a format this class does not know
+        body = label[len("$\\mathdefault{") : -2].replace("\\times", "\u00d7")
+        head, _, exponent = body.partition("^{")
+        if not exponent:
+            return head.replace("-", "\u2212")
+        return head.replace("-", "\u2212") + exponent.rstrip("}").translate(_SUPERSCRIPT)
+
+
 def _fraction_axes(ax) -> None:
     ax.set_yscale("log")
+    ax.yaxis.set_major_formatter(_PlainLogFormatter(10.0))
+    ax.yaxis.set_minor_formatter(_PlainLogFormatter(10.0, labelOnlyBase=False))
     ax.axhline(1.0, color="r", lw=0.9, ls="--", label="bound (1)")
     lo, hi = ax.get_ylim()
     ax.set_ylim(max(lo, 1e-6), max(hi, 2.0))

@@ -9,7 +9,7 @@ from collections.abc import Iterable, Iterator
 from contextlib import contextmanager
 from typing import TextIO
 
-from ._specialize import is_cached
+from ._specialize import is_cached, single_run_tag
 from .control.base import Controller
 
 __all__ = ["compiling", "uncached"]
@@ -25,7 +25,8 @@ def uncached(controllers: Iterable[type[Controller]], kernel: str = "_run_loop")
     """Names of the controller classes whose ``kernel`` copy is not in numba's disk cache."""
     seen: dict[str, None] = {}
     for cls in controllers:
-        if not is_cached(cls.kernels().tag, kernel):
+        tag = cls.kernels().tag
+        if not is_cached(single_run_tag(tag) if kernel == "_run_loop" else tag, kernel):
             seen[cls.name] = None
     return list(seen)
 

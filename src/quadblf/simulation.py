@@ -30,7 +30,7 @@ import numpy as np
 from . import _layout as L
 from ._jit import engine, inline_kernel, kernel, loop_kernel
 from ._names import AXES, REF_NAMES, STATE_NAMES
-from ._specialize import instantiate
+from ._specialize import instantiate, single_run_tag
 from .control.base import Controller
 from .control.dispatch import Kernels, controller_constrain, controller_eval
 from .control.registry import check_registered
@@ -47,7 +47,15 @@ from .dynamics import (
 )
 from .errors import ConfigError, check_int, check_positive, check_range, escape
 from .io import check_result_files, save_result
-from .online_metrics import metrics_finish, metrics_row, metrics_start, ring_size
+from .online_metrics import (
+    metrics_finish,
+    metrics_row,
+    metrics_start,
+    no_metrics_finish,
+    no_metrics_row,
+    no_metrics_start,
+    ring_size,
+)
 from .parameters import MAMBO, VehicleParams
 from .references import PaperTrajectory, Reference, reference_kernel
 from .status import STATUS_OF_CODE, Status, event_quantity, status_message
@@ -465,7 +473,7 @@ def run_kernel(
     clips : int
         Total number of controller-state components moved by constraints.
     """
-    W, buf, acc, ring = work_arrays(rec, met, dt, steady_last)
+    W, buf, acc, ring = _work_arrays(rec, met, dt, steady_last)
     return _run_loop(
         P,
         C,
@@ -521,7 +529,6 @@ _W_WIDTH = max(L.NXP, L.NXC_MAX, L.NREF, L.ND)
 _W_ROWS = 25
 
 
-@engine
 def work_arrays(rec: np.ndarray, met: np.ndarray, dt: float, steady_last: float) -> tuple:
     """The work arrays :func:`_run_loop` takes after the arguments of :func:`run_kernel`.
 
@@ -537,6 +544,11 @@ def work_arrays(rec: np.ndarray, met: np.ndarray, dt: float, steady_last: float)
     acc = np.zeros(L.NA)
     ring = np.zeros((2, ring_size(steady_last, dt) if measure else 1))
     return W, buf, acc, ring
+
+
+_work_arrays = engine(work_arrays)
+""":func:`work_arrays` compiled, for :func:`run_kernel` (:func:`simulate` calls it as
+Python: nothing to compile)."""
 
 
 @loop_kernel
@@ -732,6 +744,38 @@ def run_kernel_for(kernels: Kernels) -> Any:
 
 
 _RUN_LOOPS: dict[str, Any] = {}
+_SINGLE_LOOPS: dict[str, Any] = {}
+
+
+def single_loop_for(kernels: Kernels) -> Any:
+    """:func:`_run_loop` compiled for one controller's single runs (:func:`simulate`).
+
+    A copy of its own (tag :func:`~quadblf._specialize.single_run_tag`), whose
+    online metrics are the stand-ins of :mod:`quadblf.online_metrics` that do
+    nothing: :func:`simulate` measures the record, and passes no metric
+    vector, so the metrics need not be compiled into it. Batches and the GPU
+    backend, which do measure online, use :func:`run_kernel_for`'s copy.
+    """
+    try:
+        return _SINGLE_LOOPS[kernels.tag]
+    except KeyError:
+        pass
+    with _COPYING:
+        if kernels.tag not in _SINGLE_LOOPS:
+            copies = instantiate(
+                globals(),
+                ("_stage", "_rk4_step", "_run_loop"),
+                {
+                    "controller_eval": kernels.eval,
+                    "controller_constrain": kernels.constrain,
+                    "metrics_start": no_metrics_start,
+                    "metrics_row": no_metrics_row,
+                    "metrics_finish": no_metrics_finish,
+                },
+                single_run_tag(kernels.tag),
+            )
+            _SINGLE_LOOPS[kernels.tag] = copies["_run_loop"]
+    return _SINGLE_LOOPS[kernels.tag]
 
 
 def run_loop_for(kernels: Kernels) -> Any:
@@ -1071,7 +1115,7 @@ def simulate(
     rec = np.empty((L.REC_XC + nxc, n_rec_max))
     # the time loop itself, not run_kernel: one compiled layer (a second of compile per
     # controller, docs/performance.md) less, for the price of allocating its work here
-    loop = run_loop_for(cls.kernels())
+    loop = single_loop_for(cls.kernels())
     work = work_arrays(rec, _NO_METRICS, settings.dt, 0.0)
     tic = time.perf_counter()
     code, n_rec, t_event, axis, value, clips = loop(

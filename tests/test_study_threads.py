@@ -27,7 +27,8 @@ def test_runs_in_threads_save_the_same_study_as_runs_one_after_another(tmp_path)
         w: run_study(runs, tmp_path / str(w), progress=lines[w].append, workers=w) for w in (1, 2)
     }
     assert [line.split()[:3] for line in lines[1]] == [line.split()[:3] for line in lines[2]]
-    assert [line.split()[1] for line in lines[2]] == [r.key for r in runs]
+    assert [line.split()[1] for line in lines[2][:-1]] == [r.key for r in runs]
+    assert lines[2][-1] == f"saving {len(runs)} runs (compact time series)"
     files = sorted(
         p.relative_to(tmp_path / "1") for p in (tmp_path / "1").rglob("*") if p.is_file()
     )

@@ -14,10 +14,11 @@ from .control.base import Controller
 
 __all__ = ["compiling", "uncached"]
 
-COMPILE_SECONDS = {"_run_loop": 11, "_batch_kernel": 20}
-"""About how long one controller's simulator (``_run_loop``, the time loop
-:func:`~quadblf.simulate` runs), or its batch simulator with the single-run one,
-takes to compile on one core of this project's 2-core machine
+COMPILE_SECONDS = {"_run_loop": (11, 6), "_batch_kernel": (20, 10)}
+"""About how long a process takes to compile its first controller's simulator
+(``_run_loop``, the time loop :func:`~quadblf.simulate` runs), or its batch
+simulator with the single-run one, and each next one (the shared kernels
+are compiled with the first), on one core of this project's 2-core machine
 (``docs/performance.md``, "Cold start")."""
 
 
@@ -53,10 +54,11 @@ def compiling(
         yield
         return
     n = len(names)
-    rounds = -(-n // max(1, min(workers, n)))
+    rounds = -(-n // max(1, min(workers, n)))  # controllers one process compiles
+    first, each = COMPILE_SECONDS.get(kernel, (15, 8))
     print(
         f"compiling the {what} of {', '.join(names)} (once per install and controller "
-        f"version; about {COMPILE_SECONDS.get(kernel, 15) * rounds} s on 2 cores) ...",
+        f"version; about {first + each * (rounds - 1)} s on 2 cores) ...",
         file=out,
         flush=True,
     )

@@ -370,6 +370,8 @@ def run_study(
         except BaseException:  # the runs not yet started are dropped; those running end
             pool.shutdown(wait=True, cancel_futures=True)
             raise
+        if progress:
+            progress(f"saving {len(done)} runs ({timeseries} time series)")
         # saved in the threads too (Parquet and NumPy work without the GIL)
         digests = list(pool.map(lambda d: _save_run(d[0], d[1], out, timeseries), done))
     for entry, digest in zip(entries, digests, strict=True):

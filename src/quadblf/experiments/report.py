@@ -790,6 +790,11 @@ def build_outputs(
     variants = sorted({e["variant"] for e in manifest["runs"]}, key=VARIANTS.index)
     jobs = _animation_jobs(out, manifest) if animations else []
     jobs += _figure_jobs(out, manifest, variants)
+    if progress is not None:
+        n_gif = sum(job.kind == "animation" for job in jobs)
+        gifs = f" and {n_gif} animations" if n_gif else ""
+        procs = pool.workers if pool is not None else min(workers, len(jobs))
+        progress(f"drawing {len(jobs) - n_gif} figures{gifs} on {procs} process(es)")
     records = _render_all(
         jobs,
         out,

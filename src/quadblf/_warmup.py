@@ -122,6 +122,7 @@ def warm(
     todo = set(uncached(classes, kernel))
     parallel = [c for c in classes if c.name in todo and _importable(c)]
     n = warm_workers(parallel, workers)
+    loaded: set[type[Controller]] = set()
     if n >= 2:
         with ProcessPoolExecutor(max_workers=n, mp_context=get_context("spawn")) as pool:
             futures = {pool.submit(_warm_named, c.name, batch): c for c in parallel}
@@ -136,5 +137,7 @@ def warm(
                     report(line)
                 if ok:  # loaded from the cache now, while the workers compile the others
                     warm_one(futures[f], batch=batch)
-    for cls in classes:  # the others (and, at once, those loaded above)
-        warm_one(cls, batch=batch)
+                    loaded.add(futures[f])
+    for cls in classes:  # the others: cached already, not importable, or a failed worker's
+        if cls not in loaded:
+            warm_one(cls, batch=batch)

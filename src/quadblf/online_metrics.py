@@ -54,48 +54,14 @@ def ring_size(steady_last: float, dt: float) -> int:
 
 
 @kernel
-def no_metrics_start(met: np.ndarray, acc: np.ndarray) -> None:
-    """:func:`metrics_start` for a loop that measures nothing online (does nothing).
+def measure_nothing(*args: object) -> None:
+    """Stands in for :func:`metrics_start`, :func:`metrics_row` and :func:`metrics_finish`
+    (whatever their arguments) in a time loop that measures nothing online: does nothing.
 
-    :func:`quadblf.simulate` runs a copy of the time loop with these three
-    stand-ins (it measures the record afterwards, and passes no metric vector):
-    the metrics are then not compiled into it (about 1.5 s of a first run).
+    :func:`quadblf.simulate` runs such a copy of the loop (it measures the record
+    afterwards, and passes no metric vector): the metrics are then not compiled
+    into it (about 1.5 s of a first run).
     """
-
-
-@kernel
-def no_metrics_row(
-    met: np.ndarray,
-    acc: np.ndarray,
-    ring: np.ndarray,
-    i: int,
-    t: float,
-    xm: np.ndarray,
-    r: np.ndarray,
-    diag: np.ndarray,
-    u_cmd: np.ndarray,
-    mask: int,
-    bounds: np.ndarray,
-    tol: float,
-    blf: bool,
-) -> None:
-    """:func:`metrics_row` for a loop that measures nothing online (does nothing)."""
-
-
-@kernel
-def no_metrics_finish(
-    met: np.ndarray,
-    acc: np.ndarray,
-    ring: np.ndarray,
-    dt: float,
-    steady_last: float,
-    status: int,
-    t_event: float,
-    ev_axis: int,
-    ev_value: float,
-    clips: int,
-) -> None:
-    """:func:`metrics_finish` for a loop that measures nothing online (does nothing)."""
 
 
 @kernel

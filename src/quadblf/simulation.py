@@ -48,12 +48,10 @@ from .dynamics import (
 from .errors import ConfigError, check_int, check_positive, check_range, escape
 from .io import check_result_files, save_result
 from .online_metrics import (
+    measure_nothing,
     metrics_finish,
     metrics_row,
     metrics_start,
-    no_metrics_finish,
-    no_metrics_row,
-    no_metrics_start,
     ring_size,
 )
 from .parameters import MAMBO, VehicleParams
@@ -751,7 +749,7 @@ def single_loop_for(kernels: Kernels) -> Any:
     """:func:`_run_loop` compiled for one controller's single runs (:func:`simulate`).
 
     A copy of its own (tag :func:`~quadblf._specialize.single_run_tag`), whose
-    online metrics are the stand-ins of :mod:`quadblf.online_metrics` that do
+    online metrics are :func:`~quadblf.online_metrics.measure_nothing`, which does
     nothing: :func:`simulate` measures the record, and passes no metric
     vector, so the metrics need not be compiled into it. Batches and the GPU
     backend, which do measure online, use :func:`run_kernel_for`'s copy.
@@ -768,9 +766,9 @@ def single_loop_for(kernels: Kernels) -> Any:
                 {
                     "controller_eval": kernels.eval,
                     "controller_constrain": kernels.constrain,
-                    "metrics_start": no_metrics_start,
-                    "metrics_row": no_metrics_row,
-                    "metrics_finish": no_metrics_finish,
+                    "metrics_start": measure_nothing,
+                    "metrics_row": measure_nothing,
+                    "metrics_finish": measure_nothing,
                 },
                 single_run_tag(kernels.tag),
             )

@@ -195,7 +195,7 @@ def adaptive_constrain(C: np.ndarray, xc: np.ndarray) -> int:
 
 # a kernel of its own, as every other law, not inlined into its callers: numba then types
 # and lowers it once instead of in the loop and in controller_start (5 s less compile, for
-# a run about 3 % slower; docs/performance.md)
+# a run about 5 % slower; the A/B in docs/performance.md)
 @jit
 def adaptive_eval(
     C: np.ndarray,

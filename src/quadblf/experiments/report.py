@@ -466,7 +466,7 @@ def _render(job: _Job, study: Study) -> dict[str, str]:
 
 
 _WORKER_STUDY: list[Study] = []
-"""In a drawing worker process: the study it draws from (read once, at its start)."""
+"""In a drawing worker process: the study it draws from (read once, at its first job)."""
 
 
 _WORKER_SOURCE: list[tuple[str, Constraints]] = []

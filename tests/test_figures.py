@@ -196,10 +196,81 @@ def test_log_panels_label_the_ticks_matplotlib_labels_in_plain_text(lims):
         fig.draw_without_rendering()
         return [t.get_text() for t in ax.get_yticklabels(which="both")]
 
+    # the unlabelled minor ticks have no Text of their own on our panels (_MinorTicks
+    # draws them, test below): the labels drawn, in order
     ours, matplotlibs = labels(True), labels(False)
-    assert ours == [_mathtext_as_plain(t) for t in matplotlibs]
+    assert [t for t in ours if t] == [_mathtext_as_plain(t) for t in matplotlibs if t]
     assert all("$" not in t for t in ours) and sum(t != "" for t in ours) >= 2
     if lims[0] == 1e-6:
         assert "10⁻⁶" in ours and "10⁰" in ours
     if lims[0] == 0.3:
         assert any("×10⁻¹" in t for t in ours)  # a minor tick labelled
+
+
+def _fraction_panel(lims, height, light, subs=None):
+    import io
+
+    from matplotlib.figure import Figure
+    from matplotlib.ticker import LogLocator
+    from PIL import Image
+
+    import quadblf.plots as plots
+
+    fig = Figure(figsize=(4.0, height), dpi=100)
+    ax = fig.add_subplot()
+    ax.plot([0.0, 1.0], list(lims), lw=0.8)
+    ax.axvline(0.5, lw=0.8)  # crossing the grid lines
+    if subs is None:
+        plots._fraction_axes(ax)
+    else:  # minor ticks of the user's choosing, some on the major ones
+        ax.set_yscale("log")
+        ax.yaxis.set_minor_locator(LogLocator(10.0, subs=subs))
+        ax.add_artist(plots._MinorTicks(ax.yaxis))
+    ax.set_ylim(*lims)
+    ax.grid(alpha=0.3, which="both")
+    minor = [a for a in ax.get_children() if isinstance(a, plots._MinorTicks)]
+    if not light:
+        minor[0].hand_back()  # Matplotlib's own minor ticks
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png")
+    return ax, minor, np.asarray(Image.open(buf)).astype(int)
+
+
+@pytest.mark.parametrize(
+    "lims, height, subs, expected",
+    [
+        ((1e-6, 2.0), 3.0, None, "2..9"),
+        ((3e-4, 0.9), 3.0, None, "2..9"),
+        # majors every 4th decade: Matplotlib's automatic minor ticks give way
+        ((1e-8, 10.0), 1.2, None, "none"),
+        # the minor ticks on a major one are Matplotlib's to drop
+        ((1e-5, 10.0), 3.0, (1.0, 3.0), "3"),
+    ],
+)
+def test_log_panels_draw_matplotlibs_minor_ticks_and_grid_lines(lims, height, subs, expected):
+    # the fraction panels' minor ticks are two lines (marks, grid), not a Tick object each:
+    # where Matplotlib puts them (closed form), and Matplotlib's pixels
+    ax, minor, ours = _fraction_panel(lims, height, True, subs)
+    assert len(minor) == 1 and ax.yaxis.get_minorticklocs().size == 0  # the axis draws none
+    _, _, matplotlibs = _fraction_panel(lims, height, False, subs)
+    lo, hi = lims
+    k = np.arange(np.floor(np.log10(lo)), np.ceil(np.log10(hi)) + 1)
+    mantissas = {"2..9": np.arange(2, 10), "3": np.array([3.0]), "none": np.array([])}
+    want = np.sort(np.outer(mantissas[expected], 10.0**k).ravel())
+    want = want[(want >= lo * (1 - 1e-12)) & (want <= hi * (1 + 1e-12))]
+    np.testing.assert_allclose(minor[0].locations(), want, rtol=1e-12)
+    assert want.size >= 5 or expected == "none"
+    assert ours.shape == matplotlibs.shape
+    # 1: antialiased edges of lines a pixel apart, blended in another order (one path for
+    # the grid lines, drawn before the major ones); a line missing, doubled or moved is 10+
+    assert np.abs(ours - matplotlibs).max() <= 1
+
+
+def test_log_panel_zoomed_in_gets_matplotlibs_labelled_minor_ticks():
+    # under a decade the minor ticks carry labels: the axis draws them itself again
+    ax, minor, _ = _fraction_panel((1e-6, 2.0), 3.0, light=True)
+    ax.set_ylim(0.3, 2.0)
+    ax.figure.draw_without_rendering()
+    assert minor[0] not in ax.get_children()
+    labels = [t.get_text() for t in ax.get_yticklabels(minor=True)]
+    assert any("×10⁻¹" in t for t in labels)

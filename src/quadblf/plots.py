@@ -12,8 +12,10 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 
 import numpy as np
+from matplotlib.artist import Artist
 from matplotlib.figure import Figure
-from matplotlib.ticker import LogFormatterSciNotation
+from matplotlib.lines import Line2D
+from matplotlib.ticker import LogFormatterSciNotation, NullLocator
 
 from ._names import AXES
 from .constraints import PAPER_CONSTRAINTS, Constraints, bound_fraction
@@ -379,6 +381,86 @@ class _PlainLogFormatter(LogFormatterSciNotation):
         return head.replace("-", "\u2212") + exponent.rstrip("}").translate(_SUPERSCRIPT)
 
 
+class _MinorTicks(Artist):
+    """An axis' unlabelled minor ticks and grid lines, drawn as two lines, not a Tick each.
+
+    Matplotlib makes a :class:`~matplotlib.axis.Tick` (three lines, two texts)
+    for every minor tick and updates each several times per draw (layout, PNG,
+    SVG): the 50 minor ticks of a log panel spanning six decades took 40 % of
+    the drawing time of the figures with such panels. This artist takes over
+    the axis' minor locator (the axis gets a ``NullLocator``) and, at each
+    draw, puts the same marks and grid lines where that locator and
+    Matplotlib's own rules would (inside the view, not on a major tick), with
+    the properties of the axis' own minor tick (so ``grid``, ``tick_params``
+    and rcParams apply as usual). Where the minor ticks would be labelled (a
+    view of about a decade or less) it hands the locator back to the axis,
+    which then draws them itself, labels included.
+    """
+
+    def __init__(self, axis) -> None:
+        super().__init__()
+        self.axis = axis
+        self.locator = axis.get_minor_locator()
+        axis.set_minor_locator(NullLocator())
+        self.set_zorder(axis.get_zorder())  # drawn just before the axis itself
+        self.set_in_layout(False)  # marks at the axes edge, inside the tick labels' room
+
+    def locations(self) -> np.ndarray:
+        """Where the axis would draw its minor ticks now (data coordinates)."""
+        axis = self.axis
+        locs = np.asarray(self.locator(), dtype=float)
+        tr = axis.get_transform()
+        lo, hi = sorted(tr.transform(np.asarray(axis.get_view_interval(), dtype=float)))
+        t = tr.transform(locs)
+        # as Axis.get_minorticklocs (minor ticks on a major one dropped) and
+        # Axis._update_ticks (ticks outside the view, up to a rounding, dropped)
+        major = tr.transform(np.asarray(axis.get_major_locator()(), dtype=float))
+        on_major = np.isclose(t[:, None], major[None, :], atol=(hi - lo) * 1e-5, rtol=0.0)
+        slack = (hi - lo) * 1e-10
+        keep = ~on_major.any(axis=1) & (t >= lo - slack) & (t <= hi + slack)
+        return locs[keep]
+
+    def labelled(self, locs: np.ndarray) -> bool:
+        """Whether the axis' minor formatter would label any of ``locs``."""
+        return any(self.axis.get_minor_formatter().format_ticks(list(locs)))
+
+    def hand_back(self) -> None:
+        """Give the minor locator back to the axis, which draws its minor ticks itself."""
+        self.axis.set_minor_locator(self.locator)
+        if self.axes is not None:
+            self.remove()
+
+    def draw(self, renderer) -> None:
+        if not self.get_visible():
+            return
+        locs = self.locations()
+        if self.labelled(locs):  # zoomed in: the axis, drawn next, draws and labels them
+            self.hand_back()
+            return
+        if not locs.size:
+            return
+        tick = self.axis.get_minor_ticks(1)[0]  # the axis' own, with its current properties
+        y_axis = self.axis.axis_name == "y"
+        for template, ends in (
+            (tick.gridline, None),
+            (tick.tick1line, tick.tick1line.get_xdata() if y_axis else tick.tick1line.get_ydata()),
+            (tick.tick2line, tick.tick2line.get_xdata() if y_axis else tick.tick2line.get_ydata()),
+        ):
+            if not template.get_visible():
+                continue
+            if ends is None:  # grid lines across the axes, one path with gaps
+                across = np.tile([0.0, 1.0, np.nan], locs.size)
+                along = np.repeat(locs, 3)
+            else:  # marks at the axes edge
+                across = np.full(locs.size, float(np.ravel(ends)[0]))
+                along = locs
+            line = Line2D([], [])
+            line.update_from(template)
+            line.set_figure(self.axis.get_figure(root=False))
+            line.set_data((across, along) if y_axis else (along, across))
+            line.draw(renderer)
+
+
 def _fraction_axes(ax) -> None:
     ax.set_yscale("log")
     ax.yaxis.set_major_formatter(_PlainLogFormatter(10.0))
@@ -387,6 +469,11 @@ def _fraction_axes(ax) -> None:
     lo, hi = ax.get_ylim()
     ax.set_ylim(max(lo, 1e-6), max(hi, 2.0))
     ax.set_ylabel("|e| / bound", fontsize=8)
+    minor = _MinorTicks(ax.yaxis)
+    if minor.labelled(minor.locations()):  # about a decade or less: Matplotlib's own ticks
+        minor.hand_back()
+    else:
+        ax.add_artist(minor)
 
 
 FRACTION_FLOOR = 1e-6

@@ -10,6 +10,13 @@ from there in a fraction of a second. Controllers that a worker cannot import
 by name (a class defined in a user's plugin file, or in ``__main__``) and
 machines without a usable cache are compiled in the calling process, one after
 the other, as before.
+
+Every controller's simulator calls the same plant, reference, wind, noise and
+actuator kernels (about 5 s of compiling): before the controllers, the
+workers compile those once (:func:`shared_kernels`), in one worker while another
+compiles the first controllers' laws (:func:`law_kernels`), so that no two
+workers compile the same kernel and the controllers' own compiles load them
+from the cache.
 """
 
 from __future__ import annotations
@@ -19,7 +26,7 @@ import sys
 from collections.abc import Callable, Iterable
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from multiprocessing import get_context
-from typing import TextIO
+from typing import Any, TextIO
 
 from . import _jit
 from ._progress import compiling, uncached
@@ -44,6 +51,61 @@ def warm_one(cls: type[Controller], *, batch: bool = False) -> None:
         from .batch import Run, simulate_batch
 
         simulate_batch([Run(ctrl, Hover(position=(0.0, 0.0, 0.0)))], settings=settings)
+
+
+def _signatures() -> dict[str, Any]:
+    from numba import types as nt
+
+    return {"a1": nt.float64[::1], "a2": nt.float64[:, ::1], "f": nt.float64, "i": nt.int64}
+
+
+def shared_kernels() -> list[tuple[Any, tuple[Any, ...]]]:
+    """The kernels every controller's simulator calls, with the argument types it calls them
+    with (one compile each serves every controller; ``tests/test_warmup.py`` checks that
+    a controller compiled after them compiles none of them again)."""
+    from . import disturbances, dynamics, references, simulation
+
+    t = _signatures()
+    a1, a2, f, i = t["a1"], t["a2"], t["f"], t["i"]
+    return [
+        (references.reference_kernel, (a1, f, a1)),
+        (dynamics.plant_to_paper_state, (a1, a1, a1)),
+        (dynamics.paper_to_plant_state, (a1, a1, a1)),
+        (dynamics.actuate, (a1, a1, a1, a1)),
+        (dynamics.rigid_body_rhs, (a1, f, f, f, f, f, a1, a1)),
+        (dynamics.paper_rhs, (a1, f, f, f, f, f, a1, a1)),
+        (disturbances.noise_active, (a1,)),
+        (disturbances.add_measurement_noise, (a1, i, a1, a1)),
+        (disturbances.add_wind_drag, (f, a1, a1, a2, a1)),
+        (simulation._omega_r, (a1, a1, a1)),
+        (simulation._flush, (a2, i, a2, i)),
+    ]
+
+
+def law_kernels(classes: Iterable[type[Controller]]) -> list[tuple[Any, tuple[Any, ...]]]:
+    """The laws and state-constraint hooks of ``classes``, with the argument types of
+    ``controller_eval`` and ``controller_constrain`` (:mod:`quadblf.control.dispatch`)."""
+    from numba import types as nt
+
+    t = _signatures()
+    a1, f = t["a1"], t["f"]
+    law = (a1, f, a1, a1, a1, f, a1, nt.boolean, a1, a1, a1)
+    out: list[tuple[Any, tuple[Any, ...]]] = []
+    for cls in classes:
+        k = cls.kernels()
+        out += [(k.law, law), (k.constraint, (a1, a1))]
+    return out
+
+
+def _compile_group(group: str, names: list[str]) -> str:
+    """Worker: compile one group of kernels into numba's disk cache (see :func:`warm`)."""
+    from .control import registry
+
+    kernels = shared_kernels() if group == "shared" else law_kernels(registry.get(n) for n in names)
+    for dispatcher, signature in dict.fromkeys(kernels):
+        if hasattr(dispatcher, "compile"):  # not under NUMBA_DISABLE_JIT
+            dispatcher.compile(signature)
+    return group
 
 
 def _warm_named(name: str, batch: bool) -> str:
@@ -125,6 +187,11 @@ def warm(
     loaded: set[type[Controller]] = set()
     if n >= 2:
         with ProcessPoolExecutor(max_workers=n, mp_context=get_context("spawn")) as pool:
+            # first what every controller shares, in one worker, while another compiles the
+            # first half of the laws (about as long); the other laws compile in their own
+            # controllers' jobs, each in one worker
+            first = [c.name for c in parallel[: (len(parallel) + 1) // 2]]
+            groups = {g: pool.submit(_compile_group, g, first) for g in ("shared", "laws")}
             futures = {pool.submit(_warm_named, c.name, batch): c for c in parallel}
             for f in as_completed(futures):
                 try:
@@ -138,6 +205,10 @@ def warm(
                 if ok:  # loaded from the cache now, while the workers compile the others
                     warm_one(futures[f], batch=batch)
                     loaded.add(futures[f])
+            for group, g in groups.items():  # done by now; the controllers compiled their parts
+                failure = g.exception()
+                if failure is not None and report:
+                    report(f"  a worker compiling the {group} kernels failed ({failure!r})")
     for cls in classes:  # the others: cached already, not importable, or a failed worker's
         if cls not in loaded:
             warm_one(cls, batch=batch)

@@ -50,3 +50,41 @@ def test_a_controller_compiled_after_the_shared_groups_loads_them_from_the_cache
     assert all(n >= 1 for n in got["loaded"].values()), got["loaded"]
     assert len(got["loaded"]) >= 12
     assert any(q.startswith("_run_loop__blf_") for q in got["compiled"])  # it did compile
+
+
+_WARM = """
+import json
+from quadblf import _warmup
+from quadblf.control import registry
+if __name__ == "__main__":
+    events = []
+    classes = [registry.get(n) for n in ("pid", "se3", "lqr")]
+    _warmup.warm(
+        classes,
+        workers=2,
+        report=lambda line: events.append(line.strip()),
+        on_idle=lambda: events.append("idle"),
+    )
+    print(json.dumps(events))
+"""
+
+
+@pytest.mark.slow
+def test_a_parallel_warm_up_says_once_when_a_core_is_free(tmp_path):
+    # three controllers on two workers, empty cache: on_idle (reproduce starts its figure
+    # workers there) comes once, after a controller and before the last
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "cache")}
+    script = tmp_path / "warm.py"  # a file: the workers (spawn) import the main module
+    script.write_text(_WARM)
+    p = subprocess.run(
+        [sys.executable, str(script)], env=env, capture_output=True, text=True, timeout=600
+    )
+    assert p.returncode == 0, p.stderr
+    events = json.loads(p.stdout.strip().splitlines()[-1])
+    assert sorted(e for e in events if e != "idle") == [
+        "compiled lqr",
+        "compiled pid",
+        "compiled se3",
+    ], events
+    assert events.count("idle") == 1
+    assert 1 <= events.index("idle") < len(events) - 1, events

@@ -14,12 +14,13 @@ from .control.base import Controller
 
 __all__ = ["compiling", "uncached"]
 
-COMPILE_SECONDS = {"_run_loop": (11, 6), "_batch_kernel": (20, 10)}
-"""About how long a process takes to compile its first controller's simulator
-(``_run_loop``, the time loop :func:`~quadblf.simulate` runs), or its batch
-simulator with the single-run one, and each next one (the shared kernels
-are compiled with the first), on one core of this project's 2-core machine
-(``docs/performance.md``, "Cold start")."""
+COMPILE_SECONDS = {"_run_loop": (6, 5.5), "_batch_kernel": (10, 10)}
+"""About how long the kernels every controller shares take to compile, and then
+each controller's simulator (``_run_loop``, the time loop :func:`~quadblf.simulate`
+runs), or its batch simulator with the single-run one, on one core of this
+project's 2-core machine (``docs/performance.md``, "Cold start"). Workers
+compiling at once share both (:func:`quadblf._warmup.warm`), and take about a
+second to start."""
 
 
 def uncached(controllers: Iterable[type[Controller]], kernel: str = "_run_loop") -> list[str]:
@@ -54,11 +55,12 @@ def compiling(
         yield
         return
     n = len(names)
-    rounds = -(-n // max(1, min(workers, n)))  # controllers one process compiles
-    first, each = COMPILE_SECONDS.get(kernel, (15, 8))
+    w = max(1, min(workers, n))
+    shared, each = COMPILE_SECONDS.get(kernel, (8, 8))
+    estimate = round((shared + each * n) / w + (1 if w > 1 else 0))
     print(
         f"compiling the {what} of {', '.join(names)} (once per install and controller "
-        f"version; about {first + each * (rounds - 1)} s on 2 cores) ...",
+        f"version; about {estimate} s on 2 cores) ...",
         file=out,
         flush=True,
     )

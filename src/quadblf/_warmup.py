@@ -143,11 +143,13 @@ def warm_announced(
     batch: bool = False,
     backend: str = "cpu",
     stream: TextIO | None = None,
+    on_idle: Callable[[], None] | None = None,
 ) -> None:
     """:func:`warm`, announced as it happens (:func:`quadblf._progress.compiling`) on
     ``stream`` (default stderr): what a command does before its clock starts, so that
     its rates and ETA exclude the compile. With ``backend="cuda"`` only the notice
-    (the GPU kernels compile at their first launch and are not cached on disk)."""
+    (the GPU kernels compile at their first launch and are not cached on disk).
+    ``on_idle``: as :func:`warm`'s."""
     out = sys.stderr if stream is None else stream
     classes = list(dict.fromkeys(controllers))
     if backend == "cuda":
@@ -156,7 +158,12 @@ def warm_announced(
     kernel = "_batch_kernel" if batch else "_run_loop"
     what = "batch simulator" if batch else "simulator"
     with compiling(classes, stream=out, what=what, kernel=kernel, workers=warm_workers(classes)):
-        warm(classes, batch=batch, report=lambda line: print(line, file=out, flush=True))
+        warm(
+            classes,
+            batch=batch,
+            report=lambda line: print(line, file=out, flush=True),
+            on_idle=on_idle,
+        )
 
 
 def warm(
@@ -165,6 +172,7 @@ def warm(
     batch: bool = False,
     workers: int | None = None,
     report: Callable[[str], None] | None = None,
+    on_idle: Callable[[], None] | None = None,
 ) -> None:
     """Compile every controller's simulator before it is needed, in parallel where possible.
 
@@ -178,7 +186,13 @@ def warm(
         Processes compiling at once; default: the cores this process may use.
     report : callable, optional
         Called with a line as each worker finishes (``compiled blf``).
+    on_idle : callable, optional
+        Called once, as soon as a compiling worker has nothing left to compile
+        (a core is free for what the command does next: ``quadblf reproduce``
+        starts its figure workers); not called if no worker is started.
     """
+    from .control import registry
+
     classes = list(dict.fromkeys(controllers))
     kernel = "_batch_kernel" if batch else "_run_loop"
     todo = set(uncached(classes, kernel))
@@ -186,14 +200,18 @@ def warm(
     n = warm_workers(parallel, workers)
     loaded: set[type[Controller]] = set()
     if n >= 2:
-        with ProcessPoolExecutor(max_workers=n, mp_context=get_context("spawn")) as pool:
+        pool = ProcessPoolExecutor(max_workers=n, mp_context=get_context("spawn"))
+        try:
             # first what every controller shares, in one worker, while another compiles the
             # first half of the laws (about as long); the other laws compile in their own
             # controllers' jobs, each in one worker
             first = [c.name for c in parallel[: (len(parallel) + 1) // 2]]
             groups = {g: pool.submit(_compile_group, g, first) for g in ("shared", "laws")}
             futures = {pool.submit(_warm_named, c.name, batch): c for c in parallel}
+            pending = set(futures)
+            idle = False
             for f in as_completed(futures):
+                pending.discard(f)
                 try:
                     line = f"  compiled {f.result()}"
                     ok = True
@@ -205,10 +223,21 @@ def warm(
                 if ok:  # loaded from the cache now, while the workers compile the others
                     warm_one(futures[f], batch=batch)
                     loaded.add(futures[f])
+                if not idle and len(pending) < n:  # a worker has nothing left: a core is free
+                    idle = True
+                    if on_idle is not None:
+                        on_idle()
+                    for g in pending:  # what does not compile (an LQR design, its imports)
+                        registry.make(futures[g]).pack()
             for group, g in groups.items():  # done by now; the controllers compiled their parts
                 failure = g.exception()
                 if failure is not None and report:
                     report(f"  a worker compiling the {group} kernels failed ({failure!r})")
+        except BaseException:
+            pool.shutdown(wait=True, cancel_futures=True)
+            raise
+        # the workers end on their own (a second, tearing down numba), not waited for
+        pool.shutdown(wait=False)
     for cls in classes:  # the others: cached already, not importable, or a failed worker's
         if cls not in loaded:
             warm_one(cls, batch=batch)

@@ -195,13 +195,22 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
     # when complete: an interruption at any point leaves the previous output or the new one
     with committed_folder(out) as stage:
         classes = list({type(r.controller): None for r in runs})
-        warm_announced(classes, stream=sys.stdout)  # compile first (on every core), then run
+        # the figure workers start (a second or two each) as soon as a core is free: while
+        # the last controllers compile, or else while this process simulates
+        early: list[DrawingWorkers] = []
+        try:
+            warm_announced(  # compile first (on every core), then run
+                classes, stream=sys.stdout, on_idle=lambda: early.append(DrawingWorkers(stage))
+            )
+        except BaseException:
+            for pool in early:
+                pool.close()
+            raise
 
         def say(line: str) -> None:
             print(line.replace(str(stage), str(out)))
 
-        # the figure workers start (a second or two each) while this process simulates
-        with DrawingWorkers(stage) as pool:
+        with early[0] if early else DrawingWorkers(stage) as pool:
             run_study(runs, stage, progress=say, timeseries=args.timeseries)
             info = build_outputs(stage, progress=say, animations=args.animations, pool=pool)
     _print_study_summary(info)

@@ -14,11 +14,12 @@ from .control.base import Controller
 
 __all__ = ["compiling", "uncached"]
 
-COMPILE_SECONDS = {"_run_loop": (6, 5.5), "_batch_kernel": (10, 10)}
+COMPILE_SECONDS = {"_run_loop": (5, 5), "_batch_kernel": (10, 10)}
 """About how long the kernels every controller shares take to compile, and then
 each controller's simulator (``_run_loop``, the time loop :func:`~quadblf.simulate`
 runs), or its batch simulator with the single-run one, on one core of this
-project's 2-core machine (``docs/performance.md``, "Cold start"). Workers
+project's 2-core machine (``docs/performance.md``, "Cold start"); a single
+run's start check has compiled a part of them before the notice. Workers
 compiling at once share both (:func:`quadblf._warmup.warm`), and take about a
 second to start."""
 

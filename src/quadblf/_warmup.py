@@ -53,10 +53,12 @@ def warm_one(cls: type[Controller], *, batch: bool = False) -> None:
         simulate_batch([Run(ctrl, Hover(position=(0.0, 0.0, 0.0)))], settings=settings)
 
 
-def _signatures() -> dict[str, Any]:
+def _arg_types() -> tuple[Any, Any, Any, Any]:
+    """numba's types of the simulator's arguments: 1-D and 2-D C-contiguous float64 arrays,
+    float64, int64."""
     from numba import types as nt
 
-    return {"a1": nt.float64[::1], "a2": nt.float64[:, ::1], "f": nt.float64, "i": nt.int64}
+    return nt.float64[::1], nt.float64[:, ::1], nt.float64, nt.int64
 
 
 def shared_kernels() -> list[tuple[Any, tuple[Any, ...]]]:
@@ -65,8 +67,7 @@ def shared_kernels() -> list[tuple[Any, tuple[Any, ...]]]:
     a controller compiled after them compiles none of them again)."""
     from . import disturbances, dynamics, references, simulation
 
-    t = _signatures()
-    a1, a2, f, i = t["a1"], t["a2"], t["f"], t["i"]
+    a1, a2, f, i = _arg_types()
     return [
         (references.reference_kernel, (a1, f, a1)),
         (dynamics.plant_to_paper_state, (a1, a1, a1)),
@@ -87,8 +88,7 @@ def law_kernels(classes: Iterable[type[Controller]]) -> list[tuple[Any, tuple[An
     ``controller_eval`` and ``controller_constrain`` (:mod:`quadblf.control.dispatch`)."""
     from numba import types as nt
 
-    t = _signatures()
-    a1, f = t["a1"], t["f"]
+    a1, _, f, _ = _arg_types()
     law = (a1, f, a1, a1, a1, f, a1, nt.boolean, a1, a1, a1)
     out: list[tuple[Any, tuple[Any, ...]]] = []
     for cls in classes:

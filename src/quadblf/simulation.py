@@ -712,8 +712,30 @@ def _run_loop(
     return status, n_rec, t_event, ev_axis, ev_val, clips
 
 
-_RUN_KERNELS: dict[str, Any] = {}
+_COPIES: dict[str, dict[str, Any]] = {}
 _COPYING = threading.Lock()
+
+
+def _copies(tag: str, names: tuple[str, ...], overrides: dict[str, Any]) -> dict[str, Any]:
+    """The copies of the kernels ``names`` with ``overrides`` (:func:`~quadblf._specialize.
+    instantiate`), named by ``tag``: made on first use and kept for the process."""
+    try:
+        return _COPIES[tag]
+    except KeyError:
+        pass
+    with _COPYING:  # threads simulating at once make one copy (compiled once), not one each
+        if tag not in _COPIES:
+            _COPIES[tag] = instantiate(globals(), names, overrides, tag)
+    return _COPIES[tag]
+
+
+def _measuring_copies(kernels: Kernels) -> dict[str, Any]:
+    """The loop and :func:`run_kernel` bound to a controller, with the online metrics."""
+    return _copies(
+        kernels.tag,
+        ("_stage", "_rk4_step", "_run_loop", "run_kernel"),
+        {"controller_eval": kernels.eval, "controller_constrain": kernels.constrain},
+    )
 
 
 def run_kernel_for(kernels: Kernels) -> Any:
@@ -724,25 +746,7 @@ def run_kernel_for(kernels: Kernels) -> Any:
     kept for the process; numba caches its machine code on disk
     (:mod:`quadblf._specialize`).
     """
-    try:
-        return _RUN_KERNELS[kernels.tag]
-    except KeyError:
-        pass
-    with _COPYING:  # threads simulating at once make one copy (compiled once), not one each
-        if kernels.tag not in _RUN_KERNELS:
-            copies = instantiate(
-                globals(),
-                ("_stage", "_rk4_step", "_run_loop", "run_kernel"),
-                {"controller_eval": kernels.eval, "controller_constrain": kernels.constrain},
-                kernels.tag,
-            )
-            _RUN_LOOPS[kernels.tag] = copies["_run_loop"]
-            _RUN_KERNELS[kernels.tag] = copies["run_kernel"]
-    return _RUN_KERNELS[kernels.tag]
-
-
-_RUN_LOOPS: dict[str, Any] = {}
-_SINGLE_LOOPS: dict[str, Any] = {}
+    return _measuring_copies(kernels)["run_kernel"]
 
 
 def single_loop_for(kernels: Kernels) -> Any:
@@ -754,34 +758,24 @@ def single_loop_for(kernels: Kernels) -> Any:
     vector, so the metrics need not be compiled into it. Batches and the GPU
     backend, which do measure online, use :func:`run_kernel_for`'s copy.
     """
-    try:
-        return _SINGLE_LOOPS[kernels.tag]
-    except KeyError:
-        pass
-    with _COPYING:
-        if kernels.tag not in _SINGLE_LOOPS:
-            copies = instantiate(
-                globals(),
-                ("_stage", "_rk4_step", "_run_loop"),
-                {
-                    "controller_eval": kernels.eval,
-                    "controller_constrain": kernels.constrain,
-                    "metrics_start": measure_nothing,
-                    "metrics_row": measure_nothing,
-                    "metrics_finish": measure_nothing,
-                },
-                single_run_tag(kernels.tag),
-            )
-            _SINGLE_LOOPS[kernels.tag] = copies["_run_loop"]
-    return _SINGLE_LOOPS[kernels.tag]
+    return _copies(
+        single_run_tag(kernels.tag),
+        ("_stage", "_rk4_step", "_run_loop"),
+        {
+            "controller_eval": kernels.eval,
+            "controller_constrain": kernels.constrain,
+            "metrics_start": measure_nothing,
+            "metrics_row": measure_nothing,
+            "metrics_finish": measure_nothing,
+        },
+    )["_run_loop"]
 
 
 def run_loop_for(kernels: Kernels) -> Any:
     """:func:`_run_loop` compiled for one controller: the allocation-free time loop
     that :func:`run_kernel_for` wraps (the GPU backend, :mod:`quadblf.gpu`, calls it
     with work arrays of its own)."""
-    run_kernel_for(kernels)
-    return _RUN_LOOPS[kernels.tag]
+    return _measuring_copies(kernels)["_run_loop"]
 
 
 # ---------------------------------------------------------------------------

@@ -76,7 +76,7 @@ def paper_inputs(n: int) -> Any:
     import numpy as np
 
     from quadblf import Backstepping
-    from quadblf.batch import BatchInputs, Run, pack_runs
+    from quadblf.sim.batch import BatchInputs, Run, pack_runs
 
     one = pack_runs([Run(Backstepping())])
 
@@ -89,7 +89,7 @@ def paper_inputs(n: int) -> Any:
 
 def batch_rate(n: int, backend: str, duration: float) -> dict[str, Any]:
     from quadblf import SimSettings
-    from quadblf.batch import simulate_arrays
+    from quadblf.sim.batch import simulate_arrays
 
     settings = SimSettings(duration=duration)
     inputs = paper_inputs(n)
@@ -127,7 +127,7 @@ def agreement(cpu: Any, gpu: Any) -> dict[str, Any]:
 
 def sweep_time(path: Path, runs: int, backend: str) -> dict[str, Any]:
     from quadblf import SimSettings
-    from quadblf.batch import Run, simulate_batch
+    from quadblf.sim.batch import Run, simulate_batch
     from quadblf.sweep import load_sweep, run_sweep
 
     spec = load_sweep(path, runs=runs)
@@ -207,7 +207,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     args = ap.parse_args(argv)
 
-    from quadblf.gpu import require_cuda
+    from quadblf.sim.gpu import require_cuda
 
     require_cuda()
     res: dict[str, Any] = {

@@ -423,7 +423,7 @@ def _pasin(x):
 _ABLATION_CHILD = """
 import json, sys, time
 from quadblf import Backstepping, SimSettings
-from quadblf.batch import Run, simulate_batch
+from quadblf.sim.batch import Run, simulate_batch
 n, steps, threads = int(sys.argv[1]), int(sys.argv[2]), int(sys.argv[3])
 settings = SimSettings(duration=steps * 1e-3)
 simulate_batch([Run(Backstepping())] * 2, settings=SimSettings(duration=0.01))

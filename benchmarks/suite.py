@@ -119,9 +119,9 @@ def _host_cpu() -> str:
 def _threading_layer() -> str:
     import numba
 
-    from quadblf.batch import Run, simulate_batch
     from quadblf.control import Backstepping
-    from quadblf.simulation import SimSettings
+    from quadblf.sim.batch import Run, simulate_batch
+    from quadblf.sim.single import SimSettings
 
     simulate_batch([Run(Backstepping())] * 2, settings=SimSettings(duration=0.01))
     try:
@@ -158,7 +158,7 @@ def bench_single(repeats: int, duration: float) -> dict[str, dict[str, float]]:
     The controllers take turns (round robin), so that load from other processes
     on a shared machine affects them alike.
     """
-    from quadblf.simulation import SimSettings, simulate
+    from quadblf.sim.single import SimSettings, simulate
 
     settings = SimSettings(duration=duration)
     ctrls = _controllers()
@@ -213,7 +213,7 @@ _BATCH = """
     import json, os, sys, threading, time
     import numba
     from quadblf import Backstepping, SimSettings
-    from quadblf.batch import Run, simulate_batch
+    from quadblf.sim.batch import Run, simulate_batch
     n, duration, threads = int(sys.argv[1]), float(sys.argv[2]), int(sys.argv[3])
     page = os.sysconf("SC_PAGE_SIZE")
 
@@ -478,7 +478,7 @@ controller).
 * numba reference-counts array arguments (two atomic operations each) in calls
   that LLVM does not inline; the plant derivative cost 77 ns instead of 19 ns.
   The hot-path helpers never allocate and are compiled without reference
-  counting (`quadblf._jit.kernel`); the RK4 stage functions, which pass a dozen
+  counting (`quadblf._compile.jit.kernel`); the RK4 stage functions, which pass a dozen
   arrays and which LLVM found too large to inline, are inlined by numba
   (`inline_kernel`), and the loop works on views of one work array;
 * slices (`C[k:k+12]`, `y[:16]`, ...) became tuples or offsets, `np.empty(4)`

@@ -13,7 +13,7 @@ from quadblf import (
     simulate,
 )
 from quadblf.control import MAMBO_LIMITS_GAINS
-from quadblf.metrics import rmse
+from quadblf.results.metrics import rmse
 
 AXES = ("x", "y", "z", "phi", "theta", "psi")
 MISMATCH = {"m": 0.3, "Ix": 0.2, "Iy": -0.2, "Iz": 0.2}

@@ -6,8 +6,8 @@ Run: python examples/blf_constraints.py   (prints Markdown tables; a few seconds
 import math
 
 from quadblf import BLF, Adaptive, Backstepping, PaperTrajectory, PlantSettings, simulate
-from quadblf.constraints import PAPER_CONSTRAINTS, constraint_violations, prop1_bound
 from quadblf.control import BLF_MAMBO_GAINS, MAMBO_LIMITS_GAINS
+from quadblf.model.constraints import PAPER_CONSTRAINTS, constraint_violations, prop1_bound
 
 AXES = ("phi", "theta", "psi", "z", "x", "y")
 

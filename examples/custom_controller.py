@@ -28,10 +28,10 @@ import numpy as np
 
 from quadblf import PlantSettings, SimSettings, simulate
 from quadblf import _layout as L
-from quadblf._jit import kernel
-from quadblf.batch import Run, simulate_batch
+from quadblf._compile.jit import kernel
 from quadblf.control import Backstepping, Controller, Gains, register
 from quadblf.references import Circle
+from quadblf.sim.batch import Run, simulate_batch
 
 # where the gains sit in the controller vector C (after the shared part)
 G_KP_XY, G_KD_XY, G_KP_Z, G_KD_Z, G_KP_ATT, G_KD_ATT, G_KP_YAW, G_KD_YAW = range(

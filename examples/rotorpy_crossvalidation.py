@@ -21,8 +21,8 @@ from quadblf import SimSettings, simulate
 from quadblf import _layout as L
 from quadblf.bridges import rotorpy as B
 from quadblf.control import registry
-from quadblf.dynamics import PlantSettings
-from quadblf.parameters import MAMBO
+from quadblf.model.dynamics import PlantSettings
+from quadblf.model.parameters import MAMBO
 from quadblf.references import Circle, PaperTrajectory
 
 VEHICLE = replace(MAMBO, Jr=0.0)  # RotorPy has no rotor inertia

@@ -11,9 +11,9 @@ from quadblf import _layout as L
 from quadblf.control import Adaptive, AdaptiveGains, Backstepping, OuterLoopSettings
 from quadblf.control.adaptive import MAMBO_LIMITS_GAINS, PARAMETER_NAMES, true_parameters
 from quadblf.errors import ConfigError
-from quadblf.parameters import MAMBO
+from quadblf.model.parameters import MAMBO
 from quadblf.references import AttitudeTrajectory, Circle, Lemniscate, PaperTrajectory
-from quadblf.simulation import SimSettings, Status, simulate
+from quadblf.sim.single import SimSettings, Status, simulate
 
 from .golden.measured import load as load_measured
 from .golden.measured import rtol as measured_rtol
@@ -362,7 +362,7 @@ def test_estimates_are_result_columns(tmp_path):
 def test_paper_gains_fail_in_the_cascade():
     """The paper's adaptive gains (position loop k9 = 291 faster than the attitude loop) do not
     survive the cascaded simulation: documented in docs/adaptive.md."""
-    from quadblf.dynamics import PlantSettings
+    from quadblf.model.dynamics import PlantSettings
 
     free = simulate(Adaptive(), PaperTrajectory())
     # without rotor limits the run "completes" but the drone flies off at the tilt-command limit

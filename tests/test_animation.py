@@ -8,7 +8,7 @@ import pytest
 from quadblf import BLF, Backstepping, SimSettings, simulate
 from quadblf.animation import body_axes, frame_times, make_figure, position_bounds
 from quadblf.cli import main
-from quadblf.constraints import Constraints
+from quadblf.model.constraints import Constraints
 
 iio = pytest.importorskip("imageio.v2")
 
@@ -70,7 +70,7 @@ def test_frame_shows_the_vehicle_at_its_height_and_its_body_frame():
 
 
 def test_bounds_box_around_the_reference_when_in_view(run_dir):
-    from quadblf.simulation import load_result
+    from quadblf.sim.single import load_result
 
     r = load_result(run_dir)
     c, label = position_bounds(r)

@@ -7,7 +7,7 @@ import pytest
 import sympy as sp
 
 from quadblf.control import Backstepping, BacksteppingGains, OuterLoopSettings
-from quadblf.parameters import MAMBO
+from quadblf.model.parameters import MAMBO
 from quadblf.references import Circle
 
 from .symbolic import classical_law

@@ -27,10 +27,10 @@ from quadblf import (
     simulate,
 )
 from quadblf import _layout as L
-from quadblf.batch import BatchInputs, Run, pack_runs, simulate_arrays, simulate_batch
 from quadblf.control import MAMBO_LIMITS_GAINS
 from quadblf.errors import ConfigError
-from quadblf.metrics import summary
+from quadblf.results.metrics import summary
+from quadblf.sim.batch import BatchInputs, Run, pack_runs, simulate_arrays, simulate_batch
 
 from .golden.measured import load as load_measured
 

@@ -6,14 +6,19 @@ import numpy as np
 import pytest
 import sympy as sp
 
-from quadblf.constraints import PAPER_CONSTRAINTS, Constraints, constraint_violations, prop1_bound
 from quadblf.control import BLF, Backstepping, OuterLoopSettings
 from quadblf.control.blf import BLFGains, blf_channel
-from quadblf.dynamics import PlantSettings
 from quadblf.errors import ConfigError
-from quadblf.parameters import MAMBO
+from quadblf.model.constraints import (
+    PAPER_CONSTRAINTS,
+    Constraints,
+    constraint_violations,
+    prop1_bound,
+)
+from quadblf.model.dynamics import PlantSettings
+from quadblf.model.parameters import MAMBO
 from quadblf.references import AttitudeTrajectory, Circle, Hover, PaperTrajectory
-from quadblf.simulation import SimSettings, Status, simulate
+from quadblf.sim.single import SimSettings, Status, simulate
 
 from .golden.measured import load as load_measured
 from .golden.measured import rtol as measured_rtol

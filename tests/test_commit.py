@@ -1,9 +1,9 @@
 """``quadblf reproduce`` commits its output as a whole (issue 16): fault injection.
 
 Each test runs the real ``quadblf reproduce`` (the paper variant, short runs;
-the figures stage replaced by a light writer through the same ``quadblf.io``
+the figures stage replaced by a light writer through the same ``quadblf.files``
 helpers, so that a run takes about a second) over the output of an earlier
-one, and interrupts it at the k-th *fault point* of ``quadblf.io``: every
+one, and interrupts it at the k-th *fault point* of ``quadblf.files``: every
 ``fsync``, ``os.replace`` (a file put in place), ``os.rename``, the atomic
 exchange of two folders, ``mkdtemp`` and ``rmtree``. Two kinds of interruption:
 
@@ -34,7 +34,7 @@ from typing import Any
 import pytest
 
 import quadblf.experiments
-import quadblf.io as qio
+import quadblf.files as qio
 from quadblf.cli import main
 from quadblf.errors import OutputFolderError
 from quadblf.experiments import load_study

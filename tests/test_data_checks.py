@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from quadblf import MAMBO, Backstepping, PlantSettings, SimSettings, simulate
-from quadblf.disturbances import wind_series
+from quadblf.model.disturbances import wind_series
 from quadblf.references import Hover
 from quadblf.sweep import draw_run, parse_sweep
 from quadblf.sweep.run import simulate_chunk
@@ -121,7 +121,7 @@ def short_run():
 
 
 def test_rmse_and_max_error_against_numpy_written_here(short_run) -> None:
-    from quadblf.metrics import max_abs_error, rmse
+    from quadblf.results.metrics import max_abs_error, rmse
 
     r = short_run
     desired = {
@@ -151,7 +151,7 @@ def test_violation_counting_on_hand_made_excursions(short_run) -> None:
     """Errors actual - desired set by hand: two excursions beyond +5 m / -5 m on x."""
     import dataclasses
 
-    from quadblf.constraints import Constraints, constraint_violations
+    from quadblf.model.constraints import Constraints, constraint_violations
 
     r = short_run
     x = r.x.copy()

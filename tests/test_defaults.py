@@ -13,11 +13,11 @@ import numpy as np
 import pytest
 
 from quadblf import PlantSettings, SimSettings, simulate
-from quadblf.batch import Run, simulate_batch
 from quadblf.cli import main
 from quadblf.control import registry
-from quadblf.metrics import tracking_verdict
 from quadblf.references import REFERENCES, Circle, Lemniscate, PaperTrajectory
+from quadblf.results.metrics import tracking_verdict
+from quadblf.sim.batch import Run, simulate_batch
 
 BUILT_IN = ("paper", "hover", "step", "circle", "helix", "lemniscate")
 
@@ -222,7 +222,7 @@ def test_version(capsys):
 
 
 def test_parquet_timeseries_round_trips_exactly(tmp_path):
-    from quadblf.simulation import load_result
+    from quadblf.sim.single import load_result
 
     r = simulate(registry.make("pid"), Circle(), settings=SimSettings(duration=2.0))
     r.save(tmp_path / "p", timeseries="parquet")

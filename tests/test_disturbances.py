@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from quadblf.disturbances import (
+from quadblf.errors import ConfigError
+from quadblf.model.disturbances import (
     DEFAULT_DRAG_AREA,
     check_seed,
     drag_acceleration,
@@ -15,7 +16,6 @@ from quadblf.disturbances import (
     wind_at,
     wind_series,
 )
-from quadblf.errors import ConfigError
 
 
 def test_counter_normals_are_standard_and_independent():
@@ -76,7 +76,7 @@ def test_seed_check():
 # --- in the closed loop ------------------------------------------------------------
 
 from quadblf import MAMBO, Backstepping, Hover, PlantSettings, SimSettings, simulate  # noqa: E402
-from quadblf.batch import BatchInputs, Run, pack_runs, simulate_arrays  # noqa: E402
+from quadblf.sim.batch import BatchInputs, Run, pack_runs, simulate_arrays  # noqa: E402
 
 
 def test_constant_wind_gives_the_analytic_steady_offset():

@@ -28,25 +28,25 @@ DOCS = ROOT / "docs"
 # the modules whose public names the API reference must list (every page's ::: targets)
 API_MODULES = (
     "quadblf",
-    "quadblf.simulation",
-    "quadblf.batch",
+    "quadblf.sim.single",
+    "quadblf.sim.batch",
     "quadblf.control",
     "quadblf.references",
-    "quadblf.parameters",
-    "quadblf.dynamics",
-    "quadblf.constraints",
-    "quadblf.metrics",
-    "quadblf.disturbances",
-    "quadblf.wind",
+    "quadblf.model.parameters",
+    "quadblf.model.dynamics",
+    "quadblf.model.constraints",
+    "quadblf.results.metrics",
+    "quadblf.model.disturbances",
+    "quadblf.model.wind",
     "quadblf.plots",
     "quadblf.animation",
     "quadblf.sweep",
     "quadblf.experiments",
     "quadblf.errors",
-    "quadblf.io",
+    "quadblf.files",
     "quadblf.tune",
     "quadblf.envs",
-    "quadblf.gpu",
+    "quadblf.sim.gpu",
     "quadblf.bridges.rotorpy",
 )
 
@@ -113,7 +113,7 @@ def test_api_reference_lists_every_public_function_and_class(site):
     assert not missing, f"not in the API reference: {missing}"
     # a documented function shows its numpydoc sections as rendered sections
     sim = (site / "api" / "simulation" / "index.html").read_text(encoding="utf-8")
-    i = sim.index('id="quadblf.simulation.simulate"')
+    i = sim.index('id="quadblf.sim.single.simulate"')
     assert "Parameters" in sim[i : i + 20000] and "Returns" in sim[i : i + 20000]
 
 

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from quadblf import _layout as L
-from quadblf.dynamics import (
+from quadblf.errors import ConfigError
+from quadblf.model.dynamics import (
     PlantSettings,
     actuate,
     body_to_euler_rates,
@@ -20,8 +21,7 @@ from quadblf.dynamics import (
     state_derivative,
     unmix,
 )
-from quadblf.errors import ConfigError
-from quadblf.parameters import MAMBO
+from quadblf.model.parameters import MAMBO
 
 RNG_SEED = 20231
 

@@ -21,11 +21,11 @@ from gymnasium.vector import SyncVectorEnv  # noqa: E402
 from scipy.integrate import solve_ivp  # noqa: E402
 
 from quadblf import MAMBO, PlantSettings, SimSettings, simulate  # noqa: E402
-from quadblf.constraints import Constraints, constraint_violations  # noqa: E402
 from quadblf.control import BLF, BLF_MAMBO_GAINS  # noqa: E402
-from quadblf.dynamics import paper_dynamics  # noqa: E402
 from quadblf.envs import EnvSettings, MamboTrackEnv, MamboTrackVectorEnv  # noqa: E402
 from quadblf.errors import ConfigError  # noqa: E402
+from quadblf.model.constraints import Constraints, constraint_violations  # noqa: E402
+from quadblf.model.dynamics import paper_dynamics  # noqa: E402
 from quadblf.references import Circle, Hover  # noqa: E402
 
 AXES = ("phi", "theta", "psi", "z", "x", "y")
@@ -84,7 +84,7 @@ def _rollout(env: MamboTrackEnv, seed: int, n: int) -> list[np.ndarray]:
 
 
 def test_same_seed_same_rollout_with_noise_and_turbulence() -> None:
-    from quadblf.wind import DrydenTurbulence, WindModel
+    from quadblf.model.wind import DrydenTurbulence, WindModel
 
     wind = WindModel(turbulence=DrydenTurbulence.low_altitude(3.0, 1.0))
     s = EnvSettings(

@@ -7,7 +7,7 @@ import pytest
 from matplotlib.colors import to_rgba
 
 from quadblf import BLF, Adaptive, Backstepping, PlantSettings, SimSettings, simulate
-from quadblf.constraints import Constraints, bound_fraction, constraint_violations
+from quadblf.model.constraints import Constraints, bound_fraction, constraint_violations
 from quadblf.plots import (
     COLORS,
     LABELS,
@@ -137,7 +137,7 @@ def test_failure_figure_marks_the_event_and_names_its_cause(limited_failure):
 
 def test_estimates_have_one_style_each_and_the_true_values_in_the_legend():
     from quadblf.control.adaptive import PARAMETER_NAMES, true_parameters
-    from quadblf.parameters import MAMBO
+    from quadblf.model.parameters import MAMBO
 
     r = simulate(Adaptive(), settings=SimSettings(duration=1.0))
     tv = dict(zip(PARAMETER_NAMES, true_parameters(MAMBO), strict=True))

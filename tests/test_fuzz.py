@@ -33,8 +33,8 @@ from quadblf.config import TABLES, build_config, read_toml
 from quadblf.control import OuterLoopSettings
 from quadblf.errors import ConfigError
 from quadblf.references import REFERENCES
-from quadblf.simulation import load_result
-from quadblf.status import Status
+from quadblf.results.status import Status
+from quadblf.sim.single import load_result
 from quadblf.sweep import draw_run, load_sweep, parse_sweep, run_sweep
 from quadblf.sweep.batch_runs import chunk_winds
 from quadblf.sweep.run import sweep_fingerprint
@@ -421,7 +421,7 @@ def test_cli_arguments_exit_2_or_1_with_one_line_or_reach_the_work(argv_parts):
             argv.insert(1, "s.toml")
         before = sorted(os.listdir("."))
         with (
-            mock.patch("quadblf.simulation.simulate", _reached),
+            mock.patch("quadblf.sim.single.simulate", _reached),
             mock.patch("quadblf.experiments.run_study", _reached),
             mock.patch("quadblf.experiments.build_outputs", _reached),
             mock.patch("quadblf.sweep.run_sweep", _reached),

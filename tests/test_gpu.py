@@ -27,10 +27,10 @@ import textwrap
 import numpy as np
 import pytest
 
-import quadblf.gpu as gpu
-from quadblf.batch import simulate_batch
+import quadblf.sim.gpu as gpu
 from quadblf.control import registry
 from quadblf.errors import BackendUnavailableError, ConfigError
+from quadblf.sim.batch import simulate_batch
 
 HAS_NUMBA_CUDA = gpu.importlib.util.find_spec("numba_cuda") is not None
 needs_numba_cuda = pytest.mark.skipif(
@@ -43,10 +43,10 @@ BUILD = textwrap.dedent(
     import numpy as np
     from quadblf import SimSettings, VehicleParams
     from quadblf import _layout as L
-    from quadblf.batch import BatchInputs, Run, pack_runs, simulate_arrays
+    from quadblf.sim.batch import BatchInputs, Run, pack_runs, simulate_arrays
     from quadblf.control import registry
-    from quadblf.disturbances import WIND_DT, wind_series
-    from quadblf.dynamics import PlantSettings
+    from quadblf.model.disturbances import WIND_DT, wind_series
+    from quadblf.model.dynamics import PlantSettings
 
     SETTINGS = SimSettings(duration=0.12, tilt_limit=0.06)
 
@@ -233,7 +233,7 @@ CLI_SCRIPT = textwrap.dedent(
     import sys
     from numba.core import config
     assert config.ENABLE_CUDASIM and config.DISABLE_JIT
-    import quadblf.gpu as gpu
+    import quadblf.sim.gpu as gpu
     from quadblf.cli import main
     launches = []
     simulate_groups = gpu.simulate_groups
@@ -282,7 +282,7 @@ def _no_gpu_here() -> bool:
 @pytest.mark.skipif(not _no_gpu_here(), reason="this machine can run the CUDA backend")
 def test_cuda_backend_without_gpu_names_what_is_missing():
     from quadblf import Backstepping
-    from quadblf.batch import Run
+    from quadblf.sim.batch import Run
 
     with pytest.raises(BackendUnavailableError) as info:
         simulate_batch([Run(Backstepping())], backend="cuda")
@@ -307,7 +307,7 @@ def test_missing_numba_cuda_is_named(monkeypatch):
 
 def test_unknown_backend_is_refused():
     from quadblf import Backstepping
-    from quadblf.batch import Run
+    from quadblf.sim.batch import Run
 
     with pytest.raises(ConfigError, match="backend"):
         simulate_batch([Run(Backstepping())], backend="gpu")

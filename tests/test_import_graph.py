@@ -92,7 +92,7 @@ def cycles(graph: dict[str, set[str]]) -> list[list[str]]:
 
 def test_the_graph_sees_deferred_imports():
     # a known deferred import: the CLI imports the simulator inside a function
-    assert "quadblf.simulation" in import_graph()["quadblf.cli"]
+    assert "quadblf.sim.single" in import_graph()["quadblf.cli"]
     assert cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": set()}) == [["a", "b", "c"]]
 
 

@@ -18,9 +18,9 @@ import numpy as np
 import pytest
 
 from quadblf import BLF, Adaptive, Backstepping, SimSettings, simulate
-from quadblf.batch import Run, simulate_batch
 from quadblf.control import MAMBO_LIMITS_GAINS
-from quadblf.dynamics import PlantSettings
+from quadblf.model.dynamics import PlantSettings
+from quadblf.sim.batch import Run, simulate_batch
 
 CONTROLLERS = {
     "backstepping": "Backstepping()",
@@ -37,9 +37,9 @@ SCRIPT = textwrap.dedent(
     import numba
     assert numba.config.DISABLE_JIT
     from quadblf import BLF, Adaptive, Backstepping, SimSettings, simulate
-    from quadblf.batch import Run, simulate_batch
+    from quadblf.sim.batch import Run, simulate_batch
     from quadblf.control import MAMBO_LIMITS_GAINS
-    from quadblf.dynamics import PlantSettings
+    from quadblf.model.dynamics import PlantSettings
     out, meta = {}, {}
     settings = SimSettings(duration=4.0)
     for name, expr in json.loads(sys.argv[2]).items():

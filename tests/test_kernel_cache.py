@@ -2,7 +2,7 @@
 
 numba validates a cached kernel against its own file only, so a kernel that
 calls a kernel from another file would keep the old callee's machine code;
-``quadblf._jit`` clears the package's cached kernels when its sources change.
+``quadblf._compile.jit`` clears the package's cached kernels when its sources change.
 """
 
 import os
@@ -12,11 +12,11 @@ import sys
 from pathlib import Path
 
 import quadblf
-from quadblf._jit import _STAMP, refresh_kernel_cache, source_digest
+from quadblf._compile.jit import _STAMP, refresh_kernel_cache, source_digest
 
-CALLEE = "from quadblf._jit import kernel\n\n\n@kernel\ndef f():\n    return {value}\n"
+CALLEE = "from quadblf._compile.jit import kernel\n\n\n@kernel\ndef f():\n    return {value}\n"
 CALLER = (
-    "from quadblf._jit import kernel\nfrom quadblf._probe_callee import f\n\n\n"
+    "from quadblf._compile.jit import kernel\nfrom quadblf._probe_callee import f\n\n\n"
     "@kernel\ndef g():\n    return f() + 0.5\n"
 )
 
@@ -96,5 +96,5 @@ def test_a_changed_callee_in_another_file_reaches_its_cached_caller(tmp_path):
         results[guard] = (before, _g(root))
     assert results[True] == (1.5, 2.5)
     # the control: without the refresh, numba runs the cached caller with the old callee
-    # (should a numba release fix this, the refresh in quadblf._jit can go)
+    # (should a numba release fix this, the refresh in quadblf._compile.jit can go)
     assert results[False] == (1.5, 1.5)

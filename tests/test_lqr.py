@@ -9,8 +9,8 @@ from scipy.spatial.transform import Rotation
 from quadblf import PlantSettings, SimSettings, simulate
 from quadblf import _layout as L
 from quadblf.control.lqr import LQR, LQRGains, hover_linearization, lqr_eval, lqr_gain
-from quadblf.dynamics import paper_dynamics
-from quadblf.parameters import MAMBO
+from quadblf.model.dynamics import paper_dynamics
+from quadblf.model.parameters import MAMBO
 from quadblf.references import Circle, Helix, Lemniscate, PaperTrajectory, reference_kernel
 
 

@@ -3,9 +3,9 @@ import math
 import numpy as np
 import pytest
 
-from quadblf import metrics as M
 from quadblf.errors import ConfigError
-from quadblf.simulation import REF_NAMES, STATE_NAMES, SimResult, Status
+from quadblf.results import metrics as M
+from quadblf.sim.single import REF_NAMES, STATE_NAMES, SimResult, Status
 
 
 def synthetic(n=1001, dt=0.01):
@@ -97,7 +97,7 @@ def test_bad_window():
 def test_summary_is_json_ready():
     import json
 
-    from quadblf.io import to_jsonable
+    from quadblf.files import to_jsonable
 
     s = M.summary(synthetic())
     text = json.dumps(to_jsonable(s), allow_nan=False)

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from quadblf.errors import ConfigError
-from quadblf.parameters import MAMBO, VehicleParams, mambo_rotor_coefficients
+from quadblf.model.parameters import MAMBO, VehicleParams, mambo_rotor_coefficients
 
 
 def test_table_one_defaults():

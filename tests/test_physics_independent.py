@@ -18,7 +18,7 @@ from scipy.spatial.transform import Rotation
 
 from quadblf import MAMBO, Backstepping, PaperTrajectory, PlantSettings, SimSettings, simulate
 from quadblf.control import BLF
-from quadblf.dynamics import mix, rotation_matrix, state_derivative
+from quadblf.model.dynamics import mix, rotation_matrix, state_derivative
 
 RNG_SEED = 20261216
 

@@ -11,7 +11,7 @@ from quadblf import PlantSettings, SimSettings, simulate
 from quadblf import _layout as L
 from quadblf.control import OuterLoopSettings
 from quadblf.control.pid import PID, PID_STATE_NAMES, PIDGains, pid_constrain, pid_eval
-from quadblf.parameters import MAMBO
+from quadblf.model.parameters import MAMBO
 from quadblf.references import Circle, Helix, Lemniscate, PaperTrajectory, reference_kernel
 
 MAX_TILT = 1.0  # rad, not the default: the tests must see the setting arrive

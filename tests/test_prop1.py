@@ -31,11 +31,11 @@ import math
 import numpy as np
 import pytest
 
-from quadblf.constraints import Constraints, prop1_bound
 from quadblf.control import BLF, OuterLoopSettings
 from quadblf.control.blf import BLFGains
+from quadblf.model.constraints import Constraints, prop1_bound
 from quadblf.references import AttitudeTrajectory, Hover
-from quadblf.simulation import SimSettings, Status, simulate
+from quadblf.sim.single import SimSettings, Status, simulate
 
 GAINS = BLFGains()  # the paper's: k1 = k3 = k5 = 0.1, k7 = 1, even gains 10
 K = {

@@ -18,12 +18,12 @@ from scipy.integrate import solve_ivp
 
 from quadblf import MAMBO, Backstepping, PlantSettings, SimSettings, simulate
 from quadblf import _layout as L
-from quadblf._jit import kernel
-from quadblf.batch import BatchInputs, Run, pack_runs, simulate_arrays, simulate_batch
+from quadblf._compile.jit import kernel
 from quadblf.cli import main
 from quadblf.control import Controller, Gains, register, registry, unregister
 from quadblf.errors import ConfigError
 from quadblf.references import Hover
+from quadblf.sim.batch import BatchInputs, Run, pack_runs, simulate_arrays, simulate_batch
 from quadblf.sweep import parse_sweep, run_sweep
 
 ROOT = Path(__file__).resolve().parents[1]

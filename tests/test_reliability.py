@@ -22,8 +22,8 @@ from quadblf import Backstepping, Hover, PlantSettings, SimSettings, simulate
 from quadblf.cli import main
 from quadblf.config import build_config, read_toml
 from quadblf.errors import ConfigError, check_finite, escape, safe_repr
-from quadblf.io import check_output_dir, write_figure, write_text_atomic
-from quadblf.simulation import load_result
+from quadblf.files import check_output_dir, write_figure, write_text_atomic
+from quadblf.sim.single import load_result
 
 BIG = 10**400  # an integer beyond float range
 
@@ -36,7 +36,7 @@ def _one_line(err: str) -> str:
 
 
 def _errors(err: str) -> str:
-    """stderr less the compile notices (progress, not errors: ``quadblf._progress``)."""
+    """stderr less the compile notices (progress, not errors: ``quadblf._compile.progress``)."""
     keep = [ln for ln in err.splitlines() if not ln.lstrip(" .").startswith("compil")]
     return "\n".join(keep)
 
@@ -266,12 +266,12 @@ def test_sweep_refuses_unbounded_work_before_writing(small_sweep, tmp_path, caps
 
 
 def test_ctrl_c_is_exit_130_and_one_line(tmp_path, capsys, monkeypatch):
-    import quadblf.simulation
+    import quadblf.sim.single
 
     def interrupted(*args, **kwargs):
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(quadblf.simulation, "simulate", interrupted)
+    monkeypatch.setattr(quadblf.sim.single, "simulate", interrupted)
     out = tmp_path / "o"
     assert main(["simulate", "--duration", "0.01", "--out", str(out)]) == 130
     assert _one_line(capsys.readouterr().err) == "quadblf: interrupted"
@@ -281,12 +281,12 @@ def test_ctrl_c_is_exit_130_and_one_line(tmp_path, capsys, monkeypatch):
 def test_a_full_disk_is_exit_1_naming_the_file_and_leaves_no_temporary(
     tmp_path, capsys, monkeypatch
 ):
-    import quadblf.io
+    import quadblf.files
 
     def no_space(fd):
         raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
 
-    monkeypatch.setattr(quadblf.io.os, "fsync", no_space)
+    monkeypatch.setattr(quadblf.files.os, "fsync", no_space)
     out = tmp_path / "o"
     assert main(["simulate", "--duration", "0.01", "--out", str(out)]) == 1
     line = _one_line(_errors(capsys.readouterr().err))
@@ -360,12 +360,12 @@ def test_files_of_two_runs_are_not_taken_for_one(tmp_path):
 
 
 def test_write_text_atomic_leaves_nothing_on_failure(tmp_path, monkeypatch):
-    import quadblf.io
+    import quadblf.files
 
     def fail(src, dst):
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(quadblf.io.os, "replace", fail)
+    monkeypatch.setattr(quadblf.files.os, "replace", fail)
     with pytest.raises(KeyboardInterrupt):
         write_text_atomic(tmp_path / "x.txt", "data")
     assert _files(tmp_path) == []
@@ -480,14 +480,14 @@ def test_no_writable_cache_folder_is_a_warning_not_an_import_error(tmp_path):
         "PYTHONPATH": f"{tmp_path}{os.pathsep}{src}",
         "NUMBA_CACHE_LOCATOR_CLASSES": "nolocator.NoLocator",
     }
-    code = "import quadblf._jit as j; print(j.CACHE)"
+    code = "import quadblf._compile.jit as j; print(j.CACHE)"
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env)
     assert r.returncode == 0, r.stderr
     assert r.stdout.strip() == "False" and "cannot cache" in r.stderr
 
 
 def test_refresh_skips_a_cache_folder_it_may_not_read(tmp_path, monkeypatch):
-    from quadblf._jit import refresh_kernel_cache
+    from quadblf._compile.jit import refresh_kernel_cache
 
     def denied(self):
         raise PermissionError(errno.EACCES, "Permission denied", str(self))
@@ -545,11 +545,11 @@ def test_an_interrupted_simulation_leaves_the_previous_study(short_study, monkey
 
 
 def test_a_study_interrupted_while_writing_is_refused_by_plot(short_study, monkeypatch, capsys):
-    import quadblf.simulation
+    import quadblf.sim.single
     from quadblf.experiments import load_study, run_study, study_runs
 
     saves = []
-    real = quadblf.simulation.SimResult.save
+    real = quadblf.sim.single.SimResult.save
 
     def interrupt_second(self, *args, **kwargs):
         saves.append(1)
@@ -557,7 +557,7 @@ def test_a_study_interrupted_while_writing_is_refused_by_plot(short_study, monke
             raise KeyboardInterrupt
         return real(self, *args, **kwargs)
 
-    monkeypatch.setattr(quadblf.simulation.SimResult, "save", interrupt_second)
+    monkeypatch.setattr(quadblf.sim.single.SimResult, "save", interrupt_second)
     with pytest.raises(KeyboardInterrupt):
         run_study(study_runs(("paper",), duration=0.4), short_study)
     monkeypatch.undo()
@@ -577,7 +577,7 @@ def test_plot_refuses_a_broken_manifest_in_one_line(short_study, capsys, content
 def test_turbulence_at_a_vanishing_mean_wind_is_the_still_air_limit():
     # found by the sweep-grammar fuzzing: mean_speed = 3.5e-288 with turbulence was a
     # LinAlgError; the Dryden intensity is a tenth of the mean speed, so the limit is no gust
-    from quadblf.disturbances import MIN_TURBULENCE_SPEED, wind_series
+    from quadblf.model.disturbances import MIN_TURBULENCE_SPEED, wind_series
 
     for v in (3.5e-288, 1e-15, MIN_TURBULENCE_SPEED / 2):
         w = wind_series(1.0, mean_speed=v, turbulence=True, seed=1)

@@ -30,8 +30,8 @@ from matplotlib.layout_engine import ConstrainedLayoutEngine
 import quadblf.experiments.report as report
 from quadblf import Backstepping, SimSettings, simulate
 from quadblf.cli import main
-from quadblf.constraints import Constraints
 from quadblf.experiments import DrawingWorkers, build_outputs, load_study
+from quadblf.model.constraints import Constraints
 from quadblf.plots import plot_attitude_errors
 
 

@@ -5,13 +5,7 @@ import re
 
 import pytest
 
-from quadblf.experiments.columns import (
-    COLUMNS,
-    column,
-    format_angle,
-    format_bound,
-    format_number,
-)
+from quadblf.experiments.columns import COLUMNS, column, format_angle, format_bound, format_number
 from quadblf.experiments.report import _glossary, _html_table
 
 
@@ -98,9 +92,9 @@ def test_bounds_in_plain_words_for_csv_and_markdown():
     assert format_bound("phi", math.pi / 10, text=True) == "|e_φ| < π/10 (18°)"
     assert format_bound("z", (-1.5, 0.3), text=True) == "−1.5 m < e_z < 0.3 m"
     # the claims' reason: every bound in words, no dict or raw radians
-    from quadblf.constraints import PAPER_CONSTRAINTS
     from quadblf.experiments.paper import evaluate_claims, study_runs
-    from quadblf.simulation import simulate
+    from quadblf.model.constraints import PAPER_CONSTRAINTS
+    from quadblf.sim.single import simulate
 
     runs = [r for r in study_runs(("paper",), duration=0.05, baselines=False) if r.main]
     assert sorted(r.controller.name for r in runs) == ["adaptive", "backstepping", "blf"]

@@ -10,10 +10,10 @@ import pandas as pd
 import pytest
 
 from quadblf.cli import main
-from quadblf.constraints import Constraints
 from quadblf.experiments import evaluate_claims, load_study
-from quadblf.metrics import rmse
-from quadblf.simulation import load_result
+from quadblf.model.constraints import Constraints
+from quadblf.results.metrics import rmse
+from quadblf.sim.single import load_result
 
 
 @pytest.fixture(scope="module")
@@ -173,12 +173,12 @@ def test_claim_verdicts_follow_the_data(study):
 
 
 def test_plot_regenerates_figures_from_saved_data_alone(study, monkeypatch):
-    import quadblf.simulation
+    import quadblf.sim.single
 
     def no_simulation(*a, **k):
         raise AssertionError("plot must not simulate")
 
-    monkeypatch.setattr(quadblf.simulation, "simulate", no_simulation)
+    monkeypatch.setattr(quadblf.sim.single, "simulate", no_simulation)
     monkeypatch.setattr("quadblf.experiments.paper.simulate", no_simulation)
     target = study / "paper" / "figures" / "fig04_backstepping_positions.png"
     target.unlink()
@@ -244,7 +244,7 @@ def test_baselines_section_is_measured_from_the_saved_series(study):
 
 def test_table2_equals_an_rmse_written_here_from_the_saved_series(study):
     """sqrt(mean((desired - actual)^2)) over every saved sample, angles in degrees,
-    computed from timeseries.parquet with pandas alone (not quadblf.metrics)."""
+    computed from timeseries.parquet with pandas alone (not quadblf.results.metrics)."""
     with open(study / "tables" / "table2.csv") as fh:
         rows = list(csv.DictReader(fh))
     checked = 0
@@ -266,7 +266,7 @@ def _set_errors(r, errors: dict, t_from: float = 0.0):
     """A copy of ``r`` whose state is desired - error (desired - actual = error) from t_from."""
     import dataclasses
 
-    from quadblf.simulation import STATE_NAMES
+    from quadblf.sim.single import STATE_NAMES
 
     x = r.x.copy()
     m = r.t >= t_from
@@ -438,7 +438,7 @@ def test_compact_series_are_every_kth_sample_of_the_full_series(compact_study, s
         full = pd.read_parquet(study / e["key"] / "timeseries.parquet")
         part = pd.read_parquet(compact_study / e["key"] / "timeseries.parquet")
         n = len(full)
-        k = max(1, math.ceil((n - 1) / 3000))  # written here, not taken from quadblf.io
+        k = max(1, math.ceil((n - 1) / 3000))  # written here, not taken from quadblf.files
         rows = sorted(set(range(0, n, k)) | {n - 1})
         assert len(part) == len(rows) <= 3001
         expect = full.iloc[rows].reset_index(drop=True)

@@ -17,9 +17,9 @@ from scipy.spatial.transform import Rotation
 
 from quadblf import _layout as L
 from quadblf.bridges import rotorpy as B
-from quadblf.dynamics import mix, rotation_matrix
 from quadblf.errors import ConfigError
-from quadblf.parameters import MAMBO
+from quadblf.model.dynamics import mix, rotation_matrix
+from quadblf.model.parameters import MAMBO
 from quadblf.references import Circle, Helix, PaperTrajectory
 
 

@@ -28,9 +28,9 @@ from quadblf import SimSettings, simulate  # noqa: E402
 from quadblf import _layout as L  # noqa: E402
 from quadblf.bridges import rotorpy as B  # noqa: E402
 from quadblf.control import registry  # noqa: E402
-from quadblf.dynamics import PlantSettings, mix, rotor_speeds, state_derivative  # noqa: E402
 from quadblf.errors import ConfigError  # noqa: E402
-from quadblf.parameters import MAMBO  # noqa: E402
+from quadblf.model.dynamics import PlantSettings, mix, rotor_speeds, state_derivative  # noqa: E402
+from quadblf.model.parameters import MAMBO  # noqa: E402
 from quadblf.references import Circle, PaperTrajectory  # noqa: E402
 
 N_STATES = 1000

@@ -10,18 +10,11 @@ from scipy.spatial.transform import Rotation
 from quadblf import _layout as L
 from quadblf.control import OuterLoopSettings, registry
 from quadblf.control.se3 import SE3, SE3Gains, rotation_columns, se3_eval, se3_law
-from quadblf.dynamics import PlantSettings, state_derivative
 from quadblf.errors import ConfigError
-from quadblf.parameters import MAMBO
-from quadblf.references import (
-    Circle,
-    Helix,
-    Hover,
-    Lemniscate,
-    PaperTrajectory,
-    reference_kernel,
-)
-from quadblf.simulation import SimSettings, simulate
+from quadblf.model.dynamics import PlantSettings, state_derivative
+from quadblf.model.parameters import MAMBO
+from quadblf.references import Circle, Helix, Hover, Lemniscate, PaperTrajectory, reference_kernel
+from quadblf.sim.single import SimSettings, simulate
 
 M, IX, IY, IZ, G, JR = MAMBO.m, MAMBO.Ix, MAMBO.Iy, MAMBO.Iz, MAMBO.g, MAMBO.Jr
 J = np.diag([IX, IY, IZ])

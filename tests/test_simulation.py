@@ -8,12 +8,12 @@ import pytest
 
 from quadblf import _layout as L
 from quadblf.control import Backstepping, BacksteppingGains, OuterLoopSettings
-from quadblf.dynamics import PlantSettings
 from quadblf.errors import ConfigError
-from quadblf.metrics import convergence_time, rmse
-from quadblf.parameters import MAMBO
+from quadblf.model.dynamics import PlantSettings
+from quadblf.model.parameters import MAMBO
 from quadblf.references import Circle, Hover, PaperTrajectory
-from quadblf.simulation import STATE_NAMES, SimSettings, Status, simulate
+from quadblf.results.metrics import convergence_time, rmse
+from quadblf.sim.single import STATE_NAMES, SimSettings, Status, simulate
 
 from .golden.measured import load as load_measured
 from .golden.measured import rtol as measured_rtol
@@ -205,7 +205,7 @@ def test_non_finite_controller_state_is_named_after_it():
 
 
 def test_event_quantity_names_every_index_range():
-    from quadblf.status import event_quantity as _event_quantity
+    from quadblf.results.status import event_quantity as _event_quantity
 
     nf = Status.NONFINITE
     names = ("phi_f", "dphi_f")

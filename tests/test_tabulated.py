@@ -16,12 +16,12 @@ from scipy.interpolate import BPoly, make_interp_spline
 
 from quadblf import SimSettings, simulate
 from quadblf import _layout as L
-from quadblf.batch import BatchInputs, Run, pack_runs, simulate_arrays, simulate_batch
 from quadblf.cli import main
-from quadblf.constraints import AXES
 from quadblf.control import registry
 from quadblf.errors import ConfigError
+from quadblf.model.constraints import AXES
 from quadblf.references import Circle, Tabulated, reference_from_dict
+from quadblf.sim.batch import BatchInputs, Run, pack_runs, simulate_arrays, simulate_batch
 
 RNG = np.random.default_rng(20261216)
 
@@ -173,9 +173,9 @@ def test_batch_refuses_a_table_row_whose_header_does_not_fit_it():
 
 
 def test_the_cuda_backend_refuses_a_table_reference(monkeypatch):
-    import quadblf.gpu
+    import quadblf.sim.gpu
 
-    monkeypatch.setattr(quadblf.gpu, "require_cuda", lambda: None)  # as if a GPU were here
+    monkeypatch.setattr(quadblf.sim.gpu, "require_cuda", lambda: None)  # as if a GPU were here
     t = np.linspace(0.0, 1.0, 11)
     tab = Tabulated.from_samples(t, np.zeros((11, 3)), velocity=np.zeros((11, 3)))
     inputs = pack_runs([Run(registry.make("backstepping"), tab)])

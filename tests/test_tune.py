@@ -14,9 +14,9 @@ import pytest
 from quadblf.cli import main
 from quadblf.config import load_preset_file
 from quadblf.control import BLF, BLF_MAMBO_GAINS
-from quadblf.dynamics import PlantSettings
-from quadblf.parameters import MAMBO
-from quadblf.simulation import SimSettings, simulate
+from quadblf.model.dynamics import PlantSettings
+from quadblf.model.parameters import MAMBO
+from quadblf.sim.single import SimSettings, simulate
 from quadblf.sweep.run import draw_run
 from quadblf.tune import Evaluator, parse_tune, run_tune
 from quadblf.tune.objective import candidate_value, score_runs
@@ -251,7 +251,7 @@ def test_bad_cli_values_exit_2_nothing_written(
 ) -> None:
     p = _write(tmp_path, SMALL.format(optimizer="cma"))
     out = tmp_path / "out"
-    from quadblf.gpu import missing
+    from quadblf.sim.gpu import missing
 
     cases = [
         (["--backend", "gpu"], "--backend"),

@@ -1,4 +1,4 @@
-"""Tests of quadblf.wind: constant wind, 1-cosine gusts, Dryden turbulence.
+"""Tests of quadblf.model.wind: constant wind, 1-cosine gusts, Dryden turbulence.
 
 Statistical tests use fixed seeds, so they are deterministic; their tolerances
 are nevertheless set from the sampling error a correct generator would have
@@ -12,17 +12,9 @@ import numpy as np
 import pytest
 import scipy.linalg
 
-from quadblf import wind as W
 from quadblf.errors import ConfigError
-from quadblf.wind import (
-    FT,
-    KNOT,
-    W20_LIGHT,
-    ConstantWind,
-    DrydenTurbulence,
-    Gust,
-    WindModel,
-)
+from quadblf.model import wind as W
+from quadblf.model.wind import FT, KNOT, W20_LIGHT, ConstantWind, DrydenTurbulence, Gust, WindModel
 
 # Test turbulence: different intensity and correlation time on every axis, so
 # that a swapped axis or a wrong filter form shows up.

@@ -1,7 +1,7 @@
 """A Griffe extension for the documentation site: Sphinx roles in docstrings as code.
 
 quadblf's numpydoc docstrings name other objects with Sphinx roles
-(``:func:`~quadblf.simulation.simulate```, ``:class:`Status```), which
+(``:func:`~quadblf.sim.single.simulate```, ``:class:`Status```), which
 mkdocstrings would print as they are. This extension (``mkdocs.yml``:
 ``extensions: [tools/griffe_sphinx_roles.py]``) rewrites each to inline code
 with the name a reader of Sphinx would see: the last part after ``~``, the

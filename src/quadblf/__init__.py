@@ -20,8 +20,6 @@ Many runs in parallel, with per-run metrics::
     print(out.to_dataframe()[["status", "rmse_x", "rmse_z"]])
 """
 
-from .batch import BatchResult, Run, simulate_batch
-from .constraints import Constraints
 from .control import (
     BLF,
     LQR,
@@ -35,11 +33,13 @@ from .control import (
     Controller,
     OuterLoopSettings,
 )
-from .dynamics import PlantSettings
 from .errors import ConfigError
-from .parameters import MAMBO, VehicleParams
+from .model.constraints import Constraints
+from .model.dynamics import PlantSettings
+from .model.parameters import MAMBO, VehicleParams
 from .references import AttitudeTrajectory, Circle, Helix, Hover, Lemniscate, PaperTrajectory, Step
-from .simulation import SimResult, SimSettings, Status, simulate
+from .sim.batch import BatchResult, Run, simulate_batch
+from .sim.single import SimResult, SimSettings, Status, simulate
 
 __version__ = "0.1.0"
 

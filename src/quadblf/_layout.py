@@ -173,7 +173,7 @@ REC_SAT = REC_W + 4  # bit mask of rotors whose command is outside the speed lim
 REC_DIAG = REC_SAT + 1
 REC_XC = REC_DIAG + ND
 
-# --- per-run metrics computed during the run (quadblf.online_metrics) ----------------
+# --- per-run metrics computed during the run (quadblf.results.online) ----------------
 # axis order of AXES: phi, theta, psi, z, x, y
 M_STATUS = 0  # ST_* code
 M_T_END = 1  # SimResult.t_end (s)

@@ -23,7 +23,7 @@ from typing import Any
 
 from ._text import format_table
 from .errors import ConfigError, OutputFolderError, escape
-from .io import check_output_dir
+from .files import check_output_dir
 
 __all__ = ["main", "format_table"]
 
@@ -77,7 +77,7 @@ def _summary_text(metrics: dict[str, Any], name: str, gains: str = "") -> str:
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
     from .config import load_config
-    from .simulation import check_record_size, simulate
+    from .sim.single import check_record_size, simulate
 
     cfg = load_config(
         args.config,
@@ -95,7 +95,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     # a start the controller refuses (an error beyond a barrier) too: one line, not the
     # notice and a compile first (the check compiles only the start of a run, 2-3 s)
     cfg.controller.initial_state(kwargs["x0"], kwargs["reference"], kwargs["vehicle"])
-    from ._progress import compiling
+    from ._compile.progress import compiling
 
     with compiling([type(cfg.controller)]):
         result = simulate(cfg.controller, **kwargs)
@@ -188,8 +188,8 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
     out = check_output_dir(args.out)
     tic = time.perf_counter()
     print(f"quadblf reproduce: {len(runs)} runs ({', '.join(variants)}) -> {out}")
-    from ._warmup import warm_announced
-    from .io import committed_folder
+    from ._compile.warmup import warm_announced
+    from .files import committed_folder
 
     # everything is written into a fresh folder beside --out that replaces it at once
     # when complete: an interruption at any point leaves the previous output or the new one
@@ -243,7 +243,7 @@ def _cmd_animate(args: argparse.Namespace) -> int:
     import time
 
     from .animation import write_animation
-    from .simulation import load_result
+    from .sim.single import load_result
 
     run_dir = Path(args.run_dir)
     has_series = any((run_dir / f"timeseries.{x}").exists() for x in ("csv", "parquet"))
@@ -315,7 +315,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     scheduler = check_scheduler(None if args.scheduler in (None, "none") else args.scheduler)
     check_resumable(spec, out, resume=args.resume, backend=args.backend)
     if args.backend == "cuda":
-        from .gpu import require_cuda
+        from .sim.gpu import require_cuda
 
         if scheduler is not None:
             raise ConfigError("--scheduler", scheduler, "none with --backend cuda")
@@ -327,7 +327,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
         f"quadblf sweep {spec.name!r}: {spec.runs} runs x {len(spec.controllers)} controllers "
         f"({', '.join(c.name for c in spec.controllers)}), seed {spec.seed}, on {backend} -> {out}"
     )
-    from ._warmup import warm_announced
+    from ._compile.warmup import warm_announced
 
     # compiled before the sweep starts, so that its rates and ETA exclude the compile
     warm_announced([type(c.controller) for c in spec.controllers], batch=True, backend=args.backend)

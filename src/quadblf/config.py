@@ -61,13 +61,13 @@ from typing import Any
 import numpy as np
 
 from ._names import STATE_NAMES
-from .constraints import PAPER_CONSTRAINTS, Constraints
 from .control import Controller, OuterLoopSettings, registry
-from .dynamics import PlantSettings
 from .errors import ConfigError, check_finite
-from .parameters import VehicleParams
+from .model.constraints import PAPER_CONSTRAINTS, Constraints
+from .model.dynamics import PlantSettings
+from .model.parameters import VehicleParams
 from .references import Reference, reference_from_dict
-from .simulation import SimSettings
+from .sim.single import SimSettings
 
 __all__ = ["RunConfig", "load_config", "build_config", "load_preset_file", "read_toml", "TABLES"]
 
@@ -87,7 +87,7 @@ TABLES = (
 
 @dataclass(frozen=True)
 class RunConfig:
-    """Everything needed for one :func:`~quadblf.simulation.simulate` call."""
+    """Everything needed for one :func:`~quadblf.sim.single.simulate` call."""
 
     controller: Controller
     reference: Reference
@@ -102,7 +102,7 @@ class RunConfig:
     """How the initial state was chosen: ``origin`` or ``reference``."""
 
     def simulate_kwargs(self) -> dict[str, Any]:
-        """Keyword arguments for :func:`quadblf.simulation.simulate`."""
+        """Keyword arguments for :func:`quadblf.sim.single.simulate`."""
         return {
             "reference": self.reference,
             "vehicle": self.vehicle,

@@ -18,8 +18,8 @@ from matplotlib.lines import Line2D
 from matplotlib.ticker import LogFormatterSciNotation, NullLocator
 
 from ._names import AXES
-from .constraints import PAPER_CONSTRAINTS, Constraints, bound_fraction
-from .simulation import SimResult
+from .model.constraints import PAPER_CONSTRAINTS, Constraints, bound_fraction
+from .sim.single import SimResult
 
 __all__ = [
     "plot_positions",

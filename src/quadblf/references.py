@@ -39,7 +39,7 @@ __all__ = [
     "reference_from_dict",
 ]
 
-from ._jit import kernel as jit
+from ._compile.jit import kernel as jit
 
 # R layout: [kind, x0, y0, z0, psi0, psi_rate, p6, p7, p8, p9, ...]
 

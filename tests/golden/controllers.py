@@ -21,10 +21,10 @@ import sys
 import numpy as np
 
 from quadblf import MAMBO, Backstepping, PlantSettings, SimSettings, simulate
-from quadblf.batch import Run, simulate_batch
 from quadblf.control import BLF, BLF_MAMBO_GAINS, MAMBO_LIMITS_GAINS, Adaptive
-from quadblf.disturbances import wind_series
+from quadblf.model.disturbances import wind_series
 from quadblf.references import Circle, Helix, PaperTrajectory
+from quadblf.sim.batch import Run, simulate_batch
 
 SHORT = SimSettings(duration=6.0)
 

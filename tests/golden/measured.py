@@ -26,7 +26,7 @@ PATH = Path(__file__).with_name("measured.json")
 
 
 def _batch_blf_barrier_event_time() -> float:
-    from quadblf.batch import simulate_batch
+    from quadblf.sim.batch import simulate_batch
     from tests.test_batch import RUNS, SHORT
 
     out = simulate_batch(RUNS, settings=SHORT)
@@ -37,13 +37,13 @@ def _batch_blf_barrier_event_time() -> float:
 def _paper_run():
     from quadblf.control import Backstepping
     from quadblf.references import PaperTrajectory
-    from quadblf.simulation import simulate
+    from quadblf.sim.single import simulate
 
     return simulate(Backstepping(), PaperTrajectory())
 
 
 def _paper_rmse(axis: str) -> float:
-    from quadblf.metrics import rmse
+    from quadblf.results.metrics import rmse
 
     return float(rmse(_paper_run())[axis])
 
@@ -56,7 +56,7 @@ def _paper_tail(axis: str) -> float:
 
 
 def _paper_convergence() -> float:
-    from quadblf.metrics import convergence_time
+    from quadblf.results.metrics import convergence_time
 
     ct = convergence_time(_paper_run(), tol=0.05)
     assert ct is not None

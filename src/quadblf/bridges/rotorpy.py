@@ -4,7 +4,7 @@ RotorPy (``pip install "quadblf[rotorpy]"``) is an independent quadrotor
 simulator. This module gives
 
 * :func:`rotorpy_params` -- a parameter dictionary for RotorPy's
-  ``Multirotor`` built from a :class:`~quadblf.parameters.VehicleParams`
+  ``Multirotor`` built from a :class:`~quadblf.model.parameters.VehicleParams`
   (rotor layout and spin directions implied by eq. (3), aerodynamic terms off);
 * :class:`RotorPyController` -- any registered quadblf controller with
   RotorPy's ``update(t, state, flat_output)`` interface, calling the
@@ -40,11 +40,17 @@ from .. import _layout as L
 from .._names import AXES
 from ..control.base import Controller
 from ..control.registry import check_registered
-from ..dynamics import PlantSettings, actuate, body_to_euler_rates, euler_to_body_rates, pack_plant
 from ..errors import ConfigError, check_positive
-from ..parameters import MAMBO, VehicleParams
+from ..model.dynamics import (
+    PlantSettings,
+    actuate,
+    body_to_euler_rates,
+    euler_to_body_rates,
+    pack_plant,
+)
+from ..model.parameters import MAMBO, VehicleParams
 from ..references import Circle, Hover, Lemniscate, Reference, Tabulated, reference_kernel
-from ..status import Status
+from ..results.status import Status
 
 __all__ = [
     "ROTORPY_G",

@@ -41,7 +41,7 @@ import numpy as np
 
 from .. import _layout as L
 from ..errors import ConfigError, check_finite, check_positive
-from ..parameters import VehicleParams
+from ..model.parameters import VehicleParams
 from .backstepping import channel_law
 from .base import CascadeGains, Controller
 from .outer import attitude_command, desired_attitude, gains_of, write_outer_diagnostics
@@ -57,8 +57,8 @@ __all__ = [
     "true_parameters",
 ]
 
-from .._jit import inline_kernel
-from .._jit import kernel as jit
+from .._compile.jit import inline_kernel
+from .._compile.jit import kernel as jit
 
 PARAMETER_NAMES = ("a1", "a3", "b1", "a4", "a6", "b2", "a7", "b3", "b_z", "b_x", "b_y")
 """The eleven estimated quantities, in controller-state order."""

@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .. import _layout as L
-from ..parameters import VehicleParams
+from ..model.parameters import VehicleParams
 from .base import CascadeGains, Controller
 from .outer import attitude_command, desired_attitude, gains_of, write_outer_diagnostics
 from .registry import register
@@ -27,7 +27,7 @@ from .tuned_presets import tuned_preset
 
 __all__ = ["Backstepping", "BacksteppingGains", "backstepping_eval"]
 
-from .._jit import kernel as jit
+from .._compile.jit import kernel as jit
 
 
 @dataclass(frozen=True)

@@ -21,7 +21,7 @@ import numpy as np
 from .. import _layout as L
 from .._names import AXES, AXIS_UNITS
 from ..errors import ConfigError, check_positive
-from ..parameters import MAMBO, VehicleParams
+from ..model.parameters import MAMBO, VehicleParams
 from ..references import Reference, reference_kernel
 from .dispatch import Kernels, controller_kernels
 from .outer import OuterLoopSettings
@@ -140,7 +140,7 @@ class Controller(ABC):
         The integer ``C[C_KIND]`` of its packed vector: declared by the built-in
         controllers, given by the registry to the others.
     ``law``
-        Its compiled law (``staticmethod`` of a :func:`quadblf._jit.kernel`
+        Its compiled law (``staticmethod`` of a :func:`quadblf._compile.jit.kernel`
         function with the signature of
         :func:`~quadblf.control.backstepping.backstepping_eval`).
     ``constrain``
@@ -158,7 +158,7 @@ class Controller(ABC):
         Names of its own states (after the filter's, if any).
     ``positive_slots``
         Optional slice of ``C`` whose entries must be positive (gains),
-        checked by :func:`~quadblf.batch.simulate_arrays`.
+        checked by :func:`~quadblf.sim.batch.simulate_arrays`.
     ``presets``, ``default_preset``
         Named gain sets of its gains type, and the one a run uses when none is
         chosen (None: the gains type's defaults).

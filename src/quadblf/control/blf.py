@@ -27,9 +27,9 @@ from typing import Any
 import numpy as np
 
 from .. import _layout as L
-from ..constraints import Constraints
 from ..errors import ConfigError
-from ..parameters import VehicleParams
+from ..model.constraints import Constraints
+from ..model.parameters import VehicleParams
 from .base import CascadeGains, Controller
 from .outer import attitude_command, desired_attitude, gains_of, write_outer_diagnostics
 from .registry import register
@@ -37,8 +37,8 @@ from .tuned_presets import tuned_preset
 
 __all__ = ["BLF", "BLFGains", "BLF_MAMBO_GAINS", "blf_eval", "blf_channel"]
 
-from .._jit import inline_kernel
-from .._jit import kernel as jit
+from .._compile.jit import inline_kernel
+from .._compile.jit import kernel as jit
 
 E_LO = L.C_EXTRA
 E_HI = L.C_EXTRA + 6
@@ -270,7 +270,7 @@ class BLF(Controller):
         The barriers; paper defaults ``eps(phi, theta, psi, z, x, y) =
         (pi/10, pi/10, pi, 3, 5, 5)``. An axis may have ``(lower, upper)``
         bounds instead (asymmetric BLF). The same object is what
-        :func:`quadblf.constraints.constraint_violations` measures.
+        :func:`quadblf.model.constraints.constraint_violations` measures.
     outer, nominal
         See :class:`~quadblf.control.base.Controller`. With
         ``outer.attitude_source = "reference"`` the x and y loops are open, so
@@ -279,7 +279,7 @@ class BLF(Controller):
     Notes
     -----
     A run must start inside every barrier (``lower < e(0) < upper``);
-    :func:`~quadblf.simulation.simulate` refuses other starts with a
+    :func:`~quadblf.sim.single.simulate` refuses other starts with a
     :class:`~quadblf.errors.ConfigError`.
     """
 
@@ -299,7 +299,9 @@ class BLF(Controller):
 
     def __post_init__(self) -> None:
         if not isinstance(self.constraints, Constraints):
-            raise ConfigError("constraints", self.constraints, "a quadblf.constraints.Constraints")
+            raise ConfigError(
+                "constraints", self.constraints, "a quadblf.model.constraints.Constraints"
+            )
 
     @classmethod
     def settings_from_dict(cls, table: dict[str, Any], *, prefix: str) -> dict[str, Any]:

@@ -3,8 +3,8 @@
 The functions here call the law of *a* controller through two stand-in
 globals, ``controller_law`` and ``controller_state_constraint``. They are
 templates: :func:`controller_kernels` returns copies bound to one controller's
-law and constraint hook (:mod:`quadblf._specialize`), and the simulator's
-loops are copied the same way (``quadblf.simulation``, ``quadblf.batch``).
+law and constraint hook (:mod:`quadblf._compile.specialize`), and the simulator's
+loops are copied the same way (``quadblf.sim.single``, ``quadblf.sim.batch``).
 The registry (:mod:`quadblf.control.registry`) keeps one set of copies per
 registered controller.
 
@@ -22,8 +22,8 @@ from typing import Any
 import numpy as np
 
 from .. import _layout as L
-from .._jit import inline_kernel, kernel
-from .._specialize import instantiate, law_tag
+from .._compile.jit import inline_kernel, kernel
+from .._compile.specialize import instantiate, law_tag
 from ..references import reference_kernel
 from .outer import filtered_attitude
 
@@ -176,7 +176,7 @@ class Kernels:
         The law and its state-constraint hook.
     tag : str
         Names the compiled copies of the simulator made for this law
-        (:func:`quadblf._specialize.law_tag`).
+        (:func:`quadblf._compile.specialize.law_tag`).
     """
 
     eval: Any

@@ -1,7 +1,7 @@
 """LQR about hover on the linearisation of eq. (4), with reference feed-forward.
 
 Linearisation (:func:`hover_linearization`): the 12-state paper model
-(:func:`quadblf.dynamics.paper_rhs`) about hover at ``psi = 0``, all angles
+(:func:`quadblf.model.dynamics.paper_rhs`) about hover at ``psi = 0``, all angles
 and rates zero, with input deviations ``du = U - [m g, 0, 0, 0]``. At hover
 the gyroscopic and coupling terms vanish (they are products of rates) and::
 
@@ -59,8 +59,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .. import _layout as L
-from .._jit import inline_kernel, kernel
-from ..parameters import VehicleParams
+from .._compile.jit import inline_kernel, kernel
+from ..model.parameters import VehicleParams
 from .base import Controller, Gains
 from .registry import register
 from .tuned_presets import tuned_preset

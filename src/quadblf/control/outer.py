@@ -34,7 +34,7 @@ __all__ = [
     "gains_of",
 ]
 
-from .._jit import kernel as jit
+from .._compile.jit import kernel as jit
 
 
 @dataclass(frozen=True)

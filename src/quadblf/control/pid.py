@@ -62,8 +62,8 @@ from typing import ClassVar
 import numpy as np
 
 from .. import _layout as L
-from .._jit import inline_kernel, kernel
-from ..parameters import VehicleParams
+from .._compile.jit import inline_kernel, kernel
+from ..model.parameters import VehicleParams
 from .base import Controller, Gains
 from .outer import attitude_command
 from .registry import register

@@ -12,7 +12,7 @@ Frame
 quadblf's state has **z down** while x and y are those of a z-up frame
 (``x'' = U1 (c phi s theta c psi + s phi s psi)/m``, ``y'' = U1 (c phi s theta
 s psi - s phi c psi)/m``, ``z'' = g - U1 c phi c theta / m``, see
-:mod:`quadblf.dynamics`). With ``R = Rz(psi) Ry(theta) Rx(phi)`` (ZYX Euler
+:mod:`quadblf.model.dynamics`). With ``R = Rz(psi) Ry(theta) Rx(phi)`` (ZYX Euler
 angles, body to world) the third column is ``R e3 = (c phi s theta c psi +
 s phi s psi, c phi s theta s psi - s phi c psi, c phi c theta)``, so these are
 ``m p'' = U1 R e3 - m g e3`` for ``p = (x, y, -z)``: the right-handed **z-up**
@@ -29,7 +29,7 @@ on (``SE3.rotation_model``, packed at ``E_ROTATION``):
 
 * ``"rigid_body"`` (default, the physical vehicle and
   ``PlantSettings(model="rigid_body")``): ``Omega = (p, q, r) = W(phi,
-  theta)^-1 (phi', theta', psi')`` (:func:`~quadblf.dynamics.euler_to_body_rates`),
+  theta)^-1 (phi', theta', psi')`` (:func:`~quadblf.model.dynamics.euler_to_body_rates`),
   for which ``R' = R Omega^`` holds exactly;
 * ``"paper"`` (eq. 2, ``PlantSettings(model="paper")``): ``Omega = (phi',
   theta', psi')``, the paper's near-hover identification of body and Euler
@@ -101,10 +101,10 @@ from typing import Any, Literal
 import numpy as np
 
 from .. import _layout as L
-from .._jit import kernel
-from ..dynamics import body_to_euler_rates, euler_to_body_rates
+from .._compile.jit import kernel
 from ..errors import ConfigError, check_choice
-from ..parameters import VehicleParams
+from ..model.dynamics import body_to_euler_rates, euler_to_body_rates
+from ..model.parameters import VehicleParams
 from .base import Controller, Gains
 from .registry import register
 from .tuned_presets import tuned_preset

@@ -4,7 +4,7 @@ Importing this package registers ``quadblf/MamboTrack-v0`` with Gymnasium
 (``gymnasium.make("quadblf/MamboTrack-v0", action="rotor")``, or
 ``gymnasium.make_vec(..., num_envs=N, vectorization_mode="vector_entry_point")``
 for :class:`MamboTrackVectorEnv`). The physics are the package's own compiled
-RK4 step (:func:`quadblf.simulation._rk4_step`); see ``docs/envs.md``.
+RK4 step (:func:`quadblf.sim.single._rk4_step`); see ``docs/envs.md``.
 Needs the ``gymnasium`` package (``pip install "quadblf[rl]"``).
 """
 

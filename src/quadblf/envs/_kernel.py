@@ -1,18 +1,18 @@
 """The compiled step of the Gymnasium environments: N drones advanced in one call.
 
-Each drone is one closed-loop run of :func:`quadblf.simulation.run_kernel`
+Each drone is one closed-loop run of :func:`quadblf.sim.single.run_kernel`
 cut at the controller's sample times: the agent's action sets the command
 held over the next ``n_sub`` RK4 steps (one controller period), and the step
-itself is :func:`quadblf.simulation._rk4_step`, the RK4 step of single runs
+itself is :func:`quadblf.sim.single._rk4_step`, the RK4 step of single runs
 and batches (plant, wind, controller-state dynamics). The tilt check, the
 controller's own barrier check and the measurement noise are those of
 ``run_kernel``; the constraints are measured at every step by
-:func:`quadblf.online_metrics.metrics_row`, the evaluator of batches and
-sweeps, and its per-error verdict :func:`~quadblf.online_metrics.bound_ratio`.
+:func:`quadblf.results.online.metrics_row`, the evaluator of batches and
+sweeps, and its per-error verdict :func:`~quadblf.results.online.bound_ratio`.
 
 Like the simulator's loops, these functions are templates: ``environment_kernels``
 in :mod:`quadblf.envs.core` copies them bound to one controller's law
-(:mod:`quadblf._specialize`); the direct action modes use the unbound
+(:mod:`quadblf._compile.specialize`); the direct action modes use the unbound
 templates with an empty controller vector, so no law is ever called.
 
 Per-drone memory is a few flat arrays (layout below), so that a batch of
@@ -27,13 +27,13 @@ import numba
 import numpy as np
 
 from .. import _layout as L
-from .._jit import CACHE, kernel
+from .._compile.jit import CACHE, kernel
 from ..control.dispatch import controller_constrain, controller_eval, controller_start
-from ..disturbances import add_measurement_noise, noise_active
-from ..dynamics import actuate, mix_scalar, paper_to_plant_state, plant_to_paper_state
-from ..online_metrics import axis_errors, bound_ratio, metrics_finish, metrics_row, metrics_start
+from ..model.disturbances import add_measurement_noise, noise_active
+from ..model.dynamics import actuate, mix_scalar, paper_to_plant_state, plant_to_paper_state
 from ..references import reference_kernel
-from ..simulation import _omega_r, _rk4_step
+from ..results.online import axis_errors, bound_ratio, metrics_finish, metrics_row, metrics_start
+from ..sim.single import _omega_r, _rk4_step
 
 # action modes
 MODE_THRUST = 0  # a -> [U1..U4] = offset + scale * a

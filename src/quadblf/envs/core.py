@@ -11,22 +11,22 @@ import numba
 import numpy as np
 
 from .. import _layout as L
+from .._compile.specialize import instantiate, law_tag
 from .._names import AXES, STATE_NAMES
-from .._specialize import instantiate, law_tag
-from ..constraints import PAPER_CONSTRAINTS, Constraints
 from ..control import BLF
 from ..control import dispatch as _dispatch
 from ..control.base import Controller
 from ..control.registry import check_registered
-from ..disturbances import WIND_DT
-from ..dynamics import PlantSettings, pack_plant
 from ..errors import ConfigError, check_choice, check_positive
-from ..online_metrics import ring_size
-from ..parameters import MAMBO, VehicleParams
+from ..model.constraints import PAPER_CONSTRAINTS, Constraints
+from ..model.disturbances import WIND_DT
+from ..model.dynamics import PlantSettings, pack_plant
+from ..model.parameters import MAMBO, VehicleParams
+from ..model.wind import WindModel
 from ..references import PaperTrajectory, Reference
-from ..simulation import SimSettings, _check_wind
-from ..status import STATUS_OF_CODE, Status, event_quantity, status_message
-from ..wind import WindModel
+from ..results.online import ring_size
+from ..results.status import STATUS_OF_CODE, Status, event_quantity, status_message
+from ..sim.single import SimSettings, _check_wind
 from . import _kernel as K
 
 __all__ = ["EnvSettings", "RewardWeights", "ACTION_MODES", "Engine"]
@@ -112,7 +112,7 @@ class EnvSettings:
         The trajectory to track; default the paper's (eqs. 48-49).
     vehicle, plant
         True vehicle and plant model (rotor limits and saturation, motor lag,
-        drag, measurement noise: :class:`~quadblf.dynamics.PlantSettings`).
+        drag, measurement noise: :class:`~quadblf.model.dynamics.PlantSettings`).
     simulation : SimSettings
         Step, controller (= agent) rate, episode length (truncation), tilt
         limit (termination). Default 30 s at 1 ms, agent at 100 Hz.
@@ -129,7 +129,7 @@ class EnvSettings:
         (a horizontal offset at t = 0 makes the BLF command more tilt than
         its attitude barrier admits).
     wind : WindModel or (n, 3) array, optional
-        A :class:`~quadblf.wind.WindModel` (sampled afresh each episode from
+        A :class:`~quadblf.model.wind.WindModel` (sampled afresh each episode from
         the environment's generator) or fixed samples every ``wind_dt`` s.
         Needs ``plant.drag_area > 0``.
     reward : RewardWeights
@@ -252,7 +252,7 @@ def environment_kernels(controller: Controller | None) -> dict[str, Any]:
         return _ENV_KERNELS[tag]
     except KeyError:
         pass
-    from .. import simulation
+    from ..sim import single as simulation
 
     if kernels is None:
         ev, co, st = _dispatch.controller_eval, _dispatch.controller_constrain, None
@@ -428,7 +428,7 @@ class Engine:
     def state(self, i: int) -> np.ndarray:
         """True paper-form state of drone ``i`` (12,)."""
         x = np.empty(L.NX)
-        from ..dynamics import plant_to_paper_state
+        from ..model.dynamics import plant_to_paper_state
 
         plant_to_paper_state(self.Y[i, : L.NX], self.P[i], x)
         return x
@@ -474,13 +474,15 @@ class Engine:
         return status_message(status, t, quantity, float(self.F[i, K.F_VALUE]), tilt)
 
     def episode_metrics(self, i: int) -> dict[str, Any]:
-        """Drone ``i``'s episode metrics, as :meth:`quadblf.batch.BatchResult.metrics` gives them.
+        """Drone ``i``'s episode metrics, as ``BatchResult.metrics`` gives them.
+
+        See :meth:`quadblf.sim.batch.BatchResult.metrics`.
 
         Computed at every RK4 step by the batches' evaluator
-        (:mod:`quadblf.online_metrics`); ``u1_steady`` here is the final
+        (:mod:`quadblf.results.online`); ``u1_steady`` here is the final
         row's ``U1`` (no steady window is kept per drone).
         """
-        from ..batch import BatchResult
+        from ..sim.batch import BatchResult
 
         b = self.bounds.reshape(2, 6).T
         res = BatchResult(

@@ -9,7 +9,7 @@ import numpy as np
 from gymnasium import spaces
 
 from ..errors import ConfigError
-from ..status import Status
+from ..results.status import Status
 from . import _kernel as K
 from .core import Engine, EnvSettings
 

@@ -82,7 +82,8 @@ COLUMNS: dict[str, Column] = {
         "",
         "converged: the position error norm stayed below 0.05 m over the run's last fifth; "
         "diverged: the run ended on a non-finite state or the tilt limit, or a position "
-        "error exceeded 2 m; not converged: anything else (quadblf.metrics.tracking_verdict)",
+        "error exceeded 2 m; not converged: anything else "
+        "(quadblf.results.metrics.tracking_verdict)",
     ),
     **{
         f"rmse_{a}": Column(

@@ -36,9 +36,8 @@ from typing import Any
 
 import numpy as np
 
+from .._compile.warmup import _cores
 from .._names import TABLE_AXES
-from .._warmup import _cores
-from ..constraints import PAPER_CONSTRAINTS, Constraints, constraint_violations
 from ..control import (
     BLF,
     BLF_MAMBO_GAINS,
@@ -48,13 +47,14 @@ from ..control import (
     Controller,
     registry,
 )
-from ..dynamics import PlantSettings
 from ..errors import ConfigError, check_int
-from ..io import write_json
-from ..metrics import convergence_time, summary, thrust_peak, thrust_steady
-from ..parameters import MAMBO, VehicleParams
+from ..files import write_json
+from ..model.constraints import PAPER_CONSTRAINTS, Constraints, constraint_violations
+from ..model.dynamics import PlantSettings
+from ..model.parameters import MAMBO, VehicleParams
 from ..references import PaperTrajectory, Reference
-from ..simulation import SimResult, SimSettings, Status, load_result, simulate
+from ..results.metrics import convergence_time, summary, thrust_peak, thrust_steady
+from ..sim.single import SimResult, SimSettings, Status, load_result, simulate
 from .columns import format_bound
 
 __all__ = [
@@ -481,7 +481,7 @@ def report_quantities(
 
     Computed from every sample of ``r``. Keys: ``constraints`` and
     ``convergence_tol`` (what they were computed against), ``summary``
-    (:func:`~quadblf.metrics.summary` with the run's own bounds) and
+    (:func:`~quadblf.results.metrics.summary` with the run's own bounds) and
     ``summary_eval`` (against ``constraints``), ``u1_steady`` and
     ``u1_peak`` (N), ``convergence_time`` and ``convergence_time_after_jump``
     (s, or None), ``violations`` (against ``constraints``), ``steady_error``
@@ -496,7 +496,7 @@ def report_quantities(
     """
     import json
 
-    from ..io import to_jsonable
+    from ..files import to_jsonable
 
     if r.compact_every is not None:
         raise ConfigError(
@@ -535,7 +535,7 @@ def _num(v: Any) -> float:
 def _same_json(a: Any, b: Any) -> bool:
     import json
 
-    from ..io import to_jsonable
+    from ..files import to_jsonable
 
     return json.dumps(to_jsonable(a), sort_keys=True) == json.dumps(to_jsonable(b), sort_keys=True)
 

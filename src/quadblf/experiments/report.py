@@ -31,13 +31,13 @@ import matplotlib
 from matplotlib.figure import Figure
 
 from .. import plots
-from .._warmup import _cores
-from ..constraints import PAPER_CONSTRAINTS, Constraints
+from .._compile.warmup import _cores
 from ..control.adaptive import PARAMETER_NAMES, true_parameters
 from ..errors import check_int
-from ..io import write_figure, write_text_atomic
-from ..parameters import VehicleParams
-from ..simulation import SimResult
+from ..files import write_figure, write_text_atomic
+from ..model.constraints import PAPER_CONSTRAINTS, Constraints
+from ..model.parameters import VehicleParams
+from ..sim.single import SimResult
 from .columns import AXIS_SYMBOLS, COLUMNS, Column, column, format_bound, format_number
 from .paper import (
     AXES,
@@ -514,7 +514,7 @@ def _outputs(job: _Job) -> list[Path]:
 def _remove_temporaries(job: _Job) -> None:
     """Remove the temporary files a worker stopped while writing ``job`` left.
 
-    ``quadblf.io.replace_atomic`` and ``write_animation`` name them
+    ``quadblf.files.replace_atomic`` and ``write_animation`` name them
     ``.<file name>.<random>``, beside the file, and remove them themselves
     unless the process is ended from outside.
     """

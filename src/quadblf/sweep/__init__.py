@@ -10,7 +10,7 @@ from typing import Any
 
 import pandas as pd
 
-from ..io import ensure_dir, write_figure, write_json, write_text_atomic
+from ..files import ensure_dir, write_figure, write_json, write_text_atomic
 from .run import collect, draw_run, run_sweep, simulate_chunk
 from .spec import SweepSpec, load_sweep, parse_sweep
 from .summary import (

@@ -1,6 +1,6 @@
 """From a sweep's draws to batch simulations and their per-run metrics.
 
-One controller's runs of a chunk go through :func:`quadblf.batch.simulate_arrays`
+One controller's runs of a chunk go through :func:`quadblf.sim.batch.simulate_arrays`
 (the compiled batch kernel, parallel over this machine's cores); the wind
 series are sampled here from each run's drawn wind speed, direction, gust and
 turbulence seed, and the measurement noise uses each run's drawn noise seed.
@@ -18,12 +18,12 @@ import pandas as pd
 
 from .. import _layout as L
 from .._names import STATE_NAMES, TABLE_AXES
-from ..batch import BatchInputs, Run, pack_runs, simulate_arrays
 from ..control import Controller
-from ..disturbances import WIND_DT, wind_series
-from ..dynamics import PlantSettings
 from ..errors import ConfigError
-from ..parameters import MAMBO
+from ..model.disturbances import WIND_DT, wind_series
+from ..model.dynamics import PlantSettings
+from ..model.parameters import MAMBO
+from ..sim.batch import BatchInputs, Run, pack_runs, simulate_arrays
 from .spec import ControllerEntry, SweepSpec
 
 __all__ = ["metrics_for_runs", "metrics_for_scenarios", "METRIC_COLUMNS", "BACKENDS"]
@@ -51,7 +51,7 @@ METRIC_COLUMNS = (
 
 
 def _row(s: dict[str, Any]) -> dict[str, Any]:
-    """A results row from a metrics dictionary in :func:`quadblf.metrics.summary` form."""
+    """A results row from a metrics dictionary in :func:`quadblf.results.metrics.summary` form."""
     nan = math.nan
     row: dict[str, Any] = {
         "status": s["status"],
@@ -144,7 +144,7 @@ def metrics_for_runs(
 
     ``winds``: the runs' wind series ``(len(draws), n_w, 3)`` from :func:`chunk_winds`
     (sampled once per chunk and shared by the controllers); computed here if None.
-    ``backend``: where the batch runs (:func:`quadblf.batch.simulate_arrays`).
+    ``backend``: where the batch runs (:func:`quadblf.sim.batch.simulate_arrays`).
     """
     out = metrics_for_scenarios(
         [spec], [entry.controller], draws, threads=threads, winds=[winds], backend=backend
@@ -154,7 +154,7 @@ def metrics_for_runs(
 
 BACKENDS = ("cpu", "cuda")
 """Batch backends :func:`metrics_for_scenarios` accepts (``quadblf tune --backend``; see
-:func:`quadblf.batch.simulate_arrays`, which says in one line what a machine without a GPU
+:func:`quadblf.sim.batch.simulate_arrays`, which says in one line what a machine without a GPU
 lacks)."""
 
 
@@ -185,7 +185,7 @@ def metrics_for_scenarios(
         Per scenario, the runs' wind series from :func:`chunk_winds` (computed
         here where None).
     backend : str
-        The batch backend of :func:`quadblf.batch.simulate_arrays`: ``"cpu"``
+        The batch backend of :func:`quadblf.sim.batch.simulate_arrays`: ``"cpu"``
         (this machine's cores) or ``"cuda"`` (one GPU thread per run).
 
     Returns

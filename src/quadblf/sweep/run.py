@@ -27,7 +27,7 @@ import pandas as pd
 
 from .._names import STATE_NAMES, TABLE_AXES
 from ..errors import ConfigError, escape
-from ..io import ensure_dir, replace_atomic, to_jsonable, write_json
+from ..files import ensure_dir, replace_atomic, to_jsonable, write_json
 from .spec import SweepSpec, parse_sweep
 
 __all__ = ["draw_run", "simulate_chunk", "run_sweep", "collect", "sweep_fingerprint", "RESULT_KEYS"]
@@ -91,7 +91,7 @@ def simulate_chunk(
     and returns the sampled values, the status and every metric. ``threads``:
     compiled-kernel threads (default all of numba's; 1 inside Dask workers,
     which bring their own parallelism). Results do not depend on it.
-    ``backend``: ``"cpu"`` or ``"cuda"`` (:func:`quadblf.batch.simulate_arrays`).
+    ``backend``: ``"cpu"`` or ``"cuda"`` (:func:`quadblf.sim.batch.simulate_arrays`).
     """
     from .batch_runs import chunk_winds, metrics_for_runs
 
@@ -274,7 +274,7 @@ def run_sweep(
         disturb a running sweep).
     backend : {"cpu", "cuda"}
         Where the batch kernel runs (without a Dask scheduler): this
-        machine's cores or its NVIDIA GPU (:mod:`quadblf.gpu`). With
+        machine's cores or its NVIDIA GPU (:mod:`quadblf.sim.gpu`). With
         ``"cuda"`` and no ``chunk_size``, chunks hold at least
         :data:`GPU_CHUNK_SIZE` runs, so that a launch fills the GPU.
 
@@ -286,8 +286,8 @@ def run_sweep(
         ``backend="cuda"`` on a machine that cannot run it (before anything
         is written).
     """
-    from ..batch import BACKENDS
     from ..errors import check_choice
+    from ..sim.batch import BACKENDS
 
     backend = check_choice("backend", backend, BACKENDS)
     if backend == "cuda":
@@ -295,7 +295,7 @@ def run_sweep(
             raise ConfigError(
                 "scheduler", scheduler, "None with backend='cuda' (the GPU runs in this process)"
             )
-        from ..gpu import require_cuda
+        from ..sim.gpu import require_cuda
 
         require_cuda()
         if chunk_size is None:

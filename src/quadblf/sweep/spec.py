@@ -74,14 +74,14 @@ from typing import Any
 import numpy as np
 
 from .._names import STATE_NAMES
-from ..constraints import PAPER_CONSTRAINTS, Constraints
 from ..control import Controller, OuterLoopSettings, registry
-from ..dynamics import PlantSettings
 from ..errors import ConfigError, check_finite, check_name, check_positive
-from ..parameters import MAMBO, VehicleParams
+from ..model.constraints import PAPER_CONSTRAINTS, Constraints
+from ..model.dynamics import PlantSettings
+from ..model.parameters import MAMBO, VehicleParams
 from ..plugins import load_plugin
 from ..references import Reference, reference_from_dict
-from ..simulation import SimSettings
+from ..sim.single import SimSettings
 
 __all__ = ["Distribution", "SweepSpec", "ControllerEntry", "WindSpec", "load_sweep", "parse_sweep"]
 

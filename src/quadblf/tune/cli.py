@@ -47,9 +47,9 @@ def add_parser(sub: Any) -> None:
 
 def cmd_tune(args: argparse.Namespace) -> int:
     """Run ``quadblf tune``; every check happens before anything is written."""
+    from .._compile.warmup import warm_announced
     from .._text import format_table
-    from .._warmup import warm_announced
-    from ..io import check_output_dir
+    from ..files import check_output_dir
     from ..sweep.batch_runs import BACKENDS
     from ..sweep.run import check_scheduler
     from .run import check_resumable, run_tune
@@ -62,7 +62,7 @@ def cmd_tune(args: argparse.Namespace) -> int:
     spec = load_tune(args.tune, controller=args.controller, budget=args.budget, seed=args.seed)
     out = check_output_dir(args.out)
     if args.backend == "cuda":
-        from ..gpu import require_cuda
+        from ..sim.gpu import require_cuda
 
         if args.scheduler not in (None, "none"):
             raise ConfigError("--scheduler", args.scheduler, "none with --backend cuda")

@@ -3,7 +3,7 @@
 Per run, the score is ``s = sum_a w_a rmse_a + w_e effort + w_s saturation``
 (RMSE in m and deg, effort ``integral ||u||^2 dt`` in N^2 s, saturation the
 fraction of samples with a rotor commanded out of range: the batch kernel's
-metrics, :mod:`quadblf.online_metrics`). A run is **feasible** if it completed
+metrics, :mod:`quadblf.results.online`). A run is **feasible** if it completed
 (no barrier left, no tilt limit, no non-finite state, its start inside the
 barriers) and violated none of the scenario's bounds (``[metrics]
 constraints``, by default the paper's, which are also the BLF's barriers).

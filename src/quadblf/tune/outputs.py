@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from ..io import write_figure, write_json, write_text_atomic
+from ..files import write_figure, write_json, write_text_atomic
 from ..sweep.run import _write_parquet_atomic
 from .objective import score_runs, simulate_candidates, summary_row
 from .spec import TuneSpec

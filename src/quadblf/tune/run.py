@@ -38,7 +38,7 @@ import pandas as pd
 
 from ..control import Controller
 from ..errors import ConfigError
-from ..io import write_json
+from ..files import write_json
 from ..sweep.run import _write_parquet_atomic
 from .objective import Evaluation, score_runs, simulate_candidates
 from .spec import ControllerSearch, TuneSpec, parse_tune

@@ -64,7 +64,7 @@ import numpy as np
 from .._names import TABLE_AXES
 from ..control import Controller, registry
 from ..errors import ConfigError, check_choice, check_finite, check_int, check_range
-from ..io import to_jsonable
+from ..files import to_jsonable
 from ..sweep.spec import SweepSpec, _controller, parse_sweep
 
 __all__ = [

@@ -9,8 +9,8 @@ from collections.abc import Iterable, Iterator
 from contextlib import contextmanager
 from typing import TextIO
 
-from ._specialize import is_cached, single_run_tag
-from .control.base import Controller
+from ..control.base import Controller
+from .specialize import is_cached, single_run_tag
 
 __all__ = ["compiling", "uncached"]
 
@@ -20,7 +20,7 @@ each controller's simulator (``_run_loop``, the time loop :func:`~quadblf.simula
 runs), or its batch simulator with the single-run one, on one core of this
 project's 2-core machine (``docs/performance.md``, "Cold start"); a single
 run's start check has compiled a part of them before the notice. Workers
-compiling at once share both (:func:`quadblf._warmup.warm`), and take about a
+compiling at once share both (:func:`quadblf._compile.warmup.warm`), and take about a
 second to start."""
 
 
@@ -47,7 +47,7 @@ def compiling(
     """Announce the compile of uncached controllers, and tick every ``every`` s until done.
 
     Nothing is printed when every controller's ``kernel`` copy is cached.
-    ``workers``: controllers compiled at once (:func:`quadblf._warmup.warm`),
+    ``workers``: controllers compiled at once (:func:`quadblf._compile.warmup.warm`),
     for the estimate of the wall time.
     """
     out = sys.stderr if stream is None else stream

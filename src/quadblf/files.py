@@ -1,5 +1,5 @@
 """Writing run outputs (``timeseries.csv``, ``metrics.json``); reading them back is
-:func:`quadblf.simulation.load_result`.
+:func:`quadblf.sim.single.load_result`.
 
 Every file is written to a temporary name in the target directory and renamed
 into place, so an interrupted write never leaves a partial file, and a
@@ -26,7 +26,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 if TYPE_CHECKING:  # pragma: no cover
-    from .simulation import SimResult
+    from .sim.single import SimResult
 
 __all__ = [
     "save_result",
@@ -421,7 +421,7 @@ def save_result(
 ) -> Path:
     """Write the time series (header row, SI units, angles in rad) and ``metrics.json``.
 
-    ``metrics`` defaults to :func:`quadblf.metrics.summary` of the result;
+    ``metrics`` defaults to :func:`quadblf.results.metrics.summary` of the result;
     the run's settings are stored alongside under ``"settings"``.
     ``timeseries``: one of :data:`TIMESERIES_FORMATS`; a time series of the
     other format left in ``directory`` by an earlier run is removed.
@@ -430,7 +430,7 @@ def save_result(
     between the two files leaves a pair that ``load_result`` refuses.
     """
     from .errors import ConfigError
-    from .metrics import summary
+    from .results.metrics import summary
 
     if timeseries not in TIMESERIES_FORMATS:
         raise ConfigError("timeseries", timeseries, "one of " + ", ".join(TIMESERIES_FORMATS))

@@ -27,15 +27,17 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from . import _layout as L
-from ._jit import engine, inline_kernel, kernel, loop_kernel
-from ._names import AXES, REF_NAMES, STATE_NAMES
-from ._specialize import instantiate, single_run_tag
-from .control.base import Controller
-from .control.dispatch import Kernels, controller_constrain, controller_eval
-from .control.registry import check_registered
-from .disturbances import WIND_DT, add_measurement_noise, add_wind_drag, noise_active
-from .dynamics import (
+from .. import _layout as L
+from .._compile.jit import engine, inline_kernel, kernel, loop_kernel
+from .._compile.specialize import instantiate, single_run_tag
+from .._names import AXES, REF_NAMES, STATE_NAMES
+from ..control.base import Controller
+from ..control.dispatch import Kernels, controller_constrain, controller_eval
+from ..control.registry import check_registered
+from ..errors import ConfigError, check_int, check_positive, check_range, escape
+from ..files import check_result_files, save_result
+from ..model.disturbances import WIND_DT, add_measurement_noise, add_wind_drag, noise_active
+from ..model.dynamics import (
     PlantSettings,
     actuate,
     mix_scalar,
@@ -45,18 +47,10 @@ from .dynamics import (
     plant_rhs,
     plant_to_paper_state,
 )
-from .errors import ConfigError, check_int, check_positive, check_range, escape
-from .io import check_result_files, save_result
-from .online_metrics import (
-    measure_nothing,
-    metrics_finish,
-    metrics_row,
-    metrics_start,
-    ring_size,
-)
-from .parameters import MAMBO, VehicleParams
-from .references import PaperTrajectory, Reference, reference_kernel
-from .status import STATUS_OF_CODE, Status, event_quantity, status_message
+from ..model.parameters import MAMBO, VehicleParams
+from ..references import PaperTrajectory, Reference, reference_kernel
+from ..results.online import measure_nothing, metrics_finish, metrics_row, metrics_start, ring_size
+from ..results.status import STATUS_OF_CODE, Status, event_quantity, status_message
 
 if TYPE_CHECKING:  # pragma: no cover
     import pandas as pd
@@ -284,7 +278,7 @@ def _stage(
     dynamics depend on the plant (adaptive) also get the reference at ``t``,
     which is taken as already in ``r`` when ``ref_ready`` (RK4 stages 2 and 3
     share their time). The wind's drag (``wind``, see
-    :func:`~quadblf.disturbances.add_wind_drag`) acts on the plant; the
+    :func:`~quadblf.model.disturbances.add_wind_drag`) acts on the plant; the
     controller sees the stage state plus the measurement noise held since the
     last sample (``noise``, when ``noisy``).
     """
@@ -443,7 +437,7 @@ def run_kernel(
         Signal-major record: column ``j`` receives the ``j``-th recorded step
         (every ``rec_every``-th). ``n_rows = 0``: nothing recorded.
     met : (NM,) or (0,)
-        Receives the per-run metrics of :mod:`quadblf.online_metrics`
+        Receives the per-run metrics of :mod:`quadblf.results.online`
         (computed at every step, whatever ``rec_every``); size 0: none.
     bounds : (12,)
         Constraint bounds ``[lower (6), upper (6)]`` for the metrics.
@@ -717,7 +711,7 @@ _COPYING = threading.Lock()
 
 
 def _copies(tag: str, names: tuple[str, ...], overrides: dict[str, Any]) -> dict[str, Any]:
-    """The copies of the kernels ``names`` with ``overrides`` (:func:`~quadblf._specialize.
+    """The copies of the kernels ``names`` with ``overrides`` (:func:`~quadblf._compile.specialize.
     instantiate`), named by ``tag``: made on first use and kept for the process."""
     try:
         return _COPIES[tag]
@@ -744,7 +738,7 @@ def run_kernel_for(kernels: Kernels) -> Any:
     ``kernels``: the controller's :class:`~quadblf.control.dispatch.Kernels`
     (``Controller.kernels()``). The copy of the loop is made on first use and
     kept for the process; numba caches its machine code on disk
-    (:mod:`quadblf._specialize`).
+    (:mod:`quadblf._compile.specialize`).
     """
     return _measuring_copies(kernels)["run_kernel"]
 
@@ -752,8 +746,8 @@ def run_kernel_for(kernels: Kernels) -> Any:
 def single_loop_for(kernels: Kernels) -> Any:
     """:func:`_run_loop` compiled for one controller's single runs (:func:`simulate`).
 
-    A copy of its own (tag :func:`~quadblf._specialize.single_run_tag`), whose
-    online metrics are :func:`~quadblf.online_metrics.measure_nothing`, which does
+    A copy of its own (tag :func:`~quadblf._compile.specialize.single_run_tag`), whose
+    online metrics are :func:`~quadblf.results.online.measure_nothing`, which does
     nothing: :func:`simulate` measures the record, and passes no metric
     vector, so the metrics need not be compiled into it. Batches and the GPU
     backend, which do measure online, use :func:`run_kernel_for`'s copy.
@@ -773,7 +767,7 @@ def single_loop_for(kernels: Kernels) -> Any:
 
 def run_loop_for(kernels: Kernels) -> Any:
     """:func:`_run_loop` compiled for one controller: the allocation-free time loop
-    that :func:`run_kernel_for` wraps (the GPU backend, :mod:`quadblf.gpu`, calls it
+    that :func:`run_kernel_for` wraps (the GPU backend, :mod:`quadblf.sim.gpu`, calls it
     with work arrays of its own)."""
     return _measuring_copies(kernels)["_run_loop"]
 
@@ -826,7 +820,7 @@ class SimResult:
         the bound; 0 when the smooth projection sufficed.
     compact_every : int or None
         None for every sample of the run; k for a run read back from a
-        ``compact`` save (:data:`quadblf.io.TIMESERIES_FORMATS`), which keeps
+        ``compact`` save (:data:`quadblf.files.TIMESERIES_FORMATS`), which keeps
         every k-th sample and the last, in float32, for plotting. The metrics
         of such a run are those of its ``metrics.json`` (computed from every
         sample before saving), not those of these samples.
@@ -935,8 +929,8 @@ class SimResult:
         return pd.DataFrame(self.columns(full=full))
 
     def metrics(self, **kwargs: Any) -> dict[str, Any]:
-        """Summary metrics (see :func:`quadblf.metrics.summary`)."""
-        from .metrics import summary
+        """Summary metrics (see :func:`quadblf.results.metrics.summary`)."""
+        from ..results.metrics import summary
 
         return summary(self, **kwargs)
 
@@ -1048,7 +1042,7 @@ def simulate(
     wind : (n, 3) array, optional
         Wind velocity (m/s, paper frame: z down) sampled every ``wind_dt``
         seconds from t = 0 (held after its end), e.g. from
-        :func:`quadblf.disturbances.wind_series`. It acts through the drag of
+        :func:`quadblf.model.disturbances.wind_series`. It acts through the drag of
         ``plant.drag_area``, which must then be positive. Default: still air.
     wind_dt : float
         Sample step of ``wind`` (s).
@@ -1146,7 +1140,7 @@ def simulate(
 
 
 def load_result(directory: str | Path) -> SimResult:
-    """Rebuild a :class:`~quadblf.simulation.SimResult` from a folder written by ``save``.
+    """Rebuild a :class:`~quadblf.sim.single.SimResult` from a folder written by ``save``.
 
     Reads ``timeseries.parquet`` or ``timeseries.csv``, and ``metrics.json``.
 
@@ -1161,14 +1155,14 @@ def load_result(directory: str | Path) -> SimResult:
     ------
     ConfigError
         If a file is missing or lacks a required column, or the two files were
-        not written together (:func:`quadblf.io.save_result` records the time
+        not written together (:func:`quadblf.files.save_result` records the time
         series' digest in ``metrics.json``).
     """
     import json
 
     import pandas as pd
 
-    from .control import CONTROLLERS
+    from ..control import CONTROLLERS
 
     d = Path(directory)
     series = d / "timeseries.parquet"

@@ -44,8 +44,8 @@ import numba
 import numpy as np
 import scipy.linalg
 
-from ._jit import CACHE
-from .errors import ConfigError, check_finite, check_positive, check_range
+from .._compile.jit import CACHE
+from ..errors import ConfigError, check_finite, check_positive, check_range
 
 __all__ = [
     "FT",

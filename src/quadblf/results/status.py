@@ -8,8 +8,8 @@ from __future__ import annotations
 
 from enum import Enum
 
-from . import _layout as L
-from ._names import AXES, STATE_NAMES
+from .. import _layout as L
+from .._names import AXES, STATE_NAMES
 
 __all__ = ["Status", "STATUS_OF_CODE", "event_quantity", "status_message"]
 

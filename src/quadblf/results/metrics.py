@@ -12,12 +12,12 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from ._names import ANGLE_AXES, AXES
-from .constraints import PAPER_CONSTRAINTS, Constraints, constraint_violations, prop1_bound
-from .errors import ConfigError
+from .._names import ANGLE_AXES, AXES
+from ..errors import ConfigError
+from ..model.constraints import PAPER_CONSTRAINTS, Constraints, constraint_violations, prop1_bound
 
 if TYPE_CHECKING:  # pragma: no cover
-    from .simulation import SimResult
+    from ..sim.single import SimResult
 
 __all__ = [
     "ANGLE_AXES",

@@ -1,7 +1,7 @@
 """Disturbances that reach the simulated plant: wind force and measurement noise.
 
 **Wind force.** The wind velocity ``v_w(t)`` (paper frame, z down; from
-:mod:`quadblf.wind`) acts on the body through quadratic drag on the relative
+:mod:`quadblf.model.wind`) acts on the body through quadratic drag on the relative
 air velocity,
 
     F = 1/2 rho C_D A |v_w - v| (v_w - v),
@@ -30,9 +30,9 @@ from typing import Any
 
 import numpy as np
 
-from . import _layout as L
-from ._jit import kernel
-from .errors import ConfigError
+from .. import _layout as L
+from .._compile.jit import kernel
+from ..errors import ConfigError
 from .parameters import MAMBO_RHO
 from .wind import DrydenTurbulence, Gust, WindModel
 

@@ -4,9 +4,9 @@
 backend="cuda")`` run here. Nothing of the simulation is written twice: the
 GPU kernel (:func:`_cuda_batch_kernel`) is a few lines that give each thread
 its run's rows and work arrays and call the controller's copy of the CPU
-time loop (:func:`quadblf.simulation.run_loop_for`, the ``_run_loop`` that
-:func:`~quadblf.simulation.run_kernel` wraps), bound to the controller's law
-by the same :func:`quadblf._specialize.instantiate` that makes the CPU
+time loop (:func:`quadblf.sim.single.run_loop_for`, the ``_run_loop`` that
+:func:`~quadblf.sim.single.run_kernel` wraps), bound to the controller's law
+by the same :func:`quadblf._compile.specialize.instantiate` that makes the CPU
 copies. numba-cuda compiles a CPU-jitted function called from a CUDA kernel
 as a device function from its Python source (its ``py_func``), and so, one
 call at a time, the integrator, plant, references, wind, noise, law, online
@@ -38,11 +38,11 @@ from typing import Any
 
 import numpy as np
 
-from . import _layout as L
-from ._specialize import instantiate
-from .errors import BackendUnavailableError
-from .online_metrics import ring_size
-from .simulation import _CHUNK, _W_ROWS, _W_WIDTH, run_loop_for
+from .. import _layout as L
+from .._compile.specialize import instantiate
+from ..errors import BackendUnavailableError
+from ..results.online import ring_size
+from .single import _CHUNK, _W_ROWS, _W_WIDTH, run_loop_for
 
 __all__ = [
     "missing",
@@ -73,7 +73,7 @@ _REC_XC = L.REC_XC
 _C_NXC = L.C_NXC
 
 cuda: Any = None  # numba.cuda, bound into the kernel's copies (see _kernel_for)
-_run_loop: Any = None  # stand-in: the controller's copy of quadblf.simulation._run_loop
+_run_loop: Any = None  # stand-in: the controller's copy of quadblf.sim.single._run_loop
 
 INSTALL_HINT = "pip install 'quadblf[cuda]'"
 
@@ -286,7 +286,7 @@ def compile_ptx(controller: Any, cc: tuple[int, int] = (9, 0)) -> str:
         raise BackendUnavailableError("backend", "cuda", why)
     from numba import cuda as nbcuda
 
-    from .control import registry
+    from ..control import registry
 
     cls = registry.get(controller) if isinstance(controller, str) else controller
     fn = _kernel_copy(cls.kernels(), nbcuda)

@@ -30,9 +30,9 @@ from typing import Any, Literal
 
 import numpy as np
 
-from . import _layout as L
-from ._names import STATE_NAMES
-from .errors import ConfigError, check_choice, check_positive
+from .. import _layout as L
+from .._names import STATE_NAMES
+from ..errors import ConfigError, check_choice, check_positive
 from .parameters import MAMBO, MAMBO_RHO, VehicleParams
 
 __all__ = [
@@ -46,8 +46,8 @@ __all__ = [
     "rotation_matrix",
 ]
 
-from ._jit import inline_kernel
-from ._jit import kernel as jit
+from .._compile.jit import inline_kernel
+from .._compile.jit import kernel as jit
 
 
 @dataclass(frozen=True)
@@ -70,7 +70,7 @@ class PlantSettings:
         constant is published for the Mambo.
     drag_area : float
         ``C_D A`` (m^2) of the quadratic drag ``F = 1/2 rho C_D A |v_w - v| (v_w - v)``
-        on the air-relative velocity (:mod:`quadblf.disturbances`); it is how
+        on the air-relative velocity (:mod:`quadblf.model.disturbances`); it is how
         wind reaches the plant. ``0`` (default): no aerodynamic drag, as in the
         paper's model; the Mambo's is about 0.008 m^2 (our estimate).
     noise_std : mapping of state name to float, or 12 floats

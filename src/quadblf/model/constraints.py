@@ -20,11 +20,11 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from ._names import AXES, AXIS_UNITS
-from .errors import ConfigError, check_finite
+from .._names import AXES, AXIS_UNITS
+from ..errors import ConfigError, check_finite
 
 if TYPE_CHECKING:  # pragma: no cover
-    from .simulation import SimResult
+    from ..sim.single import SimResult
 
 __all__ = [
     "Constraints",

@@ -2,16 +2,16 @@
 
 Each run has its own controller (gains, nominal model), reference, vehicle,
 plant settings and initial state. All runs of a batch share the integration
-settings (:class:`~quadblf.simulation.SimSettings`). The runs are integrated
-by the same compiled kernel as :func:`~quadblf.simulation.simulate`
-(:func:`~quadblf.simulation.run_kernel`), one run per thread at a time, so a
+settings (:class:`~quadblf.sim.single.SimSettings`). The runs are integrated
+by the same compiled kernel as :func:`~quadblf.sim.single.simulate`
+(:func:`~quadblf.sim.single.run_kernel`), one run per thread at a time, so a
 batch gives bit for bit the results of the single runs, whatever the number
 of threads or the chunking.
 
-Per-run metrics (those of :func:`quadblf.metrics.summary`, for the run
+Per-run metrics (those of :func:`quadblf.results.metrics.summary`, for the run
 recorded at every step) are accumulated during the run, so no time series is
 kept unless asked for: ``record`` selects runs whose full
-:class:`~quadblf.simulation.SimResult` is returned.
+:class:`~quadblf.sim.single.SimResult` is returned.
 
 Two entry points:
 
@@ -38,22 +38,22 @@ from typing import TYPE_CHECKING, Any
 import numba
 import numpy as np
 
-from . import _layout as L
-from ._jit import CACHE, kernel
-from ._names import AXES
-from ._specialize import instantiate
-from .constraints import PAPER_CONSTRAINTS, Constraints
-from .control import registry
-from .control.base import Controller
-from .control.blf import BLF
-from .control.dispatch import Kernels, controller_start
-from .dynamics import PlantSettings, pack_plant, paper_to_plant_state
-from .errors import ConfigError, check_choice, check_positive
-from .metrics import tracking_verdict
-from .parameters import MAMBO, VehicleParams
-from .references import PaperTrajectory, Reference
-from .simulation import SimResult, SimSettings, _result, run_kernel, run_kernel_for
-from .status import STATUS_OF_CODE, Status, event_quantity, status_message
+from .. import _layout as L
+from .._compile.jit import CACHE, kernel
+from .._compile.specialize import instantiate
+from .._names import AXES
+from ..control import registry
+from ..control.base import Controller
+from ..control.blf import BLF
+from ..control.dispatch import Kernels, controller_start
+from ..errors import ConfigError, check_choice, check_positive
+from ..model.constraints import PAPER_CONSTRAINTS, Constraints
+from ..model.dynamics import PlantSettings, pack_plant, paper_to_plant_state
+from ..model.parameters import MAMBO, VehicleParams
+from ..references import PaperTrajectory, Reference
+from ..results.metrics import tracking_verdict
+from ..results.status import STATUS_OF_CODE, Status, event_quantity, status_message
+from .single import SimResult, SimSettings, _result, run_kernel, run_kernel_for
 
 if TYPE_CHECKING:  # pragma: no cover
     import pandas as pd
@@ -69,7 +69,7 @@ __all__ = [
 ]
 
 BACKENDS = ("cpu", "cuda")
-"""Where a batch can run: this machine's cores, or an NVIDIA GPU (:mod:`quadblf.gpu`)."""
+"""Where a batch can run: this machine's cores, or an NVIDIA GPU (:mod:`quadblf.sim.gpu`)."""
 
 NY = L.NXP + L.NXC_MAX
 """Width of the stacked augmented initial states (plant + controller, padded)."""
@@ -87,7 +87,7 @@ def _max_threads() -> int:
 
 @dataclass(frozen=True)
 class Run:
-    """One run of a batch: what :func:`~quadblf.simulation.simulate` takes, minus the settings.
+    """One run of a batch: what :func:`~quadblf.sim.single.simulate` takes, minus the settings.
 
     Parameters
     ----------
@@ -97,7 +97,7 @@ class Run:
     vehicle : VehicleParams
         True plant parameters; default the Mambo of Table I.
     plant : PlantSettings, optional
-        Default :class:`~quadblf.dynamics.PlantSettings` (the paper's plant).
+        Default :class:`~quadblf.model.dynamics.PlantSettings` (the paper's plant).
     x0 : (12,) array_like, optional
         Initial paper-form state; default zero. Stored as a tuple.
     """
@@ -115,11 +115,11 @@ class Run:
         elif not isinstance(self.reference, Reference):
             raise ConfigError("reference", self.reference, "a quadblf.references.Reference")
         if not isinstance(self.vehicle, VehicleParams):
-            raise ConfigError("vehicle", self.vehicle, "a quadblf.parameters.VehicleParams")
+            raise ConfigError("vehicle", self.vehicle, "a quadblf.model.parameters.VehicleParams")
         if self.plant is None:
             object.__setattr__(self, "plant", PlantSettings())
         elif not isinstance(self.plant, PlantSettings):
-            raise ConfigError("plant", self.plant, "a quadblf.dynamics.PlantSettings")
+            raise ConfigError("plant", self.plant, "a quadblf.model.dynamics.PlantSettings")
         x0 = np.zeros(L.NX) if self.x0 is None else np.asarray(self.x0, dtype=float)
         if x0.shape != (L.NX,):
             raise ConfigError("x0", x0.shape, "shape (12,)")
@@ -135,7 +135,7 @@ class BatchInputs:
     Attributes
     ----------
     P : (N, NP)
-        Plant vectors (:func:`~quadblf.dynamics.pack_plant`).
+        Plant vectors (:func:`~quadblf.model.dynamics.pack_plant`).
     C : (N, NC)
         Controller vectors (:meth:`Controller.pack`).
     R : (N, >= NR)
@@ -148,8 +148,8 @@ class BatchInputs:
         states, zero-padded to ``NY``.
     bounds : (N, 6, 2), optional
         ``[lower, upper]`` of the constraints each run's metrics use, in
-        :data:`~quadblf.constraints.AXES` order; default the paper's
-        (:data:`~quadblf.constraints.PAPER_CONSTRAINTS`) for every run.
+        :data:`~quadblf.model.constraints.AXES` order; default the paper's
+        (:data:`~quadblf.model.constraints.PAPER_CONSTRAINTS`) for every run.
     wind : (K, n_w, 3), optional
         Wind series (m/s, paper frame) sampled every ``P[:, P_WDT]`` s; run
         ``i`` uses ``wind[wind_index[i]]`` (and still air for an index < 0 or
@@ -193,7 +193,7 @@ def pack_runs(
     constraints : Constraints, optional
         Bounds for every run's constraint metrics; default: a BLF run's own
         bounds, the paper's for other controllers (as
-        :func:`quadblf.metrics.summary` does).
+        :func:`quadblf.results.metrics.summary` does).
     t0 : float
         Start time (s).
 
@@ -226,7 +226,7 @@ def pack_runs(
 
     for i, run in enumerate(runs):
         if not isinstance(run, Run):
-            raise ConfigError(f"runs[{i}]", run, "a quadblf.batch.Run")
+            raise ConfigError(f"runs[{i}]", run, "a quadblf.sim.batch.Run")
         ctrl, veh = run.controller, run.vehicle
         assert run.reference is not None and run.plant is not None
         ref, plant = run.reference, run.plant
@@ -615,10 +615,10 @@ class BatchResult:
     """Per-run metrics of a batch, as arrays (one entry per run), plus recorded runs.
 
     Each metric equals the corresponding entry of
-    :func:`quadblf.metrics.summary` of the single run recorded at every
-    step (see :mod:`quadblf.online_metrics`); :meth:`metrics` returns that
+    :func:`quadblf.results.metrics.summary` of the single run recorded at every
+    step (see :mod:`quadblf.results.online`); :meth:`metrics` returns that
     dictionary for one run. Axis arrays have shape ``(N, 6)`` with columns in
-    :data:`~quadblf.constraints.AXES` order (phi, theta, psi, z, x, y);
+    :data:`~quadblf.model.constraints.AXES` order (phi, theta, psi, z, x, y);
     angles in degrees for ``rmse``/``max_abs_error``, in rad for the
     constraint quantities (errors ``actual - desired``). ``nan`` stands for
     "none" (no event, never outside, not converged).
@@ -820,7 +820,7 @@ class BatchResult:
             ) from None
 
     def metrics(self, i: int) -> dict[str, Any]:
-        """Run ``i``'s metrics as :func:`quadblf.metrics.summary` returns them."""
+        """Run ``i``'s metrics as :func:`quadblf.results.metrics.summary` returns them."""
         v = self.values[i]
         code = int(v[L.M_STATUS])
         status = STATUS_OF_CODE[code]
@@ -906,7 +906,7 @@ class BatchResult:
 
     @property
     def tracking(self) -> np.ndarray:
-        """Tracking verdicts (N,) of str (:func:`quadblf.metrics.tracking_verdict`)."""
+        """Tracking verdicts (N,) of str (:func:`quadblf.results.metrics.tracking_verdict`)."""
         pos = [AXES.index(a) for a in ("x", "y", "z")]
         worst = self.max_abs_error[:, pos].max(axis=1)
         return np.array(
@@ -1049,7 +1049,7 @@ def simulate_arrays(
     backend : {"cpu", "cuda"}
         ``"cpu"``: the compiled kernel on this machine's cores; ``"cuda"``: one
         GPU thread per run, compiled by numba-cuda from the same functions
-        (:mod:`quadblf.gpu`, ``docs/gpu.md``).
+        (:mod:`quadblf.sim.gpu`, ``docs/gpu.md``).
 
     Returns
     -------
@@ -1070,7 +1070,7 @@ def simulate_arrays(
     if not isinstance(settings, SimSettings):
         raise ConfigError("settings", settings, "a quadblf.SimSettings")
     if not isinstance(inputs, BatchInputs):
-        raise ConfigError("inputs", inputs, "a quadblf.batch.BatchInputs")
+        raise ConfigError("inputs", inputs, "a quadblf.sim.batch.BatchInputs")
     P = _as_stack("P", inputs.P, None, L.NP)
     n = P.shape[0]
     if n == 0:
@@ -1239,7 +1239,7 @@ def simulate_batch(
     constraints : Constraints, optional
         Bounds of the constraint metrics for every run; default: each BLF
         run's own bounds, the paper's for the others (as
-        :func:`quadblf.metrics.summary`).
+        :func:`quadblf.results.metrics.summary`).
     max_record_bytes : float
         Largest record allowed (default 4 GB).
     backend : {"cpu", "cuda"}
@@ -1250,13 +1250,13 @@ def simulate_batch(
     -------
     BatchResult
         Per-run metric arrays, ``to_dataframe()``, and the :class:`SimResult`
-        of each recorded run (equal to :func:`~quadblf.simulation.simulate`'s
+        of each recorded run (equal to :func:`~quadblf.sim.single.simulate`'s
         with ``record_every`` as given).
 
     Examples
     --------
     >>> from quadblf import Backstepping, VehicleParams
-    >>> from quadblf.batch import Run, simulate_batch
+    >>> from quadblf.sim.batch import Run, simulate_batch
     >>> runs = [Run(Backstepping(), vehicle=VehicleParams(m=m)) for m in (0.05, 0.063, 0.08)]
     >>> out = simulate_batch(runs)
     >>> out.rmse[:, 4]  # x RMSE of each run (m)  # doctest: +SKIP

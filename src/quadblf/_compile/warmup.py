@@ -28,9 +28,9 @@ from concurrent.futures import ProcessPoolExecutor, as_completed
 from multiprocessing import get_context
 from typing import Any, TextIO
 
-from . import _jit
-from ._progress import compiling, uncached
-from .control.base import Controller
+from ..control.base import Controller
+from . import jit as _jit
+from .progress import compiling, uncached
 
 __all__ = ["warm", "warm_announced", "warm_one", "warm_workers"]
 
@@ -40,15 +40,15 @@ def warm_one(cls: type[Controller], *, batch: bool = False) -> None:
 
     With ``batch``, the batch simulator too.
     """
-    from .control import registry
-    from .references import Hover
-    from .simulation import SimSettings, simulate
+    from ..control import registry
+    from ..references import Hover
+    from ..sim.single import SimSettings, simulate
 
     ctrl = registry.make(cls)
     settings = SimSettings(duration=2e-3, dt=1e-3)
     simulate(ctrl, Hover(position=(0.0, 0.0, 0.0)), settings=settings)
     if batch:
-        from .batch import Run, simulate_batch
+        from ..sim.batch import Run, simulate_batch
 
         simulate_batch([Run(ctrl, Hover(position=(0.0, 0.0, 0.0)))], settings=settings)
 
@@ -65,7 +65,9 @@ def shared_kernels() -> list[tuple[Any, tuple[Any, ...]]]:
     """The kernels every controller's simulator calls, with the argument types it calls them
     with (one compile each serves every controller; ``tests/test_warmup.py`` checks that
     a controller compiled after them compiles none of them again)."""
-    from . import disturbances, dynamics, references, simulation
+    from .. import references
+    from ..model import disturbances, dynamics
+    from ..sim import single as simulation
 
     a1, a2, f, i = _arg_types()
     return [
@@ -99,7 +101,7 @@ def law_kernels(classes: Iterable[type[Controller]]) -> list[tuple[Any, tuple[An
 
 def _compile_group(group: str, names: list[str]) -> str:
     """Worker: compile one group of kernels into numba's disk cache (see :func:`warm`)."""
-    from .control import registry
+    from ..control import registry
 
     kernels = shared_kernels() if group == "shared" else law_kernels(registry.get(n) for n in names)
     for dispatcher, signature in dict.fromkeys(kernels):
@@ -110,7 +112,7 @@ def _compile_group(group: str, names: list[str]) -> str:
 
 def _warm_named(name: str, batch: bool) -> str:
     """Worker: compile the registered controller ``name`` into numba's disk cache."""
-    from .control import registry
+    from ..control import registry
 
     warm_one(registry.get(name), batch=batch)
     return name
@@ -118,7 +120,7 @@ def _warm_named(name: str, batch: bool) -> str:
 
 def _importable(cls: type[Controller]) -> bool:
     """True if a fresh process finds ``cls`` by its registered name (a built-in)."""
-    from .control import registry
+    from ..control import registry
 
     return cls.__module__.startswith("quadblf.") and registry.REGISTERED.get(cls.name) is cls
 
@@ -145,7 +147,7 @@ def warm_announced(
     stream: TextIO | None = None,
     on_idle: Callable[[], None] | None = None,
 ) -> None:
-    """:func:`warm`, announced as it happens (:func:`quadblf._progress.compiling`) on
+    """:func:`warm`, announced as it happens (:func:`quadblf._compile.progress.compiling`) on
     ``stream`` (default stderr): what a command does before its clock starts, so that
     its rates and ETA exclude the compile. With ``backend="cuda"`` only the notice
     (the GPU kernels compile at their first launch and are not cached on disk).
@@ -191,7 +193,7 @@ def warm(
         (a core is free for what the command does next: ``quadblf reproduce``
         starts its figure workers); not called if no worker is started.
     """
-    from .control import registry
+    from ..control import registry
 
     classes = list(dict.fromkeys(controllers))
     kernel = "_batch_kernel" if batch else "_run_loop"

@@ -3,7 +3,7 @@
 The simulator calls :func:`metrics_row` at every step with the quantities a
 recorded row would hold (paper-form state, reference, diagnostics, commanded
 input, rotor mask) and :func:`metrics_finish` once at the end. The results
-are the quantities of :func:`quadblf.metrics.summary` with the same discrete
+are the quantities of :func:`quadblf.results.metrics.summary` with the same discrete
 conventions, for the run recorded at every step (``record_every = 1``):
 
 * RMS and max of the tracking error ``desired - actual`` (angles in degrees);
@@ -30,8 +30,8 @@ import math
 
 import numpy as np
 
-from . import _layout as L
-from ._jit import inline_kernel, kernel
+from .. import _layout as L
+from .._compile.jit import inline_kernel, kernel
 
 __all__ = [
     "metrics_start",
@@ -88,7 +88,7 @@ def bound_ratio(e: float, lower: float, upper: float) -> float:
     """``e / upper`` for ``e >= 0``, ``e / lower`` below: 1 on the barrier, >= 1 outside.
 
     The evaluator's verdict on one error ``e = actual - desired``
-    (:func:`quadblf.constraints.bound_fraction` on a recorded run).
+    (:func:`quadblf.model.constraints.bound_fraction` on a recorded run).
     """
     return e / upper if e >= 0.0 else e / lower
 

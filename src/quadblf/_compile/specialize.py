@@ -40,7 +40,7 @@ from typing import Any
 
 import numba
 
-from . import _jit
+from . import jit as _jit
 
 __all__ = ["instantiate", "law_tag", "is_cached", "single_run_tag"]
 
@@ -62,7 +62,7 @@ def law_tag(name: str, functions: Iterable[Any]) -> str:
         if f is None:
             continue
         # the module too: a plugin file imported as a plugin and run as __main__ compiles
-        # copies that must not share cache entries (see quadblf._jit._cached_per_module)
+        # copies that must not share cache entries (see quadblf._compile.jit._cached_per_module)
         h.update(str(getattr(_py_func(f), "__module__", "")).encode() + b"\0")
         try:
             path = inspect.getsourcefile(_py_func(f))
@@ -105,7 +105,7 @@ def instantiate(
     g = dict(module_globals)
     g.update(overrides)
     # a copy calling an uncached kernel (a law from a file run by runpy.run_path, see
-    # quadblf._jit._cached_per_module) is not cached either: it would hold that law's code
+    # quadblf._compile.jit._cached_per_module) is not cached either: it would hold that law's code
     # under a module no other process can import
     cached = all(_cached(v) for v in overrides.values() if hasattr(v, "py_func"))
     out: dict[str, Any] = {}

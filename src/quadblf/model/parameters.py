@@ -15,8 +15,8 @@ from typing import Any
 
 import numpy as np
 
-from . import _layout as L
-from .errors import ConfigError, check_finite, check_positive
+from .. import _layout as L
+from ..errors import ConfigError, check_finite, check_positive
 
 __all__ = ["VehicleParams", "MAMBO", "mambo_rotor_coefficients"]
 

@@ -121,7 +121,7 @@ def _threading_layer() -> str:
 
     from quadblf.control import Backstepping
     from quadblf.sim.batch import Run, simulate_batch
-    from quadblf.sim.single import SimSettings
+    from quadblf.sim.settings import SimSettings
 
     simulate_batch([Run(Backstepping())] * 2, settings=SimSettings(duration=0.01))
     try:
@@ -158,7 +158,8 @@ def bench_single(repeats: int, duration: float) -> dict[str, dict[str, float]]:
     The controllers take turns (round robin), so that load from other processes
     on a shared machine affects them alike.
     """
-    from quadblf.sim.single import SimSettings, simulate
+    from quadblf.sim.settings import SimSettings
+    from quadblf.sim.single import simulate
 
     settings = SimSettings(duration=duration)
     ctrls = _controllers()

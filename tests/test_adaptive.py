@@ -13,7 +13,9 @@ from quadblf.control.adaptive import MAMBO_LIMITS_GAINS, PARAMETER_NAMES, true_p
 from quadblf.errors import ConfigError
 from quadblf.model.parameters import MAMBO
 from quadblf.references import AttitudeTrajectory, Circle, Lemniscate, PaperTrajectory
-from quadblf.sim.single import SimSettings, Status, simulate
+from quadblf.results.status import Status
+from quadblf.sim.settings import SimSettings
+from quadblf.sim.single import simulate
 
 from .golden.measured import load as load_measured
 from .golden.measured import rtol as measured_rtol

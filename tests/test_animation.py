@@ -70,7 +70,7 @@ def test_frame_shows_the_vehicle_at_its_height_and_its_body_frame():
 
 
 def test_bounds_box_around_the_reference_when_in_view(run_dir):
-    from quadblf.sim.single import load_result
+    from quadblf.results.result import load_result
 
     r = load_result(run_dir)
     c, label = position_bounds(r)

@@ -18,7 +18,9 @@ from quadblf.model.constraints import (
 from quadblf.model.dynamics import PlantSettings
 from quadblf.model.parameters import MAMBO
 from quadblf.references import AttitudeTrajectory, Circle, Hover, PaperTrajectory
-from quadblf.sim.single import SimSettings, Status, simulate
+from quadblf.results.status import Status
+from quadblf.sim.settings import SimSettings
+from quadblf.sim.single import simulate
 
 from .golden.measured import load as load_measured
 from .golden.measured import rtol as measured_rtol

@@ -1,4 +1,4 @@
-"""quadblf.files.csv_bytes: the fast CSV writer is pandas' ``to_csv(float_format="%.9g")``,
+"""quadblf.results.io.csv_bytes: the fast CSV writer is pandas' ``to_csv(float_format="%.9g")``,
 byte for byte (pandas is the independent reference here)."""
 
 from __future__ import annotations
@@ -9,7 +9,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from quadblf.files import csv_bytes
+from quadblf.results.io import csv_bytes
 
 
 def _pandas(df: pd.DataFrame) -> bytes:

@@ -222,7 +222,7 @@ def test_version(capsys):
 
 
 def test_parquet_timeseries_round_trips_exactly(tmp_path):
-    from quadblf.sim.single import load_result
+    from quadblf.results.result import load_result
 
     r = simulate(registry.make("pid"), Circle(), settings=SimSettings(duration=2.0))
     r.save(tmp_path / "p", timeseries="parquet")

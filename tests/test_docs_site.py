@@ -29,6 +29,10 @@ DOCS = ROOT / "docs"
 API_MODULES = (
     "quadblf",
     "quadblf.sim.single",
+    "quadblf.sim.settings",
+    "quadblf.results.result",
+    "quadblf.results.status",
+    "quadblf.results.io",
     "quadblf.sim.batch",
     "quadblf.control",
     "quadblf.references",

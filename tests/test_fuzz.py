@@ -33,8 +33,8 @@ from quadblf.config import TABLES, build_config, read_toml
 from quadblf.control import OuterLoopSettings
 from quadblf.errors import ConfigError
 from quadblf.references import REFERENCES
+from quadblf.results.result import load_result
 from quadblf.results.status import Status
-from quadblf.sim.single import load_result
 from quadblf.sweep import draw_run, load_sweep, parse_sweep, run_sweep
 from quadblf.sweep.batch_runs import chunk_winds
 from quadblf.sweep.run import sweep_fingerprint

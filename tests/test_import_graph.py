@@ -1,4 +1,5 @@
-"""quadblf's modules import each other without cycles, deferred imports included.
+"""quadblf's modules import each other without cycles and never upwards, deferred imports
+included.
 
 The graph is read from the sources with ``ast``: every ``import`` and ``from ...
 import`` anywhere in a module (inside functions too), except under
@@ -90,6 +91,59 @@ def cycles(graph: dict[str, set[str]]) -> list[list[str]]:
     return out
 
 
+# The layers, lowest first (docs/design.md, "Architecture"). A module may import modules
+# of its own layer or below, never one above; the longest matching prefix gives the layer.
+LAYERS: tuple[tuple[str, ...], ...] = (
+    # 0: foundation, importing nothing of quadblf's above it
+    (
+        "quadblf.errors",
+        "quadblf._names",
+        "quadblf._text",
+        "quadblf._layout",
+        "quadblf._compile.jit",
+        "quadblf._compile.specialize",
+        "quadblf._compile.cache",
+        "quadblf.files",
+        "quadblf.plugins",
+    ),
+    ("quadblf.model",),  # 1: parameters, dynamics, wind, disturbances, bounds
+    ("quadblf.references",),  # 2
+    ("quadblf.control",),  # 3
+    ("quadblf.results",),  # 4: statuses, metrics, result objects and their files
+    ("quadblf.sim",),  # 5: the simulators
+    # 6: what drives the simulators: compile warm-up, envs, configs, figures, bridges
+    (
+        "quadblf._compile.progress",
+        "quadblf._compile.warmup",
+        "quadblf.envs",
+        "quadblf.config",
+        "quadblf.plots",
+        "quadblf.animation",
+        "quadblf.bridges",
+    ),
+    ("quadblf.sweep",),  # 7
+    ("quadblf.tune", "quadblf.experiments"),  # 8
+    ("quadblf.cli", "quadblf.__main__"),  # 9
+    ("quadblf",),  # 10: the package's public names
+)
+
+
+def layer(module: str) -> int:
+    """The layer of ``module``: that of the longest prefix in :data:`LAYERS`."""
+    best, where = -1, -1
+    for k, prefixes in enumerate(LAYERS):
+        for p in prefixes:
+            if (module == p or module.startswith(p + ".")) and len(p) > best:
+                best, where = len(p), k
+    assert where >= 0, module
+    return where
+
+
+def upward(graph: dict[str, set[str]]) -> list[tuple[str, str]]:
+    """Edges from a module to one of a higher layer."""
+    return sorted((m, t) for m, ts in graph.items() for t in ts if layer(t) > layer(m))
+
+
 def test_the_graph_sees_deferred_imports():
     # a known deferred import: the CLI imports the simulator inside a function
     assert "quadblf.sim.single" in import_graph()["quadblf.cli"]
@@ -98,3 +152,28 @@ def test_the_graph_sees_deferred_imports():
 
 def test_no_import_cycles():
     assert cycles(import_graph()) == []
+
+
+def test_layers_are_ordered_by_prefix():
+    assert layer("quadblf.model.dynamics") == 1
+    assert layer("quadblf._compile.warmup") == 6 > layer("quadblf._compile.jit") == 0
+    assert layer("quadblf") == len(LAYERS) - 1
+    assert upward({"quadblf.results.metrics": {"quadblf.sim.single"}}) == [
+        ("quadblf.results.metrics", "quadblf.sim.single")
+    ]
+    assert upward({"quadblf.sim.single": {"quadblf.results.metrics"}}) == []
+
+
+def test_no_module_imports_a_higher_layer():
+    """No arrow runs back up (deferred imports too): e.g. the results never call the
+    simulators, the model never knows of controllers."""
+    assert upward(import_graph()) == []
+
+
+def test_every_subpackage_says_what_it_owns_and_may_import():
+    for init in ROOT.rglob("__init__.py"):
+        if init.parent == ROOT:
+            continue
+        doc = ast.get_docstring(ast.parse(init.read_text())) or ""
+        assert doc, f"{init.relative_to(ROOT)} has no docstring"
+        assert "import" in doc, f"{init.relative_to(ROOT)}: say what it may import"

@@ -37,6 +37,24 @@ def test_digest_follows_every_source_file(tmp_path):
     assert source_digest(tmp_path) != d1
 
 
+def test_the_package_digest_and_cache_folders_cover_every_subpackage():
+    """The import-time refresh hashes the whole package, not the folder of the module that
+    runs it: a law edited in control/ must invalidate the cached time loop in sim/."""
+    import hashlib
+
+    from quadblf._compile import jit
+
+    pkg = Path(os.path.abspath(quadblf.__file__)).parent
+    h = hashlib.sha256()
+    for f in sorted(pkg.rglob("*.py")):
+        h.update(f.relative_to(pkg).as_posix().encode() + b"\0" + f.read_bytes() + b"\0")
+    assert jit.SOURCE_DIGEST == h.hexdigest()
+    folders = {d.parent for d in jit.kernel_cache_dirs() if d.name == "__pycache__"}
+    for sub in ("control", "model", "sim", "results", "envs", "_compile"):
+        assert pkg / sub in folders, sub
+    assert pkg in folders
+
+
 def test_refresh_deletes_only_kernels_of_other_sources(tmp_path):
     fresh, stale, new, absent = (tmp_path / n for n in ("fresh", "stale", "new", "absent"))
     for d in (fresh, stale, new):
@@ -61,7 +79,7 @@ def _copy_with_probe(dest: Path, guard: bool) -> Path:
     src = Path(quadblf.__file__).parent
     shutil.copytree(src, pkg, ignore=shutil.ignore_patterns("__pycache__"))
     if not guard:
-        jit = pkg / "_jit.py"
+        jit = pkg / "_compile" / "jit.py"
         text = jit.read_text()
         call = "    refresh_kernel_cache(kernel_cache_dirs(), SOURCE_DIGEST)\n"
         assert call in text

@@ -3,9 +3,11 @@ import math
 import numpy as np
 import pytest
 
+from quadblf._names import REF_NAMES, STATE_NAMES
 from quadblf.errors import ConfigError
 from quadblf.results import metrics as M
-from quadblf.sim.single import REF_NAMES, STATE_NAMES, SimResult, Status
+from quadblf.results.result import SimResult
+from quadblf.results.status import Status
 
 
 def synthetic(n=1001, dt=0.01):

@@ -35,7 +35,9 @@ from quadblf.control import BLF, OuterLoopSettings
 from quadblf.control.blf import BLFGains
 from quadblf.model.constraints import Constraints, prop1_bound
 from quadblf.references import AttitudeTrajectory, Hover
-from quadblf.sim.single import SimSettings, Status, simulate
+from quadblf.results.status import Status
+from quadblf.sim.settings import SimSettings
+from quadblf.sim.single import simulate
 
 GAINS = BLFGains()  # the paper's: k1 = k3 = k5 = 0.1, k7 = 1, even gains 10
 K = {

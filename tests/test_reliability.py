@@ -23,7 +23,7 @@ from quadblf.cli import main
 from quadblf.config import build_config, read_toml
 from quadblf.errors import ConfigError, check_finite, escape, safe_repr
 from quadblf.files import check_output_dir, write_figure, write_text_atomic
-from quadblf.sim.single import load_result
+from quadblf.results.result import load_result
 
 BIG = 10**400  # an integer beyond float range
 
@@ -549,7 +549,7 @@ def test_a_study_interrupted_while_writing_is_refused_by_plot(short_study, monke
     from quadblf.experiments import load_study, run_study, study_runs
 
     saves = []
-    real = quadblf.sim.single.SimResult.save
+    real = quadblf.results.result.SimResult.save
 
     def interrupt_second(self, *args, **kwargs):
         saves.append(1)
@@ -557,7 +557,7 @@ def test_a_study_interrupted_while_writing_is_refused_by_plot(short_study, monke
             raise KeyboardInterrupt
         return real(self, *args, **kwargs)
 
-    monkeypatch.setattr(quadblf.sim.single.SimResult, "save", interrupt_second)
+    monkeypatch.setattr(quadblf.results.result.SimResult, "save", interrupt_second)
     with pytest.raises(KeyboardInterrupt):
         run_study(study_runs(("paper",), duration=0.4), short_study)
     monkeypatch.undo()

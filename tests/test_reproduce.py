@@ -13,7 +13,7 @@ from quadblf.cli import main
 from quadblf.experiments import evaluate_claims, load_study
 from quadblf.model.constraints import Constraints
 from quadblf.results.metrics import rmse
-from quadblf.sim.single import load_result
+from quadblf.results.result import load_result
 
 
 @pytest.fixture(scope="module")
@@ -266,7 +266,7 @@ def _set_errors(r, errors: dict, t_from: float = 0.0):
     """A copy of ``r`` whose state is desired - error (desired - actual = error) from t_from."""
     import dataclasses
 
-    from quadblf.sim.single import STATE_NAMES
+    from quadblf._names import STATE_NAMES
 
     x = r.x.copy()
     m = r.t >= t_from

@@ -14,7 +14,8 @@ from quadblf.errors import ConfigError
 from quadblf.model.dynamics import PlantSettings, state_derivative
 from quadblf.model.parameters import MAMBO
 from quadblf.references import Circle, Helix, Hover, Lemniscate, PaperTrajectory, reference_kernel
-from quadblf.sim.single import SimSettings, simulate
+from quadblf.sim.settings import SimSettings
+from quadblf.sim.single import simulate
 
 M, IX, IY, IZ, G, JR = MAMBO.m, MAMBO.Ix, MAMBO.Iy, MAMBO.Iz, MAMBO.g, MAMBO.Jr
 J = np.diag([IX, IY, IZ])

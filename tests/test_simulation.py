@@ -7,13 +7,16 @@ import numpy as np
 import pytest
 
 from quadblf import _layout as L
+from quadblf._names import STATE_NAMES
 from quadblf.control import Backstepping, BacksteppingGains, OuterLoopSettings
 from quadblf.errors import ConfigError
 from quadblf.model.dynamics import PlantSettings
 from quadblf.model.parameters import MAMBO
 from quadblf.references import Circle, Hover, PaperTrajectory
 from quadblf.results.metrics import convergence_time, rmse
-from quadblf.sim.single import STATE_NAMES, SimSettings, Status, simulate
+from quadblf.results.status import Status
+from quadblf.sim.settings import SimSettings
+from quadblf.sim.single import simulate
 
 from .golden.measured import load as load_measured
 from .golden.measured import rtol as measured_rtol

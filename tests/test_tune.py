@@ -16,7 +16,8 @@ from quadblf.config import load_preset_file
 from quadblf.control import BLF, BLF_MAMBO_GAINS
 from quadblf.model.dynamics import PlantSettings
 from quadblf.model.parameters import MAMBO
-from quadblf.sim.single import SimSettings, simulate
+from quadblf.sim.settings import SimSettings
+from quadblf.sim.single import simulate
 from quadblf.sweep.run import draw_run
 from quadblf.tune import Evaluator, parse_tune, run_tune
 from quadblf.tune.objective import candidate_value, score_runs

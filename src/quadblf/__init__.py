@@ -38,8 +38,11 @@ from .model.constraints import Constraints
 from .model.dynamics import PlantSettings
 from .model.parameters import MAMBO, VehicleParams
 from .references import AttitudeTrajectory, Circle, Helix, Hover, Lemniscate, PaperTrajectory, Step
+from .results.result import SimResult
+from .results.status import Status
 from .sim.batch import BatchResult, Run, simulate_batch
-from .sim.single import SimResult, SimSettings, Status, simulate
+from .sim.settings import SimSettings
+from .sim.single import simulate
 
 __version__ = "0.1.0"
 

@@ -37,7 +37,7 @@ from ._names import AXES
 from .errors import ConfigError
 from .model.constraints import PAPER_CONSTRAINTS, Constraints
 from .plots import _thin
-from .sim.single import SimResult
+from .results.result import SimResult
 
 __all__ = [
     "body_axes",
@@ -198,7 +198,7 @@ def make_figure(
     Parameters
     ----------
     result : SimResult
-        The run (from :func:`quadblf.simulate` or :func:`quadblf.sim.single.load_result`).
+        The run (from :func:`quadblf.simulate` or :func:`quadblf.results.result.load_result`).
     width, height : float
         Figure size (inches); at 100 dpi 960 x 540 pixels.
     dpi : float

@@ -243,7 +243,7 @@ def _cmd_animate(args: argparse.Namespace) -> int:
     import time
 
     from .animation import write_animation
-    from .sim.single import load_result
+    from .results.result import load_result
 
     run_dir = Path(args.run_dir)
     has_series = any((run_dir / f"timeseries.{x}").exists() for x in ("csv", "parquet"))

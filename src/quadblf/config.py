@@ -67,7 +67,7 @@ from .model.constraints import PAPER_CONSTRAINTS, Constraints
 from .model.dynamics import PlantSettings
 from .model.parameters import VehicleParams
 from .references import Reference, reference_from_dict
-from .sim.single import SimSettings
+from .sim.settings import SimSettings
 
 __all__ = ["RunConfig", "load_config", "build_config", "load_preset_file", "read_toml", "TABLES"]
 

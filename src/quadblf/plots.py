@@ -19,7 +19,7 @@ from matplotlib.ticker import LogFormatterSciNotation, NullLocator
 
 from ._names import AXES
 from .model.constraints import PAPER_CONSTRAINTS, Constraints, bound_fraction
-from .sim.single import SimResult
+from .results.result import SimResult
 
 __all__ = [
     "plot_positions",

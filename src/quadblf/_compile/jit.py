@@ -47,7 +47,9 @@ from typing import Any
 import numba
 from numba.core.cpu import CPUTargetOptions
 
-_ROOT = Path(os.path.abspath(__file__)).parent  # as numba names it (no symlinks resolved)
+# the package folder (this file is quadblf/_compile/jit.py), as numba names it (no symlinks
+# resolved): every source of the package is hashed and every cache folder refreshed
+_ROOT = Path(os.path.abspath(__file__)).parent.parent
 _STAMP = "quadblf-sources.sha256"
 
 

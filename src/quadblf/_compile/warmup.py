@@ -42,7 +42,8 @@ def warm_one(cls: type[Controller], *, batch: bool = False) -> None:
     """
     from ..control import registry
     from ..references import Hover
-    from ..sim.single import SimSettings, simulate
+    from ..sim.settings import SimSettings
+    from ..sim.single import simulate
 
     ctrl = registry.make(cls)
     settings = SimSettings(duration=2e-3, dt=1e-3)
@@ -67,7 +68,7 @@ def shared_kernels() -> list[tuple[Any, tuple[Any, ...]]]:
     a controller compiled after them compiles none of them again)."""
     from .. import references
     from ..model import disturbances, dynamics
-    from ..sim import single as simulation
+    from ..sim import kernel as time_loop
 
     a1, a2, f, i = _arg_types()
     return [
@@ -80,8 +81,8 @@ def shared_kernels() -> list[tuple[Any, tuple[Any, ...]]]:
         (disturbances.noise_active, (a1,)),
         (disturbances.add_measurement_noise, (a1, i, a1, a1)),
         (disturbances.add_wind_drag, (f, a1, a1, a2, a1)),
-        (simulation._omega_r, (a1, a1, a1)),
-        (simulation._flush, (a2, i, a2, i)),
+        (time_loop._omega_r, (a1, a1, a1)),
+        (time_loop._flush, (a2, i, a2, i)),
     ]
 
 

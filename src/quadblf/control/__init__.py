@@ -5,6 +5,10 @@ BLF (section 6), sharing the outer loop of :mod:`quadblf.control.outer`
 (eq. 45 and the command filter). Importing this package registers every
 built-in controller (:mod:`quadblf.control.registry`); a controller of your
 own is one class decorated with :func:`register` (``docs/controllers.md``).
+
+May import: the foundation (``quadblf.errors``, ``quadblf._layout``,
+``quadblf._compile``'s ``jit`` and ``specialize``), the model and the references;
+never the results or the simulators, which call the laws.
 """
 
 from . import registry

@@ -15,13 +15,13 @@ command non-finite, so a run that somehow reached them would end with a
 
 from __future__ import annotations
 
-import threading
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from .. import _layout as L
+from .._compile.cache import compiled
 from .._compile.jit import inline_kernel, kernel
 from .._compile.specialize import instantiate, law_tag
 from ..references import reference_kernel
@@ -187,10 +187,6 @@ class Kernels:
     tag: str
 
 
-_KERNELS: dict[tuple[str, Any, Any], Kernels] = {}
-_MAKING = threading.Lock()
-
-
 def controller_kernels(name: str, law: Any, constraint: Any = None) -> Kernels:
     """The controller functions of a law, compiled on first use and kept for the process.
 
@@ -203,27 +199,16 @@ def controller_kernels(name: str, law: Any, constraint: Any = None) -> Kernels:
     constraint : numba dispatcher or None
         Its state-constraint hook ``(C, xc) -> int``; None: none.
     """
-    key = (name, law, constraint)
-    try:
-        return _KERNELS[key]
-    except KeyError:
-        pass
-    with _MAKING:  # threads simulating at once make one set of copies, not one each
-        if key not in _KERNELS:
-            hook = no_constraint if constraint is None else constraint
-            tag = law_tag(name, (law, constraint))
-            k = instantiate(
-                globals(),
-                _TEMPLATES,
-                {"controller_law": law, "controller_state_constraint": hook},
-                tag,
-            )
-            _KERNELS[key] = Kernels(
-                k["controller_eval"],
-                k["controller_constrain"],
-                k["controller_start"],
-                law,
-                hook,
-                tag,
-            )
-    return _KERNELS[key]
+
+    def make() -> Kernels:
+        hook = no_constraint if constraint is None else constraint
+        tag = law_tag(name, (law, constraint))
+        k = instantiate(
+            globals(), _TEMPLATES, {"controller_law": law, "controller_state_constraint": hook}, tag
+        )
+        return Kernels(
+            k["controller_eval"], k["controller_constrain"], k["controller_start"], law, hook, tag
+        )
+
+    # threads simulating at once make one set of copies, not one each
+    return compiled((__name__, name, law, constraint), make)

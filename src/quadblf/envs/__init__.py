@@ -4,8 +4,10 @@ Importing this package registers ``quadblf/MamboTrack-v0`` with Gymnasium
 (``gymnasium.make("quadblf/MamboTrack-v0", action="rotor")``, or
 ``gymnasium.make_vec(..., num_envs=N, vectorization_mode="vector_entry_point")``
 for :class:`MamboTrackVectorEnv`). The physics are the package's own compiled
-RK4 step (:func:`quadblf.sim.single._rk4_step`); see ``docs/envs.md``.
+RK4 step (:func:`quadblf.sim.kernel._rk4_step`); see ``docs/envs.md``.
 Needs the ``gymnasium`` package (``pip install "quadblf[rl]"``).
+
+May import: everything up to the simulators (its kernel steps theirs).
 """
 
 from __future__ import annotations

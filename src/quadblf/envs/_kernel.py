@@ -1,9 +1,9 @@
 """The compiled step of the Gymnasium environments: N drones advanced in one call.
 
-Each drone is one closed-loop run of :func:`quadblf.sim.single.run_kernel`
+Each drone is one closed-loop run of :func:`quadblf.sim.kernel.run_kernel`
 cut at the controller's sample times: the agent's action sets the command
 held over the next ``n_sub`` RK4 steps (one controller period), and the step
-itself is :func:`quadblf.sim.single._rk4_step`, the RK4 step of single runs
+itself is :func:`quadblf.sim.kernel._rk4_step`, the RK4 step of single runs
 and batches (plant, wind, controller-state dynamics). The tilt check, the
 controller's own barrier check and the measurement noise are those of
 ``run_kernel``; the constraints are measured at every step by
@@ -33,7 +33,7 @@ from ..model.disturbances import add_measurement_noise, noise_active
 from ..model.dynamics import actuate, mix_scalar, paper_to_plant_state, plant_to_paper_state
 from ..references import reference_kernel
 from ..results.online import axis_errors, bound_ratio, metrics_finish, metrics_row, metrics_start
-from ..sim.single import _omega_r, _rk4_step
+from ..sim.kernel import _omega_r, _rk4_step
 
 # action modes
 MODE_THRUST = 0  # a -> [U1..U4] = offset + scale * a

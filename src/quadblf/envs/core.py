@@ -11,6 +11,7 @@ import numba
 import numpy as np
 
 from .. import _layout as L
+from .._compile.cache import compiled
 from .._compile.specialize import instantiate, law_tag
 from .._names import AXES, STATE_NAMES
 from ..control import BLF
@@ -26,7 +27,8 @@ from ..model.wind import WindModel
 from ..references import PaperTrajectory, Reference
 from ..results.online import ring_size
 from ..results.status import STATUS_OF_CODE, Status, event_quantity, status_message
-from ..sim.single import SimSettings, _check_wind
+from ..sim.settings import SimSettings
+from ..sim.single import _check_wind
 from . import _kernel as K
 
 __all__ = ["EnvSettings", "RewardWeights", "ACTION_MODES", "Engine"]
@@ -228,8 +230,6 @@ class EnvSettings:
                 )
 
 
-_ENV_KERNELS: dict[str, dict[str, Any]] = {}
-
 DRONES_PER_THREAD = 256
 """A call uses one thread per this many drones (at most numba's thread count): with
 fewer, waking the thread pool costs more than the work (0.06 ms a step of one drone
@@ -248,24 +248,25 @@ def environment_kernels(controller: Controller | None) -> dict[str, Any]:
     else:
         kernels = type(controller).kernels()
         tag = kernels.tag
-    try:
-        return _ENV_KERNELS[tag]
-    except KeyError:
-        pass
-    from ..sim import single as simulation
+    return compiled((__name__, tag), lambda: _make_environment_kernels(kernels, tag))
+
+
+def _make_environment_kernels(kernels: _dispatch.Kernels | None, tag: str) -> dict[str, Any]:
+    """The copies :func:`environment_kernels` keeps (the RK4 step, then the env's kernels)."""
+    from ..sim import kernel as time_loop
 
     if kernels is None:
-        ev, co, st = _dispatch.controller_eval, _dispatch.controller_constrain, None
+        ev, co = _dispatch.controller_eval, _dispatch.controller_constrain
         st = _dispatch.controller_start
     else:
         ev, co, st = kernels.eval, kernels.constrain, kernels.start
     sim = instantiate(
-        vars(simulation),
+        vars(time_loop),
         ("_stage", "_rk4_step"),
         {"controller_eval": ev, "controller_constrain": co},
         tag,
     )
-    out = instantiate(
+    return instantiate(
         vars(K),
         ("_observe", "_reset_one", "reset_kernel", "_step_one", "step_kernel"),
         {
@@ -276,8 +277,6 @@ def environment_kernels(controller: Controller | None) -> dict[str, Any]:
         },
         tag,
     )
-    _ENV_KERNELS[tag] = out
-    return out
 
 
 def _action_maps(s: EnvSettings) -> tuple[np.ndarray, np.ndarray]:

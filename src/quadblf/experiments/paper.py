@@ -54,7 +54,10 @@ from ..model.dynamics import PlantSettings
 from ..model.parameters import MAMBO, VehicleParams
 from ..references import PaperTrajectory, Reference
 from ..results.metrics import convergence_time, summary, thrust_peak, thrust_steady
-from ..sim.single import SimResult, SimSettings, Status, load_result, simulate
+from ..results.result import SimResult, load_result
+from ..results.status import Status
+from ..sim.settings import SimSettings
+from ..sim.single import simulate
 from .columns import format_bound
 
 __all__ = [

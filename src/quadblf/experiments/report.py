@@ -37,7 +37,7 @@ from ..errors import check_int
 from ..files import write_figure, write_text_atomic
 from ..model.constraints import PAPER_CONSTRAINTS, Constraints
 from ..model.parameters import VehicleParams
-from ..sim.single import SimResult
+from ..results.result import SimResult
 from .columns import AXIS_SYMBOLS, COLUMNS, Column, column, format_bound, format_number
 from .paper import (
     AXES,

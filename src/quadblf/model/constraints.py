@@ -24,7 +24,7 @@ from .._names import AXES, AXIS_UNITS
 from ..errors import ConfigError, check_finite
 
 if TYPE_CHECKING:  # pragma: no cover
-    from ..sim.single import SimResult
+    from ..results.result import SimResult
 
 __all__ = [
     "Constraints",

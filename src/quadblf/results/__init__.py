@@ -4,7 +4,8 @@ Owns the run statuses (:mod:`.status`), the metrics computed from a time series
 (:mod:`.metrics`) and inside the compiled loop (:mod:`.online`), and the result
 objects themselves.
 
-May import: the model (its bounds and parameters), ``quadblf.errors``,
-``quadblf._names``, ``quadblf._layout`` and ``quadblf._compile.jit``; never the
-simulators, which import it.
+May import: the foundation (``quadblf.errors``, ``quadblf._names``,
+``quadblf._layout``, ``quadblf.files``, ``quadblf._compile.jit``), the model, the
+references and the controllers (a saved run names its controller, whose
+diagnostics it reads back); never the simulators, which import it.
 """

@@ -17,7 +17,7 @@ from ..errors import ConfigError
 from ..model.constraints import PAPER_CONSTRAINTS, Constraints, constraint_violations, prop1_bound
 
 if TYPE_CHECKING:  # pragma: no cover
-    from ..sim.single import SimResult
+    from .result import SimResult
 
 __all__ = [
     "ANGLE_AXES",

@@ -2,16 +2,16 @@
 
 Each run has its own controller (gains, nominal model), reference, vehicle,
 plant settings and initial state. All runs of a batch share the integration
-settings (:class:`~quadblf.sim.single.SimSettings`). The runs are integrated
+settings (:class:`~quadblf.sim.settings.SimSettings`). The runs are integrated
 by the same compiled kernel as :func:`~quadblf.sim.single.simulate`
-(:func:`~quadblf.sim.single.run_kernel`), one run per thread at a time, so a
+(:func:`~quadblf.sim.kernel.run_kernel`), one run per thread at a time, so a
 batch gives bit for bit the results of the single runs, whatever the number
 of threads or the chunking.
 
 Per-run metrics (those of :func:`quadblf.results.metrics.summary`, for the run
 recorded at every step) are accumulated during the run, so no time series is
 kept unless asked for: ``record`` selects runs whose full
-:class:`~quadblf.sim.single.SimResult` is returned.
+:class:`~quadblf.results.result.SimResult` is returned.
 
 Two entry points:
 
@@ -39,6 +39,7 @@ import numba
 import numpy as np
 
 from .. import _layout as L
+from .._compile.cache import compiled
 from .._compile.jit import CACHE, kernel
 from .._compile.specialize import instantiate
 from .._names import AXES
@@ -52,8 +53,10 @@ from ..model.dynamics import PlantSettings, pack_plant, paper_to_plant_state
 from ..model.parameters import MAMBO, VehicleParams
 from ..references import PaperTrajectory, Reference
 from ..results.metrics import tracking_verdict
+from ..results.result import SimResult, from_record
 from ..results.status import STATUS_OF_CODE, Status, event_quantity, status_message
-from .single import SimResult, SimSettings, _result, run_kernel, run_kernel_for
+from .kernel import run_kernel, run_kernel_for
+from .settings import SimSettings
 
 if TYPE_CHECKING:  # pragma: no cover
     import pandas as pd
@@ -576,23 +579,17 @@ def _batch_kernel(
             n_rec[i] = out[1]
 
 
-_BATCH_KERNELS: dict[str, dict[str, Any]] = {}
-
-
 def _batch_kernels(kernels: Kernels) -> dict[str, Any]:
     """The batch kernels compiled for one controller (see :func:`run_kernel_for`)."""
-    try:
-        return _BATCH_KERNELS[kernels.tag]
-    except KeyError:
-        pass
-    copies = instantiate(
-        globals(),
-        ("_batch_kernel", "_initial_states_kernel"),
-        {"run_kernel": run_kernel_for(kernels), "controller_start": kernels.start},
-        kernels.tag,
+    return compiled(
+        (__name__, kernels.tag),
+        lambda: instantiate(
+            globals(),
+            ("_batch_kernel", "_initial_states_kernel"),
+            {"run_kernel": run_kernel_for(kernels), "controller_start": kernels.start},
+            kernels.tag,
+        ),
     )
-    _BATCH_KERNELS[kernels.tag] = copies
-    return copies
 
 
 def _groups(C: np.ndarray) -> list[tuple[type[Controller], np.ndarray]]:
@@ -1165,7 +1162,7 @@ def simulate_arrays(
             nxc = int(C[i, L.C_NXC])
             v = met[i]
             assert run.plant is not None and run.reference is not None
-            results[int(i)] = _result(
+            results[int(i)] = from_record(
                 recs[slot[i], : L.REC_XC + nxc, : n_rec[i]],
                 int(v[L.M_STATUS]),
                 float(v[L.M_EV_TIME]) if v[L.M_STATUS] != L.ST_COMPLETED else float(v[L.M_T_END]),

@@ -4,8 +4,8 @@
 backend="cuda")`` run here. Nothing of the simulation is written twice: the
 GPU kernel (:func:`_cuda_batch_kernel`) is a few lines that give each thread
 its run's rows and work arrays and call the controller's copy of the CPU
-time loop (:func:`quadblf.sim.single.run_loop_for`, the ``_run_loop`` that
-:func:`~quadblf.sim.single.run_kernel` wraps), bound to the controller's law
+time loop (:func:`quadblf.sim.kernel.run_loop_for`, the ``_run_loop`` that
+:func:`~quadblf.sim.kernel.run_kernel` wraps), bound to the controller's law
 by the same :func:`quadblf._compile.specialize.instantiate` that makes the CPU
 copies. numba-cuda compiles a CPU-jitted function called from a CUDA kernel
 as a device function from its Python source (its ``py_func``), and so, one
@@ -39,10 +39,11 @@ from typing import Any
 import numpy as np
 
 from .. import _layout as L
+from .._compile.cache import compiled
 from .._compile.specialize import instantiate
 from ..errors import BackendUnavailableError
 from ..results.online import ring_size
-from .single import _CHUNK, _W_ROWS, _W_WIDTH, run_loop_for
+from .kernel import _CHUNK, _W_ROWS, _W_WIDTH, run_loop_for
 
 __all__ = [
     "missing",
@@ -73,7 +74,7 @@ _REC_XC = L.REC_XC
 _C_NXC = L.C_NXC
 
 cuda: Any = None  # numba.cuda, bound into the kernel's copies (see _kernel_for)
-_run_loop: Any = None  # stand-in: the controller's copy of quadblf.sim.single._run_loop
+_run_loop: Any = None  # stand-in: the controller's copy of quadblf.sim.kernel._run_loop
 
 INSTALL_HINT = "pip install 'quadblf[cuda]'"
 
@@ -215,19 +216,14 @@ def _kernel_copy(kernels: Any, nbcuda: Any) -> Any:
     return copies["_cuda_batch_kernel"]
 
 
-_KERNELS: dict[str, Any] = {}
-
-
 def _kernel_for(kernels: Any) -> Any:
     """The CUDA kernel of one controller, compiled for the device on its first launch."""
-    try:
-        return _KERNELS[kernels.tag]
-    except KeyError:
-        pass
-    nbcuda = require_cuda()
-    k = nbcuda.jit(_kernel_copy(kernels, nbcuda))
-    _KERNELS[kernels.tag] = k
-    return k
+
+    def make() -> Any:
+        nbcuda = require_cuda()
+        return nbcuda.jit(_kernel_copy(kernels, nbcuda))
+
+    return compiled((__name__, kernels.tag), make)
 
 
 class _TargetCC:

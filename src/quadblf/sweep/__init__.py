@@ -1,6 +1,9 @@
 """Monte Carlo robustness sweeps: uncertainty, wind, noise, limits; local or on a Dask cluster.
 
 ``quadblf sweep SWEEP.toml`` (see :mod:`quadblf.sweep.spec` for the file format).
+
+May import: the simulators and everything below them, configs and figures; it is
+imported by ``quadblf tune`` and the CLI.
 """
 
 from __future__ import annotations

@@ -203,10 +203,10 @@ def metrics_for_scenarios(
             raise ConfigError(
                 f"specs[{k}]", sp.name, "the integration settings and bounds of specs[0]"
             )
-    winds = list(winds) if winds is not None else [None] * len(specs)
+    series: list[np.ndarray | None] = list(winds) if winds is not None else [None] * len(specs)
     for k, sp in enumerate(specs):
-        if winds[k] is None and sp.wind.active:
-            winds[k] = chunk_winds(sp, draws)
+        if series[k] is None and sp.wind.active:
+            series[k] = chunk_winds(sp, draws)
     runs = []
     keys = []  # (controller, scenario, draw) of each run
     for c, controller in enumerate(controllers):
@@ -237,10 +237,10 @@ def metrics_for_scenarios(
         wind = None
         wind_index = None
         if any(sp.wind.active for sp in specs):
-            n_w = max(w.shape[1] for w in winds if w is not None)
+            n_w = max(w.shape[1] for w in series if w is not None)
             still = np.zeros((len(draws), n_w, 3))
             # one series per (scenario, draw), shared by the controllers
-            wind = np.ascontiguousarray(np.concatenate([still if w is None else w for w in winds]))
+            wind = np.ascontiguousarray(np.concatenate([still if w is None else w for w in series]))
             wind_index = np.array([keys[j][1] * len(draws) + keys[j][2] for j in todo])
             active = np.array([specs[keys[j][1]].wind.active for j in todo])
             P[active, L.P_WDT] = WIND_DT

@@ -81,7 +81,7 @@ from ..model.dynamics import PlantSettings
 from ..model.parameters import MAMBO, VehicleParams
 from ..plugins import load_plugin
 from ..references import Reference, reference_from_dict
-from ..sim.single import SimSettings
+from ..sim.settings import SimSettings
 
 __all__ = ["Distribution", "SweepSpec", "ControllerEntry", "WindSpec", "load_sweep", "parse_sweep"]
 

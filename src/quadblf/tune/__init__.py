@@ -9,6 +9,9 @@
 * :mod:`~quadblf.tune.outputs` — preset files, history, figures, validation.
 
 ``docs/tuning.md`` explains it all.
+
+May import: the sweeps (its candidates run as sweep batches) and everything below
+them; only the CLI imports it.
 """
 
 from importlib import import_module

@@ -1,0 +1,637 @@
+"""The compiled time loop: fixed-step RK4 with zero-order-hold control.
+
+The integrated state is the plant (12 rigid-body states, 4 motor states used
+with motor lag) **together with the controller's own states** (command filter,
+adaptive estimates): one RK4 step advances all of them, so no controller state
+is updated by a hidden Euler step. The control input ``[U1..U4]`` is computed
+at the controller's sample times and held over the step(s) in between (ZOH);
+the controller's state dynamics are evaluated at every RK4 stage with the held
+input and the held commanded attitude (the filter input), as a sampled
+controller would hold them.
+
+One implementation serves single runs (:func:`quadblf.sim.single.simulate`),
+batches on CPU threads (:func:`run_kernel`) and the GPU (:func:`_run_loop`, which the
+CUDA backend compiles for the device); the Gymnasium environments step the same
+:func:`_rk4_step`. Each controller gets its own copies of the loop with its law
+called directly (:func:`run_kernel_for`, :func:`single_loop_for`).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from .. import _layout as L
+from .._compile.cache import compiled
+from .._compile.jit import engine, inline_kernel, kernel, loop_kernel
+from .._compile.specialize import instantiate, single_run_tag
+from ..control.dispatch import Kernels, controller_constrain, controller_eval
+from ..model.disturbances import add_measurement_noise, add_wind_drag, noise_active
+from ..model.dynamics import (
+    actuate,
+    mix_scalar,
+    omega_r_of,
+    plant_rhs,
+    plant_to_paper_state,
+)
+from ..references import reference_kernel
+from ..results.online import measure_nothing, metrics_finish, metrics_row, metrics_start, ring_size
+
+
+@kernel
+def _omega_r(y: np.ndarray, P: np.ndarray, w_held: np.ndarray) -> float:
+    if P[L.P_TAU] > 0.0:
+        return y[L.NX + 3] + y[L.NX + 1] - y[L.NX + 0] - y[L.NX + 2]
+    return omega_r_of(w_held)
+
+
+_CHUNK = 256  # recorded rows buffered row-major before they go to the signal-major record
+
+
+@inline_kernel
+def _record(
+    rec: np.ndarray,
+    j: int,
+    t: float,
+    xm: np.ndarray,
+    r: np.ndarray,
+    y: np.ndarray,
+    yc: np.ndarray,
+    nxc: int,
+    u_cmd: np.ndarray,
+    u_app: np.ndarray,
+    w_held: np.ndarray,
+    mask: int,
+    diag: np.ndarray,
+    lag: bool,
+    b: float,
+    l: float,
+    d: float,
+) -> None:
+    """Write recorded row ``j`` into the row-major chunk buffer ``rec`` (``rec[j, REC_*]``)."""
+    rec[j, L.REC_T] = t
+    for i in range(L.NX):
+        rec[j, L.REC_X + i] = xm[i]
+    for i in range(L.NREF):
+        rec[j, L.REC_REF + i] = r[i]
+    if lag:
+        w1 = y[L.NX + 0]
+        w2 = y[L.NX + 1]
+        w3 = y[L.NX + 2]
+        w4 = y[L.NX + 3]
+        rec[j, L.REC_W + 0] = w1
+        rec[j, L.REC_W + 1] = w2
+        rec[j, L.REC_W + 2] = w3
+        rec[j, L.REC_W + 3] = w4
+        ua1, ua2, ua3, ua4 = mix_scalar(
+            w1 * abs(w1), w2 * abs(w2), w3 * abs(w3), w4 * abs(w4), b, l, d
+        )
+    else:
+        for i in range(4):
+            rec[j, L.REC_W + i] = w_held[i]
+        ua1 = u_app[0]
+        ua2 = u_app[1]
+        ua3 = u_app[2]
+        ua4 = u_app[3]
+    for i in range(4):
+        rec[j, L.REC_UCMD + i] = u_cmd[i]
+    rec[j, L.REC_UAPP + 0] = ua1
+    rec[j, L.REC_UAPP + 1] = ua2
+    rec[j, L.REC_UAPP + 2] = ua3
+    rec[j, L.REC_UAPP + 3] = ua4
+    rec[j, L.REC_SAT] = mask
+    for i in range(L.ND):
+        rec[j, L.REC_DIAG + i] = diag[i]
+    for i in range(nxc):
+        rec[j, L.REC_XC + i] = yc[i]
+
+
+@kernel
+def _flush(buf: np.ndarray, n: int, rec: np.ndarray, first: int) -> None:
+    """Copy ``n`` rows of the chunk buffer into columns ``first ..`` of the signal-major record.
+
+    Writing each recorded row straight into the signal-major record touches
+    every signal's stream at every step (70 streams, too many for the hardware
+    prefetchers; it doubled the cost of a run); a chunk of rows is copied one
+    signal at a time instead.
+    """
+    for i in range(rec.shape[0]):
+        for j in range(n):
+            rec[i, first + j] = buf[j, i]
+
+
+@inline_kernel
+def _stage(
+    t: float,
+    y: np.ndarray,
+    yc: np.ndarray,
+    P: np.ndarray,
+    C: np.ndarray,
+    R: np.ndarray,
+    u_cmd: np.ndarray,
+    u_app: np.ndarray,
+    w_held: np.ndarray,
+    with_controller: bool,
+    ref_ready: bool,
+    diag: np.ndarray,
+    dy: np.ndarray,
+    dyc: np.ndarray,
+    xm: np.ndarray,
+    r: np.ndarray,
+    u_scr: np.ndarray,
+    wind: np.ndarray,
+    noise: np.ndarray,
+    noisy: bool,
+) -> None:
+    """Derivative of the augmented state at one RK4 stage.
+
+    Plant part into ``dy``; with ``with_controller``, the controller-state
+    derivatives into ``dyc`` (the held command ``u_cmd`` and the held
+    commanded attitude in ``diag``, read only). Controllers whose state
+    dynamics depend on the plant (adaptive) also get the reference at ``t``,
+    which is taken as already in ``r`` when ``ref_ready`` (RK4 stages 2 and 3
+    share their time). The wind's drag (``wind``, see
+    :func:`~quadblf.model.disturbances.add_wind_drag`) acts on the plant; the
+    controller sees the stage state plus the measurement noise held since the
+    last sample (``noise``, when ``noisy``).
+    """
+    plant_rhs(y, u_app, w_held, P, dy)
+    add_wind_drag(t, y, P, wind, dy)
+    if with_controller:
+        wr = 0.0
+        if C[L.C_NEEDS_PLANT] != 0.0:
+            if not ref_ready:
+                reference_kernel(R, t, r)
+            plant_to_paper_state(y, P, xm)
+            if noisy:
+                for i in range(L.NX):
+                    xm[i] += noise[i]
+            wr = _omega_r(y, P, w_held)
+        controller_eval(C, t, xm, yc, r, wr, u_cmd, False, u_scr, dyc, diag)
+
+
+@inline_kernel
+def _rk4_step(
+    t: float,
+    h: float,
+    y: np.ndarray,
+    yc: np.ndarray,
+    nxc: int,
+    P: np.ndarray,
+    C: np.ndarray,
+    R: np.ndarray,
+    u_cmd: np.ndarray,
+    u_app: np.ndarray,
+    w_held: np.ndarray,
+    sample: bool,
+    xcdot_s: np.ndarray,
+    diag: np.ndarray,
+    yt: np.ndarray,
+    yct: np.ndarray,
+    k1: np.ndarray,
+    k2: np.ndarray,
+    k3: np.ndarray,
+    k4: np.ndarray,
+    c1: np.ndarray,
+    c2: np.ndarray,
+    c3: np.ndarray,
+    c4: np.ndarray,
+    xm_s: np.ndarray,
+    r_s: np.ndarray,
+    u_scr: np.ndarray,
+    wind: np.ndarray,
+    noise: np.ndarray,
+    noisy: bool,
+) -> int:
+    """One RK4 step of the augmented state ``(y, yc)`` from ``t`` to ``t + h``, in place.
+
+    The input ``u_cmd``/``u_app``/``w_held`` is held over the step. At a
+    controller sample (``sample``) the controller-state derivatives of the
+    first stage are ``xcdot_s``, which the law wrote at the sample; otherwise
+    the first stage evaluates them. ``yt`` .. ``u_scr`` are work space. The
+    one step shared by :func:`run_kernel` (single runs and batches) and the
+    Gymnasium environments (:mod:`quadblf.envs`).
+
+    Returns
+    -------
+    int
+        -1, or the first augmented-state index that became non-finite.
+    """
+    hh = 0.5 * h
+    h6 = h / 6.0
+    # one stage call in a loop, not four inlined copies: a quarter of the stage code
+    # for numba and LLVM to compile, per controller
+    for st in range(4):
+        if st == 0:
+            ts, yy, yyc, kk, cc = t, y, yc, k1, c1
+        elif st == 1:
+            ts, yy, yyc, kk, cc = t + hh, yt, yct, k2, c2
+        elif st == 2:
+            ts, yy, yyc, kk, cc = t + hh, yt, yct, k3, c3
+        else:
+            ts, yy, yyc, kk, cc = t + h, yt, yct, k4, c4
+        _stage(
+            ts,
+            yy,
+            yyc,
+            P,
+            C,
+            R,
+            u_cmd,
+            u_app,
+            w_held,
+            st > 0 or not sample,
+            st == 2,
+            diag,
+            kk,
+            cc,
+            xm_s,
+            r_s,
+            u_scr,
+            wind,
+            noise,
+            noisy,
+        )
+        if st == 0 and sample:
+            for i in range(nxc):
+                c1[i] = xcdot_s[i]
+        f = h if st == 2 else hh
+        if st < 3:
+            for i in range(L.NXP):
+                yt[i] = y[i] + f * kk[i]
+            for i in range(nxc):
+                yct[i] = yc[i] + f * cc[i]
+    bad = -1
+    for i in range(L.NXP):
+        y[i] += h6 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+        if bad < 0 and not math.isfinite(y[i]):
+            bad = i
+    for i in range(nxc):
+        yc[i] += h6 * (c1[i] + 2.0 * c2[i] + 2.0 * c3[i] + c4[i])
+        if bad < 0 and not math.isfinite(yc[i]):
+            bad = L.NXP + i
+    return bad
+
+
+@engine
+def run_kernel(
+    P: np.ndarray,
+    C: np.ndarray,
+    R: np.ndarray,
+    y0: np.ndarray,
+    wind: np.ndarray,
+    dt: float,
+    n_steps: int,
+    ctrl_every: int,
+    rec_every: int,
+    tilt_limit: float,
+    rec: np.ndarray,
+    met: np.ndarray,
+    bounds: np.ndarray,
+    tol: float,
+    steady_last: float,
+) -> tuple:
+    """Integrate one closed-loop run (the one kernel behind single runs and batches).
+
+    Parameters
+    ----------
+    P, C, R : (NP,), (NC,), (NR,)
+        Plant, controller and reference vectors (``quadblf._layout``).
+    y0 : (NXP + C[C_NXC],)
+        Augmented initial state: 16 plant states (12 rigid-body, 4 motor)
+        followed by the controller states.
+    wind : (n_w, 3)
+        Wind velocity samples (m/s, paper frame) every ``P[P_WDT]`` s, acting
+        through the drag ``P[P_DRAG]``; unused when ``P[P_WDT] = 0``.
+    dt, n_steps, ctrl_every, rec_every, tilt_limit
+        Step (s), number of steps, controller period and record period (in
+        steps), tilt limit (rad).
+    rec : (REC_XC + nxc, n_rows)
+        Signal-major record: column ``j`` receives the ``j``-th recorded step
+        (every ``rec_every``-th). ``n_rows = 0``: nothing recorded.
+    met : (NM,) or (0,)
+        Receives the per-run metrics of :mod:`quadblf.results.online`
+        (computed at every step, whatever ``rec_every``); size 0: none.
+    bounds : (12,)
+        Constraint bounds ``[lower (6), upper (6)]`` for the metrics.
+    tol, steady_last : float
+        Convergence tolerance (m) and the final window of the steady U1 (s).
+
+    After each step the controller's state constraints are applied (the
+    discrete part of the adaptive estimates' projection); the number of
+    components moved is returned as ``clips``.
+
+    Returns
+    -------
+    status : int
+        ``ST_*`` code.
+    n_rec : int
+        Rows of ``rec`` written.
+    t_event : float
+        Time at which the run ended (final time if completed).
+    axis : int
+        Index of the offending quantity (augmented-state index,
+        ``EV_CONTROL`` + control channel, tilt axis 0/1, or constrained axis),
+        -1 if none.
+    value : float
+        Offending value (state, control, angle or error).
+    clips : int
+        Total number of controller-state components moved by constraints.
+    """
+    W, buf, acc, ring = _work_arrays(rec, met, dt, steady_last)
+    return _run_loop(
+        P,
+        C,
+        R,
+        y0,
+        wind,
+        dt,
+        n_steps,
+        ctrl_every,
+        rec_every,
+        tilt_limit,
+        rec,
+        met,
+        bounds,
+        tol,
+        steady_last,
+        W,
+        buf,
+        acc,
+        ring,
+    )
+
+
+# rows of the run's work array (views of one allocation: no reference counting in the loop)
+_W_WIDTH = max(L.NXP, L.NXC_MAX, L.NREF, L.ND)
+(
+    _W_Y,
+    _W_YC,
+    _W_YT,
+    _W_YCT,
+    _W_K1,
+    _W_K2,
+    _W_K3,
+    _W_K4,
+    _W_C1,
+    _W_C2,
+    _W_C3,
+    _W_C4,
+    _W_XM,
+    _W_R,
+    _W_XMS,
+    _W_RS,
+    _W_UCMD,
+    _W_UNEW,
+    _W_UAPP,
+    _W_USCR,
+    _W_WHELD,
+    _W_XCDOT,
+    _W_DIAG,
+    _W_XN,
+    _W_NOISE,
+) = range(25)
+_W_ROWS = 25
+
+
+def work_arrays(rec: np.ndarray, met: np.ndarray, dt: float, steady_last: float) -> tuple:
+    """The work arrays :func:`_run_loop` takes after the arguments of :func:`run_kernel`.
+
+    ``W`` (the loop's state, stages and scratch, one row each), ``buf`` (the
+    record's chunk buffer), ``acc`` and ``ring`` (the online metrics'
+    accumulators): allocated by :func:`run_kernel` for each run of a batch, and
+    by :func:`simulate`, which calls the loop itself.
+    """
+    record = rec.shape[1] > 0
+    measure = met.shape[0] > 0
+    W = np.zeros((_W_ROWS, _W_WIDTH))
+    buf = np.empty((_CHUNK if record else 1, rec.shape[0]))
+    acc = np.zeros(L.NA)
+    ring = np.zeros((2, ring_size(steady_last, dt) if measure else 1))
+    return W, buf, acc, ring
+
+
+_work_arrays = engine(work_arrays)
+""":func:`work_arrays` compiled, for :func:`run_kernel` (:func:`simulate` calls it as
+Python: nothing to compile)."""
+
+
+@loop_kernel
+def _run_loop(
+    P: np.ndarray,
+    C: np.ndarray,
+    R: np.ndarray,
+    y0: np.ndarray,
+    wind: np.ndarray,
+    dt: float,
+    n_steps: int,
+    ctrl_every: int,
+    rec_every: int,
+    tilt_limit: float,
+    rec: np.ndarray,
+    met: np.ndarray,
+    bounds: np.ndarray,
+    tol: float,
+    steady_last: float,
+    W: np.ndarray,
+    buf: np.ndarray,
+    acc: np.ndarray,
+    ring: np.ndarray,
+) -> tuple:
+    """The time loop of :func:`run_kernel`, on preallocated work arrays."""
+    nxc = int(C[L.C_NXC])
+    y = W[_W_Y, : L.NXP]
+    yc = W[_W_YC]
+    for i in range(L.NXP):
+        y[i] = y0[i]
+    for i in range(nxc):
+        yc[i] = y0[L.NXP + i]
+    yt = W[_W_YT, : L.NXP]
+    yct = W[_W_YCT]
+    k1 = W[_W_K1, : L.NXP]
+    k2 = W[_W_K2, : L.NXP]
+    k3 = W[_W_K3, : L.NXP]
+    k4 = W[_W_K4, : L.NXP]
+    c1 = W[_W_C1]
+    c2 = W[_W_C2]
+    c3 = W[_W_C3]
+    c4 = W[_W_C4]
+    xm = W[_W_XM, : L.NX]  # paper-form state at the current step
+    r = W[_W_R, : L.NREF]  # reference at the current step
+    xm_s = W[_W_XMS, : L.NX]  # ... and at RK4 stages
+    r_s = W[_W_RS, : L.NREF]
+    u_cmd = W[_W_UCMD, :4]
+    u_new = W[_W_UNEW, :4]
+    u_app = W[_W_UAPP, :4]
+    u_scr = W[_W_USCR, :4]
+    w_held = W[_W_WHELD, :4]
+    xcdot_s = W[_W_XCDOT]
+    diag = W[_W_DIAG, : L.ND]
+    xn = W[_W_XN, : L.NX]  # the state the controller sees (with measurement noise)
+    noise = W[_W_NOISE, : L.NX]  # the noise drawn at the last sample
+    noisy = noise_active(P)
+    record = rec.shape[1] > 0
+    n_buf = 0
+    measure = met.shape[0] > 0
+    if measure:
+        metrics_start(met, acc)
+    blf = C[L.C_V2] != 0.0  # the V2 diagnostic at t = 0 is a metric
+    lag = P[L.P_TAU] > 0.0
+    b = P[L.P_B]
+    l = P[L.P_L]
+    d = P[L.P_D]
+    mask = 0
+    # int(0), not 0: a literal 0 makes numba compile the callees these reach (_flush,
+    # metrics_finish) once more, for the literal, before the loop's type is settled
+    n_rec = int(0)  # noqa: UP018
+    status = L.ST_COMPLETED
+    t_event = n_steps * dt
+    ev_axis = -1
+    ev_val = 0.0
+    clips = int(0)  # noqa: UP018
+    h = dt
+    to_sample = 0  # steps until the next controller sample
+    to_record = 0 if record else -1  # steps until the next recorded row
+    for k in range(n_steps + 1):
+        t = k * dt
+        if abs(y[0]) >= tilt_limit or abs(y[2]) >= tilt_limit:
+            status = L.ST_TILT
+            t_event = t
+            ev_axis = 0 if abs(y[0]) >= tilt_limit else 1
+            ev_val = y[2 * ev_axis]
+            break
+        sample = to_sample == 0
+        if sample:
+            to_sample = ctrl_every
+            reference_kernel(R, t, r)
+            plant_to_paper_state(y, P, xm)
+            wr = _omega_r(y, P, w_held)
+            xs = xm  # what the controller measures
+            if noisy:
+                for i in range(L.NX):
+                    xn[i] = xm[i]
+                add_measurement_noise(P, k, xn, noise)
+                xs = xn
+            # one call site: the law is compiled into the loop once
+            code, axis, value = controller_eval(
+                C, t, xs, yc, r, wr, u_cmd, True, u_new, xcdot_s, diag
+            )
+            if code == L.CODE_BARRIER:
+                status = L.ST_BARRIER
+                t_event = t
+                ev_axis = axis
+                ev_val = value
+                break
+            bad = -1
+            for i in range(4):
+                if not math.isfinite(u_new[i]):
+                    bad = i
+                    break
+            if bad >= 0:
+                status = L.ST_NONFINITE
+                t_event = t
+                ev_axis = L.EV_CONTROL + bad
+                ev_val = u_new[bad]
+                break
+            for i in range(4):
+                u_cmd[i] = u_new[i]
+            mask = actuate(u_cmd, P, w_held, u_app)
+            if lag and k == 0:
+                for i in range(4):
+                    y[L.NX + i] = w_held[i]
+        to_sample -= 1
+        row = to_record == 0
+        if (row or measure) and not sample:
+            # else xm and r hold this step's values already
+            plant_to_paper_state(y, P, xm)
+            reference_kernel(R, t, r)
+        if measure:
+            metrics_row(met, acc, ring, k, t, xm, r, diag, u_cmd, mask, bounds, tol, blf)
+        if row:
+            to_record = rec_every
+            _record(
+                buf, n_buf, t, xm, r, y, yc, nxc, u_cmd, u_app, w_held, mask, diag, lag, b, l, d
+            )
+            n_buf += 1
+            if n_buf == _CHUNK:
+                _flush(buf, n_buf, rec, n_rec)
+                n_rec += n_buf
+                n_buf = 0
+        to_record -= 1
+        if k == n_steps:
+            break
+        bad = _rk4_step(
+            t, h, y, yc, nxc, P, C, R, u_cmd, u_app, w_held, sample, xcdot_s, diag,
+            yt, yct, k1, k2, k3, k4, c1, c2, c3, c4, xm_s, r_s, u_scr, wind, noise, noisy,
+        )  # fmt: skip
+        if bad >= 0:
+            status = L.ST_NONFINITE
+            t_event = t + h
+            ev_axis = bad
+            ev_val = y[bad] if bad < L.NXP else yc[bad - L.NXP]
+            break
+        clips += controller_constrain(C, yc)
+    if n_buf > 0:
+        _flush(buf, n_buf, rec, n_rec)
+        n_rec += n_buf
+    if measure:
+        metrics_finish(met, acc, ring, dt, steady_last, status, t_event, ev_axis, ev_val, clips)
+    return status, n_rec, t_event, ev_axis, ev_val, clips
+
+
+def _copies(tag: str, names: tuple[str, ...], overrides: dict[str, Any]) -> dict[str, Any]:
+    """The copies of the kernels ``names`` with ``overrides`` (:func:`~quadblf._compile.specialize.
+    instantiate`), named by ``tag``: made on first use and kept for the process
+    (:func:`quadblf._compile.cache.compiled`)."""
+    return compiled((__name__, tag), lambda: instantiate(globals(), names, overrides, tag))
+
+
+def _measuring_copies(kernels: Kernels) -> dict[str, Any]:
+    """The loop and :func:`run_kernel` bound to a controller, with the online metrics."""
+    return _copies(
+        kernels.tag,
+        ("_stage", "_rk4_step", "_run_loop", "run_kernel"),
+        {"controller_eval": kernels.eval, "controller_constrain": kernels.constrain},
+    )
+
+
+def run_kernel_for(kernels: Kernels) -> Any:
+    """:func:`run_kernel` compiled for one controller (its law called directly).
+
+    ``kernels``: the controller's :class:`~quadblf.control.dispatch.Kernels`
+    (``Controller.kernels()``). The copy of the loop is made on first use and
+    kept for the process; numba caches its machine code on disk
+    (:mod:`quadblf._compile.specialize`).
+    """
+    return _measuring_copies(kernels)["run_kernel"]
+
+
+def single_loop_for(kernels: Kernels) -> Any:
+    """:func:`_run_loop` compiled for one controller's single runs (:func:`simulate`).
+
+    A copy of its own (tag :func:`~quadblf._compile.specialize.single_run_tag`), whose
+    online metrics are :func:`~quadblf.results.online.measure_nothing`, which does
+    nothing: :func:`simulate` measures the record, and passes no metric
+    vector, so the metrics need not be compiled into it. Batches and the GPU
+    backend, which do measure online, use :func:`run_kernel_for`'s copy.
+    """
+    return _copies(
+        single_run_tag(kernels.tag),
+        ("_stage", "_rk4_step", "_run_loop"),
+        {
+            "controller_eval": kernels.eval,
+            "controller_constrain": kernels.constrain,
+            "metrics_start": measure_nothing,
+            "metrics_row": measure_nothing,
+            "metrics_finish": measure_nothing,
+        },
+    )["_run_loop"]
+
+
+def run_loop_for(kernels: Kernels) -> Any:
+    """:func:`_run_loop` compiled for one controller: the allocation-free time loop
+    that :func:`run_kernel_for` wraps (the GPU backend, :mod:`quadblf.sim.gpu`, calls it
+    with work arrays of its own)."""
+    return _measuring_copies(kernels)["_run_loop"]

@@ -111,10 +111,15 @@ def agreement(cpu: Any, gpu: Any) -> dict[str, Any]:
     """Statuses equal? Largest relative difference of each metric column."""
     import numpy as np
 
-    from quadblf import _layout as L
+    from quadblf.results import table as MT
 
-    names = {v: k for k, v in vars(L).items() if k.startswith("M_") and isinstance(v, int)}
-    same_status = bool(np.array_equal(cpu[:, L.M_STATUS], gpu[:, L.M_STATUS]))
+    # each slot of the metric vector by its column name (rmse_phi, ...)
+    names = {}
+    for m in MT.METRICS:
+        if m.slot is not None:
+            for k, c in enumerate(m.columns() if m.axes else (m.name,)):
+                names[m.slot + k] = c
+    same_status = bool(np.array_equal(cpu[:, MT.M_STATUS], gpu[:, MT.M_STATUS]))
     both_nan = np.isnan(cpu) & np.isnan(gpu)
     scale = np.maximum(np.abs(cpu), 1e-300)
     rel = np.where(both_nan, 0.0, np.abs(gpu - cpu) / scale)

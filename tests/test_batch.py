@@ -29,6 +29,7 @@ from quadblf import (
 from quadblf import _layout as L
 from quadblf.control import MAMBO_LIMITS_GAINS
 from quadblf.errors import ConfigError
+from quadblf.results import table as MT
 from quadblf.results.metrics import summary
 from quadblf.sim.batch import BatchInputs, Run, pack_runs, simulate_arrays, simulate_batch
 
@@ -277,6 +278,6 @@ def test_bad_runs():
 
 def test_metrics_only_batch_keeps_no_time_series():
     out = simulate_batch([Run(Backstepping())] * 4, settings=SHORT)
-    assert out.results == {} and out.values.shape == (4, L.NM)
-    assert out.values.nbytes == 4 * L.NM * 8
+    assert out.results == {} and out.values.shape == (4, MT.NM)
+    assert out.values.nbytes == 4 * MT.NM * 8
     assert isinstance(out.runs, list) and isinstance(pack_runs(out.runs), BatchInputs)

@@ -33,6 +33,8 @@ API_MODULES = (
     "quadblf.results.result",
     "quadblf.results.status",
     "quadblf.results.io",
+    "quadblf.results.batch",
+    "quadblf.results.table",
     "quadblf.sim.batch",
     "quadblf.control",
     "quadblf.references",

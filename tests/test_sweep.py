@@ -78,7 +78,7 @@ def test_table_shape_and_common_random_numbers(reference_table):
         "non_finite",
         "refused_start",
     }
-    assert {"rmse_x", "u1_peak", "viol_count_phi", "peak_ratio_z", "saturation_fraction"} <= set(
+    assert {"rmse_x", "u1_peak", "violations_phi", "peak_ratio_z", "saturation_fraction"} <= set(
         t.columns
     )
 

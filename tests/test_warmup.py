@@ -8,7 +8,7 @@ import sys
 import pytest
 
 _GROUPS = """
-from quadblf import _warmup
+from quadblf._compile import warmup as _warmup
 _warmup._compile_group("shared", ["blf"])
 _warmup._compile_group("laws", ["blf"])
 """
@@ -16,7 +16,7 @@ _warmup._compile_group("laws", ["blf"])
 _CONTROLLER = """
 import json
 from numba.core import event
-from quadblf import _warmup
+from quadblf._compile import warmup as _warmup
 from quadblf.control import registry
 listed = [d for d, _ in _warmup.shared_kernels() + _warmup.law_kernels([registry.get("blf")])]
 with event.install_recorder("numba:compile") as rec:
@@ -54,7 +54,7 @@ def test_a_controller_compiled_after_the_shared_groups_loads_them_from_the_cache
 
 _WARM = """
 import json
-from quadblf import _warmup
+from quadblf._compile import warmup as _warmup
 from quadblf.control import registry
 if __name__ == "__main__":
     events = []

@@ -174,33 +174,7 @@ REC_DIAG = REC_SAT + 1
 REC_XC = REC_DIAG + ND
 
 # --- per-run metrics computed during the run (quadblf.results.online) ----------------
-# axis order of AXES: phi, theta, psi, z, x, y
-M_STATUS = 0  # ST_* code
-M_T_END = 1  # SimResult.t_end (s)
-M_EV_TIME = 2  # event time (s), nan if completed
-M_EV_AXIS = 3  # event index (see run_kernel), -1 if none
-M_EV_VALUE = 4  # offending value, nan if completed
-M_SAMPLES = 5  # number of steps measured (rows of an every-step record)
-M_CLIPS = 6  # projection clips
-M_RMSE = 7  # 6: RMS tracking error (m, deg)
-M_MAXERR = 13  # 6: max |tracking error| (m, deg)
-M_U1_PEAK = 19  # N
-M_U1_MIN = 20
-M_U1_FINAL = 21
-M_U1_STEADY = 22  # mean U1 over the last `steady_last` s
-M_EFFORT = 23  # integral of ||u||^2 dt
-M_SATFRAC = 24  # fraction of samples with a rotor command out of range
-M_CONV = 25  # convergence time (s), nan if not converged
-M_GUARD = 26  # fraction of samples with the thrust floor active
-M_TILTLIM = 27  # fraction of samples with the tilt-command limit active
-M_VCOUNT = 28  # 6: constraint excursions (entries into the violated region)
-M_VTIME = 34  # 6: time outside (s)
-M_VPEAK = 40  # 6: peak ratio e/upper or e/lower
-M_VFIRST = 46  # 6: first time outside (s), nan if never
-M_EMIN = 52  # 6: min of e = actual - desired (rad, m)
-M_EMAX = 58  # 6: max of e
-M_V2_0 = 64  # the V2 diagnostic at t = 0 (BLF), nan otherwise
-NM = 65
+# the metric vector's layout is quadblf.results.table's (derived from its metric table)
 # running accumulators (scratch of the same run)
 A_SUM2 = 0  # 6: sum of squared scaled errors
 A_EFFORT = 6  # control effort so far

@@ -17,16 +17,24 @@ import hashlib
 import json
 import math
 import sys
+from pathlib import Path
 
 import numpy as np
 
 from quadblf import MAMBO, Backstepping, PlantSettings, SimSettings, simulate
 from quadblf.control import BLF, BLF_MAMBO_GAINS, MAMBO_LIMITS_GAINS, Adaptive
-from quadblf.model.disturbances import wind_series
 from quadblf.references import Circle, Helix, PaperTrajectory
 from quadblf.sim.batch import Run, simulate_batch
 
 SHORT = SimSettings(duration=6.0)
+
+# wind_series(6.0, mean_speed=2.0, direction=0.5, turbulence=True, seed=3), as made when
+# the golden values were recorded. The Dryden filter's discretisation (scipy.linalg.expm,
+# solve_discrete_lyapunov) runs on OpenBLAS, whose kernels differ in the last bit between
+# CPUs (OPENBLAS_CORETYPE=Haswell against SkylakeX: 2.8e-17 m/s here), which would change
+# this scenario's digest through its input alone: the input is kept, so that the digest
+# checks the simulator. tests/test_wind.py checks the generator.
+WIND = np.load(Path(__file__).with_name("wind_mean2_turbulent_seed3.npy"))
 
 
 def scenarios() -> dict:
@@ -62,7 +70,7 @@ def scenarios() -> dict:
             controller=Adaptive(gains=MAMBO_LIMITS_GAINS),
             plant=noisy,
             settings=SHORT,
-            wind=wind_series(6.0, mean_speed=2.0, direction=0.5, turbulence=True, seed=3),
+            wind=WIND,
         ),
         "blf_mambo_noise": dict(controller=BLF(gains=BLF_MAMBO_GAINS), plant=noisy, settings=SHORT),
     }

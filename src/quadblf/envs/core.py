@@ -25,6 +25,7 @@ from ..model.dynamics import PlantSettings, pack_plant
 from ..model.parameters import MAMBO, VehicleParams
 from ..model.wind import WindModel
 from ..references import PaperTrajectory, Reference
+from ..results import table as MT
 from ..results.online import ring_size
 from ..results.status import STATUS_OF_CODE, Status, event_quantity, status_message
 from ..sim.settings import SimSettings
@@ -230,6 +231,17 @@ class EnvSettings:
                 )
 
 
+_EPISODE_SO_FAR = tuple(MT.metric(n) for n in ("violations", "time_outside", "peak_ratio"))
+"""The per-axis metrics an env's ``info`` carries so far in the episode."""
+
+
+def _per_axis(m: MT.Metric, met: np.ndarray) -> dict[str, float | int]:
+    """One per-axis metric of a metric vector by axis (counts as int)."""
+    assert m.slot is not None
+    v = met[m.slot : m.slot + 6]
+    return {a: (int(x) if m.kind == "count" else float(x)) for a, x in zip(AXES, v, strict=True)}
+
+
 DRONES_PER_THREAD = 256
 """A call uses one thread per this many drones (at most numba's thread count): with
 fewer, waking the thread pool costs more than the work (0.06 ms a step of one drone
@@ -354,7 +366,7 @@ class Engine:
         self.S = np.zeros((n, K.NS))
         self.I = np.zeros((n, K.NI), dtype=np.int64)
         self.WK = np.zeros((n, K.NK, K.K_WIDTH))
-        self.MET = np.zeros((n, L.NM))
+        self.MET = np.zeros((n, MT.NM))
         self.ACC = np.zeros((n, L.NA))
         self.RING = np.zeros((n, 2, ring_size(0.0, self.dt)))
         self.OBS = np.zeros((n, K.NOBS))
@@ -453,9 +465,7 @@ class Engine:
             "rotor_speeds": self.S[i, K.S_WHELD : K.S_WHELD + 4].copy(),
             "rotor_out_of_range": int(self.I[i, K.I_MASK]),
             "noise_seed": int(self.P[i, L.P_NSEED]),
-            "violation_count": {a: int(met[L.M_VCOUNT + j]) for j, a in enumerate(AXES)},
-            "time_outside": {a: float(met[L.M_VTIME + j]) for j, a in enumerate(AXES)},
-            "peak_ratio": {a: float(met[L.M_VPEAK + j]) for j, a in enumerate(AXES)},
+            **{m.name: _per_axis(m, met) for m in _EPISODE_SO_FAR},
         }
         status = self.status(i)
         if status is not None:

@@ -15,6 +15,7 @@ import numpy as np
 from .._names import ANGLE_AXES, AXES
 from ..errors import ConfigError
 from ..model.constraints import PAPER_CONSTRAINTS, Constraints, constraint_violations, prop1_bound
+from .table import AXIS, METRICS
 
 if TYPE_CHECKING:  # pragma: no cover
     from .result import SimResult
@@ -255,14 +256,17 @@ def summary(
         }
     ct = convergence_time(result, tol=tol)
     mx = max_abs_error(result)
-    return {
+    cv = constraint_violations(result, constraints)
+    guards = guard_fractions(result)
+    values: dict[str, Any] = {
         "status": result.status.value,
-        "message": result.message,
+        "tracking": tracking_verdict(
+            result.status.value, result.t_end, ct, max(mx[a] for a in ("x", "y", "z"))
+        ),
         "t_end": result.t_end,
-        "event": result.event,
         "samples": int(result.t.size),
+        "projection_clips": result.projection_clips,
         "rmse": rmse(result, window=window),
-        "rmse_units": {"x": "m", "y": "m", "z": "m", "phi": "deg", "theta": "deg", "psi": "deg"},
         "max_abs_error": max_abs_error(result, window=window),
         "u1_peak": thrust_peak(result, window=window),
         "u1_min": float(np.min(result.u[_window_mask(result, window), 0])),
@@ -271,13 +275,68 @@ def summary(
         "control_effort": control_effort(result),
         "saturation_fraction": saturation_fraction(result),
         "convergence_time": ct,
-        "convergence_tol": tol,
-        "tracking": tracking_verdict(
-            result.status.value, result.t_end, ct, max(mx[a] for a in ("x", "y", "z"))
-        ),
-        "projection_clips": result.projection_clips,
-        **{f"{k}_fraction": v for k, v in guard_fractions(result).items()},
-        "constraints": constraints.to_dict(),
-        "constraint_violations": constraint_violations(result, constraints),
-        **({"prop1_bound": prop1_bound(result, constraints)} if "V2" in result.diagnostics else {}),
+        **{f"{k}_fraction": v for k, v in guards.items()},
+        **{
+            name: {a: cv[a][key] for a in AXES}
+            for name, key in (
+                ("violations", "count"),
+                ("time_outside", "time_outside"),
+                ("peak_ratio", "peak_ratio"),
+                ("first_violation", "first_time"),
+            )
+        },
     }
+    out = place_metrics(values)
+    out = _insert_after(out, "t_end", message=result.message, event=result.event)
+    out = _insert_after(out, "rmse", rmse_units=dict(RMSE_UNITS))
+    out = _insert_after(out, "convergence_time", convergence_tol=tol)
+    out["constraints"] = constraints.to_dict()
+    out["constraint_violations"] = out.pop("constraint_violations")  # after its bounds
+    for a in AXES:
+        out["constraint_violations"][a]["min_margin"] = cv[a]["min_margin"]
+    if "V2" in result.diagnostics:
+        out["prop1_bound"] = prop1_bound(result, constraints)
+    return out
+
+
+RMSE_UNITS = {"x": "m", "y": "m", "z": "m", "phi": "deg", "theta": "deg", "psi": "deg"}
+"""Units of the RMSE and the largest error of each axis (metres, degrees)."""
+
+
+def place_metrics(values: dict[str, Any]) -> dict[str, Any]:
+    """The nested dictionary of :func:`summary` from metric values by name.
+
+    Each value of ``values`` (a number, or a dict by axis for per-axis metrics)
+    goes where its entry of :data:`quadblf.results.table.METRICS` places it
+    (``violations`` -> ``constraint_violations[axis]["count"]``), in the table's
+    order; names the table does not place are refused.
+    """
+    out: dict[str, Any] = {}
+    for m in METRICS:
+        if m.name not in values:
+            continue
+        if m.place is None:
+            raise KeyError(f"the metric table places no {m.name!r} in a summary")
+        v = values[m.name]
+        for a in AXES if m.axes else ("",):
+            d = out
+            keys = [a if k == AXIS else k for k in m.place]
+            for k in keys[:-1]:
+                d = d.setdefault(k, {})
+            d[keys[-1]] = v[a] if m.axes else v
+    unknown = set(values) - {m.name for m in METRICS}
+    if unknown:
+        raise KeyError(f"not in the metric table: {sorted(unknown)}")
+    return out
+
+
+def _insert_after(d: dict[str, Any], key: str, **items: Any) -> dict[str, Any]:
+    """``d`` with ``items`` inserted after ``key`` (at the end if ``key`` is absent)."""
+    if key not in d:
+        return {**d, **items}
+    out: dict[str, Any] = {}
+    for k, v in d.items():
+        out[k] = v
+        if k == key:
+            out.update(items)
+    return out

@@ -21,7 +21,7 @@ conventions, for the run recorded at every step (``record_every = 1``):
 
 Sums are accumulated in time order, where NumPy sums pairwise; the two agree
 to rounding (relative differences of order 1e-13 over a 30 000-step run).
-Layout of the metric vector: ``M_*`` in :mod:`quadblf._layout`.
+Layout of the metric vector: :mod:`quadblf.results.table` (the ``M_*`` offsets).
 """
 
 from __future__ import annotations
@@ -32,6 +32,7 @@ import numpy as np
 
 from .. import _layout as L
 from .._compile.jit import inline_kernel, kernel
+from . import table as T
 
 __all__ = [
     "metrics_start",
@@ -67,19 +68,19 @@ def measure_nothing(*args: object) -> None:
 @kernel
 def metrics_start(met: np.ndarray, acc: np.ndarray) -> None:
     """Initialise a metric vector ``met`` (NM,) and its accumulators ``acc`` (NA,)."""
-    for i in range(L.NM):
+    for i in range(T.NM):
         met[i] = 0.0
     for i in range(L.NA):
         acc[i] = 0.0
     for a in range(6):
-        met[L.M_MAXERR + a] = 0.0
-        met[L.M_VPEAK + a] = -math.inf
-        met[L.M_VFIRST + a] = math.nan
-        met[L.M_EMIN + a] = math.inf
-        met[L.M_EMAX + a] = -math.inf
-    met[L.M_U1_PEAK] = -math.inf
-    met[L.M_U1_MIN] = math.inf
-    met[L.M_V2_0] = math.nan
+        met[T.M_MAXERR + a] = 0.0
+        met[T.M_VPEAK + a] = -math.inf
+        met[T.M_VFIRST + a] = math.nan
+        met[T.M_EMIN + a] = math.inf
+        met[T.M_EMAX + a] = -math.inf
+    met[T.M_U1_PEAK] = -math.inf
+    met[T.M_U1_MIN] = math.inf
+    met[T.M_V2_0] = math.nan
     acc[L.A_LAST_ABOVE] = -1.0
 
 
@@ -133,38 +134,38 @@ def metrics_row(
         acc[L.A_EFFORT] += acc[L.A_PREV_USQ] * dt_prev
         for a in range(6):
             if acc[L.A_PREV_OUT + a] != 0.0:
-                met[L.M_VTIME + a] += dt_prev
+                met[T.M_VTIME + a] += dt_prev
     else:
         if blf:
-            met[L.M_V2_0] = diag[L.D_V2]
+            met[T.M_V2_0] = diag[L.D_V2]
     for a in range(6):
         ea = e[a]
         se = ea * RAD2DEG if a < 3 else ea
         acc[L.A_SUM2 + a] += se * se
-        if abs(se) > met[L.M_MAXERR + a]:
-            met[L.M_MAXERR + a] = abs(se)
+        if abs(se) > met[T.M_MAXERR + a]:
+            met[T.M_MAXERR + a] = abs(se)
         # constraints act on e = actual - desired
         ec = -ea
         ratio = bound_ratio(ec, bounds[a], bounds[6 + a])
         outside = ratio >= 1.0
         if outside:
             if acc[L.A_PREV_OUT + a] == 0.0:
-                met[L.M_VCOUNT + a] += 1.0
-            if math.isnan(met[L.M_VFIRST + a]):
-                met[L.M_VFIRST + a] = t
+                met[T.M_VCOUNT + a] += 1.0
+            if math.isnan(met[T.M_VFIRST + a]):
+                met[T.M_VFIRST + a] = t
         acc[L.A_PREV_OUT + a] = 1.0 if outside else 0.0
-        if ratio > met[L.M_VPEAK + a]:
-            met[L.M_VPEAK + a] = ratio
-        if ec < met[L.M_EMIN + a]:
-            met[L.M_EMIN + a] = ec
-        if ec > met[L.M_EMAX + a]:
-            met[L.M_EMAX + a] = ec
+        if ratio > met[T.M_VPEAK + a]:
+            met[T.M_VPEAK + a] = ratio
+        if ec < met[T.M_EMIN + a]:
+            met[T.M_EMIN + a] = ec
+        if ec > met[T.M_EMAX + a]:
+            met[T.M_EMAX + a] = ec
     u1 = u_cmd[0]
-    if u1 > met[L.M_U1_PEAK]:
-        met[L.M_U1_PEAK] = u1
-    if u1 < met[L.M_U1_MIN]:
-        met[L.M_U1_MIN] = u1
-    met[L.M_U1_FINAL] = u1
+    if u1 > met[T.M_U1_PEAK]:
+        met[T.M_U1_PEAK] = u1
+    if u1 < met[T.M_U1_MIN]:
+        met[T.M_U1_MIN] = u1
+    met[T.M_U1_FINAL] = u1
     acc[L.A_PREV_USQ] = u_cmd[0] ** 2 + u_cmd[1] ** 2 + u_cmd[2] ** 2 + u_cmd[3] ** 2
     if mask != 0:
         acc[L.A_NSAT] += 1.0
@@ -182,7 +183,7 @@ def metrics_row(
     ring[1, slot] = u1
     acc[L.A_PREV_T2] = acc[L.A_PREV_T]
     acc[L.A_PREV_T] = t
-    met[L.M_SAMPLES] = i + 1
+    met[T.M_SAMPLES] = i + 1
 
 
 @kernel
@@ -199,41 +200,41 @@ def metrics_finish(
     clips: int,
 ) -> None:
     """Turn the accumulators into the metrics after the last row."""
-    n = int(met[L.M_SAMPLES])
-    met[L.M_STATUS] = status
-    met[L.M_CLIPS] = clips
+    n = int(met[T.M_SAMPLES])
+    met[T.M_STATUS] = status
+    met[T.M_CLIPS] = clips
     if status == L.ST_COMPLETED:
-        met[L.M_EV_TIME] = math.nan
-        met[L.M_EV_AXIS] = -1.0
-        met[L.M_EV_VALUE] = math.nan
+        met[T.M_EV_TIME] = math.nan
+        met[T.M_EV_AXIS] = -1.0
+        met[T.M_EV_VALUE] = math.nan
     else:
-        met[L.M_EV_TIME] = t_event
-        met[L.M_EV_AXIS] = ev_axis
-        met[L.M_EV_VALUE] = ev_value
+        met[T.M_EV_TIME] = t_event
+        met[T.M_EV_AXIS] = ev_axis
+        met[T.M_EV_VALUE] = ev_value
     if n == 0:
-        met[L.M_T_END] = t_event
-        for j in range(L.M_RMSE, L.NM):
+        met[T.M_T_END] = t_event
+        for j in range(T.M_MEASURED, T.NM):
             met[j] = math.nan
         return
     t_last = acc[L.A_PREV_T]
-    met[L.M_T_END] = t_last if status == L.ST_COMPLETED else t_event
+    met[T.M_T_END] = t_last if status == L.ST_COMPLETED else t_event
     for a in range(6):
-        met[L.M_RMSE + a] = math.sqrt(acc[L.A_SUM2 + a] / n)
+        met[T.M_RMSE + a] = math.sqrt(acc[L.A_SUM2 + a] / n)
         if acc[L.A_PREV_OUT + a] != 0.0:
             # the last row counts as long as the one before it (np.diff with append)
             gap = t_last - acc[L.A_PREV_T2] if n > 1 else 0.0
-            met[L.M_VTIME + a] += (t_last + gap) - t_last
-    met[L.M_EFFORT] = acc[L.A_EFFORT]
-    met[L.M_SATFRAC] = acc[L.A_NSAT] / n
-    met[L.M_GUARD] = acc[L.A_NGUARD] / n
-    met[L.M_TILTLIM] = acc[L.A_NTILT] / n
+            met[T.M_VTIME + a] += (t_last + gap) - t_last
+    met[T.M_EFFORT] = acc[L.A_EFFORT]
+    met[T.M_SATFRAC] = acc[L.A_NSAT] / n
+    met[T.M_GUARD] = acc[L.A_NGUARD] / n
+    met[T.M_TILTLIM] = acc[L.A_NTILT] / n
     last_above = int(acc[L.A_LAST_ABOVE])
     if last_above < 0:
-        met[L.M_CONV] = 0.0 * dt  # the first row's time
+        met[T.M_CONV] = 0.0 * dt  # the first row's time
     elif last_above == n - 1:
-        met[L.M_CONV] = math.nan
+        met[T.M_CONV] = math.nan
     else:
-        met[L.M_CONV] = (last_above + 1) * dt
+        met[T.M_CONV] = (last_above + 1) * dt
     # mean U1 over rows with t >= t_last - steady_last, oldest first
     n_ring = ring.shape[1]
     start = t_last - steady_last
@@ -245,4 +246,4 @@ def metrics_finish(
         if ring[0, slot] >= start:
             total += ring[1, slot]
             count += 1
-    met[L.M_U1_STEADY] = total / count
+    met[T.M_U1_STEADY] = total / count

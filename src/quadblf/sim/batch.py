@@ -32,8 +32,8 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass, field
-from typing import TYPE_CHECKING, Any
+from dataclasses import asdict, dataclass
+from typing import Any
 
 import numba
 import numpy as np
@@ -52,19 +52,15 @@ from ..model.constraints import PAPER_CONSTRAINTS, Constraints
 from ..model.dynamics import PlantSettings, pack_plant, paper_to_plant_state
 from ..model.parameters import MAMBO, VehicleParams
 from ..references import PaperTrajectory, Reference
-from ..results.metrics import tracking_verdict
+from ..results import table as MT
+from ..results.batch import BatchResult
 from ..results.result import SimResult, from_record
-from ..results.status import STATUS_OF_CODE, Status, event_quantity, status_message
 from .kernel import run_kernel, run_kernel_for
 from .settings import SimSettings
-
-if TYPE_CHECKING:  # pragma: no cover
-    import pandas as pd
 
 __all__ = [
     "Run",
     "BatchInputs",
-    "BatchResult",
     "simulate_batch",
     "simulate_arrays",
     "pack_runs",
@@ -603,375 +599,6 @@ def _groups(C: np.ndarray) -> list[tuple[type[Controller], np.ndarray]]:
 
 
 # ---------------------------------------------------------------------------
-# result
-# ---------------------------------------------------------------------------
-
-
-@dataclass
-class BatchResult:
-    """Per-run metrics of a batch, as arrays (one entry per run), plus recorded runs.
-
-    Each metric equals the corresponding entry of
-    :func:`quadblf.results.metrics.summary` of the single run recorded at every
-    step (see :mod:`quadblf.results.online`); :meth:`metrics` returns that
-    dictionary for one run. Axis arrays have shape ``(N, 6)`` with columns in
-    :data:`~quadblf.model.constraints.AXES` order (phi, theta, psi, z, x, y);
-    angles in degrees for ``rmse``/``max_abs_error``, in rad for the
-    constraint quantities (errors ``actual - desired``). ``nan`` stands for
-    "none" (no event, never outside, not converged).
-
-    Attributes
-    ----------
-    values : (N, NM)
-        All metrics, columns ``M_*`` of ``quadblf._layout``; the properties
-        below are views of it.
-    results : dict of int to SimResult
-        Time series of the recorded runs.
-    runs : list of Run or None
-        The runs, for batches built from :class:`Run` descriptions.
-    bounds : (N, 6, 2)
-        Constraint bounds of each run's metrics.
-    settings : dict
-        Integration settings, metric settings, threads and chunk size.
-    wall_time : float
-        Seconds spent in the compiled batch kernel.
-    """
-
-    values: np.ndarray
-    results: dict[int, SimResult]
-    runs: list[Run] | None
-    bounds: np.ndarray
-    settings: dict[str, Any] = field(default_factory=dict)
-    wall_time: float = 0.0
-
-    def __len__(self) -> int:
-        return int(self.values.shape[0])
-
-    def _m(self, j: int, width: int = 1) -> np.ndarray:
-        return self.values[:, j] if width == 1 else self.values[:, j : j + width]
-
-    def _count(self, j: int, width: int = 1) -> np.ndarray:
-        """A count metric as int64, or as float with NaN where a run measured nothing.
-
-        A run that ends at its first step has no samples and its counts are
-        missing (NaN in the kernel's metrics): casting NaN to int64 would give
-        -2^63, so such a batch keeps its counts as floats.
-        """
-        v = self._m(j, width)
-        return v.astype(np.int64) if np.all(np.isfinite(v)) else v.copy()
-
-    @property
-    def status_code(self) -> np.ndarray:
-        """``ST_*`` codes (N,) int."""
-        return self._m(L.M_STATUS).astype(np.int64)
-
-    @property
-    def status(self) -> np.ndarray:
-        """Status values (N,) of str (``Status.value``: ``"completed"``, ...)."""
-        names = np.array([STATUS_OF_CODE[c].value for c in sorted(STATUS_OF_CODE)])
-        return names[self.status_code]
-
-    @property
-    def success(self) -> np.ndarray:
-        """True where the run reached its final time (N,) bool."""
-        return self.status_code == L.ST_COMPLETED
-
-    @property
-    def t_end(self) -> np.ndarray:
-        """Time at which each run ended (s)."""
-        return self._m(L.M_T_END)
-
-    @property
-    def event_time(self) -> np.ndarray:
-        """Time of the early end (s); nan for completed runs."""
-        return self._m(L.M_EV_TIME)
-
-    @property
-    def event_value(self) -> np.ndarray:
-        """Offending value of the early end; nan for completed runs."""
-        return self._m(L.M_EV_VALUE)
-
-    @property
-    def event_quantity(self) -> np.ndarray:
-        """Offending quantity (str, ``""`` for completed runs), as ``SimResult.event``."""
-        codes = self.status_code
-        axes = self._m(L.M_EV_AXIS).astype(np.int64)
-        return np.array(
-            [
-                event_quantity(STATUS_OF_CODE[int(c)], int(a), self._state_names(i))
-                for i, (c, a) in enumerate(zip(codes, axes, strict=True))
-            ]
-        )
-
-    def _state_names(self, i: int) -> tuple[str, ...]:
-        """Run ``i``'s controller state names, when the batch was built from runs."""
-        return self.runs[i].controller.state_names() if self.runs is not None else ()
-
-    @property
-    def samples(self) -> np.ndarray:
-        """Number of steps measured (rows of the every-step record)."""
-        return self._count(L.M_SAMPLES)
-
-    @property
-    def projection_clips(self) -> np.ndarray:
-        """Controller-state components put back on their bounds (adaptive)."""
-        return self._count(L.M_CLIPS)
-
-    @property
-    def rmse(self) -> np.ndarray:
-        """RMS tracking error (N, 6): m for z, x, y; deg for phi, theta, psi."""
-        return self._m(L.M_RMSE, 6)
-
-    @property
-    def max_abs_error(self) -> np.ndarray:
-        """Max absolute tracking error (N, 6), units as :attr:`rmse`."""
-        return self._m(L.M_MAXERR, 6)
-
-    @property
-    def u1_peak(self) -> np.ndarray:
-        """Largest commanded U1 (N)."""
-        return self._m(L.M_U1_PEAK)
-
-    @property
-    def u1_min(self) -> np.ndarray:
-        """Smallest commanded U1 (N)."""
-        return self._m(L.M_U1_MIN)
-
-    @property
-    def u1_final(self) -> np.ndarray:
-        """Commanded U1 at the last step (N)."""
-        return self._m(L.M_U1_FINAL)
-
-    @property
-    def u1_steady(self) -> np.ndarray:
-        """Mean commanded U1 over the final ``steady_last`` seconds (N)."""
-        return self._m(L.M_U1_STEADY)
-
-    @property
-    def control_effort(self) -> np.ndarray:
-        """Integral of ``||u||^2 dt`` of the commanded input."""
-        return self._m(L.M_EFFORT)
-
-    @property
-    def saturation_fraction(self) -> np.ndarray:
-        """Fraction of steps with a rotor command outside its limits."""
-        return self._m(L.M_SATFRAC)
-
-    @property
-    def convergence_time(self) -> np.ndarray:
-        """Time after which the position error norm stays below ``tol`` (s); nan if never."""
-        return self._m(L.M_CONV)
-
-    @property
-    def thrust_guard_fraction(self) -> np.ndarray:
-        """Fraction of steps in which the thrust floor acted."""
-        return self._m(L.M_GUARD)
-
-    @property
-    def tilt_limited_fraction(self) -> np.ndarray:
-        """Fraction of steps in which the tilt-command limit acted."""
-        return self._m(L.M_TILTLIM)
-
-    @property
-    def violation_count(self) -> np.ndarray:
-        """Constraint excursions per axis (N, 6) int (float with NaN: see ``to_dataframe``)."""
-        return self._count(L.M_VCOUNT, 6)
-
-    @property
-    def time_outside(self) -> np.ndarray:
-        """Time spent outside the constraint bounds per axis (N, 6) s."""
-        return self._m(L.M_VTIME, 6)
-
-    @property
-    def peak_ratio(self) -> np.ndarray:
-        """Largest ``e/upper`` or ``e/lower`` per axis (N, 6); >= 1 means violated."""
-        return self._m(L.M_VPEAK, 6)
-
-    @property
-    def first_violation_time(self) -> np.ndarray:
-        """First time outside the bounds per axis (N, 6) s; nan if never."""
-        return self._m(L.M_VFIRST, 6)
-
-    @property
-    def error_min(self) -> np.ndarray:
-        """Smallest ``e = actual - desired`` per axis (N, 6) rad or m."""
-        return self._m(L.M_EMIN, 6)
-
-    @property
-    def error_max(self) -> np.ndarray:
-        """Largest ``e = actual - desired`` per axis (N, 6) rad or m."""
-        return self._m(L.M_EMAX, 6)
-
-    @property
-    def v2_initial(self) -> np.ndarray:
-        """The BLF's ``V2`` at t = 0 (N); nan for other controllers."""
-        return self._m(L.M_V2_0)
-
-    def result(self, i: int) -> SimResult:
-        """The :class:`SimResult` of recorded run ``i``."""
-        try:
-            return self.results[i]
-        except KeyError:
-            raise ConfigError(
-                "i", i, f"a recorded run ({sorted(self.results)[:10]}...); see record="
-            ) from None
-
-    def metrics(self, i: int) -> dict[str, Any]:
-        """Run ``i``'s metrics as :func:`quadblf.results.metrics.summary` returns them."""
-        v = self.values[i]
-        code = int(v[L.M_STATUS])
-        status = STATUS_OF_CODE[code]
-        t_end = float(v[L.M_T_END])
-        quantity = event_quantity(status, int(v[L.M_EV_AXIS]), self._state_names(i))
-        event: dict[str, Any] = {}
-        tilt = float(self.settings.get("simulation", {}).get("tilt_limit", math.nan))
-        value = float(v[L.M_EV_VALUE])
-        t_ev = t_end if status is Status.COMPLETED else float(v[L.M_EV_TIME])
-        message = status_message(status, t_ev, quantity, value, tilt)
-        if status is not Status.COMPLETED:
-            event = {"time": t_ev, "quantity": quantity, "value": value}
-        samples = int(v[L.M_SAMPLES])
-        out: dict[str, Any] = {
-            "status": status.value,
-            "message": message,
-            "t_end": t_end,
-            "event": event,
-            "samples": samples,
-        }
-        if samples == 0:
-            return out
-        b = self.bounds[i]
-        spec: dict[str, Any] = {}
-        for j, a in enumerate(AXES):
-            lo, hi = float(b[j, 0]), float(b[j, 1])
-            spec[a] = hi if lo == -hi else (lo, hi)
-        constraints = Constraints(**spec)
-        cv = {}
-        for j, a in enumerate(AXES):
-            peak = float(v[L.M_VPEAK + j])
-            first = float(v[L.M_VFIRST + j])
-            cv[a] = {
-                "count": int(v[L.M_VCOUNT + j]),
-                "time_outside": float(v[L.M_VTIME + j]),
-                "first_time": None if math.isnan(first) else first,
-                "peak_ratio": peak,
-                "min_margin": 1.0 - peak,
-            }
-        conv = float(v[L.M_CONV])
-        out.update(
-            {
-                "rmse": {a: float(v[L.M_RMSE + j]) for j, a in enumerate(AXES)},
-                "rmse_units": {
-                    "x": "m",
-                    "y": "m",
-                    "z": "m",
-                    "phi": "deg",
-                    "theta": "deg",
-                    "psi": "deg",
-                },  # fmt: skip
-                "max_abs_error": {a: float(v[L.M_MAXERR + j]) for j, a in enumerate(AXES)},
-                "u1_peak": float(v[L.M_U1_PEAK]),
-                "u1_min": float(v[L.M_U1_MIN]),
-                "u1_final": float(v[L.M_U1_FINAL]),
-                "u1_steady": float(v[L.M_U1_STEADY]),
-                "control_effort": float(v[L.M_EFFORT]),
-                "saturation_fraction": float(v[L.M_SATFRAC]),
-                "convergence_time": None if math.isnan(conv) else conv,
-                "convergence_tol": self.settings.get("tol", 0.05),
-                "tracking": str(self.tracking[i]),
-                "projection_clips": int(v[L.M_CLIPS]),
-                "thrust_guard_fraction": float(v[L.M_GUARD]),
-                "tilt_limited_fraction": float(v[L.M_TILTLIM]),
-                "constraints": constraints.to_dict(),
-                "constraint_violations": cv,
-            }
-        )
-        v20 = float(v[L.M_V2_0])
-        if not math.isnan(v20):
-            s = math.sqrt(1.0 - math.exp(-2.0 * v20))
-            p1: dict[str, Any] = {"V2_0": v20, "factor": s}
-            for j, a in enumerate(AXES):
-                lo, hi = float(b[j, 0]) * s, float(b[j, 1]) * s
-                emin, emax = float(v[L.M_EMIN + j]), float(v[L.M_EMAX + j])
-                p1[a] = {
-                    "bound": [lo, hi],
-                    "observed": [emin, emax],
-                    "holds": bool(emin >= lo and emax <= hi),
-                }
-            out["prop1_bound"] = p1
-        return out
-
-    @property
-    def tracking(self) -> np.ndarray:
-        """Tracking verdicts (N,) of str (:func:`quadblf.results.metrics.tracking_verdict`)."""
-        pos = [AXES.index(a) for a in ("x", "y", "z")]
-        worst = self.max_abs_error[:, pos].max(axis=1)
-        return np.array(
-            [
-                tracking_verdict(s, float(t), float(c), float(w))
-                for s, t, c, w in zip(
-                    self.status, self.t_end, self.convergence_time, worst, strict=True
-                )
-            ]
-        )
-
-    def columns(self) -> dict[str, np.ndarray]:
-        """The per-run metrics as named columns (the order of :meth:`to_dataframe`)."""
-        cols: dict[str, np.ndarray] = {
-            "status": self.status,
-            "tracking": self.tracking,
-            "t_end": self.t_end,
-            "event_time": self.event_time,
-            "event_quantity": self.event_quantity,
-            "event_value": self.event_value,
-            "samples": self.samples,
-        }
-        for j, a in enumerate(AXES):
-            cols[f"rmse_{a}"] = self.rmse[:, j]
-        for j, a in enumerate(AXES):
-            cols[f"max_abs_error_{a}"] = self.max_abs_error[:, j]
-        for name in (
-            "u1_peak",
-            "u1_min",
-            "u1_final",
-            "u1_steady",
-            "control_effort",
-            "saturation_fraction",
-            "convergence_time",
-            "thrust_guard_fraction",
-            "tilt_limited_fraction",
-            "projection_clips",
-        ):
-            cols[name] = getattr(self, name)
-        for j, a in enumerate(AXES):
-            cols[f"violations_{a}"] = self.violation_count[:, j]
-            cols[f"time_outside_{a}"] = self.time_outside[:, j]
-            cols[f"peak_ratio_{a}"] = self.peak_ratio[:, j]
-            cols[f"first_violation_{a}"] = self.first_violation_time[:, j]
-            cols[f"error_min_{a}"] = self.error_min[:, j]
-            cols[f"error_max_{a}"] = self.error_max[:, j]
-        cols["V2_0"] = self.v2_initial
-        return cols
-
-    def to_dataframe(self) -> pd.DataFrame:
-        """One row per run, the columns of :meth:`columns` (SI units; rmse angles in deg).
-
-        Count columns (``samples``, ``projection_clips``, ``violations_*``) are
-        int64; where a run measured nothing (it ended at its first step) they are
-        pandas' nullable ``Int64`` with the missing counts as ``<NA>``.
-        """
-        import pandas as pd
-
-        cols: dict[str, Any] = {}
-        for name, v in self.columns().items():
-            counted = name in _COUNT_COLUMNS or name.startswith("violations_")
-            cols[name] = pd.array(v, dtype="Int64") if counted and v.dtype.kind == "f" else v
-        return pd.DataFrame(cols)
-
-
-_COUNT_COLUMNS = ("samples", "projection_clips")
-
-# ---------------------------------------------------------------------------
 # entry points
 # ---------------------------------------------------------------------------
 
@@ -1124,7 +751,7 @@ def simulate_arrays(
             f"(this one needs {rec_bytes:.3g} B): record fewer runs or raise record_every",
         )
     recs = np.empty((max(n_recorded, 1), L.REC_XC + nxc_max, n_rows if n_recorded else 0))
-    met = np.empty((n, L.NM))
+    met = np.empty((n, MT.NM))
     n_rec = np.zeros(n, dtype=np.int64)
     B = np.ascontiguousarray(np.concatenate([bounds[:, :, 0], bounds[:, :, 1]], axis=1))
     tic = time.perf_counter()
@@ -1164,11 +791,13 @@ def simulate_arrays(
             assert run.plant is not None and run.reference is not None
             results[int(i)] = from_record(
                 recs[slot[i], : L.REC_XC + nxc, : n_rec[i]],
-                int(v[L.M_STATUS]),
-                float(v[L.M_EV_TIME]) if v[L.M_STATUS] != L.ST_COMPLETED else float(v[L.M_T_END]),
-                int(v[L.M_EV_AXIS]),
-                float(v[L.M_EV_VALUE]),
-                int(v[L.M_CLIPS]),
+                int(v[MT.M_STATUS]),
+                float(v[MT.M_EV_TIME])
+                if v[MT.M_STATUS] != L.ST_COMPLETED
+                else float(v[MT.M_T_END]),
+                int(v[MT.M_EV_AXIS]),
+                float(v[MT.M_EV_VALUE]),
+                int(v[MT.M_CLIPS]),
                 math.nan,
                 run.controller,
                 run.vehicle,

@@ -42,6 +42,7 @@ from .. import _layout as L
 from .._compile.cache import compiled
 from .._compile.specialize import instantiate
 from ..errors import BackendUnavailableError
+from ..results import table as MT
 from ..results.online import ring_size
 from .kernel import _CHUNK, _W_ROWS, _W_WIDTH, run_loop_for
 
@@ -65,7 +66,7 @@ THREADS_PER_BLOCK = 128
 _WR = _W_ROWS
 _WW = _W_WIDTH
 _NA = L.NA
-_NM = L.NM
+_NM = MT.NM
 _NP = L.NP
 _NC = L.NC
 _NR = L.NR
@@ -339,7 +340,7 @@ def simulate_groups(
     nbcuda = require_cuda()
     n_ring = int(ring_size(steady_last, dt))
     width = recs.shape[1]
-    per_run = 8.0 * (2 * n_ring + L.NP + L.NC + L.NR + y0.shape[1] + 12 + L.NM + 3)
+    per_run = 8.0 * (2 * n_ring + L.NP + L.NC + L.NR + y0.shape[1] + 12 + MT.NM + 3)
     per_run += 8.0 * 3 * wind.shape[1]
     chunk = _chunk_runs(nbcuda, chunk_size, per_run)
     for cls, index in groups:
@@ -362,7 +363,7 @@ def simulate_groups(
             else:
                 w = np.zeros((1, 1, 3))
                 li = np.full(m, -1, dtype=np.int64)
-            d_met = nbcuda.device_array((m, L.NM))
+            d_met = nbcuda.device_array((m, MT.NM))
             d_nrec = nbcuda.device_array(m, dtype=np.int64)
             d_ring = nbcuda.device_array((2, n_ring, m))
             blocks = math.ceil(m / THREADS_PER_BLOCK)

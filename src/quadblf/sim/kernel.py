@@ -39,6 +39,8 @@ from ..model.dynamics import (
 from ..references import reference_kernel
 from ..results.online import measure_nothing, metrics_finish, metrics_row, metrics_start, ring_size
 
+__all__ = ["run_kernel", "run_kernel_for", "single_loop_for", "run_loop_for", "work_arrays"]
+
 
 @kernel
 def _omega_r(y: np.ndarray, P: np.ndarray, w_held: np.ndarray) -> float:

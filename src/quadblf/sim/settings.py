@@ -11,6 +11,8 @@ from dataclasses import dataclass
 
 from ..errors import ConfigError, check_int, check_positive, check_range
 
+__all__ = ["SimSettings"]
+
 
 @dataclass(frozen=True)
 class SimSettings:

@@ -8,7 +8,6 @@ turbulence seed, and the measurement noise uses each run's drawn noise seed.
 
 from __future__ import annotations
 
-import math
 import re
 from collections.abc import Sequence
 from typing import Any
@@ -23,78 +22,25 @@ from ..errors import ConfigError
 from ..model.disturbances import WIND_DT, wind_series
 from ..model.dynamics import PlantSettings
 from ..model.parameters import MAMBO
+from ..results.table import missing_row, summary_row, sweep_columns
 from ..sim.batch import BatchInputs, Run, pack_runs, simulate_arrays
 from .spec import ControllerEntry, SweepSpec
 
 __all__ = ["metrics_for_runs", "metrics_for_scenarios", "METRIC_COLUMNS", "BACKENDS"]
 
 AXES = TABLE_AXES  # the order of the tables
-METRIC_COLUMNS = (
-    ("status", "t_end", "event_quantity")
-    + tuple(f"rmse_{a}" for a in AXES)
-    + tuple(f"max_{a}" for a in AXES)
-    + (
-        "u1_peak",
-        "u1_min",
-        "u1_final",
-        "u1_steady",
-        "control_effort",
-        "saturation_fraction",
-        "convergence_time",
-        "projection_clips",
-    )
-    + tuple(f"viol_count_{a}" for a in AXES)
-    + tuple(f"viol_time_{a}" for a in AXES)
-    + tuple(f"peak_ratio_{a}" for a in AXES)
-    + ("violations",)
-)
+METRIC_COLUMNS = sweep_columns(AXES)
+"""The metric columns of a sweep's rows (:func:`quadblf.results.table.sweep_columns`)."""
 
 
 def _row(s: dict[str, Any]) -> dict[str, Any]:
     """A results row from a metrics dictionary in :func:`quadblf.results.metrics.summary` form."""
-    nan = math.nan
-    row: dict[str, Any] = {
-        "status": s["status"],
-        "tracking": s.get("tracking", ""),
-        "t_end": s["t_end"],
-        "event_quantity": (s.get("event") or {}).get("quantity", ""),
-    }
-    for a in AXES:
-        row[f"rmse_{a}"] = s.get("rmse", {}).get(a, nan)
-        row[f"max_{a}"] = s.get("max_abs_error", {}).get(a, nan)
-    for k in (
-        "u1_peak",
-        "u1_min",
-        "u1_final",
-        "u1_steady",
-        "control_effort",
-        "saturation_fraction",
-    ):
-        row[k] = s.get(k, nan)
-    ct = s.get("convergence_time")
-    row["convergence_time"] = nan if ct is None else ct
-    row["projection_clips"] = s.get("projection_clips", 0)
-    cv = s.get("constraint_violations", {})
-    total = 0
-    for a in AXES:
-        va = cv.get(a, {"count": 0, "time_outside": 0.0, "peak_ratio": nan})
-        row[f"viol_count_{a}"] = va["count"]
-        row[f"viol_time_{a}"] = va["time_outside"]
-        row[f"peak_ratio_{a}"] = va["peak_ratio"]
-        total += va["count"]
-    row["violations"] = total
-    return row
+    return summary_row(s, AXES)
 
 
 def _refused(axis: str) -> dict[str, Any]:
     """A BLF run whose initial error lies outside a barrier: refused, recorded as such."""
-    row: dict[str, Any] = {c: math.nan for c in METRIC_COLUMNS}
-    row.update(
-        status="refused_start", t_end=0.0, event_quantity=axis, projection_clips=0, violations=0
-    )
-    for a in AXES:
-        row[f"viol_count_{a}"] = 0
-    return row
+    return missing_row(AXES, status="refused_start", t_end=0.0, event_quantity=axis)
 
 
 def _plant(spec: SweepSpec, draw: dict[str, Any]) -> PlantSettings:

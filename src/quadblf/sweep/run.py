@@ -28,6 +28,7 @@ import pandas as pd
 from .._names import STATE_NAMES, TABLE_AXES
 from ..errors import ConfigError, escape
 from ..files import ensure_dir, replace_atomic, to_jsonable, write_json
+from ..results.table import sweep_columns
 from .spec import SweepSpec, parse_sweep
 
 __all__ = ["draw_run", "simulate_chunk", "run_sweep", "collect", "sweep_fingerprint", "RESULT_KEYS"]
@@ -177,6 +178,8 @@ def _check_chunk(path: Path, spec: SweepSpec, fp: str) -> tuple[range | None, st
         df = table.to_pandas()
         if meta.get("digest") != _content_digest(df):
             return None, "its values differ from those written"
+        if not set(sweep_columns(TABLE_AXES)) <= set(df.columns):
+            return None, "written with other metric columns (an older quadblf)"
     except Exception as exc:  # any unreadable file is damaged, whatever pyarrow raises
         return None, escape(f"unreadable: {str(exc).splitlines()[0] if str(exc) else exc!r}")
     names = sorted(c.name for c in spec.controllers)

@@ -90,6 +90,7 @@ nav:
       - Simulation: api/simulation.md
       - Batches: api/batch.md
       - Controllers: api/control.md
+      - Slot names: api/layout.md
       - References: api/references.md
       - Vehicle and plant: api/model.md
       - Constraints and metrics: api/metrics.md

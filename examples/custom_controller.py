@@ -27,56 +27,69 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from quadblf import PlantSettings, SimSettings, simulate
-from quadblf import _layout as L
-from quadblf._compile.jit import kernel
-from quadblf.control import Backstepping, Controller, Gains, register
+from quadblf.control import Backstepping, Controller, Gains, law, register
+from quadblf.layout import command, controller, diagnostics, nominal, reference, state
 from quadblf.references import Circle
 from quadblf.sim.batch import Run, simulate_batch
 
-# where the gains sit in the controller vector C (after the shared part)
+# where the gains sit in the controller vector C (from the first slot of a controller's own)
 G_KP_XY, G_KD_XY, G_KP_Z, G_KD_Z, G_KP_ATT, G_KD_ATT, G_KP_YAW, G_KD_YAW = range(
-    L.C_EXTRA, L.C_EXTRA + 8
+    controller.EXTRA, controller.EXTRA + 8
 )
 
 
-@kernel
+@law
 def pd_hover_eval(C, t, x, xc, r, wr, u_held, at_sample, u_out, xcdot, diag):
     """The law: ``u_out = [U1, U2, U3, U4]`` from the state ``x`` and the reference ``r``.
 
-    ``C``: controller vector; ``t``: time (s); ``x``: paper-form state
-    ``[phi, phi', theta, theta', psi, psi', z, z', x, x', y, y']`` (z down);
-    ``xc``/``xcdot``: the controller's own states and their derivatives (none
-    here); ``r``: reference sample (``r[L.REF_X + k]``: k-th derivative of
-    x_d); ``wr``: rotor-speed imbalance; ``u_held``: the command held since
-    the last sample; ``at_sample``: True when the command is due; ``diag``:
-    diagnostics (``L.D_*``). Returns ``(code, axis, value)``.
+    ``C``: controller vector (``C[nominal.m]``: the law's nominal mass, ...);
+    ``t``: time (s); ``x``: paper-form state (``x[state.phi]`` ...
+    ``x[state.y_dot]``, z down); ``xc``/``xcdot``: the controller's own states
+    and their derivatives (none here); ``r``: reference sample
+    (``r[reference.x_ddot]``: the desired x acceleration); ``wr``: rotor-speed
+    imbalance; ``u_held``: the command held since the last sample;
+    ``at_sample``: True when the command is due; ``diag``: diagnostics
+    (``diag[diagnostics.phi_d]`` ...). Returns ``(code, axis, value)``.
     """
     if not at_sample:  # no states: nothing to do between samples
-        return L.CODE_OK, -1, 0.0
-    m = C[L.C_NOM + 0]
-    ix = C[L.C_NOM + 1]
-    iy = C[L.C_NOM + 2]
-    iz = C[L.C_NOM + 3]
-    g = C[L.C_NOM + 4]
-    ax = r[L.REF_X + 2] + C[G_KP_XY] * (r[L.REF_X] - x[8]) + C[G_KD_XY] * (r[L.REF_X + 1] - x[9])
-    ay = r[L.REF_Y + 2] + C[G_KP_XY] * (r[L.REF_Y] - x[10]) + C[G_KD_XY] * (r[L.REF_Y + 1] - x[11])
-    az = r[L.REF_Z + 2] + C[G_KP_Z] * (r[L.REF_Z] - x[6]) + C[G_KD_Z] * (r[L.REF_Z + 1] - x[7])
-    u1 = max(m * (g - az) / (math.cos(x[0]) * math.cos(x[2])), 0.0)
+        return controller.OK, -1, 0.0
+    m, g = C[nominal.m], C[nominal.g]
+    ix, iy, iz = C[nominal.Ix], C[nominal.Iy], C[nominal.Iz]
+    phi, theta, psi = x[state.phi], x[state.theta], x[state.psi]
+    # desired accelerations: PD on the position errors, the reference's acceleration ahead
+    ax = (
+        r[reference.x_ddot]
+        + C[G_KP_XY] * (r[reference.x] - x[state.x])
+        + C[G_KD_XY] * (r[reference.x_dot] - x[state.x_dot])
+    )
+    ay = (
+        r[reference.y_ddot]
+        + C[G_KP_XY] * (r[reference.y] - x[state.y])
+        + C[G_KD_XY] * (r[reference.y_dot] - x[state.y_dot])
+    )
+    az = (
+        r[reference.z_ddot]
+        + C[G_KP_Z] * (r[reference.z] - x[state.z])
+        + C[G_KD_Z] * (r[reference.z_dot] - x[state.z_dot])
+    )
+    u1 = max(m * (g - az) / (math.cos(phi) * math.cos(theta)), 0.0)
     # x'' = (U1/m)(theta c(psi) + phi s(psi)), y'' = (U1/m)(theta s(psi) - phi c(psi)) near hover
-    psi = x[4]
     s = m / max(u1, 1e-3)
-    lim = C[L.C_MAXTILT]
+    lim = C[controller.max_tilt]
     theta_d = min(max(s * (ax * math.cos(psi) + ay * math.sin(psi)), -lim), lim)
     phi_d = min(max(s * (ax * math.sin(psi) - ay * math.cos(psi)), -lim), lim)
-    u_out[0] = u1
-    u_out[1] = ix * (C[G_KP_ATT] * (phi_d - x[0]) - C[G_KD_ATT] * x[1])
-    u_out[2] = iy * (C[G_KP_ATT] * (theta_d - x[2]) - C[G_KD_ATT] * x[3])
-    u_out[3] = iz * (C[G_KP_YAW] * (r[L.REF_PSI] - psi) + C[G_KD_YAW] * (r[L.REF_PSI + 1] - x[5]))
-    diag[L.D_PHI_C] = phi_d
-    diag[L.D_THETA_C] = theta_d
-    diag[L.D_PHI_D] = phi_d
-    diag[L.D_THETA_D] = theta_d
-    return L.CODE_OK, -1, 0.0
+    u_out[command.U1] = u1
+    u_out[command.U2] = ix * (C[G_KP_ATT] * (phi_d - phi) - C[G_KD_ATT] * x[state.phi_dot])
+    u_out[command.U3] = iy * (C[G_KP_ATT] * (theta_d - theta) - C[G_KD_ATT] * x[state.theta_dot])
+    u_out[command.U4] = iz * (
+        C[G_KP_YAW] * (r[reference.psi] - psi)
+        + C[G_KD_YAW] * (r[reference.psi_dot] - x[state.psi_dot])
+    )
+    diag[diagnostics.phi_c] = phi_d
+    diag[diagnostics.theta_c] = theta_d
+    diag[diagnostics.phi_d] = phi_d
+    diag[diagnostics.theta_d] = theta_d
+    return controller.OK, -1, 0.0
 
 
 @dataclass(frozen=True)

@@ -100,6 +100,7 @@ LAYERS: tuple[tuple[str, ...], ...] = (
         "quadblf._names",
         "quadblf._text",
         "quadblf._layout",
+        "quadblf.layout",
         "quadblf._compile.jit",
         "quadblf._compile.specialize",
         "quadblf._compile.cache",

@@ -7,6 +7,8 @@ vectors whose layout is defined here and nowhere else. Module-level integers are
 compile-time constants for numba.
 """
 
+from .layout import controller, diagnostics, nominal, reference, state
+
 # --- plant vector P -------------------------------------------------------
 P_M = 0  # mass (kg)
 P_IX = 1  # inertia about body x (kg m^2)
@@ -37,7 +39,7 @@ MODEL_RIGID_BODY = 1
 # --- plant state ----------------------------------------------------------
 # paper order (eq. 4): phi, phi', theta, theta', psi, psi', z, z', x, x', y, y'
 # (with MODEL_RIGID_BODY, slots 1, 3, 5 hold the body rates p, q, r)
-NX = 12
+NX = state.N
 NW = 4  # motor states (rotor speeds, rad/s), used with motor lag
 NXP = NX + NW
 # event index of a non-finite control channel k: EV_CONTROL + k (above every
@@ -50,12 +52,12 @@ NR = 24
 # sample r: [x, x', x'', x''', x'''', y (5), z (5), psi, psi', psi'']
 # then [phi_r, phi_r', phi_r'', theta_r, theta_r', theta_r''] used when the attitude
 # reference comes from the reference itself (OuterLoopSettings.attitude_source)
-NREF = 24
-REF_X = 0
-REF_Y = 5
-REF_Z = 10
-REF_PSI = 15
-REF_ATT = 18
+NREF = reference.N
+REF_X = reference.x
+REF_Y = reference.y
+REF_Z = reference.z
+REF_PSI = reference.psi
+REF_ATT = reference.phi_r
 
 REF_HOVER = 0
 REF_STEP = 1
@@ -75,17 +77,17 @@ C_KIND = 0
 C_DERIV = 1  # 0: command filter; 1: neglect derivatives of phi_d, theta_d
 C_WN = 2  # command filter natural frequency (rad/s)
 C_ZETA = 3  # command filter damping
-C_MAXTILT = 4  # max commanded tilt (rad)
-C_U1MIN = 5  # floor on U1 used as divisor in the position loop (N)
+C_MAXTILT = controller.max_tilt  # max commanded tilt (rad)
+C_U1MIN = controller.u1_min  # floor on U1 used as divisor in the position loop (N)
 C_NXC = 6  # number of controller states
-C_NOM = 7  # nominal vehicle model: m, Ix, Iy, Iz, g, l, Jr  (7 values)
+C_NOM = nominal.FIRST  # nominal vehicle model: m, Ix, Iy, Iz, g, l, Jr  (7 values)
 C_K = 14  # gains k1..k12 (12 values)
 C_ATTSRC = 26  # 0: desired roll/pitch from the position loop; 1: from the reference
 C_NEEDS_PLANT = 27  # 1: the controller's state derivatives between samples need the plant state
 C_FILTER = 28  # 1: the controller's first four states are the command filter (outer.py)
 C_V2 = 29  # 1: the controller writes the BLF's V2 diagnostic (its value at t = 0 is a metric)
-C_EXTRA = 32  # controller-specific values
-NC = 96
+C_EXTRA = controller.EXTRA  # controller-specific values
+NC = controller.N
 
 # controller kinds (C[C_KIND]) are the registry's (quadblf.control.registry): the
 # built-in controllers declare theirs in their own modules
@@ -105,54 +107,31 @@ NXC_FILTER = 4
 NXC_MAX = 32
 
 # --- controller diagnostics ---------------------------------------------------
-DIAG_NAMES = (
-    "phi_c",
-    "theta_c",
-    "phi_d",
-    "phi_d_dot",
-    "phi_d_ddot",
-    "theta_d",
-    "theta_d_dot",
-    "theta_d_ddot",
-    "V_att",
-    "V_pos",
-    "thrust_guard",
-    "tilt_limited",
-    "V1",
-    "V2",
-    "margin_phi",
-    "margin_theta",
-    "margin_psi",
-    "margin_z",
-    "margin_x",
-    "margin_y",
-    "cphi_c_stheta_c",
-    "sphi_c",
-)
-ND = len(DIAG_NAMES)
-D_PHI_C = 0
-D_THETA_C = 1
-D_PHI_D = 2
-D_DPHI_D = 3
-D_DDPHI_D = 4
-D_THETA_D = 5
-D_DTHETA_D = 6
-D_DDTHETA_D = 7
-D_VATT = 8
-D_VPOS = 9
-D_GUARD = 10
-D_TILTLIM = 11
-D_V1 = 12
-D_V2 = 13
-D_MARGIN = 14  # six margins: phi, theta, psi, z, x, y
+DIAG_NAMES = diagnostics.NAMES
+ND = diagnostics.N
+D_PHI_C = diagnostics.phi_c
+D_THETA_C = diagnostics.theta_c
+D_PHI_D = diagnostics.phi_d
+D_DPHI_D = diagnostics.phi_d_dot
+D_DDPHI_D = diagnostics.phi_d_ddot
+D_THETA_D = diagnostics.theta_d
+D_DTHETA_D = diagnostics.theta_d_dot
+D_DDTHETA_D = diagnostics.theta_d_ddot
+D_VATT = diagnostics.V_att
+D_VPOS = diagnostics.V_pos
+D_GUARD = diagnostics.thrust_guard
+D_TILTLIM = diagnostics.tilt_limited
+D_V1 = diagnostics.V1
+D_V2 = diagnostics.V2
+D_MARGIN = diagnostics.margin_phi  # six margins: phi, theta, psi, z, x, y
 # c(phi_c) s(theta_c) and s(phi_c) of the held commanded attitude (adaptive: the x/y
 # estimate updates between samples); internal, listed by no controller's diagnostic_names
-D_CPSTC = 20
-D_SPC = 21
+D_CPSTC = diagnostics.cphi_c_stheta_c
+D_SPC = diagnostics.sphi_c
 
 # --- controller return codes -------------------------------------------------
-CODE_OK = 0
-CODE_BARRIER = 1  # an error reached its barrier; axis in the second return value
+CODE_OK = controller.OK
+CODE_BARRIER = controller.BARRIER  # an error reached its barrier; axis in the second return value
 
 # --- simulation status codes -------------------------------------------------
 ST_COMPLETED = 0

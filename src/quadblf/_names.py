@@ -1,26 +1,16 @@
 """Names shared by the whole package, defined once: states, axes, reference signals.
 
-Nothing here imports any other part of quadblf, so every module may import it.
+Nothing here imports any other part of quadblf but the public slot names
+(:mod:`quadblf.layout`), so every module may import it.
 """
 
 from __future__ import annotations
 
+from .layout import reference, state
+
 __all__ = ["STATE_NAMES", "AXES", "TABLE_AXES", "ANGLE_AXES", "REF_NAMES", "AXIS_UNITS"]
 
-STATE_NAMES = (
-    "phi",
-    "phi_dot",
-    "theta",
-    "theta_dot",
-    "psi",
-    "psi_dot",
-    "z",
-    "z_dot",
-    "x",
-    "x_dot",
-    "y",
-    "y_dot",
-)
+STATE_NAMES = state.NAMES
 """Paper state order (eq. 4); angles rad, rates rad/s, positions m (z down)."""
 
 AXES = ("phi", "theta", "psi", "z", "x", "y")
@@ -37,9 +27,8 @@ ANGLE_AXES = ("phi", "theta", "psi")
 AXIS_UNITS = {"phi": "rad", "theta": "rad", "psi": "rad", "z": "m", "x": "m", "y": "m"}
 """SI unit of each axis' error."""
 
-REF_NAMES = (
-    tuple(f"{a}_d{s}" for a in ("x", "y", "z") for s in ("", "_dot", "_ddot", "_dddot", "_ddddot"))
-    + ("psi_d", "psi_d_dot", "psi_d_ddot")
-    + tuple(f"{a}_r{s}" for a in ("phi", "theta") for s in ("", "_dot", "_ddot"))
+REF_NAMES = tuple(
+    n if n.startswith(("phi_r", "theta_r")) else n.replace("_", "_d_", 1) if "_" in n else n + "_d"
+    for n in reference.NAMES
 )
 """Names of the reference sample's 24 entries (``quadblf._layout`` ``REF_*``)."""

@@ -14,7 +14,7 @@ never the results or the simulators, which call the laws.
 from . import registry
 from .adaptive import MAMBO_LIMITS_GAINS, Adaptive, AdaptiveGains
 from .backstepping import Backstepping, BacksteppingGains
-from .base import CascadeGains, Controller, ControlOutput, Gains
+from .base import CascadeGains, Controller, ControlOutput, Gains, law
 from .blf import BLF, BLF_MAMBO_GAINS, BLFGains
 from .lqr import LQR, LQRGains
 from .outer import OuterLoopSettings
@@ -41,6 +41,7 @@ __all__ = [
     "Gains",
     "LQR",
     "LQRGains",
+    "law",
     "OuterLoopSettings",
     "PID",
     "PIDGains",

@@ -41,6 +41,7 @@ import numpy as np
 
 from .. import _layout as L
 from ..errors import ConfigError, check_finite, check_positive
+from ..layout import command, controller, diagnostics, nominal, reference, state
 from ..model.parameters import VehicleParams
 from .backstepping import channel_law
 from .base import CascadeGains, Controller
@@ -66,7 +67,7 @@ PARAMETER_NAMES = ("a1", "a3", "b1", "a4", "a6", "b2", "a7", "b3", "b_z", "b_x",
 B_NAMES = ("b1", "b2", "b3", "b_z", "b_x", "b_y")
 NPAR = len(PARAMETER_NAMES)
 XC_EST = L.NXC_FILTER  # estimates follow the four command-filter states
-E_GAMMA = L.C_EXTRA
+E_GAMMA = controller.EXTRA
 E_LO = E_GAMMA + NPAR
 E_HI = E_LO + NPAR
 E_DELTA = E_HI + NPAR
@@ -216,43 +217,69 @@ def adaptive_eval(
     the new command at a sample, the held command ``u_held`` and the held
     commanded attitude (``diag``, read only) at RK4 stages.
     """
-    g = C[L.C_NOM + 4]
+    g = C[nominal.g]
     k = gains_of(C)
     a1h, a3h, b1h, a4h, a6h, b2h, a7h, b3h, bzh, bxh, byh = _eleven(xc, XC_EST)
-    phi = x[0]
-    dphi = x[1]
-    th = x[2]
-    dth = x[3]
-    psi = x[4]
-    dpsi = x[5]
+    phi = x[state.phi]
+    dphi = x[state.phi_dot]
+    th = x[state.theta]
+    dth = x[state.theta_dot]
+    psi = x[state.psi]
+    dpsi = x[state.psi_dot]
     cc = math.cos(phi) * math.cos(th)
 
     # z (eq. 32 corrected, docs/paper-errata.md#adaptive-translation):
     # z'' = g + b_z w, w = -c(phi) c(theta) U1
-    vz, e7, e8 = channel_law(r[L.REF_Z], r[L.REF_Z + 1], r[L.REF_Z + 2], x[6], x[7], k[6], k[7])
+    vz, e7, e8 = channel_law(
+        r[reference.z],
+        r[reference.z_dot],
+        r[reference.z_ddot],
+        x[state.z],
+        x[state.z_dot],
+        k[6],
+        k[7],
+    )
     u1 = (g - vz) / (bzh * cc)
 
     # x, y (eqs. 33-34 as corrected): x'' = b_x U1 U_x
-    vx, e9, e10 = channel_law(r[L.REF_X], r[L.REF_X + 1], r[L.REF_X + 2], x[8], x[9], k[8], k[9])
+    vx, e9, e10 = channel_law(
+        r[reference.x],
+        r[reference.x_dot],
+        r[reference.x_ddot],
+        x[state.x],
+        x[state.x_dot],
+        k[8],
+        k[9],
+    )
     vy, e11, e12 = channel_law(
-        r[L.REF_Y], r[L.REF_Y + 1], r[L.REF_Y + 2], x[10], x[11], k[10], k[11]
+        r[reference.y],
+        r[reference.y_dot],
+        r[reference.y_ddot],
+        x[state.y],
+        x[state.y_dot],
+        k[10],
+        k[11],
     )
     u1g = u1
     guard = 0.0
-    if u1g < C[L.C_U1MIN]:
-        u1g = C[L.C_U1MIN]
+    if u1g < C[controller.u1_min]:
+        u1g = C[controller.u1_min]
         guard = 1.0
     ux = vx / (bxh * u1g)
     uy = vy / (byh * u1g)
-    psi_d = r[L.REF_PSI]
+    psi_d = r[reference.psi]
     if at_sample:
-        phi_c, theta_c, limited = attitude_command(ux, uy, psi_d, C[L.C_MAXTILT])
+        phi_c, theta_c, limited = attitude_command(ux, uy, psi_d, C[controller.max_tilt])
         cpstc = math.cos(phi_c) * math.sin(theta_c)
         spc = math.sin(phi_c)
     else:
         # between samples the commanded attitude is held (the simulator passes the sample's diag)
-        phi_c, theta_c, limited = diag[L.D_PHI_C], diag[L.D_THETA_C], diag[L.D_TILTLIM]
-        cpstc, spc = diag[L.D_CPSTC], diag[L.D_SPC]
+        phi_c, theta_c, limited = (
+            diag[diagnostics.phi_c],
+            diag[diagnostics.theta_c],
+            diag[diagnostics.tilt_limited],
+        )
+        cpstc, spc = diag[diagnostics.cphi_c_stheta_c], diag[diagnostics.sphi_c]
     # the virtual inputs actually commanded (after the tilt limit) drive the x/y estimates
     sp = math.sin(psi_d)
     cp = math.cos(psi_d)
@@ -263,16 +290,18 @@ def adaptive_eval(
     # attitude (eqs. 28, 30, 31)
     v2, e1, e2 = channel_law(ad[0], ad[1], ad[2], phi, dphi, k[0], k[1])
     v3, e3, e4 = channel_law(ad[3], ad[4], ad[5], th, dth, k[2], k[3])
-    v4, e5, e6 = channel_law(psi_d, r[L.REF_PSI + 1], r[L.REF_PSI + 2], psi, dpsi, k[4], k[5])
+    v4, e5, e6 = channel_law(
+        psi_d, r[reference.psi_dot], r[reference.psi_ddot], psi, dpsi, k[4], k[5]
+    )
     u2 = (v2 - a1h * dth * dpsi - a3h * dth * wr) / b1h
     u3 = (v3 - a4h * dphi * dpsi - a6h * dphi * wr) / b2h
     u4 = (v4 - a7h * dth * dphi) / b3h
 
     if at_sample:
-        u_out[0] = u1
-        u_out[1] = u2
-        u_out[2] = u3
-        u_out[3] = u4
+        u_out[command.U1] = u1
+        u_out[command.U2] = u2
+        u_out[command.U3] = u3
+        u_out[command.U4] = u4
         w1, w2, w3, w4 = u1, u2, u3, u4
     else:
         w1, w2, w3, w4 = u_held[0], u_held[1], u_held[2], u_held[3]
@@ -313,9 +342,9 @@ def adaptive_eval(
             guard,
             limited,
         )
-        diag[L.D_CPSTC] = cpstc
-        diag[L.D_SPC] = spc
-    return L.CODE_OK, -1, 0.0
+        diag[diagnostics.cphi_c_stheta_c] = cpstc
+        diag[diagnostics.sphi_c] = spc
+    return controller.OK, -1, 0.0
 
 
 @register

@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .. import _layout as L
+from ..layout import command, controller, nominal, reference, state
 from ..model.parameters import VehicleParams
 from .base import CascadeGains, Controller
 from .outer import attitude_command, desired_attitude, gains_of, write_outer_diagnostics
@@ -86,42 +87,64 @@ def backstepping_eval(
     ``code`` 0 (law defined) or 1 (an error reached its barrier: ``axis`` in
     phi, theta, psi, z, x, y order and the error ``value``).
     """
-    m = C[L.C_NOM + 0]
-    ix = C[L.C_NOM + 1]
-    iy = C[L.C_NOM + 2]
-    iz = C[L.C_NOM + 3]
-    g = C[L.C_NOM + 4]
-    jr = C[L.C_NOM + 6]
+    m = C[nominal.m]
+    ix = C[nominal.Ix]
+    iy = C[nominal.Iy]
+    iz = C[nominal.Iz]
+    g = C[nominal.g]
+    jr = C[nominal.Jr]
     k = gains_of(C)
-    phi = x[0]
-    dphi = x[1]
-    th = x[2]
-    dth = x[3]
-    psi = x[4]
-    dpsi = x[5]
+    phi = x[state.phi]
+    dphi = x[state.phi_dot]
+    th = x[state.theta]
+    dth = x[state.theta_dot]
+    psi = x[state.psi]
+    dpsi = x[state.psi_dot]
     cc = math.cos(phi) * math.cos(th)
 
     # altitude, section 4.2 (z down: z'' = g - U1 c(phi) c(theta) / m)
-    vz, e7, e8 = channel_law(r[L.REF_Z], r[L.REF_Z + 1], r[L.REF_Z + 2], x[6], x[7], k[6], k[7])
+    vz, e7, e8 = channel_law(
+        r[reference.z],
+        r[reference.z_dot],
+        r[reference.z_ddot],
+        x[state.z],
+        x[state.z_dot],
+        k[6],
+        k[7],
+    )
     u1 = m / cc * (g - vz)
 
     # position, the x/y laws of docs/paper-errata.md#backstepping: x'' = U_x U1 / m
-    vx, e9, e10 = channel_law(r[L.REF_X], r[L.REF_X + 1], r[L.REF_X + 2], x[8], x[9], k[8], k[9])
+    vx, e9, e10 = channel_law(
+        r[reference.x],
+        r[reference.x_dot],
+        r[reference.x_ddot],
+        x[state.x],
+        x[state.x_dot],
+        k[8],
+        k[9],
+    )
     vy, e11, e12 = channel_law(
-        r[L.REF_Y], r[L.REF_Y + 1], r[L.REF_Y + 2], x[10], x[11], k[10], k[11]
+        r[reference.y],
+        r[reference.y_dot],
+        r[reference.y_ddot],
+        x[state.y],
+        x[state.y_dot],
+        k[10],
+        k[11],
     )
     u1g = u1
     guard = 0.0
-    if u1g < C[L.C_U1MIN]:
-        u1g = C[L.C_U1MIN]
+    if u1g < C[controller.u1_min]:
+        u1g = C[controller.u1_min]
         guard = 1.0
     ux = m * vx / u1g
     uy = m * vy / u1g
-    psi_d = r[L.REF_PSI]
-    phi_c, theta_c, limited = attitude_command(ux, uy, psi_d, C[L.C_MAXTILT])
+    psi_d = r[reference.psi]
+    phi_c, theta_c, limited = attitude_command(ux, uy, psi_d, C[controller.max_tilt])
     ad = desired_attitude(C, xc, r, phi_c, theta_c, xcdot)
     if not at_sample:
-        return L.CODE_OK, -1, 0.0
+        return controller.OK, -1, 0.0
 
     # attitude, eq. (16) and section 4.2 (a_i, b_i of eq. 4 from the nominal model)
     a1 = (iy - iz) / ix
@@ -131,11 +154,13 @@ def backstepping_eval(
     a7 = (ix - iy) / iz
     v2, e1, e2 = channel_law(ad[0], ad[1], ad[2], phi, dphi, k[0], k[1])
     v3, e3, e4 = channel_law(ad[3], ad[4], ad[5], th, dth, k[2], k[3])
-    v4, e5, e6 = channel_law(psi_d, r[L.REF_PSI + 1], r[L.REF_PSI + 2], psi, dpsi, k[4], k[5])
-    u_out[0] = u1
-    u_out[1] = ix * (v2 - a1 * dth * dpsi - a3 * dth * wr)
-    u_out[2] = iy * (v3 - a4 * dphi * dpsi - a6 * dphi * wr)
-    u_out[3] = iz * (v4 - a7 * dth * dphi)
+    v4, e5, e6 = channel_law(
+        psi_d, r[reference.psi_dot], r[reference.psi_ddot], psi, dpsi, k[4], k[5]
+    )
+    u_out[command.U1] = u1
+    u_out[command.U2] = ix * (v2 - a1 * dth * dpsi - a3 * dth * wr)
+    u_out[command.U3] = iy * (v3 - a4 * dphi * dpsi - a6 * dphi * wr)
+    u_out[command.U4] = iz * (v4 - a7 * dth * dphi)
 
     write_outer_diagnostics(
         diag,
@@ -147,7 +172,7 @@ def backstepping_eval(
         guard,
         limited,
     )
-    return L.CODE_OK, -1, 0.0
+    return controller.OK, -1, 0.0
 
 
 @register

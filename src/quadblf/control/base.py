@@ -19,6 +19,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from .. import _layout as L
+from .._compile.jit import kernel
 from .._names import AXES, AXIS_UNITS
 from ..errors import ConfigError, check_positive
 from ..model.parameters import MAMBO, VehicleParams
@@ -26,7 +27,31 @@ from ..references import Reference, reference_kernel
 from .dispatch import Kernels, controller_kernels
 from .outer import OuterLoopSettings
 
-__all__ = ["Controller", "ControlOutput", "Gains", "CascadeGains"]
+__all__ = ["Controller", "ControlOutput", "Gains", "CascadeGains", "law"]
+
+
+def law(fn: Any) -> Any:
+    """Compile a controller's law (or its state-constraint hook) for quadblf's simulators.
+
+    ``numba.njit`` with the options of quadblf's own kernels: machine code cached
+    on disk (apart for each module the file is imported as), NumPy's error
+    model, no reference counting. The law indexes its arrays with the names of
+    :mod:`quadblf.layout` (``x[state.phi]``, ``r[reference.z_ddot]``,
+    ``u_out[command.U1]``), which numba compiles as constants.
+
+    Parameters
+    ----------
+    fn : callable
+        ``fn(C, t, x, xc, r, wr, u_held, at_sample, u_out, xcdot, diag) -> (code,
+        axis, value)`` (``docs/controllers.md``), or a hook ``fn(C, xc) -> int``.
+
+    Returns
+    -------
+    numba dispatcher
+        What ``Controller.law`` (or ``Controller.constrain``) takes.
+    """
+    return kernel(fn)
+
 
 FILTER_STATE_NAMES = ("phi_f", "phi_f_dot", "theta_f", "theta_f_dot")
 

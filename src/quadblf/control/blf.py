@@ -28,6 +28,7 @@ import numpy as np
 
 from .. import _layout as L
 from ..errors import ConfigError
+from ..layout import command, controller, diagnostics, nominal, reference, state
 from ..model.constraints import Constraints
 from ..model.parameters import VehicleParams
 from .base import CascadeGains, Controller
@@ -40,8 +41,8 @@ __all__ = ["BLF", "BLFGains", "BLF_MAMBO_GAINS", "blf_eval", "blf_channel"]
 from .._compile.jit import inline_kernel
 from .._compile.jit import kernel as jit
 
-E_LO = L.C_EXTRA
-E_HI = L.C_EXTRA + 6
+E_LO = controller.EXTRA
+E_HI = controller.EXTRA + 6
 
 
 @dataclass(frozen=True)
@@ -150,49 +151,73 @@ def blf_eval(
     At a sample, returns ``(CODE_BARRIER, axis, e)`` if an error has reached
     its barrier (axis in phi, theta, psi, z, x, y order), else ``(CODE_OK, -1, 0)``.
     """
-    m = C[L.C_NOM + 0]
-    ix = C[L.C_NOM + 1]
-    iy = C[L.C_NOM + 2]
-    iz = C[L.C_NOM + 3]
-    g = C[L.C_NOM + 4]
-    jr = C[L.C_NOM + 6]
+    m = C[nominal.m]
+    ix = C[nominal.Ix]
+    iy = C[nominal.Iy]
+    iz = C[nominal.Iz]
+    g = C[nominal.g]
+    jr = C[nominal.Jr]
     k = gains_of(C)
     lo = _six(C, E_LO)
     hi = _six(C, E_HI)
     position_loop = C[L.C_ATTSRC] == L.ATT_FROM_POSITION
-    phi = x[0]
-    dphi = x[1]
-    th = x[2]
-    dth = x[3]
-    psi = x[4]
-    dpsi = x[5]
+    phi = x[state.phi]
+    dphi = x[state.phi_dot]
+    th = x[state.theta]
+    dth = x[state.theta_dot]
+    psi = x[state.psi]
+    dpsi = x[state.psi_dot]
     cc = math.cos(phi) * math.cos(th)
 
     # z: eq. (43) with the gravity term restored (docs/paper-errata.md#blf-u1: the paper's
     # U1 omits g)
     v8, e7, e8, d7, kb7, _, _ = blf_channel(
-        x[6], x[7], r[L.REF_Z], r[L.REF_Z + 1], r[L.REF_Z + 2], lo[3], hi[3], k[6], k[7]
+        x[state.z],
+        x[state.z_dot],
+        r[reference.z],
+        r[reference.z_dot],
+        r[reference.z_ddot],
+        lo[3],
+        hi[3],
+        k[6],
+        k[7],
     )
     u1 = m / cc * (g - v8)
     # x, y: U_x = (m/U1)[-k10 e10 + alpha10' - e9/(eps9^2 - e9^2)]
     v10, e9, e10, d9, kb9, _, _ = blf_channel(
-        x[8], x[9], r[L.REF_X], r[L.REF_X + 1], r[L.REF_X + 2], lo[4], hi[4], k[8], k[9]
+        x[state.x],
+        x[state.x_dot],
+        r[reference.x],
+        r[reference.x_dot],
+        r[reference.x_ddot],
+        lo[4],
+        hi[4],
+        k[8],
+        k[9],
     )
     v12, e11, e12, d11, kb11, _, _ = blf_channel(
-        x[10], x[11], r[L.REF_Y], r[L.REF_Y + 1], r[L.REF_Y + 2], lo[5], hi[5], k[10], k[11]
+        x[state.y],
+        x[state.y_dot],
+        r[reference.y],
+        r[reference.y_dot],
+        r[reference.y_ddot],
+        lo[5],
+        hi[5],
+        k[10],
+        k[11],
     )
     u1g = u1
     guard = 0.0
-    if u1g < C[L.C_U1MIN]:
-        u1g = C[L.C_U1MIN]
+    if u1g < C[controller.u1_min]:
+        u1g = C[controller.u1_min]
         guard = 1.0
     ux = m * v10 / u1g
     uy = m * v12 / u1g
-    psi_d = r[L.REF_PSI]
-    phi_c, theta_c, limited = attitude_command(ux, uy, psi_d, C[L.C_MAXTILT])
+    psi_d = r[reference.psi]
+    phi_c, theta_c, limited = attitude_command(ux, uy, psi_d, C[controller.max_tilt])
     ad = desired_attitude(C, xc, r, phi_c, theta_c, xcdot)
     if not at_sample:
-        return L.CODE_OK, -1, 0.0
+        return controller.OK, -1, 0.0
 
     # attitude, eq. (43)
     v2, e1, e2, d1, kb1, _, _ = blf_channel(
@@ -200,33 +225,33 @@ def blf_eval(
     )
     v4, e3, e4, d3, kb3, _, _ = blf_channel(th, dth, ad[3], ad[4], ad[5], lo[1], hi[1], k[2], k[3])
     v6, e5, e6, d5, kb5, _, _ = blf_channel(
-        psi, dpsi, psi_d, r[L.REF_PSI + 1], r[L.REF_PSI + 2], lo[2], hi[2], k[4], k[5]
+        psi, dpsi, psi_d, r[reference.psi_dot], r[reference.psi_ddot], lo[2], hi[2], k[4], k[5]
     )
     # barrier check, in axis order phi, theta, psi, z, x, y
     if d1 <= 0.0:
-        return L.CODE_BARRIER, 0, e1
+        return controller.BARRIER, 0, e1
     if d3 <= 0.0:
-        return L.CODE_BARRIER, 1, e3
+        return controller.BARRIER, 1, e3
     if d5 <= 0.0:
-        return L.CODE_BARRIER, 2, e5
+        return controller.BARRIER, 2, e5
     if d7 <= 0.0:
-        return L.CODE_BARRIER, 3, e7
+        return controller.BARRIER, 3, e7
     if position_loop:
         if d9 <= 0.0:
-            return L.CODE_BARRIER, 4, e9
+            return controller.BARRIER, 4, e9
         if d11 <= 0.0:
-            return L.CODE_BARRIER, 5, e11
+            return controller.BARRIER, 5, e11
 
     a1 = (iy - iz) / ix
     a3 = -jr / ix
     a4 = (iz - ix) / iy
     a6 = jr / iy
     a7 = (ix - iy) / iz
-    u_out[0] = u1
+    u_out[command.U1] = u1
     # (e4 + alpha4) = theta', (e6 + alpha6) = psi', (e2 + alpha2) = phi'
-    u_out[1] = ix * (v2 - a1 * dth * dpsi - a3 * dth * wr)
-    u_out[2] = iy * (v4 - a4 * dphi * dpsi - a6 * dphi * wr)
-    u_out[3] = iz * (v6 - a7 * dth * dphi)
+    u_out[command.U2] = ix * (v2 - a1 * dth * dpsi - a3 * dth * wr)
+    u_out[command.U3] = iy * (v4 - a4 * dphi * dpsi - a6 * dphi * wr)
+    u_out[command.U4] = iz * (v6 - a7 * dth * dphi)
 
     v1_att = 0.5 * (math.log(kb1 * kb1 / d1) + math.log(kb3 * kb3 / d3) + math.log(kb5 * kb5 / d5))
     v1_pos = 0.5 * math.log(kb7 * kb7 / d7)
@@ -245,15 +270,15 @@ def blf_eval(
         guard,
         limited,
     )
-    diag[L.D_V1] = v1_att + v1_pos
-    diag[L.D_V2] = v1_att + v1_pos + v2_att + v2_pos
-    diag[L.D_MARGIN + 0] = 1.0 - abs(e1) / kb1
-    diag[L.D_MARGIN + 1] = 1.0 - abs(e3) / kb3
-    diag[L.D_MARGIN + 2] = 1.0 - abs(e5) / kb5
-    diag[L.D_MARGIN + 3] = 1.0 - abs(e7) / kb7
-    diag[L.D_MARGIN + 4] = 1.0 - abs(e9) / kb9
-    diag[L.D_MARGIN + 5] = 1.0 - abs(e11) / kb11
-    return L.CODE_OK, -1, 0.0
+    diag[diagnostics.V1] = v1_att + v1_pos
+    diag[diagnostics.V2] = v1_att + v1_pos + v2_att + v2_pos
+    diag[diagnostics.margin_phi + 0] = 1.0 - abs(e1) / kb1
+    diag[diagnostics.margin_phi + 1] = 1.0 - abs(e3) / kb3
+    diag[diagnostics.margin_phi + 2] = 1.0 - abs(e5) / kb5
+    diag[diagnostics.margin_phi + 3] = 1.0 - abs(e7) / kb7
+    diag[diagnostics.margin_phi + 4] = 1.0 - abs(e9) / kb9
+    diag[diagnostics.margin_phi + 5] = 1.0 - abs(e11) / kb11
+    return controller.OK, -1, 0.0
 
 
 @register

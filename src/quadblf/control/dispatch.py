@@ -24,6 +24,7 @@ from .. import _layout as L
 from .._compile.cache import compiled
 from .._compile.jit import inline_kernel, kernel
 from .._compile.specialize import instantiate, law_tag
+from ..layout import diagnostics
 from ..references import reference_kernel
 from .outer import filtered_attitude
 
@@ -94,7 +95,7 @@ def controller_eval(
     """
     if not at_sample and C[L.C_NEEDS_PLANT] == 0.0:
         if C[L.C_FILTER] != 0.0:
-            filtered_attitude(C, xc, diag[L.D_PHI_C], diag[L.D_THETA_C], xcdot)
+            filtered_attitude(C, xc, diag[diagnostics.phi_c], diag[diagnostics.theta_c], xcdot)
         return L.CODE_OK, -1, 0.0
     # ``not not``: a run-time bool, so that the law compiles once, not once for each literal
     # True (samples) and False (RK4 stages) its callers pass (numba specialises on literals)
@@ -155,8 +156,8 @@ def controller_start(
             diag[i] = 0.0
         code, axis, value = controller_eval(C, t0, x, xc, r, 0.0, u, True, u, xcdot, diag)
         if filtered and k == 0:
-            xc[L.XC_PHI_F] = diag[L.D_PHI_C]
-            xc[L.XC_THETA_F] = diag[L.D_THETA_C]
+            xc[L.XC_PHI_F] = diag[diagnostics.phi_c]
+            xc[L.XC_THETA_F] = diag[diagnostics.theta_c]
     return code, axis, value
 
 

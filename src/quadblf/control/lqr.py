@@ -60,6 +60,7 @@ import numpy as np
 
 from .. import _layout as L
 from .._compile.jit import inline_kernel, kernel
+from ..layout import command, controller, diagnostics, nominal, reference, state
 from ..model.parameters import VehicleParams
 from .base import Controller, Gains
 from .registry import register
@@ -68,7 +69,7 @@ from .tuned_presets import tuned_preset
 __all__ = ["LQR", "LQRGains", "MAMBO_LQR_GAINS", "hover_linearization", "lqr_gain", "lqr_eval"]
 
 
-E_K = L.C_EXTRA  # K, 4 x 12, row-major
+E_K = controller.EXTRA  # K, 4 x 12, row-major
 N_K = 48
 
 
@@ -199,33 +200,33 @@ def lqr_eval(
     derivatives into ``diag``. Returns ``(CODE_OK, -1, 0.0)``.
     """
     if not at_sample:
-        return L.CODE_OK, -1, 0.0
-    m = C[L.C_NOM + 0]
-    ix = C[L.C_NOM + 1]
-    iy = C[L.C_NOM + 2]
-    iz = C[L.C_NOM + 3]
-    g = C[L.C_NOM + 4]
-    phi = x[0]
-    th = x[2]
-    psi = x[4]
+        return controller.OK, -1, 0.0
+    m = C[nominal.m]
+    ix = C[nominal.Ix]
+    iy = C[nominal.Iy]
+    iz = C[nominal.Iz]
+    g = C[nominal.g]
+    phi = x[state.phi]
+    th = x[state.theta]
+    psi = x[state.psi]
     c = math.cos(psi)
     s = math.sin(psi)
 
     # horizontal errors (actual - reference) and reference derivatives in the yaw frame
-    ex = x[8] - r[L.REF_X]
-    ey = x[10] - r[L.REF_Y]
-    evx = x[9] - r[L.REF_X + 1]
-    evy = x[11] - r[L.REF_Y + 1]
+    ex = x[state.x] - r[reference.x]
+    ey = x[state.y] - r[reference.y]
+    evx = x[state.x_dot] - r[reference.x_dot]
+    evy = x[state.y_dot] - r[reference.y_dot]
     exb = c * ex + s * ey
     eyb = -s * ex + c * ey
     evxb = c * evx + s * evy
     evyb = -s * evx + c * evy
-    axb = c * r[L.REF_X + 2] + s * r[L.REF_Y + 2]
-    ayb = -s * r[L.REF_X + 2] + c * r[L.REF_Y + 2]
-    jxb = c * r[L.REF_X + 3] + s * r[L.REF_Y + 3]
-    jyb = -s * r[L.REF_X + 3] + c * r[L.REF_Y + 3]
-    sxb = c * r[L.REF_X + 4] + s * r[L.REF_Y + 4]
-    syb = -s * r[L.REF_X + 4] + c * r[L.REF_Y + 4]
+    axb = c * r[reference.x_ddot] + s * r[reference.y_ddot]
+    ayb = -s * r[reference.x_ddot] + c * r[reference.y_ddot]
+    jxb = c * r[reference.x_dddot] + s * r[reference.y_dddot]
+    jyb = -s * r[reference.x_dddot] + c * r[reference.y_dddot]
+    sxb = c * r[reference.x_ddddot] + s * r[reference.y_ddddot]
+    syb = -s * r[reference.x_ddddot] + c * r[reference.y_ddddot]
 
     # reference attitude of the linear model: x_b'' = g theta, y_b'' = -g phi
     th_r = axb / g
@@ -237,36 +238,36 @@ def lqr_eval(
 
     d = (
         phi - phi_r,
-        x[1] - dphi_r,
+        x[state.phi_dot] - dphi_r,
         th - th_r,
-        x[3] - dth_r,
-        psi - r[L.REF_PSI],
-        x[5] - r[L.REF_PSI + 1],
-        x[6] - r[L.REF_Z],
-        x[7] - r[L.REF_Z + 1],
+        x[state.theta_dot] - dth_r,
+        psi - r[reference.psi],
+        x[state.psi_dot] - r[reference.psi_dot],
+        x[state.z] - r[reference.z],
+        x[state.z_dot] - r[reference.z_dot],
         exb,
         evxb,
         eyb,
         evyb,
     )
     du1 = -_k_row(C, 0, d)
-    u1 = (m * (g - r[L.REF_Z + 2]) + du1) / (math.cos(phi) * math.cos(th))
+    u1 = (m * (g - r[reference.z_ddot]) + du1) / (math.cos(phi) * math.cos(th))
     if u1 < 0.0:
         u1 = 0.0
-    u_out[0] = u1
-    u_out[1] = ix * ddphi_r - _k_row(C, 1, d)
-    u_out[2] = iy * ddth_r - _k_row(C, 2, d)
-    u_out[3] = iz * r[L.REF_PSI + 2] - _k_row(C, 3, d)
+    u_out[command.U1] = u1
+    u_out[command.U2] = ix * ddphi_r - _k_row(C, 1, d)
+    u_out[command.U3] = iy * ddth_r - _k_row(C, 2, d)
+    u_out[command.U4] = iz * r[reference.psi_ddot] - _k_row(C, 3, d)
 
-    diag[L.D_PHI_C] = phi_r
-    diag[L.D_THETA_C] = th_r
-    diag[L.D_PHI_D] = phi_r
-    diag[L.D_DPHI_D] = dphi_r
-    diag[L.D_DDPHI_D] = ddphi_r
-    diag[L.D_THETA_D] = th_r
-    diag[L.D_DTHETA_D] = dth_r
-    diag[L.D_DDTHETA_D] = ddth_r
-    return L.CODE_OK, -1, 0.0
+    diag[diagnostics.phi_c] = phi_r
+    diag[diagnostics.theta_c] = th_r
+    diag[diagnostics.phi_d] = phi_r
+    diag[diagnostics.phi_d_dot] = dphi_r
+    diag[diagnostics.phi_d_ddot] = ddphi_r
+    diag[diagnostics.theta_d] = th_r
+    diag[diagnostics.theta_d_dot] = dth_r
+    diag[diagnostics.theta_d_ddot] = ddth_r
+    return controller.OK, -1, 0.0
 
 
 @register

@@ -25,6 +25,7 @@ import numpy as np
 
 from .. import _layout as L
 from ..errors import check_choice, check_positive, check_range
+from ..layout import controller, diagnostics
 
 __all__ = [
     "OuterLoopSettings",
@@ -107,8 +108,8 @@ class OuterLoopSettings:
         C[L.C_DERIV] = L.DERIV_FILTER if self.derivatives == "filter" else L.DERIV_NONE
         C[L.C_WN] = self.filter_omega
         C[L.C_ZETA] = self.filter_zeta
-        C[L.C_MAXTILT] = self.max_tilt
-        C[L.C_U1MIN] = self.thrust_floor
+        C[controller.max_tilt] = self.max_tilt
+        C[controller.u1_min] = self.thrust_floor
         C[L.C_ATTSRC] = (
             L.ATT_FROM_REFERENCE if self.attitude_source == "reference" else L.ATT_FROM_POSITION
         )
@@ -234,15 +235,15 @@ def write_outer_diagnostics(
 ) -> None:
     """The diagnostics every controller records at a sample: commanded and desired attitude
     (``ad`` from :func:`desired_attitude`), attitude and position Lyapunov values, guards."""
-    diag[L.D_PHI_C] = phi_c
-    diag[L.D_THETA_C] = theta_c
-    diag[L.D_PHI_D] = ad[0]
-    diag[L.D_DPHI_D] = ad[1]
-    diag[L.D_DDPHI_D] = ad[2]
-    diag[L.D_THETA_D] = ad[3]
-    diag[L.D_DTHETA_D] = ad[4]
-    diag[L.D_DDTHETA_D] = ad[5]
-    diag[L.D_VATT] = v_att
-    diag[L.D_VPOS] = v_pos
-    diag[L.D_GUARD] = guard
-    diag[L.D_TILTLIM] = limited
+    diag[diagnostics.phi_c] = phi_c
+    diag[diagnostics.theta_c] = theta_c
+    diag[diagnostics.phi_d] = ad[0]
+    diag[diagnostics.phi_d_dot] = ad[1]
+    diag[diagnostics.phi_d_ddot] = ad[2]
+    diag[diagnostics.theta_d] = ad[3]
+    diag[diagnostics.theta_d_dot] = ad[4]
+    diag[diagnostics.theta_d_ddot] = ad[5]
+    diag[diagnostics.V_att] = v_att
+    diag[diagnostics.V_pos] = v_pos
+    diag[diagnostics.thrust_guard] = guard
+    diag[diagnostics.tilt_limited] = limited

@@ -61,8 +61,8 @@ from typing import ClassVar
 
 import numpy as np
 
-from .. import _layout as L
 from .._compile.jit import inline_kernel, kernel
+from ..layout import command, controller, diagnostics, nominal, reference, state
 from ..model.parameters import VehicleParams
 from .base import Controller, Gains
 from .outer import attitude_command
@@ -83,20 +83,20 @@ XC_IPHI = 3
 XC_ITHETA = 4
 
 # gains in C[C_EXTRA:], in PIDGains' field order
-G_KP_XY = L.C_EXTRA + 0
-G_KI_XY = L.C_EXTRA + 1
-G_KD_XY = L.C_EXTRA + 2
-G_KP_Z = L.C_EXTRA + 3
-G_KI_Z = L.C_EXTRA + 4
-G_KD_Z = L.C_EXTRA + 5
-G_KP_ATT = L.C_EXTRA + 6
-G_KI_ATT = L.C_EXTRA + 7
-G_KD_ATT = L.C_EXTRA + 8
-G_KP_YAW = L.C_EXTRA + 9
-G_KD_YAW = L.C_EXTRA + 10
-G_I_XY_MAX = L.C_EXTRA + 11
-G_I_Z_MAX = L.C_EXTRA + 12
-G_I_ATT_MAX = L.C_EXTRA + 13
+G_KP_XY = controller.EXTRA + 0
+G_KI_XY = controller.EXTRA + 1
+G_KD_XY = controller.EXTRA + 2
+G_KP_Z = controller.EXTRA + 3
+G_KI_Z = controller.EXTRA + 4
+G_KD_Z = controller.EXTRA + 5
+G_KP_ATT = controller.EXTRA + 6
+G_KI_ATT = controller.EXTRA + 7
+G_KD_ATT = controller.EXTRA + 8
+G_KP_YAW = controller.EXTRA + 9
+G_KD_YAW = controller.EXTRA + 10
+G_I_XY_MAX = controller.EXTRA + 11
+G_I_Z_MAX = controller.EXTRA + 12
+G_I_ATT_MAX = controller.EXTRA + 13
 N_GAINS = 14
 
 
@@ -181,37 +181,52 @@ def pid_eval(
     (commanded = desired roll/pitch with zero derivatives, guards) into
     ``diag``. Returns ``(CODE_OK, -1, 0.0)``.
     """
-    m = C[L.C_NOM + 0]
-    ix = C[L.C_NOM + 1]
-    iy = C[L.C_NOM + 2]
-    iz = C[L.C_NOM + 3]
-    g = C[L.C_NOM + 4]
-    max_tilt = C[L.C_MAXTILT]
-    phi = x[0]
-    dphi = x[1]
-    th = x[2]
-    dth = x[3]
-    psi = x[4]
-    dpsi = x[5]
+    m = C[nominal.m]
+    ix = C[nominal.Ix]
+    iy = C[nominal.Iy]
+    iz = C[nominal.Iz]
+    g = C[nominal.g]
+    max_tilt = C[controller.max_tilt]
+    phi = x[state.phi]
+    dphi = x[state.phi_dot]
+    th = x[state.theta]
+    dth = x[state.theta_dot]
+    psi = x[state.psi]
+    dpsi = x[state.psi_dot]
 
     # position and altitude loops: errors desired - actual, D on the measured rate
-    ex = r[L.REF_X] - x[8]
-    ey = r[L.REF_Y] - x[10]
-    ez = r[L.REF_Z] - x[6]
+    ex = r[reference.x] - x[state.x]
+    ey = r[reference.y] - x[state.y]
+    ez = r[reference.z] - x[state.z]
     i_x = xc[XC_IX]
     i_y = xc[XC_IY]
     i_z = xc[XC_IZ]
     kp_xy = C[G_KP_XY]
     ki_xy = C[G_KI_XY]
     kd_xy = C[G_KD_XY]
-    ax = r[L.REF_X + 2] + kp_xy * ex + ki_xy * i_x + kd_xy * (r[L.REF_X + 1] - x[9])
-    ay = r[L.REF_Y + 2] + kp_xy * ey + ki_xy * i_y + kd_xy * (r[L.REF_Y + 1] - x[11])
-    az = r[L.REF_Z + 2] + C[G_KP_Z] * ez + C[G_KI_Z] * i_z + C[G_KD_Z] * (r[L.REF_Z + 1] - x[7])
+    ax = (
+        r[reference.x_ddot]
+        + kp_xy * ex
+        + ki_xy * i_x
+        + kd_xy * (r[reference.x_dot] - x[state.x_dot])
+    )
+    ay = (
+        r[reference.y_ddot]
+        + kp_xy * ey
+        + ki_xy * i_y
+        + kd_xy * (r[reference.y_dot] - x[state.y_dot])
+    )
+    az = (
+        r[reference.z_ddot]
+        + C[G_KP_Z] * ez
+        + C[G_KI_Z] * i_z
+        + C[G_KD_Z] * (r[reference.z_dot] - x[state.z_dot])
+    )
 
     # thrust direction along f = (a_x, a_y, g - a_z), tilt at most max_tilt
     fz = g - az
     guard = 0.0
-    fz_min = C[L.C_U1MIN] / m
+    fz_min = C[controller.u1_min] / m
     if fz < fz_min:
         fz = fz_min
         guard = 1.0
@@ -240,7 +255,7 @@ def pid_eval(
     xcdot[XC_IPHI] = _integrate(ephi, i_phi, att_max)
     xcdot[XC_ITHETA] = _integrate(eth, i_th, att_max)
     if not at_sample:
-        return L.CODE_OK, -1, 0.0
+        return controller.OK, -1, 0.0
 
     u1 = m * (g - az) / (math.cos(phi) * math.cos(th))
     if u1 < 0.0:
@@ -248,26 +263,26 @@ def pid_eval(
     kp_att = C[G_KP_ATT]
     ki_att = C[G_KI_ATT]
     kd_att = C[G_KD_ATT]
-    u_out[0] = u1
-    u_out[1] = ix * (kp_att * ephi + ki_att * i_phi - kd_att * dphi)
-    u_out[2] = iy * (kp_att * eth + ki_att * i_th - kd_att * dth)
-    u_out[3] = iz * (
-        C[G_KP_YAW] * (r[L.REF_PSI] - psi)
-        + C[G_KD_YAW] * (r[L.REF_PSI + 1] - dpsi)
-        + r[L.REF_PSI + 2]
+    u_out[command.U1] = u1
+    u_out[command.U2] = ix * (kp_att * ephi + ki_att * i_phi - kd_att * dphi)
+    u_out[command.U3] = iy * (kp_att * eth + ki_att * i_th - kd_att * dth)
+    u_out[command.U4] = iz * (
+        C[G_KP_YAW] * (r[reference.psi] - psi)
+        + C[G_KD_YAW] * (r[reference.psi_dot] - dpsi)
+        + r[reference.psi_ddot]
     )
 
-    diag[L.D_PHI_C] = phi_c
-    diag[L.D_THETA_C] = theta_c
-    diag[L.D_PHI_D] = phi_c
-    diag[L.D_DPHI_D] = 0.0
-    diag[L.D_DDPHI_D] = 0.0
-    diag[L.D_THETA_D] = theta_c
-    diag[L.D_DTHETA_D] = 0.0
-    diag[L.D_DDTHETA_D] = 0.0
-    diag[L.D_GUARD] = guard
-    diag[L.D_TILTLIM] = limited
-    return L.CODE_OK, -1, 0.0
+    diag[diagnostics.phi_c] = phi_c
+    diag[diagnostics.theta_c] = theta_c
+    diag[diagnostics.phi_d] = phi_c
+    diag[diagnostics.phi_d_dot] = 0.0
+    diag[diagnostics.phi_d_ddot] = 0.0
+    diag[diagnostics.theta_d] = theta_c
+    diag[diagnostics.theta_d_dot] = 0.0
+    diag[diagnostics.theta_d_ddot] = 0.0
+    diag[diagnostics.thrust_guard] = guard
+    diag[diagnostics.tilt_limited] = limited
+    return controller.OK, -1, 0.0
 
 
 # inlined: called with constant indices, which numba would compile a copy for, one per constant
@@ -333,7 +348,7 @@ class PID(Controller):
     gains: PIDGains = field(default_factory=PIDGains)
 
     def _pack_extra(self, C: np.ndarray, vehicle: VehicleParams) -> None:
-        C[L.C_EXTRA : L.C_EXTRA + N_GAINS] = self.gains.as_array()
+        C[controller.EXTRA : controller.EXTRA + N_GAINS] = self.gains.as_array()
 
     def diagnostic_names(self) -> tuple[str, ...]:
         return (

@@ -103,6 +103,7 @@ import numpy as np
 from .. import _layout as L
 from .._compile.jit import kernel
 from ..errors import ConfigError, check_choice
+from ..layout import command, controller, diagnostics, nominal, reference, state
 from ..model.dynamics import body_to_euler_rates, euler_to_body_rates
 from ..model.parameters import VehicleParams
 from .base import Controller, Gains
@@ -124,9 +125,9 @@ __all__ = [
     "ROT_PAPER",
 ]
 
-E_GAINS = L.C_EXTRA  # kx_xy, kx_z, kv_xy, kv_z, kR_xy, kR_z, kW_xy, kW_z
+E_GAINS = controller.EXTRA  # kx_xy, kx_z, kv_xy, kv_z, kR_xy, kR_z, kW_xy, kW_z
 N_GAINS = 8
-E_ROTATION = L.C_EXTRA + N_GAINS  # ROT_RIGID_BODY or ROT_PAPER: what Omega is
+E_ROTATION = controller.EXTRA + N_GAINS  # ROT_RIGID_BODY or ROT_PAPER: what Omega is
 ROT_RIGID_BODY = 0  # Omega = W(phi, theta)^-1 (phi', theta', psi'), the rigid body's body rates
 ROT_PAPER = 1  # Omega = (phi', theta', psi'): eq. (2) identifies body and Euler rates
 
@@ -289,12 +290,12 @@ def se3_law(C: np.ndarray, x: np.ndarray, r: np.ndarray, wr: float) -> tuple:
         the z-up frame (module docstring), ``omega`` the body rates, ``guard``
         and ``limited`` 0/1 flags.
     """
-    m = C[L.C_NOM + 0]
-    ix = C[L.C_NOM + 1]
-    iy = C[L.C_NOM + 2]
-    iz = C[L.C_NOM + 3]
-    g = C[L.C_NOM + 4]
-    jr = C[L.C_NOM + 6]
+    m = C[nominal.m]
+    ix = C[nominal.Ix]
+    iy = C[nominal.Iy]
+    iz = C[nominal.Iz]
+    g = C[nominal.g]
+    jr = C[nominal.Jr]
     kx_xy = C[E_GAINS + 0]
     kx_z = C[E_GAINS + 1]
     kv_xy = C[E_GAINS + 2]
@@ -308,8 +309,8 @@ def se3_law(C: np.ndarray, x: np.ndarray, r: np.ndarray, wr: float) -> tuple:
     Z = L.REF_Z
 
     # translational errors in the z-up frame p = (x, y, -z)
-    ex = (x[8] - r[X], x[10] - r[Y], -(x[6] - r[Z]))
-    ev = (x[9] - r[X + 1], x[11] - r[Y + 1], -(x[7] - r[Z + 1]))
+    ex = (x[state.x] - r[X], x[state.y] - r[Y], -(x[state.z] - r[Z]))
+    ev = (x[state.x_dot] - r[X + 1], x[state.y_dot] - r[Y + 1], -(x[state.z_dot] - r[Z + 1]))
     # desired force per unit mass (Lee et al.'s f, mass-normalised gains)
     a = (
         -kx_xy * ex[0] - kv_xy * ev[0] + r[X + 2],
@@ -323,12 +324,12 @@ def se3_law(C: np.ndarray, x: np.ndarray, r: np.ndarray, wr: float) -> tuple:
     guard = 0.0
     limited = 0.0
     az = a[2]
-    amin = C[L.C_U1MIN] / m
+    amin = C[controller.u1_min] / m
     if az < amin:
         az = amin
         guard = 1.0
     ah = math.sqrt(a[0] * a[0] + a[1] * a[1])
-    ahmax = az * math.tan(C[L.C_MAXTILT])
+    ahmax = az * math.tan(C[controller.max_tilt])
     scale = 1.0
     if ah > ahmax:
         scale = ahmax / ah
@@ -337,18 +338,23 @@ def se3_law(C: np.ndarray, x: np.ndarray, r: np.ndarray, wr: float) -> tuple:
         da = (0.0, 0.0, 0.0)
         dda = (0.0, 0.0, 0.0)
     b1d, b2d, b3d, wd, dwd = se3_desired_attitude(
-        (scale * a[0], scale * a[1], az), da, dda, r[L.REF_PSI], r[L.REF_PSI + 1], r[L.REF_PSI + 2]
+        (scale * a[0], scale * a[1], az),
+        da,
+        dda,
+        r[reference.psi],
+        r[reference.psi_dot],
+        r[reference.psi_ddot],
     )
 
     # attitude and body rates of the rigid body (ZYX)
-    phi = x[0]
-    th = x[2]
-    psi = x[4]
+    phi = x[state.phi]
+    th = x[state.theta]
+    psi = x[state.psi]
     b1, b2, b3 = rotation_columns(phi, th, psi)
     if C[E_ROTATION] == ROT_PAPER:
-        w = (x[1], x[3], x[5])
+        w = (x[state.phi_dot], x[state.theta_dot], x[state.psi_dot])
     else:
-        w = euler_to_body_rates(phi, th, x[1], x[3], x[5])
+        w = euler_to_body_rates(phi, th, x[state.phi_dot], x[state.theta_dot], x[state.psi_dot])
 
     # thrust: desired force projected on the body axis b3 (Lee et al.)
     f = m * _dot(a, b3)
@@ -399,28 +405,28 @@ def se3_eval(
     ``u_out = [U1, U2, U3, U4]`` and the diagnostics (module docstring).
     """
     if not at_sample:
-        return L.CODE_OK, -1, 0.0
+        return controller.OK, -1, 0.0
     u, ex, ev, er, ew, b1d, b2d, b3d, wd, dwd, w, guard, limited = se3_law(C, x, r, wr)
-    u_out[0] = u[0]
-    u_out[1] = u[1]
-    u_out[2] = u[2]
-    u_out[3] = u[3]
+    u_out[command.U1] = u[0]
+    u_out[command.U2] = u[1]
+    u_out[command.U3] = u[2]
+    u_out[command.U4] = u[3]
     phi_d, theta_d = _euler_of(b1d, b2d, b3d)
     dphi_d, dtheta_d, dpsi_d = body_to_euler_rates(phi_d, theta_d, wd[0], wd[1], wd[2])
     ddphi_d, ddtheta_d, _ = _euler_accelerations(phi_d, theta_d, dphi_d, dtheta_d, dpsi_d, dwd)
-    diag[L.D_PHI_C] = phi_d
-    diag[L.D_THETA_C] = theta_d
-    diag[L.D_PHI_D] = phi_d
-    diag[L.D_DPHI_D] = dphi_d
-    diag[L.D_DDPHI_D] = ddphi_d
-    diag[L.D_THETA_D] = theta_d
-    diag[L.D_DTHETA_D] = dtheta_d
-    diag[L.D_DDTHETA_D] = ddtheta_d
-    diag[L.D_VATT] = math.sqrt(_dot(er, er))
-    diag[L.D_VPOS] = 0.5 * (_dot(ex, ex) + _dot(ev, ev))
-    diag[L.D_GUARD] = guard
-    diag[L.D_TILTLIM] = limited
-    return L.CODE_OK, -1, 0.0
+    diag[diagnostics.phi_c] = phi_d
+    diag[diagnostics.theta_c] = theta_d
+    diag[diagnostics.phi_d] = phi_d
+    diag[diagnostics.phi_d_dot] = dphi_d
+    diag[diagnostics.phi_d_ddot] = ddphi_d
+    diag[diagnostics.theta_d] = theta_d
+    diag[diagnostics.theta_d_dot] = dtheta_d
+    diag[diagnostics.theta_d_ddot] = ddtheta_d
+    diag[diagnostics.V_att] = math.sqrt(_dot(er, er))
+    diag[diagnostics.V_pos] = 0.5 * (_dot(ex, ex) + _dot(ev, ev))
+    diag[diagnostics.thrust_guard] = guard
+    diag[diagnostics.tilt_limited] = limited
+    return controller.OK, -1, 0.0
 
 
 # ---------------------------------------------------------------------------

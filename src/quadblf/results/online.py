@@ -32,6 +32,7 @@ import numpy as np
 
 from .. import _layout as L
 from .._compile.jit import inline_kernel, kernel
+from ..layout import diagnostics, reference, state
 from . import table as T
 
 __all__ = [
@@ -98,12 +99,12 @@ def bound_ratio(e: float, lower: float, upper: float) -> float:
 def axis_errors(xm: np.ndarray, r: np.ndarray, diag: np.ndarray) -> tuple:
     """Errors ``desired - actual`` in AXES order (rad, m), as ``SimResult.tracking_error``."""
     return (
-        diag[L.D_PHI_D] - xm[0],
-        diag[L.D_THETA_D] - xm[2],
-        r[L.REF_PSI] - xm[4],
-        r[L.REF_Z] - xm[6],
-        r[L.REF_X] - xm[8],
-        r[L.REF_Y] - xm[10],
+        diag[diagnostics.phi_d] - xm[state.phi],
+        diag[diagnostics.theta_d] - xm[state.theta],
+        r[reference.psi] - xm[state.psi],
+        r[reference.z] - xm[state.z],
+        r[reference.x] - xm[state.x],
+        r[reference.y] - xm[state.y],
     )
 
 
@@ -137,7 +138,7 @@ def metrics_row(
                 met[T.M_VTIME + a] += dt_prev
     else:
         if blf:
-            met[T.M_V2_0] = diag[L.D_V2]
+            met[T.M_V2_0] = diag[diagnostics.V2]
     for a in range(6):
         ea = e[a]
         se = ea * RAD2DEG if a < 3 else ea
@@ -169,9 +170,9 @@ def metrics_row(
     acc[L.A_PREV_USQ] = u_cmd[0] ** 2 + u_cmd[1] ** 2 + u_cmd[2] ** 2 + u_cmd[3] ** 2
     if mask != 0:
         acc[L.A_NSAT] += 1.0
-    if diag[L.D_GUARD] > 0.0:
+    if diag[diagnostics.thrust_guard] > 0.0:
         acc[L.A_NGUARD] += 1.0
-    if diag[L.D_TILTLIM] > 0.0:
+    if diag[diagnostics.tilt_limited] > 0.0:
         acc[L.A_NTILT] += 1.0
     # position error norm over (x, y, z), as metrics.convergence_time sums it
     err = math.sqrt(e[4] ** 2 + e[5] ** 2 + e[3] ** 2)

@@ -693,6 +693,64 @@ def simulate_arrays(
     settings = settings or SimSettings()
     if not isinstance(settings, SimSettings):
         raise ConfigError("settings", settings, "a quadblf.SimSettings")
+    P, C, R, y0, bounds = _stacked(inputs)
+    n = P.shape[0]
+    groups = _validate(P, C, R, y0, bounds, settings.tilt_limit)
+    if backend == "cuda" and R.shape[1] > L.NR:  # the GPU kernel holds R in NR registers
+        raise ConfigError(
+            "R", R.shape, f"{L.NR} columns on backend 'cuda' (a table reference runs on 'cpu')"
+        )
+    wind, wind_index = _wind_inputs(inputs, P)
+    tol = check_positive("tol", tol, "m")
+    steady_last = check_positive("steady_last", steady_last, "s")
+    rec_every, n_threads = _check_counts(settings, record_every, threads, chunk_size)
+    if backend == "cpu":
+        kernels = [_batch_kernels(cls.kernels())["_batch_kernel"] for cls, _ in groups]
+    slot = _record_slots(record, n)
+    n_recorded = int(slot.max()) + 1
+    if n_recorded and runs is None:
+        raise ConfigError("record", record, "None unless the runs are given (runs=...)")
+    recs = _record_arrays(n_recorded, int(C[:, L.C_NXC].max()), settings, rec_every,
+                          max_record_bytes)  # fmt: skip
+    met, n_rec = np.empty((n, MT.NM)), np.zeros(n, dtype=np.int64)
+    B = np.ascontiguousarray(np.concatenate([bounds[:, :, 0], bounds[:, :, 1]], axis=1))
+    tic = time.perf_counter()
+    if backend == "cuda":
+        from .gpu import simulate_groups
+
+        simulate_groups(
+            groups, P, C, R, y0, B, wind, wind_index, dt=settings.dt, n_steps=settings.n_steps,
+            ctrl_every=settings.control_every, rec_every=rec_every,
+            tilt_limit=settings.tilt_limit, tol=tol, steady_last=steady_last, slot=slot,
+            recs=recs, met=met, n_rec=n_rec, chunk_size=chunk_size,
+        )  # fmt: skip
+    else:
+        s = settings
+        args = (s.dt, s.n_steps, s.control_every, rec_every, s.tilt_limit, tol, steady_last)
+        arrays = (P, C, R, y0, B, wind, wind_index)
+        _run_cpu(groups, kernels, (*arrays, *args), (slot, recs, met, n_rec), n_threads, chunk_size)
+    wall = time.perf_counter() - tic
+    results = _recorded_results(runs, slot, recs, met, n_rec, C, settings, rec_every)
+    return BatchResult(
+        values=met,
+        results=results,
+        runs=runs,
+        bounds=bounds,
+        settings={
+            "simulation": asdict(settings),
+            **dict(record_every=rec_every, tol=tol, steady_last=steady_last, backend=backend),
+            "threads": int(n_threads) if backend == "cpu" else None,
+            "chunk_size": None if chunk_size is None else int(chunk_size),
+        },
+        wall_time=wall,
+    )
+
+
+def _stacked(
+    inputs: BatchInputs,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """``P, C, R, y0, bounds`` of a batch as C-contiguous float stacks of one row per run
+    (``y0`` padded to :data:`NY` columns, bounds the paper's where not given)."""
     if not isinstance(inputs, BatchInputs):
         raise ConfigError("inputs", inputs, "a quadblf.sim.batch.BatchInputs")
     P = _as_stack("P", inputs.P, None, L.NP)
@@ -711,18 +769,53 @@ def simulate_arrays(
         bounds = np.ascontiguousarray(np.asarray(inputs.bounds, dtype=float))
     if bounds.shape != (n, 6, 2):
         raise ConfigError("bounds", bounds.shape, f"shape ({n}, 6, 2)")
-    groups = _validate(P, C, R, y0, bounds, settings.tilt_limit)
-    if backend == "cuda" and R.shape[1] > L.NR:  # the GPU kernel holds R in NR registers
+    return P, C, R, y0, bounds
+
+
+def _run_cpu(
+    groups: list[tuple[type[Controller], np.ndarray]],
+    kernels: list[Any],
+    inputs: tuple[Any, ...],
+    outputs: tuple[np.ndarray, ...],
+    n_threads: int,
+    chunk_size: int | None,
+) -> None:
+    """Each controller's runs through its batch kernel, on ``n_threads`` threads."""
+    old_threads = numba.get_num_threads()
+    try:
+        numba.set_num_threads(int(n_threads))
+        with numba.parallel_chunksize(1):  # dynamic scheduling of the chunks
+            for (_cls, index), batch_kernel in zip(groups, kernels, strict=True):
+                chunk = chunk_size or max(1, -(-index.size // (8 * int(n_threads))))
+                batch_kernel(*inputs, *outputs, int(chunk), index)
+    finally:
+        numba.set_num_threads(old_threads)
+
+
+def _record_arrays(
+    n_recorded: int, nxc_max: int, settings: SimSettings, rec_every: int, max_bytes: float
+) -> np.ndarray:
+    """The records of the recorded runs (refused before allocation beyond ``max_bytes``)."""
+    n_rows = settings.n_steps // rec_every + 1
+    rec_bytes = 8.0 * n_recorded * (L.REC_XC + nxc_max) * n_rows
+    if rec_bytes > max_bytes:
         raise ConfigError(
-            "R", R.shape, f"{L.NR} columns on backend 'cuda' (a table reference runs on 'cpu')"
+            "record",
+            f"{n_recorded} runs x {n_rows} rows",
+            f"a record below max_record_bytes = {max_bytes:.3g} B "
+            f"(this one needs {rec_bytes:.3g} B): record fewer runs or raise record_every",
         )
-    wind, wind_index = _wind_inputs(inputs, P)
-    tol = check_positive("tol", tol, "m")
-    steady_last = check_positive("steady_last", steady_last, "s")
+    return np.empty((max(n_recorded, 1), L.REC_XC + nxc_max, n_rows if n_recorded else 0))
+
+
+def _check_counts(
+    settings: SimSettings, record_every: Any, threads: Any, chunk_size: Any
+) -> tuple[int, int]:
+    """``record_every`` (default the settings') and ``threads`` (default all), checked, and
+    ``chunk_size`` (None or an integer >= 1)."""
     rec_every = settings.record_every if record_every is None else record_every
     if isinstance(rec_every, bool) or not isinstance(rec_every, int | np.integer) or rec_every < 1:
         raise ConfigError("record_every", rec_every, "an integer >= 1")
-    rec_every = int(rec_every)
     n_threads = _max_threads() if threads is None else threads
     if isinstance(n_threads, bool) or not isinstance(n_threads, int | np.integer):
         raise ConfigError("threads", threads, "an integer >= 1")
@@ -734,93 +827,45 @@ def simulate_arrays(
         or chunk_size < 1
     ):
         raise ConfigError("chunk_size", chunk_size, "an integer >= 1")
-    if backend == "cpu":
-        kernels = [_batch_kernels(cls.kernels())["_batch_kernel"] for cls, _ in groups]
-    slot = _record_slots(record, n)
-    n_recorded = int(slot.max()) + 1
-    if n_recorded and runs is None:
-        raise ConfigError("record", record, "None unless the runs are given (runs=...)")
-    n_rows = settings.n_steps // rec_every + 1
-    nxc_max = int(C[:, L.C_NXC].max())
-    rec_bytes = 8.0 * n_recorded * (L.REC_XC + nxc_max) * n_rows
-    if rec_bytes > max_record_bytes:
-        raise ConfigError(
-            "record",
-            f"{n_recorded} runs x {n_rows} rows",
-            f"a record below max_record_bytes = {max_record_bytes:.3g} B "
-            f"(this one needs {rec_bytes:.3g} B): record fewer runs or raise record_every",
-        )
-    recs = np.empty((max(n_recorded, 1), L.REC_XC + nxc_max, n_rows if n_recorded else 0))
-    met = np.empty((n, MT.NM))
-    n_rec = np.zeros(n, dtype=np.int64)
-    B = np.ascontiguousarray(np.concatenate([bounds[:, :, 0], bounds[:, :, 1]], axis=1))
-    tic = time.perf_counter()
-    if backend == "cuda":
-        from .gpu import simulate_groups
+    return int(rec_every), int(n_threads)
 
-        simulate_groups(
-            groups, P, C, R, y0, B, wind, wind_index, dt=settings.dt, n_steps=settings.n_steps,
-            ctrl_every=settings.control_every, rec_every=rec_every,
-            tilt_limit=settings.tilt_limit, tol=tol, steady_last=steady_last, slot=slot,
-            recs=recs, met=met, n_rec=n_rec, chunk_size=chunk_size,
-        )  # fmt: skip
-    else:
-        old_threads = numba.get_num_threads()
-        try:
-            numba.set_num_threads(int(n_threads))
-            with numba.parallel_chunksize(1):  # dynamic scheduling of the chunks
-                for (_cls, index), batch_kernel in zip(groups, kernels, strict=True):
-                    m = index.size
-                    chunk = chunk_size or max(1, -(-m // (8 * int(n_threads))))
-                    batch_kernel(
-                        P, C, R, y0, B, wind, wind_index, settings.dt, settings.n_steps,
-                        settings.control_every, rec_every, settings.tilt_limit, tol, steady_last,
-                        slot, recs, met, n_rec, int(chunk), index,
-                    )  # fmt: skip
-        finally:
-            numba.set_num_threads(old_threads)
-    wall = time.perf_counter() - tic
+
+def _recorded_results(
+    runs: Sequence[Run] | None,
+    slot: np.ndarray,
+    recs: np.ndarray,
+    met: np.ndarray,
+    n_rec: np.ndarray,
+    C: np.ndarray,
+    settings: SimSettings,
+    rec_every: int,
+) -> dict[int, SimResult]:
+    """The :class:`SimResult` of each recorded run, wrapping its record (no copy)."""
     results: dict[int, SimResult] = {}
-    if n_recorded:
-        assert runs is not None
-        rec_settings = SimSettings(**{**asdict(settings), "record_every": rec_every})
-        for i in np.nonzero(slot >= 0)[0]:
-            run = runs[int(i)]
-            nxc = int(C[i, L.C_NXC])
-            v = met[i]
-            assert run.plant is not None and run.reference is not None
-            results[int(i)] = from_record(
-                recs[slot[i], : L.REC_XC + nxc, : n_rec[i]],
-                int(v[MT.M_STATUS]),
-                float(v[MT.M_EV_TIME])
-                if v[MT.M_STATUS] != L.ST_COMPLETED
-                else float(v[MT.M_T_END]),
-                int(v[MT.M_EV_AXIS]),
-                float(v[MT.M_EV_VALUE]),
-                int(v[MT.M_CLIPS]),
-                math.nan,
-                run.controller,
-                run.vehicle,
-                run.plant,
-                run.reference,
-                rec_settings,
-            )
-    return BatchResult(
-        values=met,
-        results=results,
-        runs=runs,
-        bounds=bounds,
-        settings={
-            "simulation": asdict(settings),
-            "record_every": rec_every,
-            "tol": tol,
-            "steady_last": steady_last,
-            "threads": int(n_threads) if backend == "cpu" else None,
-            "chunk_size": None if chunk_size is None else int(chunk_size),
-            "backend": backend,
-        },
-        wall_time=wall,
-    )
+    if not np.any(slot >= 0):
+        return results
+    assert runs is not None
+    rec_settings = SimSettings(**{**asdict(settings), "record_every": rec_every})
+    for i in np.nonzero(slot >= 0)[0]:
+        run = runs[int(i)]
+        nxc = int(C[i, L.C_NXC])
+        v = met[i]
+        assert run.plant is not None and run.reference is not None
+        results[int(i)] = from_record(
+            recs[slot[i], : L.REC_XC + nxc, : n_rec[i]],
+            int(v[MT.M_STATUS]),
+            float(v[MT.M_EV_TIME]) if v[MT.M_STATUS] != L.ST_COMPLETED else float(v[MT.M_T_END]),
+            int(v[MT.M_EV_AXIS]),
+            float(v[MT.M_EV_VALUE]),
+            int(v[MT.M_CLIPS]),
+            math.nan,
+            run.controller,
+            run.vehicle,
+            run.plant,
+            run.reference,
+            rec_settings,
+        )
+    return results
 
 
 def simulate_batch(

@@ -96,6 +96,38 @@ def _check_wind(wind: Any, wind_dt: float, plant: PlantSettings) -> np.ndarray:
     return W
 
 
+def _check_x0(x0: Any, settings: SimSettings) -> np.ndarray:
+    """The initial paper-form state, checked (zeros for None)."""
+    x0 = np.zeros(L.NX) if x0 is None else np.asarray(x0, dtype=float)
+    if x0.shape != (L.NX,):
+        raise ConfigError("x0", x0.shape, "shape (12,)")
+    if not np.all(np.isfinite(x0)):
+        raise ConfigError("x0", x0.tolist(), "finite values")
+    if max(abs(x0[0]), abs(x0[2])) >= settings.tilt_limit:
+        raise ConfigError(
+            "x0", x0.tolist(), f"|phi|, |theta| < tilt_limit = {settings.tilt_limit:.4g} rad"
+        )
+    return x0
+
+
+def _initial_vector(
+    controller: Controller,
+    reference: Reference,
+    vehicle: VehicleParams,
+    P: np.ndarray,
+    x0: np.ndarray,
+) -> np.ndarray:
+    """The augmented state at t = 0: the plant's (in its own form), no motor states yet,
+    then the controller's (which may refuse the start: a BLF outside its barrier)."""
+    xc0 = controller.initial_state(x0, reference, vehicle)
+    y0 = np.zeros(L.NXP + xc0.size)
+    xp0 = np.empty(L.NX)
+    paper_to_plant_state(x0, P, xp0)
+    y0[: L.NX] = xp0
+    y0[L.NXP :] = xc0
+    return y0
+
+
 def simulate(
     controller: Controller,
     reference: Reference | None = None,
@@ -156,31 +188,15 @@ def simulate(
     _check_type("plant", plant, PlantSettings, "a PlantSettings")
     _check_type("settings", settings, SimSettings, "a SimSettings")
     cls = check_registered(controller)
-    if x0 is None:
-        x0 = np.zeros(L.NX)
-    x0 = np.asarray(x0, dtype=float)
-    if x0.shape != (L.NX,):
-        raise ConfigError("x0", x0.shape, "shape (12,)")
-    if not np.all(np.isfinite(x0)):
-        raise ConfigError("x0", x0.tolist(), "finite values")
-    if max(abs(x0[0]), abs(x0[2])) >= settings.tilt_limit:
-        raise ConfigError(
-            "x0", x0.tolist(), f"|phi|, |theta| < tilt_limit = {settings.tilt_limit:.4g} rad"
-        )
-
+    x0 = _check_x0(x0, settings)
     P = pack_plant(vehicle, plant)
     W = _check_wind(wind, wind_dt, plant)
     if wind is not None:
         P[L.P_WDT] = wind_dt
     C = controller.pack(vehicle)
     R = reference.pack()
-    xc0 = controller.initial_state(x0, reference, vehicle)
-    nxc = xc0.size
-    y0 = np.zeros(L.NXP + nxc)
-    xp0 = np.empty(L.NX)
-    paper_to_plant_state(x0, P, xp0)
-    y0[: L.NX] = xp0
-    y0[L.NXP :] = xc0
+    y0 = _initial_vector(controller, reference, vehicle, P, x0)
+    nxc = y0.size - L.NXP
     n_steps = settings.n_steps
     n_rec_max = check_record_size(controller, settings, max_record_bytes)
     # signal-major: each recorded signal is one contiguous row, handed out as a view

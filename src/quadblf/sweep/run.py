@@ -289,41 +289,11 @@ def run_sweep(
         ``backend="cuda"`` on a machine that cannot run it (before anything
         is written).
     """
-    from ..errors import check_choice
-    from ..sim.batch import BACKENDS
-
-    backend = check_choice("backend", backend, BACKENDS)
-    if backend == "cuda":
-        if scheduler is not None:
-            raise ConfigError(
-                "scheduler", scheduler, "None with backend='cuda' (the GPU runs in this process)"
-            )
-        from ..sim.gpu import require_cuda
-
-        require_cuda()
-        if chunk_size is None:
-            chunk_size = max(spec.chunk_size, GPU_CHUNK_SIZE)
+    backend, chunk_size = _check_backend(spec, backend, scheduler, chunk_size)
     out = Path(out)
     chunk_dir = out / "chunks"
-    meta_path = out / "sweep.json"
-    fp = sweep_fingerprint(spec)
     check_resumable(spec, out, resume=resume, backend=backend)
-    # a symbolic link planted at chunks/ or figures/ is refused, never followed
-    if (out / "figures").is_symlink():
-        ensure_dir(out / "figures", root=out)  # refuses it before anything is written
-    ensure_dir(chunk_dir, root=out)
-    write_json(
-        meta_path,
-        {
-            "name": spec.name,
-            "runs": spec.runs,
-            "seed": spec.seed,
-            "fingerprint": fp,
-            "backend": backend,
-            "controllers": [c.name for c in spec.controllers],
-            "source": spec.source,
-        },
-    )
+    _start_folder(spec, out, backend)
     done = _done_runs(chunk_dir, spec, notify=_stderr if progress else None)
     todo = [i for i in range(spec.runs) if i not in done]
     plan = _plan(todo, chunk_size or spec.chunk_size)
@@ -362,6 +332,46 @@ def run_sweep(
         )  # pragma: no cover
     _write_parquet_atomic(table, out / "results.parquet")
     return table
+
+
+def _check_backend(
+    spec: SweepSpec, backend: str, scheduler: str | None, chunk_size: int | None
+) -> tuple[str, int | None]:
+    """The backend, checked (a GPU present for ``"cuda"``), and the chunk size it needs."""
+    from ..errors import check_choice
+    from ..sim.batch import BACKENDS
+
+    backend = check_choice("backend", backend, BACKENDS)
+    if backend == "cuda":
+        if scheduler is not None:
+            raise ConfigError(
+                "scheduler", scheduler, "None with backend='cuda' (the GPU runs in this process)"
+            )
+        from ..sim.gpu import require_cuda
+
+        require_cuda()
+        if chunk_size is None:
+            chunk_size = max(spec.chunk_size, GPU_CHUNK_SIZE)
+    return backend, chunk_size
+
+
+def _start_folder(spec: SweepSpec, out: Path, backend: str) -> None:
+    """``chunks/`` made and ``sweep.json`` written (a planted link refused, never followed)."""
+    if (out / "figures").is_symlink():
+        ensure_dir(out / "figures", root=out)  # refuses it before anything is written
+    ensure_dir(out / "chunks", root=out)
+    write_json(
+        out / "sweep.json",
+        {
+            "name": spec.name,
+            "runs": spec.runs,
+            "seed": spec.seed,
+            "fingerprint": sweep_fingerprint(spec),
+            "backend": backend,
+            "controllers": [c.name for c in spec.controllers],
+            "source": spec.source,
+        },
+    )
 
 
 def _stderr(line: str) -> None:

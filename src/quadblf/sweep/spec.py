@@ -320,13 +320,47 @@ def parse_sweep(
         if key not in known:
             raise ConfigError(key, value, "a table among " + ", ".join(known))
 
-    def table(name: str) -> dict[str, Any]:
-        v = data.get(name, {})
-        if not isinstance(v, Mapping):
-            raise ConfigError(name, v, "a table")
-        return dict(v)
+    name, n_runs, n_seed, chunk, max_steps = _sweep_table(_table(data, "sweep"), runs, seed)
+    controllers = _controllers(data)
+    reference, plant, settings = _scenario(_table(data, "scenario"))
+    _check_work(n_runs, len(controllers), settings, max_steps)
+    uncertainty = _uncertainty(_table(data, "uncertainty"))
+    initial = _initial_state(_table(data, "initial_state"), settings)
+    wind = _wind(_table(data, "wind"))
+    noise = _noise(_table(data, "noise"))
+    constraints, tol = _metrics(_table(data, "metrics"))
+    return SweepSpec(
+        name=name,
+        runs=n_runs,
+        seed=n_seed,
+        chunk_size=chunk,
+        controllers=controllers,
+        reference=reference,
+        plant=plant,
+        settings=settings,
+        uncertainty=uncertainty,
+        initial_state=initial,
+        wind=wind,
+        noise=noise,
+        constraints=constraints,
+        convergence_tol=tol,
+        wind_enabled="wind" in data,
+        source=data,
+    )
 
-    sw = table("sweep")
+
+def _table(data: dict[str, Any], name: str) -> dict[str, Any]:
+    """Table ``name`` of a sweep file (empty when absent)."""
+    v = data.get(name, {})
+    if not isinstance(v, Mapping):
+        raise ConfigError(name, v, "a table")
+    return dict(v)
+
+
+def _sweep_table(
+    sw: dict[str, Any], runs: int | None, seed: int | None
+) -> tuple[str, int, int, int, int]:
+    """``[sweep]``: name, runs, seed, chunk size and step budget (plugins loaded)."""
     for key in sw:
         if key not in ("name", "runs", "seed", "chunk_size", "plugins", "max_steps"):
             raise ConfigError(
@@ -347,6 +381,11 @@ def parse_sweep(
     if not isinstance(name, str) or not name or not name.isprintable() or len(name) > 64:
         raise ConfigError("sweep.name", name, "a non-empty printable string of <= 64 characters")
 
+    return name, n_runs, n_seed, chunk, max_steps
+
+
+def _controllers(data: dict[str, Any]) -> tuple[ControllerEntry, ...]:
+    """``controllers = [...]``: distinct entries."""
     ctrl_list = data.get("controllers", ["backstepping", "adaptive", "blf"])
     if not isinstance(ctrl_list, list) or not ctrl_list:
         raise ConfigError("controllers", ctrl_list, "a non-empty list of controllers")
@@ -357,7 +396,11 @@ def parse_sweep(
             "controllers", names, "distinct names (set name = ... to tell them apart)"
         )
 
-    sc = table("scenario")
+    return controllers
+
+
+def _scenario(sc: dict[str, Any]) -> tuple[Reference, PlantSettings, SimSettings]:
+    """``[scenario]``: the reference, the plant and the integration settings."""
     allowed = (
         "duration",
         "dt",
@@ -384,12 +427,17 @@ def parse_sweep(
         dt=sc.get("dt", 1e-3),
         controller_rate=sc.get("controller_rate"),
     )
-    rows = n_runs * len(controllers)
+    return reference, plant, settings
+
+
+def _check_work(n_runs: int, n_controllers: int, settings: SimSettings, max_steps: int) -> None:
+    """Refuse a sweep over :data:`MAX_ROWS` rows or ``max_steps`` RK4 steps in all."""
+    rows = n_runs * n_controllers
     if rows > MAX_ROWS:
         raise ConfigError(
             "sweep.runs",
             n_runs,
-            f"at most {MAX_ROWS:.3g} rows of results (runs x {len(controllers)} controllers): "
+            f"at most {MAX_ROWS:.3g} rows of results (runs x {n_controllers} controllers): "
             "split the sweep into several with different seeds",
         )
     work = float(rows) * (settings.n_steps + 1)
@@ -398,11 +446,13 @@ def parse_sweep(
             "sweep.runs",
             n_runs,
             f"at most sweep.max_steps = {max_steps:.3g} RK4 steps in all, but runs x "
-            f"{len(controllers)} controllers x {settings.n_steps + 1} steps = {work:.3g}: "
+            f"{n_controllers} controllers x {settings.n_steps + 1} steps = {work:.3g}: "
             "fewer runs, a shorter scenario, or raise sweep.max_steps",
         )
 
-    unc = table("uncertainty")
+
+def _uncertainty(unc: dict[str, Any]) -> tuple[tuple[str, Distribution], ...]:
+    """``[uncertainty]``: bounded relative errors of vehicle parameters."""
     uncertainty = []
     for key in sorted(unc):
         if key not in UNCERTAIN:
@@ -423,7 +473,13 @@ def parse_sweep(
             )
         uncertainty.append((key, d))
 
-    init = table("initial_state")
+    return tuple(uncertainty)
+
+
+def _initial_state(
+    init: dict[str, Any], settings: SimSettings
+) -> tuple[tuple[str, Distribution], ...]:
+    """``[initial_state]``: distributions of initial states, inside the tilt limit."""
     initial = []
     for key in sorted(init):
         if key not in STATE_NAMES:
@@ -442,7 +498,11 @@ def parse_sweep(
                 )
         initial.append((key, dist))
 
-    w = table("wind")
+    return tuple(initial)
+
+
+def _wind(w: dict[str, Any]) -> WindSpec:
+    """``[wind]``: drag, mean wind, turbulence and gust."""
     wallowed = (
         "drag_area",
         "mean_speed",
@@ -484,14 +544,22 @@ def parse_sweep(
                 f"wind.{fname}", d.describe(), f"speeds of at most {MAX_WIND_SPEED:g} m/s"
             )
 
-    nz = table("noise")
+    return wind
+
+
+def _noise(nz: dict[str, Any]) -> tuple[tuple[str, float], ...]:
+    """``[noise]``: standard deviations of the measurement noise per state."""
     noise = []
     for key in sorted(nz):
         if key not in STATE_NAMES:
             raise ConfigError(f"noise.{key}", nz[key], "a state among " + ", ".join(STATE_NAMES))
         noise.append((key, check_positive(f"noise.{key}", nz[key], allow_zero=True)))
 
-    mt = table("metrics")
+    return tuple(noise)
+
+
+def _metrics(mt: dict[str, Any]) -> tuple[Constraints, float]:
+    """``[metrics]``: the bounds violations are counted against, the convergence tolerance."""
     for key in mt:
         if key not in ("convergence_tol", "constraints"):
             raise ConfigError(f"metrics.{key}", mt[key], "one of convergence_tol, constraints")
@@ -506,24 +574,7 @@ def parse_sweep(
     tol = check_positive("metrics.convergence_tol", mt.get("convergence_tol", 0.05), "m")
     if not math.isfinite(tol):
         raise ConfigError("metrics.convergence_tol", tol, "a finite number")
-    return SweepSpec(
-        name=name,
-        runs=n_runs,
-        seed=n_seed,
-        chunk_size=chunk,
-        controllers=controllers,
-        reference=reference,
-        plant=plant,
-        settings=settings,
-        uncertainty=tuple(uncertainty),
-        initial_state=tuple(initial),
-        wind=wind,
-        noise=tuple(noise),
-        constraints=constraints,
-        convergence_tol=tol,
-        wind_enabled="wind" in data,
-        source=data,
-    )
+    return constraints, tol
 
 
 def load_sweep(path: str | Path, *, runs: int | None = None, seed: int | None = None) -> SweepSpec:

@@ -418,7 +418,33 @@ def parse_tune(
             )
     searches = tuple(_search(n, _table(ct, n, "controllers."), f"controllers.{n}") for n in names)
 
-    ob = _table(data, "objective")
+    objective = _objective(_table(data, "objective"))
+
+    sc = _table(data, "scenario")
+    if "reference" in sc:
+        raise ConfigError("scenario.reference", sc["reference"], "references = [...] (a list)")
+    refs = _references(sc.pop("references", [{"type": "paper"}]), "scenario.references")
+    scenarios = _scenarios(data, sc, refs, runs, n_seed, name)
+
+    validation = _validation(data, sc, _table(data, "validation"), scenarios, n_seed, name)
+    return TuneSpec(
+        name=name,
+        optimizer=optimizer,
+        budget=n_budget,
+        population=population,
+        seed=n_seed,
+        sigma0=sigma0,
+        runs=runs,
+        searches=searches,
+        objective=objective,
+        scenarios=scenarios,
+        validation=validation,
+        source=source,
+    )
+
+
+def _objective(ob: dict[str, Any]) -> Objective:
+    """``[objective]``: RMSE weights per axis, effort and saturation weights, statistic."""
     _known(ob, "objective", ("rmse", "effort", "saturation", "statistic", "quantile"))
     rm = _table(ob, "rmse", "objective.")
     for k in rm:
@@ -445,14 +471,18 @@ def parse_tune(
         statistic=statistic,
         quantile=quantile,
     )
+    return objective
 
-    sc = _table(data, "scenario")
-    if "reference" in sc:
-        raise ConfigError("scenario.reference", sc["reference"], "references = [...] (a list)")
-    refs = _references(sc.pop("references", [{"type": "paper"}]), "scenario.references")
-    scenarios = _scenarios(data, sc, refs, runs, n_seed, name)
 
-    va = _table(data, "validation")
+def _validation(
+    data: dict[str, Any],
+    sc: dict[str, Any],
+    va: dict[str, Any],
+    scenarios: tuple[SweepSpec, ...],
+    n_seed: int,
+    name: str,
+) -> tuple[SweepSpec, ...]:
+    """``[validation]``: held-out references and fresh draws."""
     _known(va, "validation", ("references", "runs", "seed"))
     vrefs = _references(
         va.get("references", [{"type": "helix"}, {"type": "lemniscate"}, {"type": "step"}]),
@@ -473,20 +503,7 @@ def parse_tune(
                 vrefs[i],
                 "a reference the tuning does not use (held out)",
             )
-    return TuneSpec(
-        name=name,
-        optimizer=optimizer,
-        budget=n_budget,
-        population=population,
-        seed=n_seed,
-        sigma0=sigma0,
-        runs=runs,
-        searches=searches,
-        objective=objective,
-        scenarios=scenarios,
-        validation=validation,
-        source=source,
-    )
+    return validation
 
 
 def load_tune(

@@ -170,3 +170,45 @@ def test_constraints_table_applies_to_blf_and_to_the_evaluation(tmp_path):
     cfg.write_text("[constraints]\nz = [1.0, 2.0]\n")
     assert main(["simulate", "--config", str(cfg), "--out", str(tmp_path / "never")]) == 2
     assert not (tmp_path / "never").exists()
+
+
+def test_a_run_that_ends_early_exits_3_after_writing_its_files(tmp_path, capsys):
+    """The paper's adaptive gains from the origin onto the circle hit the tilt limit: exit
+    status 3, files written, and the summary says the RMSE covers less than asked for."""
+    from quadblf.cli import EXIT_RUN_FAILED
+
+    out = tmp_path / "adaptive"
+    argv = ["simulate", "--controller", "adaptive", "--gains", "paper", "--trajectory", "circle"]
+    argv += ["--start", "origin", "--duration", "6", "--timeseries", "none", "--out", str(out)]
+    rc = main(argv)
+    assert rc == EXIT_RUN_FAILED == 3
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["status"] == "tilt_limit" and m["t_end"] < 6.0
+    w = m["rmse_window"]
+    assert w["short"] is True and w["to"] == pytest.approx(m["t_end"]) and w["asked"] == 6.0
+    text = capsys.readouterr().out
+    assert "of the 6 s asked for: the run ended early" in text
+    # a run that completes exits 0 and says nothing of the window
+    rc = main(
+        ["simulate", "--duration", "2", "--timeseries", "none", "--out", str(tmp_path / "ok")]
+    )
+    m = json.loads((tmp_path / "ok" / "metrics.json").read_text())
+    assert rc == 0 and m["rmse_window"] == {"from": 0.0, "to": 2.0, "asked": 2.0, "short": False}
+    assert "ended early" not in capsys.readouterr().out
+
+
+def test_a_gains_file_names_the_controller_unless_one_is_given(tmp_path, capsys):
+    f = tmp_path / "mine.toml"
+    f.write_text('controller = "blf"\npreset = "mambo"\n[gains]\nk1 = 30.0\n')
+    out = tmp_path / "o"
+    rc = main(["simulate", "--gains", str(f), "--duration", "1", "--timeseries", "none",
+               "--out", str(out)])  # fmt: skip
+    m = json.loads((out / "metrics.json").read_text())
+    assert rc == 0 and m["settings"]["controller"]["controller"] == "blf"
+    assert m["settings"]["controller"]["gains"]["k1"] == 30.0
+    # another controller given: refused in one line, nothing written
+    capsys.readouterr()
+    rc = main(["simulate", "--controller", "pid", "--gains", str(f), "--out", str(tmp_path / "p")])
+    err = capsys.readouterr().err
+    assert rc == 2 and len(err.strip().splitlines()) == 1 and "controller" in err
+    assert not (tmp_path / "p").exists()

@@ -7,6 +7,9 @@ Every failure is one line on stderr:
 * a bad output folder (a file, not writable, a symbolic link planted inside
   it; found before anything is computed) or an error of the system while
   working (a full disk, a permission refused): exit status 1, naming the path;
+* a run that ended early or diverged (``quadblf simulate``: its status is not
+  ``completed``, or its tracking verdict is ``diverged``): exit status 3, after
+  its files and summary are written (:data:`EXIT_RUN_FAILED`);
 * Ctrl-C: exit status 130;
 * a closed standard output (``quadblf ... | head``): quiet, exit status 141
   (as a shell reports a SIGPIPE).
@@ -25,7 +28,12 @@ from ._text import format_table
 from .errors import ConfigError, OutputFolderError, escape
 from .files import check_output_dir
 
-__all__ = ["main", "format_table"]
+__all__ = ["main", "format_table", "EXIT_RUN_FAILED"]
+
+EXIT_RUN_FAILED = 3
+"""Exit status of ``quadblf simulate`` for a run that did not complete (``tilt_limit``,
+``barrier_left``, ``non_finite``) or whose tracking verdict is ``diverged``: a script
+can tell a crash from a flight without reading ``metrics.json``."""
 
 
 def _summary_text(metrics: dict[str, Any], name: str, gains: str = "") -> str:
@@ -54,10 +62,19 @@ def _summary_text(metrics: dict[str, Any], name: str, gains: str = "") -> str:
     if completed:
         u1 += f", mean over the last second {metrics.get('u1_steady', nan):.4g} N"
     tracking = metrics.get("tracking", "")
+    window = metrics.get("rmse_window", {})
     lines = [
         f"{name}{f' ({gains})' if gains else ''}: {metrics['status']} ({metrics['message']}); "
         f"tracking: {tracking.replace('_', ' ')}",
         format_table(["axis", "unit", "rmse", "max |e|"], rows),
+        *(
+            [
+                f"the RMSE covers {window['from']:.4g} to {window['to']:.4g} s of the "
+                f"{window['asked']:.4g} s asked for: the run ended early"
+            ]
+            if window.get("short")
+            else []
+        ),
         u1,
         f"convergence time ({metrics.get('convergence_tol', 0)} m): "
         + (
@@ -111,7 +128,8 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     suffix = "parquet" if args.timeseries == "compact" else args.timeseries
     files = [] if args.timeseries == "none" else [str(out / f"timeseries.{suffix}")]
     print(f"wrote {' and '.join([*files, str(out / 'metrics.json')])}")
-    return 0
+    failed = metrics["status"] != "completed" or metrics.get("tracking") == "diverged"
+    return EXIT_RUN_FAILED if failed else 0
 
 
 def _cmd_gains(args: argparse.Namespace) -> int:

@@ -147,8 +147,18 @@ def build_config(data: dict[str, Any], **overrides: Any) -> RunConfig:
     ctrl = _table(data, "controller")
     if overrides.get("controller") is not None:
         ctrl["type"] = overrides["controller"]
+    gains_table = _table(data, "gains")
+    preset = gains_table.pop("preset", None)
+    if overrides.get("gains") is not None:  # --gains NAME|FILE replaces the file's preset
+        preset = overrides["gains"]
+    field = "controller.type"
+    if "type" not in ctrl and _is_preset_file(preset):
+        # a preset file names its controller: it is the run's unless one is given
+        named = _preset_file_controller(preset)
+        if named is not None:
+            ctrl["type"], field = named, f"{preset}: controller"
     ctrl_name = ctrl.pop("type", "backstepping")
-    cls = registry.get(ctrl_name, field="controller.type")
+    cls = registry.get(ctrl_name, field=field)
 
     vehicle = VehicleParams.from_dict(_table(data, "vehicle"), prefix="vehicle")
     nominal_table = _table(data, "nominal")
@@ -156,10 +166,6 @@ def build_config(data: dict[str, Any], **overrides: Any) -> RunConfig:
     outer = _dataclass_from(OuterLoopSettings, _table(data, "outer_loop"), "outer_loop")
     constraints = Constraints.from_dict(_table(data, "constraints"))
     kwargs: dict[str, Any] = {"outer": outer, "nominal": nominal}
-    gains_table = _table(data, "gains")
-    preset = gains_table.pop("preset", None)
-    if overrides.get("gains") is not None:  # --gains NAME|FILE replaces the file's preset
-        preset = overrides["gains"]
     gains, gains_source = _gains(cls, preset, gains_table)
     kwargs["gains"] = gains
     kwargs.update(cls.settings_from_dict(ctrl, prefix="controller"))
@@ -220,7 +226,7 @@ def _gains(cls: type[Controller], preset: Any, overrides: dict[str, Any]) -> tup
     ``preset``: a preset name of ``cls``, the path of a preset file (TOML, see
     :func:`load_preset_file`), or None (the controller's default preset).
     """
-    if isinstance(preset, str) and (preset.endswith(".toml") or "/" in preset):
+    if _is_preset_file(preset):
         base = load_preset_file(preset, cls)
         source = f"file {preset}"
     else:
@@ -230,6 +236,20 @@ def _gains(cls: type[Controller], preset: Any, overrides: dict[str, Any]) -> tup
         source += " with " + ", ".join(f"{k} = {v}" for k, v in overrides.items())
         return cls.gains_class().from_dict(dict(overrides), prefix="gains", base=base), source
     return base, source
+
+
+def _is_preset_file(preset: Any) -> bool:
+    """Whether a ``--gains`` / ``[gains] preset`` value names a file, not a preset."""
+    return isinstance(preset, str) and (preset.endswith(".toml") or "/" in preset)
+
+
+def _preset_file_controller(path: str) -> str | None:
+    """The ``controller = "NAME"`` of a preset file (None when it names none); the file
+    itself is checked in full by :func:`load_preset_file`."""
+    name = read_toml(Path(path), field="--gains").get("controller")
+    if name is not None and not isinstance(name, str):
+        raise ConfigError(f"{path}: controller", name, "a controller name")
+    return name
 
 
 def load_preset_file(path: str | Path, cls: type[Controller]) -> Any:

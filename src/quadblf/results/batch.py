@@ -199,6 +199,10 @@ class BatchResult:
             cv = out["constraint_violations"][a]
             cv["min_margin"] = 1.0 - cv["peak_ratio"]
         out["rmse_units"] = dict(_UNITS)
+        sim = self.settings.get("simulation", {})
+        asked, dt = float(sim.get("duration", t_end)), float(sim.get("dt", 0.0))
+        short = t_end < asked - 0.5 * dt
+        out["rmse_window"] = {"from": 0.0, "to": min(t_end, asked), "asked": asked, "short": short}
         out["convergence_tol"] = self.settings.get("tol", 0.05)
         out["tracking"] = str(self.tracking[i])
         out["constraints"] = Constraints(**spec).to_dict()

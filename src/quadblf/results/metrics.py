@@ -23,6 +23,7 @@ if TYPE_CHECKING:  # pragma: no cover
 __all__ = [
     "ANGLE_AXES",
     "tracking_verdict",
+    "rmse_window",
     "TRACKING_VERDICTS",
     "rmse",
     "max_abs_error",
@@ -34,6 +35,7 @@ __all__ = [
     "convergence_time",
     "guard_fractions",
     "summary",
+    "rmse_window",
 ]
 
 
@@ -288,7 +290,10 @@ def summary(
     }
     out = place_metrics(values)
     out = _insert_after(out, "t_end", message=result.message, event=result.event)
+    sim = result.settings.get("simulation", {})
+    asked, dt = float(sim.get("duration", result.t_end)), float(sim.get("dt", 0.0))
     out = _insert_after(out, "rmse", rmse_units=dict(RMSE_UNITS))
+    out = _insert_after(out, "rmse_units", rmse_window=rmse_window(result, window, asked, dt))
     out = _insert_after(out, "convergence_time", convergence_tol=tol)
     out["constraints"] = constraints.to_dict()
     out["constraint_violations"] = out.pop("constraint_violations")  # after its bounds
@@ -297,6 +302,18 @@ def summary(
     if "V2" in result.diagnostics:
         out["prop1_bound"] = prop1_bound(result, constraints)
     return out
+
+
+def rmse_window(
+    result: SimResult, window: tuple[float, float] | None, asked: float, dt: float = 0.0
+) -> dict[str, Any]:
+    """The time span the RMSE covers: ``from``, ``to`` (s), the ``asked`` span and
+    ``short``: True when the run ended (by more than half a step ``dt``) before the end
+    of the span asked for, so that its RMSE covers less than was asked."""
+    lo, hi = (0.0, asked) if window is None else (float(window[0]), float(window[1]))
+    t0 = max(lo, float(result.t[0]))
+    t1 = min(hi, float(result.t_end))
+    return {"from": t0, "to": t1, "asked": hi - lo, "short": bool(result.t_end < hi - 0.5 * dt)}
 
 
 RMSE_UNITS = {"x": "m", "y": "m", "z": "m", "phi": "deg", "theta": "deg", "psi": "deg"}

@@ -420,6 +420,11 @@ def test_cli_arguments_exit_2_or_1_with_one_line_or_reach_the_work(argv_parts):
             Path("s.toml").write_text("[sweep]\nruns = 2\n[scenario]\nduration = 0.1\n")
             argv.insert(1, "s.toml")
         before = sorted(os.listdir("."))
+        # imported before the patches: a module first imported under them would keep the
+        # stand-in (experiments/paper.py binds simulate at import) for every later test
+        import quadblf.experiments
+        import quadblf.sweep  # noqa: F401
+
         with (
             mock.patch("quadblf.sim.single.simulate", _reached),
             mock.patch("quadblf.experiments.run_study", _reached),

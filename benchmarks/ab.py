@@ -27,12 +27,13 @@ REPO = HERE.parent
 _WORKER = """
     import json, sys, time
     from quadblf import SimSettings, simulate
-    from quadblf.control import BLF, MAMBO_LIMITS_GAINS, Adaptive, Backstepping
+    from quadblf.control import BLF, MAMBO_LIMITS_GAINS, Adaptive, AdaptiveGains, BLFGains
+    from quadblf.control import Backstepping
     ctrls = {
         "backstepping": Backstepping(),
-        "adaptive (paper gains)": Adaptive(),
+        "adaptive (paper gains)": Adaptive(gains=AdaptiveGains()),
         "adaptive (MAMBO_LIMITS_GAINS)": Adaptive(gains=MAMBO_LIMITS_GAINS),
-        "BLF": BLF(),
+        "BLF": BLF(gains=BLFGains()),  # the paper's gains, on every revision
     }
     settings = SimSettings(duration=float(sys.argv[1]))
     n = int(sys.argv[2])

@@ -137,14 +137,22 @@ def _threading_layer() -> str:
 
 def _controllers() -> dict[str, Any]:
     """The paper's controllers, then every other registered built-in (default presets)."""
-    from quadblf.control import BLF, MAMBO_LIMITS_GAINS, Adaptive, Backstepping, registry
+    from quadblf.control import (
+        BLF,
+        MAMBO_LIMITS_GAINS,
+        Adaptive,
+        AdaptiveGains,
+        Backstepping,
+        BLFGains,
+        registry,
+    )
     from quadblf.experiments.paper import baseline_names
 
     out: dict[str, Any] = {
         "backstepping": Backstepping(),
-        "adaptive (paper gains)": Adaptive(),
+        "adaptive (paper gains)": Adaptive(gains=AdaptiveGains()),
         "adaptive (MAMBO_LIMITS_GAINS)": Adaptive(gains=MAMBO_LIMITS_GAINS),
-        "BLF": BLF(),
+        "BLF": BLF(gains=BLFGains()),  # the paper's gains, on every revision
     }
     for name in baseline_names():
         cls = registry.get(name)

@@ -50,7 +50,7 @@ def main():
             runs = [
                 ("backstepping", Backstepping(nominal=MAMBO)),
                 ("adaptive, MAMBO_LIMITS_GAINS", Adaptive(gains=MAMBO_LIMITS_GAINS, nominal=MAMBO)),
-                ("adaptive, paper gains", Adaptive(nominal=MAMBO)),
+                ("adaptive, paper gains", Adaptive(gains="paper", nominal=MAMBO)),
             ]
             for name, ctrl in runs:
                 r = simulate(

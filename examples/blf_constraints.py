@@ -15,9 +15,9 @@ AXES = ("phi", "theta", "psi", "z", "x", "y")
 def main():
     runs = [
         ("backstepping", Backstepping()),
-        ("adaptive (paper gains)", Adaptive()),
+        ("adaptive (paper gains)", Adaptive(gains="paper")),
         ("adaptive (MAMBO_LIMITS_GAINS)", Adaptive(gains=MAMBO_LIMITS_GAINS)),
-        ("BLF (paper gains)", BLF()),
+        ("BLF (paper gains)", BLF(gains="paper")),
         ("BLF (BLF_MAMBO_GAINS)", BLF(gains=BLF_MAMBO_GAINS)),
     ]
     print(

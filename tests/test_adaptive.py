@@ -218,12 +218,12 @@ def test_laws_and_updates_match_the_derivation():
 
 
 def test_gains_are_normalised_by_nominal_squared():
-    c = Adaptive(gamma=0.1, gammas={"b_z": 0.5})
+    c = Adaptive(gains="paper", gamma=0.1, gammas={"b_z": 0.5})
     g = c.adaptation_gains(MAMBO)
     nom = true_parameters(MAMBO)
     assert g[IDX["b1"]] == pytest.approx(0.1 * nom[IDX["b1"]] ** 2)
     assert g[IDX["b_z"]] == pytest.approx(0.5 / MAMBO.m**2)
-    raw = Adaptive(gamma=0.1, normalize=False).adaptation_gains(MAMBO)
+    raw = Adaptive(gains="paper", gamma=0.1, normalize=False).adaptation_gains(MAMBO)
     assert np.all(raw == 0.1)
 
 
@@ -366,12 +366,14 @@ def test_paper_gains_fail_in_the_cascade():
     survive the cascaded simulation: documented in docs/adaptive.md."""
     from quadblf.model.dynamics import PlantSettings
 
-    free = simulate(Adaptive(), PaperTrajectory())
+    free = simulate(Adaptive(gains="paper"), PaperTrajectory())
     # without rotor limits the run "completes" but the drone flies off at the tilt-command limit
     assert free.success
     assert np.max(np.abs(free.tracking_error("x"))) > 10.0
     assert np.mean(free.diagnostics["tilt_limited"][free.t > 4.0]) > 0.9
-    limited = simulate(Adaptive(), PaperTrajectory(), plant=PlantSettings(rotor_saturation=True))
+    limited = simulate(
+        Adaptive(gains="paper"), PaperTrajectory(), plant=PlantSettings(rotor_saturation=True)
+    )
     assert limited.status is Status.TILT_LIMIT
     assert 3.0 < limited.t_end < 6.0
     # the documented alternative gains fly the same scenario inside the Mambo's limits
@@ -402,11 +404,11 @@ def test_paper_gains_fail_in_the_cascade():
 )
 def test_bad_settings(kwargs, field):
     with pytest.raises(ConfigError) as info:
-        Adaptive(**kwargs)
+        Adaptive(gains="paper", **kwargs)
     assert info.value.field == field
 
 
 def test_layout_fits():
-    c = Adaptive()
+    c = Adaptive(gains="paper")
     C = c.pack(MAMBO)
     assert C.size == L.NC and c.n_states == 4 + len(PARAMETER_NAMES) <= L.NXC_MAX

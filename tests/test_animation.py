@@ -80,7 +80,7 @@ def test_bounds_box_around_the_reference_when_in_view(run_dir):
     assert not anim.info["box_in_view"]
     assert any("outside the view" in t.get_text() for t in anim.figure.axes[0].texts)
     tight = simulate(
-        BLF(constraints=Constraints(x=0.4, y=0.4, z=(-1.5, 0.3))),  # e_z(0) = -1 m
+        BLF(gains="paper", constraints=Constraints(x=0.4, y=0.4, z=(-1.5, 0.3))),  # e_z(0) = -1 m
         settings=SimSettings(duration=1.5),
     )
     anim = make_figure(tight)

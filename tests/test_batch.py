@@ -76,12 +76,14 @@ def _same_result(single, rb):
 RUNS = [
     Run(Backstepping()),
     Run(Adaptive(gains=MAMBO_LIMITS_GAINS)),
-    Run(Adaptive()),
-    Run(BLF()),
+    Run(Adaptive(gains="paper")),
+    Run(BLF(gains="paper")),
     Run(Backstepping(), plant=PlantSettings(rotor_saturation=True)),
-    Run(Adaptive(), plant=PlantSettings(rotor_saturation=True)),  # tilt limit at 3.47 s
-    Run(BLF(), plant=PlantSettings(rotor_saturation=True)),  # barrier left at 3.2 s
-    Run(BLF(), plant=PlantSettings(model="rigid_body")),
+    Run(
+        Adaptive(gains="paper"), plant=PlantSettings(rotor_saturation=True)
+    ),  # tilt limit at 3.47 s
+    Run(BLF(gains="paper"), plant=PlantSettings(rotor_saturation=True)),  # barrier left at 3.2 s
+    Run(BLF(gains="paper"), plant=PlantSettings(model="rigid_body")),
     Run(Backstepping(), plant=PlantSettings(motor_time_constant=0.01)),
     Run(
         Adaptive(gains=MAMBO_LIMITS_GAINS, nominal=MAMBO.with_errors(m=0.3, Iz=0.2)),
@@ -89,7 +91,9 @@ RUNS = [
         vehicle=MAMBO.with_errors(Ix=-0.1),
         x0=[0.05, 0, -0.03, 0, 0.1, 0, 0.2, 0, 0.1, 0, -0.1, 0],
     ),
-    Run(BLF(constraints=Constraints(x=(-0.05, 0.2), y=0.3))),  # asymmetric bounds, barrier
+    Run(
+        BLF(gains="paper", constraints=Constraints(x=(-0.05, 0.2), y=0.3))
+    ),  # asymmetric bounds, barrier
 ]
 
 
@@ -147,11 +151,11 @@ def test_non_finite_run_metrics():
 
 
 def test_metrics_use_every_step_and_record_every_decimates():
-    runs = [Run(Backstepping()), Run(BLF())]
+    runs = [Run(Backstepping()), Run(BLF(gains="paper"))]
     out = simulate_batch(runs, settings=SHORT, record=[1], record_every=10)
-    single = simulate(BLF(), settings=SimSettings(duration=4.0, record_every=10))
+    single = simulate(BLF(gains="paper"), settings=SimSettings(duration=4.0, record_every=10))
     _same_result(single, out.result(1))
-    every = simulate(BLF(), settings=SHORT)
+    every = simulate(BLF(gains="paper"), settings=SHORT)
     _assert_close(summary(every), out.metrics(1))
     assert list(out.results) == [1]
     with pytest.raises(ConfigError, match="record"):
@@ -270,7 +274,10 @@ def test_bad_runs():
     x0 = np.zeros(12)
     x0[6] = 5.0  # z error 4 m > eps = 3 m
     with pytest.raises(ConfigError) as info:
-        simulate_batch([Run(BLF()), Run(BLF(), reference=Hover(), x0=x0)], settings=SHORT)
+        simulate_batch(
+            [Run(BLF(gains="paper")), Run(BLF(gains="paper"), reference=Hover(), x0=x0)],
+            settings=SHORT,
+        )
     assert info.value.field == "runs[1].x0.z"
     with pytest.raises(ConfigError, match="inputs"):
         simulate_arrays("P, C, R")  # type: ignore[arg-type]

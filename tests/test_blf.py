@@ -211,7 +211,7 @@ def test_attitude_subsystem_stays_inside_prop1_bound(seed):
         pitch_amplitude=0.1,
         pitch_omega=1.5,
     )
-    ctrl = BLF(outer=OuterLoopSettings(attitude_source="reference"))
+    ctrl = BLF(gains="paper", outer=OuterLoopSettings(attitude_source="reference"))
     eps = PAPER_CONSTRAINTS.bounds()[:, 1]
     x0 = np.zeros(12)
     x0[6] = 1.0
@@ -230,7 +230,12 @@ def test_altitude_subsystem_stays_inside_prop1_bound(z0):
     x0 = np.zeros(12)
     x0[6] = z0  # z_d = 1: |e(0)| < 3
     x0[7] = 0.5
-    r = simulate(BLF(), Hover(position=(0.0, 0.0, 1.0)), x0=x0, settings=SimSettings(duration=15.0))
+    r = simulate(
+        BLF(gains="paper"),
+        Hover(position=(0.0, 0.0, 1.0)),
+        x0=x0,
+        settings=SimSettings(duration=15.0),
+    )
     assert r.status is Status.COMPLETED
     assert np.all(r.state("phi") == 0.0) and np.all(r.state("x") == 0.0)  # level attitude
     p = prop1_bound(r)
@@ -285,7 +290,7 @@ def test_evaluator_finds_the_violations_of_backstepping_with_tight_bounds():
 
 
 def test_barrier_left_status_under_rotor_saturation():
-    r = simulate(BLF(), PaperTrajectory(), plant=PlantSettings(rotor_saturation=True))
+    r = simulate(BLF(gains="paper"), PaperTrajectory(), plant=PlantSettings(rotor_saturation=True))
     assert r.status is Status.BARRIER_LEFT
     assert r.event["quantity"] in ("phi", "theta")
     # the same event as run 6 of tests/test_batch.py (4 s of the same scenario): its time is
@@ -300,7 +305,7 @@ def test_barrier_left_status_under_rotor_saturation():
 
 
 def test_paper_run_inside_all_barriers_without_saturation():
-    r = simulate(BLF(), PaperTrajectory())
+    r = simulate(BLF(gains="paper"), PaperTrajectory())
     assert r.success
     v = constraint_violations(r)
     assert all(v[a]["count"] == 0 for a in v)
@@ -319,11 +324,11 @@ def test_start_outside_a_barrier_is_refused():
     x0 = np.zeros(12)
     x0[6] = 5.0  # z error 4 m > eps = 3
     with pytest.raises(ConfigError, match="x0.z"):
-        simulate(BLF(), Hover(position=(0.0, 0.0, 1.0)), x0=x0)
+        simulate(BLF(gains="paper"), Hover(position=(0.0, 0.0, 1.0)), x0=x0)
     x0 = np.zeros(12)
     x0[0] = 0.4  # roll error > pi/10
     with pytest.raises(ConfigError, match="x0.phi"):
-        simulate(BLF(), Hover(position=(0.0, 0.0, 0.0)), x0=x0)
+        simulate(BLF(gains="paper"), Hover(position=(0.0, 0.0, 0.0)), x0=x0)
 
 
 @pytest.mark.parametrize(

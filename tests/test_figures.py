@@ -30,7 +30,9 @@ def nominal():
 def limited_failure():
     # the paper's BLF gains under the Mambo's rotor limits leave a barrier near t = 3.2 s
     r = simulate(
-        BLF(), plant=PlantSettings(rotor_saturation=True), settings=SimSettings(duration=5.0)
+        BLF(gains="paper"),
+        plant=PlantSettings(rotor_saturation=True),
+        settings=SimSettings(duration=5.0),
     )
     assert r.status.value == "barrier_left"
     return r
@@ -139,7 +141,7 @@ def test_estimates_have_one_style_each_and_the_true_values_in_the_legend():
     from quadblf.control.adaptive import PARAMETER_NAMES, true_parameters
     from quadblf.model.parameters import MAMBO
 
-    r = simulate(Adaptive(), settings=SimSettings(duration=1.0))
+    r = simulate(Adaptive(gains="paper"), settings=SimSettings(duration=1.0))
     tv = dict(zip(PARAMETER_NAMES, true_parameters(MAMBO), strict=True))
     fig = plot_estimates(r, true_values=tv)
     ax = fig.axes[0]

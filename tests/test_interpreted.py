@@ -25,8 +25,8 @@ from quadblf.sim.batch import Run, simulate_batch
 CONTROLLERS = {
     "backstepping": "Backstepping()",
     "adaptive_mambo_gains": "Adaptive(gains=MAMBO_LIMITS_GAINS)",
-    "adaptive_paper_gains": "Adaptive()",
-    "blf": "BLF()",
+    "adaptive_paper_gains": "Adaptive(gains='paper')",
+    "blf": "BLF(gains='paper')",
 }
 FIELDS = ("t", "x", "reference", "u", "u_applied", "rotor_speeds", "controller_states")
 
@@ -97,7 +97,7 @@ def test_compiled_equals_interpreted(interpreted, name):
 def test_compiled_batch_metrics_equal_interpreted(interpreted):
     arrays, _ = interpreted
     b = simulate_batch(
-        [Run(Backstepping()), Run(BLF(), plant=PlantSettings(rotor_saturation=True))],
+        [Run(Backstepping()), Run(BLF(gains="paper"), plant=PlantSettings(rotor_saturation=True))],
         settings=SimSettings(duration=4.0),
     )
     assert b.status[1] == "barrier_left"  # one run ends early: both code paths are covered

@@ -160,7 +160,7 @@ def bs_run():
 
 @pytest.fixture(scope="module")
 def blf_run():
-    return simulate(BLF(), PaperTrajectory(), settings=SHORT)
+    return simulate(BLF(gains="paper"), PaperTrajectory(), settings=SHORT)
 
 
 def test_command_filter_recomputed_from_its_equations(bs_run) -> None:
@@ -238,7 +238,7 @@ def bs_fine():
 
 @pytest.fixture(scope="module")
 def blf_fine():
-    return _runs(BLF(), 0.5e-3)
+    return _runs(BLF(gains="paper"), 0.5e-3)
 
 
 def _attitude_channels(res):

@@ -47,8 +47,8 @@ def scenarios() -> dict:
     mism = MAMBO.with_errors(m=0.2, Ix=-0.1)
     return {
         "backstepping_paper": dict(controller=Backstepping(), settings=SHORT),
-        "adaptive_paper": dict(controller=Adaptive(), settings=SHORT),
-        "blf_paper": dict(controller=BLF(), settings=SHORT),
+        "adaptive_paper": dict(controller=Adaptive(gains="paper"), settings=SHORT),
+        "blf_paper": dict(controller=BLF(gains="paper"), settings=SHORT),
         "backstepping_circle_sat": dict(
             controller=Backstepping(), reference=Circle(), plant=sat, settings=SHORT
         ),

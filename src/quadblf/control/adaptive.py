@@ -410,7 +410,8 @@ class Adaptive(Controller):
     }
     default_preset = "mambo"
     positive_slots = slice(L.C_K, L.C_K + 12)
-    gains: AdaptiveGains = field(default_factory=AdaptiveGains)
+    # the recommended preset (default_preset); Adaptive(gains="paper") for another
+    gains: AdaptiveGains = field(default_factory=lambda: Adaptive.default_gains())
     gamma: float = 0.05
     normalize: bool = True
     gammas: Any = ()
@@ -419,6 +420,7 @@ class Adaptive(Controller):
     boundary_layer: float = 0.05
 
     def __post_init__(self) -> None:
+        super().__post_init__()
         object.__setattr__(self, "gamma", check_positive("controller.gamma", self.gamma))
         if not isinstance(self.normalize, bool):
             raise ConfigError("controller.normalize", self.normalize, "true or false")

@@ -198,7 +198,8 @@ class Backstepping(Controller):
     }
     default_preset = "paper"
     positive_slots = slice(L.C_K, L.C_K + 12)
-    gains: BacksteppingGains = field(default_factory=BacksteppingGains)
+    # the recommended preset (default_preset); Backstepping(gains="paper") for another
+    gains: BacksteppingGains = field(default_factory=lambda: Backstepping.default_gains())
 
     def _pack_extra(self, C: np.ndarray, vehicle: VehicleParams) -> None:
         C[L.C_K : L.C_K + 12] = self.gains.as_array()

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from dataclasses import MISSING, asdict, dataclass, field, fields
-from typing import Any, ClassVar
+from typing import Any, ClassVar, Self
 
 import numpy as np
 
@@ -221,6 +221,42 @@ class Controller(ABC):
     outer: OuterLoopSettings = field(default_factory=OuterLoopSettings)
     nominal: VehicleParams | None = None
 
+    def __post_init__(self) -> None:
+        """Resolve ``gains`` given as a preset name (``BLF(gains="paper")``) and refuse
+        gains of another type, a nominal model that is no vehicle, other outer-loop
+        settings, naming the field."""
+        gains = getattr(self, "gains", None)
+        if isinstance(gains, str):
+            from .registry import preset_gains
+
+            object.__setattr__(self, "gains", preset_gains(type(self), gains, preset_field="gains"))
+        elif gains is not None and not isinstance(gains, self.gains_class()):
+            names = ", ".join(self.presets) or "none"
+            raise ConfigError(
+                "gains",
+                gains,
+                f"a {self.gains_class().__name__} or one of this controller's presets: {names}",
+            )
+        if self.nominal is not None and not isinstance(self.nominal, VehicleParams):
+            raise ConfigError("nominal", self.nominal, "a VehicleParams (e.g. MAMBO) or None")
+        if not isinstance(self.outer, OuterLoopSettings):
+            raise ConfigError("outer", self.outer, "an OuterLoopSettings")
+
+    @classmethod
+    def default_gains(cls) -> Any:
+        """The gains of the ``default_preset`` (the recommended one): what a controller
+        built without ``gains`` flies, when its field's default is
+        ``field(default_factory=lambda: MyController.default_gains())``."""
+        if cls.default_preset is None or cls.default_preset not in cls.presets:
+            raise TypeError(f"{cls.__name__}.default_gains() needs a default_preset")
+        return cls.presets[cls.default_preset]
+
+    @classmethod
+    def preset(cls, name: str, **settings: Any) -> Self:
+        """The controller with the gains of preset ``name`` (``BLF.preset("paper")``:
+        the paper's printed gains); ``settings``: its other keyword arguments."""
+        return cls(gains=name, **settings)  # type: ignore[call-arg]
+
     # -- what subclasses provide ------------------------------------------------
     @abstractmethod
     def _pack_extra(self, C: np.ndarray, vehicle: VehicleParams) -> None:
@@ -241,6 +277,8 @@ class Controller(ABC):
     @classmethod
     def gains_class(cls) -> type[Gains]:
         """The gain class of this controller (type of its ``gains`` field)."""
+        if cls.default_preset in cls.presets:  # the field's default may be this preset
+            return type(cls.presets[cls.default_preset])
         for f in fields(cls):
             if f.name == "gains" and f.default_factory is not MISSING:
                 return type(f.default_factory())

@@ -319,10 +319,12 @@ class BLF(Controller):
     }
     default_preset = "mambo"
     positive_slots = slice(L.C_K, L.C_K + 12)
-    gains: BLFGains = field(default_factory=BLFGains)
+    # the recommended preset (default_preset); BLF(gains="paper") for another
+    gains: BLFGains = field(default_factory=lambda: BLF.default_gains())
     constraints: Constraints = field(default_factory=Constraints)
 
     def __post_init__(self) -> None:
+        super().__post_init__()
         if not isinstance(self.constraints, Constraints):
             raise ConfigError(
                 "constraints", self.constraints, "a quadblf.model.constraints.Constraints"

@@ -298,7 +298,8 @@ class LQR(Controller):
         "tuned": tuned_preset("lqr", LQRGains),  # docs/tuning.md
     }
     default_preset = "mambo"
-    gains: LQRGains = field(default_factory=LQRGains)
+    # the recommended preset (default_preset); LQR(gains="paper") for another
+    gains: LQRGains = field(default_factory=lambda: LQR.default_gains())
 
     def gain_matrix(self, vehicle: VehicleParams) -> np.ndarray:
         """``K`` (4, 12) for a run on ``vehicle`` (designed on :meth:`model`)."""

@@ -345,7 +345,8 @@ class PID(Controller):
         "tuned": tuned_preset("pid", PIDGains),  # docs/tuning.md
     }
     default_preset = "mambo"
-    gains: PIDGains = field(default_factory=PIDGains)
+    # the recommended preset (default_preset); PID(gains="paper") for another
+    gains: PIDGains = field(default_factory=lambda: PID.default_gains())
 
     def _pack_extra(self, C: np.ndarray, vehicle: VehicleParams) -> None:
         C[controller.EXTRA : controller.EXTRA + N_GAINS] = self.gains.as_array()

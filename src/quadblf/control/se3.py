@@ -522,10 +522,12 @@ class SE3(Controller):
     }
     default_preset = "mambo"
     positive_slots = slice(E_GAINS, E_GAINS + N_GAINS)
-    gains: SE3Gains = field(default_factory=SE3Gains)
+    # the recommended preset (default_preset); SE3(gains="paper") for another
+    gains: SE3Gains = field(default_factory=lambda: SE3.default_gains())
     rotation_model: Literal["rigid_body", "paper"] = "rigid_body"
 
     def __post_init__(self) -> None:
+        super().__post_init__()
         check_choice("controller.rotation_model", self.rotation_model, ("rigid_body", "paper"))
         if self.outer.attitude_source != "position_loop":
             raise ConfigError(

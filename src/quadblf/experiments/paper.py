@@ -203,8 +203,20 @@ def study_runs(
                 StudyRun(
                     v, "backstepping", Backstepping(), settings=settings, note="paper gains (7.1)"
                 ),
-                StudyRun(v, "adaptive", Adaptive(), settings=settings, note="paper gains (7.2)"),
-                StudyRun(v, "blf", BLF(), settings=settings, note="paper gains and bounds (7.3)"),
+                StudyRun(
+                    v,
+                    "adaptive",
+                    Adaptive.preset("paper"),
+                    settings=settings,
+                    note="paper gains (7.2)",
+                ),
+                StudyRun(
+                    v,
+                    "blf",
+                    BLF.preset("paper"),
+                    settings=settings,
+                    note="paper gains and bounds (7.3)",
+                ),
             ]
         elif v == "mambo":
             sat = PlantSettings(rotor_saturation=True)
@@ -248,7 +260,7 @@ def study_runs(
                 StudyRun(
                     v,
                     "adaptive_paper_gains",
-                    Adaptive(nominal=MAMBO),
+                    Adaptive.preset("paper", nominal=MAMBO),
                     vehicle=true,
                     plant=sat,
                     settings=settings,
@@ -258,7 +270,7 @@ def study_runs(
                 StudyRun(
                     v,
                     "blf_paper_gains",
-                    BLF(),
+                    BLF.preset("paper"),
                     plant=sat,
                     settings=settings,
                     main=False,

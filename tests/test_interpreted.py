@@ -50,7 +50,7 @@ SCRIPT = textwrap.dedent(
             out[f"{name}.diag.{k}"] = v
         meta[name] = [r.status.value, r.message]
     b = simulate_batch(
-        [Run(Backstepping()), Run(BLF(), plant=PlantSettings(rotor_saturation=True))],
+        [Run(Backstepping()), Run(BLF(gains='paper'), plant=PlantSettings(rotor_saturation=True))],
         settings=settings, threads=1,
     )
     out["batch.values"] = b.values

@@ -7,26 +7,43 @@ eqs. (48)-(49), is :class:`PaperTrajectory`; it jumps at ``t = 3 s``, where its
 derivatives are those of the branch in force (``t >= t_jump`` is the second
 branch).
 
-The evaluation kernel is a pure numba function of a packed parameter vector so
-the simulator can call it inside its compiled loop.
+References register like controllers (:func:`register`): the registry knows
+each reference class by name and by kind, and the CLI's ``--trajectory``
+choices, configuration files, sweeps and environments take their names from
+it. A reference is a frozen dataclass of its parameters that packs itself into
+a flat vector ``R`` (``R[R_KIND]`` names its kind).
+
+* The built-in references are evaluated by :func:`reference_kernel`, one
+  compiled dispatch over their kinds, which every compiled time loop calls.
+* A reference from outside the package brings its own compiled ``eval(p, t,
+  r)`` over its parameter vector ``p``; the simulator binds it into copies of
+  its loops (:func:`reference_sampler`), compiled only when such a reference
+  is flown (``docs/references.md``).
 """
 
 from __future__ import annotations
 
 import hashlib
 import math
-from abc import ABC, abstractmethod
-from dataclasses import dataclass, fields
-from typing import Any, ClassVar
+import re
+import zlib
+from collections.abc import Mapping
+from dataclasses import dataclass, fields, is_dataclass
+from types import MappingProxyType
+from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 
 from . import _layout as L
+from ._compile.cache import compiled
+from ._compile.jit import kernel
+from ._compile.specialize import instantiate, law_tag
 from .errors import ConfigError, check_finite, check_name, check_positive
 
 __all__ = [
     "Reference",
     "ReferenceSample",
+    "Vec3",
     "Hover",
     "Step",
     "PaperTrajectory",
@@ -36,12 +53,47 @@ __all__ = [
     "AttitudeTrajectory",
     "Tabulated",
     "REFERENCES",
+    "USER_KIND_BASE",
+    "X",
+    "Y",
+    "Z",
+    "YAW",
+    "ROLL",
+    "PITCH",
+    "SAMPLE_SIZE",
+    "kernel",
+    "register",
+    "unregister",
+    "get",
+    "names",
+    "by_kind",
+    "check_registered",
     "reference_from_dict",
+    "reference_kernel",
+    "reference_sampler",
+    "reference_tag",
 ]
 
-from ._compile.jit import kernel as jit
+jit = kernel
 
-# R layout: [kind, x0, y0, z0, psi0, psi_rate, p6, p7, p8, p9, ...]
+# where a reference sample r holds what (``r[X + k]``: the k-th derivative of x_d, k <= 4)
+X = L.REF_X
+"""First slot of x_d in a reference sample ``r``: ``r[X + k]`` is its k-th derivative (k <= 4)."""
+Y = L.REF_Y
+"""First slot of y_d: ``r[Y + k]``, k <= 4."""
+Z = L.REF_Z
+"""First slot of z_d (m, positive down): ``r[Z + k]``, k <= 4."""
+YAW = L.REF_PSI
+"""First slot of psi_d: ``r[YAW + k]``, k <= 2."""
+ROLL = L.REF_ATT
+"""First slot of an attitude reference's roll: ``r[ROLL + k]``, k <= 2 (zero if not written)."""
+PITCH = L.REF_ATT + 3
+"""First slot of an attitude reference's pitch: ``r[PITCH + k]``, k <= 2."""
+SAMPLE_SIZE = L.NREF
+"""Length of a reference sample ``r``."""
+
+# R layout of the built-in references: [kind, x0, y0, z0, psi0, psi_rate, p6, p7, p8, p9, ...];
+# of a registered reference from outside the package: [kind, p0, p1, ...] (its parameters)
 
 
 @jit
@@ -228,37 +280,61 @@ class ReferenceSample:
 
 
 @dataclass(frozen=True)
-class Reference(ABC):
-    """Base class of references. Subclasses define ``kind`` and ``_params``.
+class Reference:
+    """Base class of references: a frozen dataclass of parameters, registered by name.
 
-    Common parameters: ``yaw`` (rad) and ``yaw_rate`` (rad/s); ``psi_d = yaw + yaw_rate t``.
+    A reference class declares, as class attributes:
+
+    ``name``
+        Stable registry name (CLI ``--trajectory``, config ``[reference] type``,
+        sweeps, result files): a lower-case identifier.
+    ``kind``
+        The integer ``R[R_KIND]`` of its packed vector: declared by the built-in
+        references, given by :func:`register` to the others.
+    ``eval``
+        A reference from outside the package: ``staticmethod`` of its compiled
+        ``eval(p, t, r)`` (decorated with :func:`kernel`), which writes the
+        sample ``r`` at time ``t`` (s) from its parameter vector ``p``
+        (:meth:`parameters`, in that order): ``r[X + k]``, ``r[Y + k]``,
+        ``r[Z + k]`` the k-th derivatives of the position (k <= 4, m, z
+        positive down), ``r[YAW + k]`` those of the yaw (k <= 2) and,
+        optionally, ``r[ROLL + k]``, ``r[PITCH + k]`` (an attitude reference,
+        zero otherwise). ``None`` for the built-in references, which
+        :func:`reference_kernel` evaluates.
+    ``smooth``
+        False if the reference or its derivatives jump (:attr:`discontinuities`).
+
+    and its parameters as dataclass fields with defaults (``float``, or
+    :data:`Vec3` for a point); each must be finite.
     """
 
     kind: ClassVar[int] = -1
     name: ClassVar[str] = ""
     smooth: ClassVar[bool] = True
-
-    @abstractmethod
-    def _base(self) -> tuple[float, float, float]:
-        """Base position (start, centre or hover point) in m."""
-
-    def _params(self) -> tuple[float, ...]:
-        return ()
+    eval: ClassVar[Any] = None
 
     @property
     def discontinuities(self) -> tuple[float, ...]:
         """Times at which the reference or its derivatives jump (s)."""
         return ()
 
+    def parameters(self) -> tuple[float, ...]:
+        """The parameter vector ``p`` its ``eval`` reads: by default every field in
+        declaration order, a point as its three numbers. Override it to pack derived
+        values instead."""
+        out: list[float] = []
+        for f in fields(self):
+            v = getattr(self, f.name)
+            out.extend(float(c) for c in v) if isinstance(v, tuple) else out.append(float(v))
+        return tuple(out)
+
     def pack(self) -> np.ndarray:
-        """The flat parameter vector used by the compiled kernel, shape ``(NR,)``."""
-        R = np.zeros(L.NR)
+        """The flat parameter vector used by the compiled kernels, shape ``(>= NR,)``:
+        ``R[R_KIND]`` then :meth:`parameters`."""
+        p = np.asarray(self.parameters(), dtype=float).ravel()
+        R = np.zeros(max(L.NR, 1 + p.size))
         R[L.R_KIND] = self.kind
-        R[1:4] = self._base()
-        R[4] = getattr(self, "yaw", 0.0)
-        R[5] = getattr(self, "yaw_rate", 0.0)
-        extra = self._params()
-        R[6 : 6 + len(extra)] = extra
+        R[1 : 1 + p.size] = p
         return R
 
     def evaluate(self, t: float | np.ndarray) -> ReferenceSample:
@@ -271,8 +347,9 @@ class Reference(ABC):
         tt = np.atleast_1d(np.asarray(t, dtype=float))
         R = self.pack()
         out = np.empty((tt.size, L.NREF))
+        sample = reference_sampler(type(self))
         for i, ti in enumerate(tt):
-            reference_kernel(R, float(ti), out[i])
+            sample(R, float(ti), out[i])
         pos = out[:, [L.REF_X, L.REF_Y, L.REF_Z]]
 
         def d(j: int) -> np.ndarray:
@@ -331,10 +408,347 @@ class Reference(ABC):
 
 
 Vec3 = tuple[float, float, float]
+"""A point's type annotation in a reference's fields: three numbers ``(x, y, z)`` in m."""
 
 
 @dataclass(frozen=True)
-class Hover(Reference):
+class _Header(Reference):
+    """The built-in references' layout: ``R = [kind, base point (3), yaw, yaw rate,
+    parameters...]``, read by :func:`reference_kernel`.
+
+    Common parameters: ``yaw`` (rad) and ``yaw_rate`` (rad/s); ``psi_d = yaw + yaw_rate t``.
+    """
+
+    def _base(self) -> tuple[float, float, float]:
+        """Base position (start, centre or hover point) in m."""
+        raise NotImplementedError  # pragma: no cover - every built-in reference has one
+
+    def _params(self) -> tuple[float, ...]:
+        return ()
+
+    def pack(self) -> np.ndarray:
+        """The flat parameter vector used by the compiled kernel, shape ``(NR,)``."""
+        R = np.zeros(L.NR)
+        R[L.R_KIND] = self.kind
+        R[1:4] = self._base()
+        R[4] = getattr(self, "yaw", 0.0)
+        R[5] = getattr(self, "yaw_rate", 0.0)
+        extra = self._params()
+        R[6 : 6 + len(extra)] = extra
+        return R
+
+
+# ---------------------------------------------------------------------------
+# the registry
+# ---------------------------------------------------------------------------
+
+USER_KIND_BASE = 1000
+"""Kinds of references registered from outside the package start here."""
+
+_NAME = re.compile(r"^[a-z][a-z0-9_]{0,31}$")
+_BY_NAME: dict[str, type[Reference]] = {}
+_BY_KIND: dict[int, type[Reference]] = {}
+REFERENCES: Mapping[str, type[Reference]] = MappingProxyType(_BY_NAME)
+"""Reference classes by their CLI/config name, in registration order (read-only, live)."""
+
+_PROBE_TIMES = (0.0, 0.7310, 2.5)
+_PAST_END = 8  # slots past the sample the probe watches for stray writes
+_SENTINEL = 7.25e301
+
+
+def user_kind(name: str) -> int:
+    """The kind of a reference registered from outside the package (the same in every
+    process): ``1000 + crc32(name) mod 10^9``."""
+    return USER_KIND_BASE + zlib.crc32(name.encode()) % 1_000_000_000
+
+
+def _is_builtin(cls: type) -> bool:
+    return cls.__module__ == __name__
+
+
+def register(cls: type[Reference]) -> type[Reference]:
+    """Class decorator: add a reference class to the registry.
+
+    A class from outside the package gets its kind (:func:`user_kind`) and is
+    checked: a frozen dataclass subclass of :class:`Reference` with a valid,
+    unused ``name``, every field with a default, and a compiled ``eval``
+    that, probed on the default instance's packed vector at a few times,
+    writes a finite value into each position and yaw slot of the sample and
+    nothing past its end.
+
+    Raises
+    ------
+    ConfigError
+        One line naming the class and what is wrong. Registering the same
+        class again (a module reloaded) replaces it.
+    """
+    if not (isinstance(cls, type) and issubclass(cls, Reference)):
+        raise ConfigError("reference class", cls, "a subclass of quadblf.references.Reference")
+    where = cls.__qualname__
+    if not is_dataclass(cls) or not cls.__dataclass_params__.frozen:  # type: ignore[attr-defined]
+        raise ConfigError(where, cls.__name__, "a class decorated with @dataclass(frozen=True)")
+    name = cls.__dict__.get("name", "")
+    if not isinstance(name, str) or not _NAME.match(name):
+        raise ConfigError(f"{where}.name", name, "a lower-case identifier of at most 32 characters")
+    if _is_builtin(cls):
+        kind = cls.__dict__.get("kind", -1)
+        if not isinstance(kind, int) or not 0 <= kind < L.REF_KINDS:
+            raise ConfigError(f"{where}.kind", kind, f"a built-in kind in [0, {L.REF_KINDS})")
+    else:
+        kind = user_kind(name)
+    for other, what, value in (
+        (_BY_NAME.get(name), "name", name),
+        (_BY_KIND.get(kind), "kind", kind),
+    ):
+        same = other is not None and (other.__module__, other.__qualname__) == (
+            cls.__module__,
+            cls.__qualname__,
+        )
+        if other is not None and not same:
+            raise ConfigError(
+                f"{where}.{what}",
+                value,
+                f"a {what} no other reference has ({other.__module__}.{other.__qualname__} has it)",
+            )
+    if not _is_builtin(cls):
+        cls.kind = kind
+        _check_user_reference(cls)
+    _BY_NAME[name] = cls
+    _BY_KIND[kind] = cls
+    return cls
+
+
+def _one_line(exc: BaseException) -> str:
+    """An exception as one short line (numba's typing errors run over many)."""
+    lines = [ln.strip() for ln in str(exc).splitlines() if ln.strip()]
+    text = lines[0] if lines else ""
+    return f"{type(exc).__name__}: {text}"[:200]
+
+
+def _check_user_reference(cls: type[Reference]) -> None:
+    """Probe a reference class from outside the package (see :func:`register`)."""
+    where = cls.__qualname__
+    ev = cls.eval
+    if ev is None or not callable(ev):
+        raise ConfigError(
+            f"{where}.eval", ev, "staticmethod(f) of a compiled f(p, t, r) writing the sample r"
+        )
+    if not hasattr(ev, "py_func") and not _jit_disabled():
+        raise ConfigError(
+            f"{where}.eval",
+            getattr(ev, "__name__", ev),
+            "a compiled function: decorate it with quadblf.references.kernel",
+        )
+    try:
+        ref = cls()
+    except ConfigError:
+        raise
+    except Exception as exc:
+        raise ConfigError(
+            f"{where}()", where, f"a class whose fields all have defaults ({_one_line(exc)})"
+        ) from None
+    try:
+        R = ref.pack()
+    except Exception as exc:
+        raise ConfigError(
+            f"{where}.parameters()", where, f"a tuple of numbers ({_one_line(exc)})"
+        ) from None
+    if R.ndim != 1 or not np.all(np.isfinite(R)):
+        raise ConfigError(f"{where}.parameters()", R[1:].tolist()[:8], "finite numbers")
+    slots = [*range(L.REF_X, L.REF_PSI + 3)]
+    for t in _PROBE_TIMES:
+        buf = np.full(L.NREF + _PAST_END, _SENTINEL)
+        r = buf[: L.NREF]
+        r[:] = np.nan
+        r[L.REF_ATT : L.REF_ATT + 6] = 0.0
+        try:
+            ev(R[1:], t, r)
+        except Exception as exc:
+            raise ConfigError(
+                f"{where}.eval", f"eval(p, t={t:g}, r)", f"a function that runs ({_one_line(exc)})"
+            ) from None
+        if np.any(buf[L.NREF :] != _SENTINEL):
+            raise ConfigError(
+                f"{where}.eval",
+                f"a write past r[{L.NREF - 1}]",
+                f"writes into the {L.NREF} slots of the sample r only",
+            )
+        bad = [j for j in slots if not math.isfinite(r[j])]
+        bad += [j for j in range(L.REF_ATT, L.NREF) if not math.isfinite(r[j])]
+        if bad:
+            raise ConfigError(
+                f"{where}.eval",
+                f"r[{', '.join(_SLOT_NAMES[j] for j in bad[:4])}"
+                + (", ..." if len(bad) > 4 else "")
+                + f"] at t = {t:g} s not finite or not written",
+                "a finite value in each of r[X + k], r[Y + k], r[Z + k] (k <= 4) and "
+                "r[YAW + k] (k <= 2)",
+            )
+
+
+_SLOT_NAMES = {
+    **{
+        L.REF_X + 5 * i + k: f"{a} + {k}" if k else a for i, a in enumerate("XYZ") for k in range(5)
+    },
+    **{L.REF_PSI + k: f"YAW + {k}" if k else "YAW" for k in range(3)},
+    **{
+        L.REF_ATT + 3 * i + k: f"{a} + {k}" if k else a
+        for i, a in enumerate(("ROLL", "PITCH"))
+        for k in range(3)
+    },
+}
+
+
+def _jit_disabled() -> bool:
+    import numba
+
+    return bool(getattr(numba.config, "DISABLE_JIT", False))
+
+
+def unregister(name: str) -> None:
+    """Remove a reference from the registry (e.g. one defined by a test)."""
+    cls = _BY_NAME.pop(name, None)
+    if cls is not None:
+        _BY_KIND.pop(cls.kind, None)
+
+
+def names() -> tuple[str, ...]:
+    """Registered names: the built-in references by kind, then the others by name."""
+    order = sorted(_BY_NAME.values(), key=lambda c: (c.kind >= USER_KIND_BASE, c.kind, c.name))
+    return tuple(c.name for c in order)
+
+
+def get(name: Any, *, field: str = "reference.type") -> type[Reference]:
+    """The reference class registered as ``name``.
+
+    Raises
+    ------
+    ConfigError
+        Naming ``field`` and the registered names, for anything else.
+    """
+    return _BY_NAME[check_name(field, name, REFERENCES)]
+
+
+def by_kind(kind: Any, *, field: str = "R[kind]") -> type[Reference]:
+    """The reference class of a packed kind ``R[R_KIND]``.
+
+    Raises
+    ------
+    ConfigError
+        Naming ``field`` and the registered kinds, for anything else.
+    """
+    try:
+        k = int(kind)
+        if k == kind:
+            return _BY_KIND[k]
+    except (KeyError, ValueError, TypeError, OverflowError):
+        pass
+    known = ", ".join(f"{c.kind} ({c.name})" for c in map(get, names()))
+    raise ConfigError(field, kind, "a registered reference kind: " + known)
+
+
+def kinds() -> np.ndarray:
+    """The registered kinds (float64, as ``R[:, R_KIND]`` holds them)."""
+    return np.array(sorted(_BY_KIND), dtype=float)
+
+
+def check_registered(reference: Any, *, field: str = "reference") -> type[Reference]:
+    """The registered class ``reference`` (an instance) is flown as: its own, or the
+    registered class it derives from.
+
+    Raises
+    ------
+    ConfigError
+        For anything else.
+    """
+    if not isinstance(reference, Reference):
+        raise ConfigError(field, reference, "a Reference (e.g. PaperTrajectory())")
+    cls = _BY_KIND.get(type(reference).kind)
+    if cls is None or not isinstance(reference, cls):
+        raise ConfigError(
+            field,
+            type(reference).__qualname__,
+            "an instance of a registered reference class (decorate the class with "
+            "quadblf.references.register); registered: " + ", ".join(names()),
+        )
+    return cls
+
+
+# ---------------------------------------------------------------------------
+# binding a reference's eval into the compiled loops
+# ---------------------------------------------------------------------------
+
+
+@jit
+def _unbound_eval(p: np.ndarray, t: float, r: np.ndarray) -> None:
+    for j in range(L.NREF):
+        r[j] = math.nan
+
+
+user_reference_eval = _unbound_eval
+user_reference_kind = -1.0
+
+
+@jit
+def bound_reference_kernel(R: np.ndarray, t: float, r: np.ndarray) -> None:
+    """:func:`reference_kernel` with one reference from outside the package added.
+
+    A template: :func:`reference_sampler` makes copies in which
+    ``user_reference_eval`` and ``user_reference_kind`` are a registered
+    class's ``eval`` and kind; the time loops bound to it call the copy
+    instead of :func:`reference_kernel`. Its attitude slots are zero unless
+    its ``eval`` writes them; every other kind is :func:`reference_kernel`'s.
+    """
+    if R[L.R_KIND] == user_reference_kind:
+        for j in range(6):
+            r[L.REF_ATT + j] = 0.0
+        user_reference_eval(R[1:], t, r)
+    else:
+        reference_kernel(R, t, r)
+
+
+def reference_tag(reference: Any) -> str:
+    """The part of a compiled copy's tag that names the reference it is bound to:
+    ``""`` for the built-in ones (the loops' own dispatch), else the name and a
+    digest of the files its ``eval`` comes from (:func:`quadblf._compile.specialize.law_tag`)."""
+    cls = reference if isinstance(reference, type) else type(reference)
+    if cls.eval is None:
+        return ""
+    return law_tag(cls.name, (cls.eval,))
+
+
+def reference_sampler(reference: Any) -> Any:
+    """The compiled ``(R, t, r)`` that evaluates a reference (class or instance).
+
+    :func:`reference_kernel` for the built-in references; for one from
+    outside the package, a copy of :func:`bound_reference_kernel` bound to its
+    ``eval``, made on first use and kept for the process. The simulator binds
+    the same function into its loops in place of :func:`reference_kernel`.
+    """
+    cls = reference if isinstance(reference, type) else type(reference)
+    if cls.eval is None:
+        return reference_kernel
+    tag = reference_tag(cls)
+    copies = compiled(
+        (__name__, tag, cls.eval, float(cls.kind)),
+        lambda: instantiate(
+            globals(),
+            ("bound_reference_kernel",),
+            {"user_reference_eval": cls.eval, "user_reference_kind": float(cls.kind)},
+            tag,
+        ),
+    )
+    return copies["bound_reference_kernel"]
+
+
+# ---------------------------------------------------------------------------
+# the built-in references
+# ---------------------------------------------------------------------------
+
+
+@register
+@dataclass(frozen=True)
+class Hover(_Header):
     """Hold a position and yaw.
 
     Parameters
@@ -354,8 +768,9 @@ class Hover(Reference):
         return self.position
 
 
+@register
 @dataclass(frozen=True)
-class Step(Reference):
+class Step(_Header):
     """Step from ``start`` to ``end`` at ``t_step`` (a discontinuous reference).
 
     Parameters
@@ -389,8 +804,9 @@ class Step(Reference):
         return (self.t_step,)
 
 
+@register
 @dataclass(frozen=True)
-class PaperTrajectory(Reference):
+class PaperTrajectory(_Header):
     """The paper's reference, eqs. (48)-(49).
 
     ``x_d = 0, y_d = 0`` for ``t < t_jump``; then ``x_d = A sin(w t)``,
@@ -427,7 +843,34 @@ class PaperTrajectory(Reference):
 
 
 @dataclass(frozen=True)
-class Circle(Reference):
+class _Orbit(_Header):
+    """The skeleton Circle, Helix and Lemniscate share: a path about ``center``
+    (``(cx, cy, z)``, m) of size ``<size>`` (m, > 0), at ``omega`` (rad/s) from
+    ``phase`` (rad), with the common yaw. Packed as ``[center, yaw, yaw_rate,
+    size, omega, phase, z_rate]`` (``z_rate`` 0 unless the class has one)."""
+
+    size: ClassVar[str] = "radius"
+    """The field giving the path's size."""
+
+    if TYPE_CHECKING:
+        center: Vec3
+        omega: float
+        phase: float
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        check_positive(f"reference.{self.size}", getattr(self, self.size), "m")
+
+    def _base(self) -> tuple[float, float, float]:
+        return self.center
+
+    def _params(self) -> tuple[float, ...]:
+        return (getattr(self, self.size), self.omega, self.phase, getattr(self, "z_rate", 0.0))
+
+
+@register
+@dataclass(frozen=True)
+class Circle(_Orbit):
     """Horizontal circle ``x = cx + R cos(w t + phase)``, ``y = cy + R sin(w t + phase)``.
 
     Parameters
@@ -449,19 +892,10 @@ class Circle(Reference):
     yaw: float = 0.0
     yaw_rate: float = 0.0
 
-    def __post_init__(self) -> None:
-        super().__post_init__()
-        check_positive("reference.radius", self.radius, "m")
 
-    def _base(self) -> tuple[float, float, float]:
-        return self.center
-
-    def _params(self) -> tuple[float, ...]:
-        return (self.radius, self.omega, self.phase, 0.0)
-
-
+@register
 @dataclass(frozen=True)
-class Helix(Reference):
+class Helix(_Orbit):
     """Circle whose ``z`` changes at a constant ``z_rate`` (m/s along +z, i.e. down).
 
     A climbing helix has ``z_rate < 0``.
@@ -477,19 +911,10 @@ class Helix(Reference):
     yaw: float = 0.0
     yaw_rate: float = 0.0
 
-    def __post_init__(self) -> None:
-        super().__post_init__()
-        check_positive("reference.radius", self.radius, "m")
 
-    def _base(self) -> tuple[float, float, float]:
-        return self.center
-
-    def _params(self) -> tuple[float, ...]:
-        return (self.radius, self.omega, self.phase, self.z_rate)
-
-
+@register
 @dataclass(frozen=True)
-class Lemniscate(Reference):
+class Lemniscate(_Orbit):
     """Figure-eight (lemniscate of Gerono): ``x = cx + a sin(s)``, ``y = cy + (a/2) sin(2 s)``.
 
     ``s = omega t + phase``; ``z`` constant.
@@ -497,6 +922,7 @@ class Lemniscate(Reference):
 
     kind: ClassVar[int] = L.REF_LEMNISCATE
     name: ClassVar[str] = "lemniscate"
+    size: ClassVar[str] = "a"
     center: Vec3 = (0.0, 0.0, 1.0)
     a: float = 0.5
     omega: float = 0.5
@@ -504,19 +930,10 @@ class Lemniscate(Reference):
     yaw: float = 0.0
     yaw_rate: float = 0.0
 
-    def __post_init__(self) -> None:
-        super().__post_init__()
-        check_positive("reference.a", self.a, "m")
 
-    def _base(self) -> tuple[float, float, float]:
-        return self.center
-
-    def _params(self) -> tuple[float, ...]:
-        return (self.a, self.omega, self.phase)
-
-
+@register
 @dataclass(frozen=True)
-class AttitudeTrajectory(Reference):
+class AttitudeTrajectory(_Header):
     """Hold a position and track sinusoidal roll and pitch references.
 
     For attitude-subsystem experiments: use with
@@ -570,8 +987,9 @@ _TABLE_COLUMNS = {
 _SPLINE_DEGREE = 5  # samples without derivatives: a C4 quintic spline (snap continuous)
 
 
+@register
 @dataclass(frozen=True, eq=False)
-class Tabulated(Reference):
+class Tabulated(_Header):
     """A reference given by samples: a piecewise polynomial through them.
 
     ``file`` names a CSV file with a header row: ``t`` (s, increasing) and ``x, y,
@@ -864,26 +1282,11 @@ def hermite_pieces(t: np.ndarray, d: np.ndarray) -> np.ndarray:
     return out
 
 
-REFERENCES: dict[str, type[Reference]] = {
-    cls.name: cls
-    for cls in (
-        Hover,
-        Step,
-        PaperTrajectory,
-        Circle,
-        Helix,
-        Lemniscate,
-        AttitudeTrajectory,
-        Tabulated,
-    )
-}
-"""Reference classes by their CLI/config name."""
-
-
 def reference_from_dict(data: dict[str, Any], *, default: str = "paper") -> Reference:
     """Build a reference from a mapping such as a TOML table.
 
-    ``type`` names the reference (one of :data:`REFERENCES`); other keys are
+    ``type`` names the reference (one of :data:`REFERENCES`, registered references
+    from plugins included); other keys are
     its fields. Unknown keys raise :class:`ConfigError`. A ``table`` may carry
     the ``sha256`` its :meth:`Tabulated.to_dict` recorded: a file that has
     changed since is refused.
@@ -918,6 +1321,8 @@ def markdown_table() -> str:
     """
     rows = ["| `type` | keys (defaults) | what it is |", "| --- | --- | --- |"]
     for name, cls in REFERENCES.items():
+        if cls.kind >= USER_KIND_BASE:
+            continue
         keys = ", ".join(
             f"`{f.name}` (required)"
             if f.default == ""

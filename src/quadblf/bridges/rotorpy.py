@@ -49,7 +49,7 @@ from ..model.dynamics import (
     pack_plant,
 )
 from ..model.parameters import MAMBO, VehicleParams
-from ..references import Circle, Hover, Lemniscate, Reference, Tabulated, reference_kernel
+from ..references import Circle, Hover, Lemniscate, Reference, Tabulated, reference_sampler
 from ..results.status import Status
 
 __all__ = [
@@ -421,11 +421,12 @@ class ReferenceTrajectory:
             )
         self.reference = reference
         self._R = reference.pack()
+        self._sample = reference_sampler(reference)
         self._r = np.empty(L.NREF)
 
     def update(self, t: float) -> dict[str, Any]:
         """Flat output at ``t`` (s): ``x .. x_ddddot`` (z up), ``yaw, yaw_dot, yaw_ddot``."""
-        reference_kernel(self._R, float(t), self._r)
+        self._sample(self._R, float(t), self._r)
         return flat_output_of(self._r)
 
 
@@ -714,6 +715,7 @@ class RotorPyController:
         self._C = controller.pack(vehicle)
         self._P = pack_plant(vehicle, PlantSettings(rotor_saturation=True))
         self._R = reference.pack() if reference is not None else None
+        self._sample = reference_sampler(reference) if reference is not None else None
         self._needs_plant = bool(controller.states_need_plant)
         self.reset()
 
@@ -734,8 +736,8 @@ class RotorPyController:
     # -- helpers -------------------------------------------------------------
     def _reference_at(self, t: float, flat_output: Mapping[str, Any] | None) -> np.ndarray:
         r = np.empty(L.NREF)
-        if self._R is not None:
-            reference_kernel(self._R, float(t), r)
+        if self._R is not None and self._sample is not None:
+            self._sample(self._R, float(t), r)
             return r
         assert flat_output is not None
         return reference_vector(flat_output)
@@ -787,14 +789,15 @@ class RotorPyController:
         h = span / steps
         x0, r0, wr0 = self._x, self._r, self._wr
         R = self._R
+        sample = self._sample
 
         def stage(ts: float, xc: np.ndarray) -> np.ndarray:
             s = (ts - t0) / span
             if self._needs_plant:
                 xs = _hermite(x0, x, s, span, _STATE_DERIVATIVE_SLOT)
-                if R is not None:
+                if R is not None and sample is not None:
                     rs = np.empty(L.NREF)
-                    reference_kernel(R, ts, rs)
+                    sample(R, ts, rs)
                 else:
                     rs = _hermite(r0, r, s, span, _REF_DERIVATIVE_SLOT)
                 ws = (1.0 - s) * wr0 + s * wr

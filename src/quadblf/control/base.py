@@ -22,7 +22,7 @@ from .. import _layout as L
 from .._names import AXES, AXIS_UNITS
 from ..errors import ConfigError, check_positive
 from ..model.parameters import MAMBO, VehicleParams
-from ..references import Reference, reference_kernel
+from ..references import Reference, reference_sampler
 from .dispatch import Kernels, controller_kernels
 from .outer import OuterLoopSettings
 
@@ -240,9 +240,15 @@ class Controller(ABC):
         return (FILTER_STATE_NAMES if cls.uses_command_filter else ()) + tuple(cls.extra_states)
 
     @classmethod
-    def kernels(cls) -> Kernels:
-        """The compiled controller functions of this class (made on first use)."""
-        return controller_kernels(cls.name, cls.law, cls.constrain)
+    def kernels(cls, reference: type[Reference] | None = None) -> Kernels:
+        """The compiled controller functions of this class (made on first use).
+
+        ``reference``: the class of the reference they fly; None or a built-in
+        one for the functions every built-in reference shares, one from outside
+        the package for functions of its own, with its ``eval`` bound in
+        (:func:`~quadblf.control.dispatch.controller_kernels`).
+        """
+        return controller_kernels(cls.name, cls.law, cls.constrain, reference)
 
     # -- shared ---------------------------------------------------------------
     def state_names(self) -> tuple[str, ...]:
@@ -292,7 +298,7 @@ class Controller(ABC):
         """
         xc = np.concatenate([np.zeros(self.n_filter_states), self.extra_initial_state(vehicle)])
         n = max(xc.size, 1)
-        code, axis, value = self.kernels().start(
+        code, axis, value = self.kernels(type(reference)).start(
             self.pack(vehicle),
             reference.pack(),
             np.ascontiguousarray(x0, dtype=float),
@@ -357,7 +363,7 @@ class Controller(ABC):
         if xc.shape != (self.n_states,):
             raise ConfigError("xc", xc.shape, f"shape ({self.n_states},)")
         r = np.empty(L.NREF)
-        reference_kernel(reference.pack(), float(t), r)
+        reference_sampler(reference)(reference.pack(), float(t), r)
         u = np.zeros(4)
         xcdot = np.zeros(max(self.n_states, 1))
         diag = np.zeros(L.ND)

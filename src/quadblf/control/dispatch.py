@@ -24,7 +24,7 @@ from .. import _layout as L
 from .._compile.cache import compiled
 from .._compile.jit import inline_kernel, kernel
 from .._compile.specialize import instantiate, law_tag
-from ..references import reference_kernel
+from ..references import reference_kernel, reference_sampler, reference_tag
 from .outer import filtered_attitude
 
 __all__ = [
@@ -176,7 +176,12 @@ class Kernels:
         The law and its state-constraint hook.
     tag : str
         Names the compiled copies of the simulator made for this law
-        (:func:`quadblf._compile.specialize.law_tag`).
+        (:func:`quadblf._compile.specialize.law_tag`), and for the reference
+        bound with it if that is one from outside the package.
+    reference
+        The compiled reference evaluation the copies call in place of
+        :func:`~quadblf.references.reference_kernel`: that function itself for
+        the built-in references (:func:`~quadblf.references.reference_sampler`).
     """
 
     eval: Any
@@ -185,9 +190,12 @@ class Kernels:
     law: Any
     constraint: Any
     tag: str
+    reference: Any = reference_kernel
 
 
-def controller_kernels(name: str, law: Any, constraint: Any = None) -> Kernels:
+def controller_kernels(
+    name: str, law: Any, constraint: Any = None, reference: Any = None
+) -> Kernels:
     """The controller functions of a law, compiled on first use and kept for the process.
 
     Parameters
@@ -198,17 +206,36 @@ def controller_kernels(name: str, law: Any, constraint: Any = None) -> Kernels:
         The controller's law, with the signature of ``controller_eval``.
     constraint : numba dispatcher or None
         Its state-constraint hook ``(C, xc) -> int``; None: none.
+    reference : Reference class, optional
+        The reference the copies evaluate (``controller_start`` evaluates it at
+        the start): None or a built-in one for the copies every built-in
+        reference shares; one from outside the package gets copies of its own,
+        with its ``eval`` bound in (:func:`~quadblf.references.reference_sampler`),
+        tagged with the law's and the reference's names.
     """
+    ref_tag = "" if reference is None else reference_tag(reference)
+    sampler = reference_kernel if not ref_tag else reference_sampler(reference)
 
     def make() -> Kernels:
         hook = no_constraint if constraint is None else constraint
-        tag = law_tag(name, (law, constraint))
-        k = instantiate(
-            globals(), _TEMPLATES, {"controller_law": law, "controller_state_constraint": hook}, tag
-        )
+        if ref_tag:
+            assert reference is not None
+            tag = law_tag(f"{name}__{reference.name}", (law, constraint, reference.eval))
+        else:
+            tag = law_tag(name, (law, constraint))
+        overrides = {"controller_law": law, "controller_state_constraint": hook}
+        if ref_tag:  # else the templates' own reference_kernel: the copies of today
+            overrides["reference_kernel"] = sampler
+        k = instantiate(globals(), _TEMPLATES, overrides, tag)
         return Kernels(
-            k["controller_eval"], k["controller_constrain"], k["controller_start"], law, hook, tag
+            k["controller_eval"],
+            k["controller_constrain"],
+            k["controller_start"],
+            law,
+            hook,
+            tag,
+            sampler,
         )
 
     # threads simulating at once make one set of copies, not one each
-    return compiled((__name__, name, law, constraint), make)
+    return compiled((__name__, name, law, constraint, ref_tag), make)

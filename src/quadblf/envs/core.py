@@ -24,7 +24,8 @@ from ..model.disturbances import WIND_DT
 from ..model.dynamics import PlantSettings, pack_plant
 from ..model.parameters import MAMBO, VehicleParams
 from ..model.wind import WindModel
-from ..references import PaperTrajectory, Reference
+from ..references import PaperTrajectory, Reference, reference_sampler, reference_tag
+from ..references import check_registered as check_reference
 from ..results.online import ring_size
 from ..results.status import STATUS_OF_CODE, Status, event_quantity, status_message
 from ..sim.settings import SimSettings
@@ -168,6 +169,7 @@ class EnvSettings:
         ):
             if not isinstance(getattr(self, name), cls):
                 raise ConfigError(f"env.{name}", getattr(self, name), f"a {cls.__name__}")
+        check_reference(self.reference, field="env.reference")
         if self.controller is None and self.action == "residual":
             object.__setattr__(self, "controller", BLF())
         if self.controller is not None:
@@ -240,30 +242,40 @@ def _threads(n_active: int) -> int:
     return max(1, min(numba.get_num_threads(), n_active // DRONES_PER_THREAD))
 
 
-def environment_kernels(controller: Controller | None) -> dict[str, Any]:
-    """The step and reset kernels bound to a controller's law (None: the direct modes)."""
+def environment_kernels(
+    controller: Controller | None, reference: Reference | None = None
+) -> dict[str, Any]:
+    """The step and reset kernels bound to a controller's law (None: the direct modes)
+    and, for a reference from outside the package, to its ``eval``."""
+    ref = None if reference is None or reference_tag(reference) == "" else type(reference)
     if controller is None:
-        tag = law_tag("direct", ())
+        tag = law_tag("direct", ()) if ref is None else law_tag(f"direct__{ref.name}", (ref.eval,))
         kernels = None
     else:
-        kernels = type(controller).kernels()
+        kernels = type(controller).kernels(ref)
         tag = kernels.tag
-    return compiled((__name__, tag), lambda: _make_environment_kernels(kernels, tag))
+    return compiled((__name__, tag), lambda: _make_environment_kernels(kernels, ref, tag))
 
 
-def _make_environment_kernels(kernels: _dispatch.Kernels | None, tag: str) -> dict[str, Any]:
+def _make_environment_kernels(
+    kernels: _dispatch.Kernels | None, reference: type[Reference] | None, tag: str
+) -> dict[str, Any]:
     """The copies :func:`environment_kernels` keeps (the RK4 step, then the env's kernels)."""
     from ..sim import kernel as time_loop
 
     if kernels is None:
         ev, co = _dispatch.controller_eval, _dispatch.controller_constrain
         st = _dispatch.controller_start
+        # the direct modes start no controller: its start (which evaluates the reference
+        # too) is never called, and keeps the templates' reference_kernel
+        ref = {} if reference is None else {"reference_kernel": reference_sampler(reference)}
     else:
         ev, co, st = kernels.eval, kernels.constrain, kernels.start
+        ref = time_loop.reference_override(kernels)
     sim = instantiate(
         vars(time_loop),
         ("_stage", "_rk4_step"),
-        {"controller_eval": ev, "controller_constrain": co},
+        {"controller_eval": ev, "controller_constrain": co, **ref},
         tag,
     )
     return instantiate(
@@ -274,6 +286,7 @@ def _make_environment_kernels(kernels: _dispatch.Kernels | None, tag: str) -> di
             "controller_eval": ev,
             "controller_constrain": co,
             "controller_start": st,
+            **ref,
         },
         tag,
     )
@@ -320,7 +333,7 @@ class Engine:
         self.mode = _MODE_CODE[s.action]
         self.residual = s.action == "residual"
         ctrl = s.controller if self.residual else None
-        self.kernels = environment_kernels(ctrl)
+        self.kernels = environment_kernels(ctrl, s.reference)
         P = pack_plant(s.vehicle, s.plant)
         if s.wind is not None:
             P[L.P_WDT] = s.wind_dt

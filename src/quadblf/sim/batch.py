@@ -39,6 +39,7 @@ import numba
 import numpy as np
 
 from .. import _layout as L
+from .. import references
 from .._compile.cache import compiled
 from .._compile.jit import CACHE, kernel
 from .._compile.specialize import instantiate
@@ -76,6 +77,11 @@ BACKENDS = ("cpu", "cuda")
 
 NY = L.NXP + L.NXC_MAX
 """Width of the stacked augmented initial states (plant + controller, padded)."""
+
+
+Group = tuple[type[Controller], type[Reference] | None, np.ndarray]
+"""A controller class, the reference class bound into its kernels (None: the built-in
+references, which share one set), and the indices of their runs."""
 
 
 def _max_threads() -> int:
@@ -117,6 +123,8 @@ class Run:
             object.__setattr__(self, "reference", PaperTrajectory())
         elif not isinstance(self.reference, Reference):
             raise ConfigError("reference", self.reference, "a quadblf.references.Reference")
+        else:
+            references.check_registered(self.reference)
         if not isinstance(self.vehicle, VehicleParams):
             raise ConfigError("vehicle", self.vehicle, "a quadblf.model.parameters.VehicleParams")
         if self.plant is None:
@@ -328,8 +336,8 @@ def initial_states(
     codes = np.zeros((n, 2), dtype=np.int64)
     values = np.zeros(n)
     work = np.zeros((4, max(L.NREF, L.NXC_MAX, L.ND)))
-    for cls, index in _groups(C):
-        _batch_kernels(cls.kernels())["_initial_states_kernel"](
+    for cls, ref, index in _groups(C, R):
+        _batch_kernels(cls.kernels(ref))["_initial_states_kernel"](
             P, C, R, x0, extra, float(t0), y0, codes, values, work, index
         )
     bad = np.nonzero(codes[:, 0] == L.CODE_BARRIER)[0]
@@ -472,8 +480,9 @@ def _check_tables(R: np.ndarray) -> None:
 
 def _validate(
     P: np.ndarray, C: np.ndarray, R: np.ndarray, y0: np.ndarray, bounds: np.ndarray, tilt: float
-) -> list[tuple[type[Controller], np.ndarray]]:
-    """Check the stacked inputs; returns the runs of each controller (:func:`_groups`)."""
+) -> list[Group]:
+    """Check the stacked inputs; returns the runs of each controller and reference
+    binding (:func:`_groups`)."""
     _check_finite("P", P, _P_NAMES)
     _check_finite("C", C, _C_NAMES)
     _check_finite("R", R, {L.R_KIND: "kind"})
@@ -495,8 +504,12 @@ def _validate(
     _check_col("P", P, L.P_WMIN, _P_NAMES, P[:, L.P_WMIN] < P[:, L.P_WMAX], "< omega_max")
     for j in (L.P_MODEL, L.P_SAT):
         _check_col("P", P, j, _P_NAMES, np.isin(P[:, j], (0.0, 1.0)), "0 or 1")
-    groups = _groups(C)
-    for cls, index in groups:
+    rk = R[:, L.R_KIND]
+    ok = np.isin(rk, references.kinds())
+    known = ", ".join(f"{references.get(n).kind} ({n})" for n in references.names())
+    _check_col("R", R, L.R_KIND, {L.R_KIND: "kind"}, ok, f"a registered reference kind: {known}")
+    groups = _groups(C, R)
+    for cls, _ref, index in groups:
         n_states = len(cls.state_names_of())
         ok = np.ones(len(C), dtype=bool)
         ok[index] = C[index, L.C_NXC] == n_states
@@ -505,7 +518,7 @@ def _validate(
         )
     for j in (L.C_WN, L.C_ZETA, L.C_U1MIN, *range(L.C_NOM, L.C_NOM + 4)):
         _check_col("C", C, j, _C_NAMES, C[:, j] > 0.0, "> 0")
-    for cls, index in groups:
+    for cls, _ref, index in groups:
         if cls.positive_slots is not None:
             for j in range(*cls.positive_slots.indices(L.NC)):
                 ok = np.ones(len(C), dtype=bool)
@@ -513,9 +526,6 @@ def _validate(
                 _check_col("C", C, j, _C_NAMES, ok, f"> 0 (a {cls.name} gain)")
     mt = C[:, L.C_MAXTILT]
     _check_col("C", C, L.C_MAXTILT, _C_NAMES, (mt > 0.0) & (mt < math.pi / 2), "in (0, pi/2)")
-    rk = R[:, L.R_KIND]
-    ok = np.isin(rk, np.arange(L.REF_KINDS))
-    _check_col("R", R, L.R_KIND, {L.R_KIND: "kind"}, ok, f"a REF_* kind in [0, {L.REF_KINDS - 1}]")
     _check_tables(R)
     lo, hi = bounds[:, :, 0], bounds[:, :, 1]
     bad = np.argwhere(~((lo < 0.0) & (hi > 0.0)))
@@ -592,13 +602,23 @@ def _batch_kernels(kernels: Kernels) -> dict[str, Any]:
     )
 
 
-def _groups(C: np.ndarray) -> list[tuple[type[Controller], np.ndarray]]:
-    """The registered controller class of each kind in ``C`` and the indices of its runs."""
+def _groups(C: np.ndarray, R: np.ndarray) -> list[Group]:
+    """The runs of each registered controller in ``C``, split by the reference bound into
+    its kernels: the runs of all built-in references together (the controller's own
+    kernels), those of each reference from outside the package apart."""
     kinds = C[:, L.C_KIND]
-    out = []
+    ref_cls = {k: references.by_kind(k) for k in np.unique(R[:, L.R_KIND])}
+    bound = np.array(
+        [ref_cls[k].kind if ref_cls[k].eval is not None else -1.0 for k in R[:, L.R_KIND]]
+    )
+    out: list[Group] = []
     for k in np.unique(kinds):
-        index = np.nonzero(kinds == k)[0].astype(np.int64)
-        out.append((registry.by_kind(int(k), field=f"C[{int(index[0])}, kind]"), index))
+        mine = kinds == k
+        cls = registry.by_kind(int(k), field=f"C[{int(np.argmax(mine))}, kind]")
+        for b in np.unique(bound[mine]):
+            index = np.nonzero(mine & (bound == b))[0].astype(np.int64)
+            ref = None if b < 0 else references.by_kind(b)
+            out.append((cls, ref, index))
     return out
 
 
@@ -1108,7 +1128,7 @@ def simulate_arrays(
     ):
         raise ConfigError("chunk_size", chunk_size, "an integer >= 1")
     if backend == "cpu":
-        kernels = [_batch_kernels(cls.kernels())["_batch_kernel"] for cls, _ in groups]
+        kernels = [_batch_kernels(cls.kernels(ref))["_batch_kernel"] for cls, ref, _ in groups]
     slot = _record_slots(record, n)
     n_recorded = int(slot.max()) + 1
     if n_recorded and runs is None:
@@ -1142,7 +1162,7 @@ def simulate_arrays(
         try:
             numba.set_num_threads(int(n_threads))
             with numba.parallel_chunksize(1):  # dynamic scheduling of the chunks
-                for (_cls, index), batch_kernel in zip(groups, kernels, strict=True):
+                for (_cls, _ref, index), batch_kernel in zip(groups, kernels, strict=True):
                     m = index.size
                     chunk = chunk_size or max(1, -(-m // (8 * int(n_threads))))
                     batch_kernel(

@@ -308,7 +308,7 @@ def _chunk_runs(nbcuda: Any, chunk_size: int | None, per_run_bytes: float) -> in
 
 
 def simulate_groups(
-    groups: list[tuple[Any, np.ndarray]],
+    groups: list[tuple[Any, Any, np.ndarray]],
     P: np.ndarray,
     C: np.ndarray,
     R: np.ndarray,
@@ -342,8 +342,8 @@ def simulate_groups(
     per_run = 8.0 * (2 * n_ring + L.NP + L.NC + L.NR + y0.shape[1] + 12 + L.NM + 3)
     per_run += 8.0 * 3 * wind.shape[1]
     chunk = _chunk_runs(nbcuda, chunk_size, per_run)
-    for cls, index in groups:
-        kernel = _kernel_for(cls.kernels())
+    for cls, ref, index in groups:
+        kernel = _kernel_for(cls.kernels(ref))
         for first in range(0, index.size, chunk):
             idx = index[first : first + chunk]
             m = idx.size

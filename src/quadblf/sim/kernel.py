@@ -588,12 +588,25 @@ def _copies(tag: str, names: tuple[str, ...], overrides: dict[str, Any]) -> dict
     return compiled((__name__, tag), lambda: instantiate(globals(), names, overrides, tag))
 
 
+def reference_override(kernels: Kernels) -> dict[str, Any]:
+    """What the copies bound to ``kernels`` call for ``reference_kernel``: nothing new for
+    the built-in references (their copies are those of the law alone), the bound
+    evaluation of a reference from outside the package otherwise."""
+    if kernels.reference is reference_kernel:
+        return {}
+    return {"reference_kernel": kernels.reference}
+
+
 def _measuring_copies(kernels: Kernels) -> dict[str, Any]:
     """The loop and :func:`run_kernel` bound to a controller, with the online metrics."""
     return _copies(
         kernels.tag,
         ("_stage", "_rk4_step", "_run_loop", "run_kernel"),
-        {"controller_eval": kernels.eval, "controller_constrain": kernels.constrain},
+        {
+            "controller_eval": kernels.eval,
+            "controller_constrain": kernels.constrain,
+            **reference_override(kernels),
+        },
     )
 
 
@@ -601,8 +614,10 @@ def run_kernel_for(kernels: Kernels) -> Any:
     """:func:`run_kernel` compiled for one controller (its law called directly).
 
     ``kernels``: the controller's :class:`~quadblf.control.dispatch.Kernels`
-    (``Controller.kernels()``). The copy of the loop is made on first use and
-    kept for the process; numba caches its machine code on disk
+    (``Controller.kernels()``, or ``Controller.kernels(reference class)`` for a
+    reference from outside the package, whose ``eval`` the copy then calls). The
+    copy of the loop is made on first use and kept for the process; numba caches
+    its machine code on disk
     (:mod:`quadblf._compile.specialize`).
     """
     return _measuring_copies(kernels)["run_kernel"]
@@ -626,6 +641,7 @@ def single_loop_for(kernels: Kernels) -> Any:
             "metrics_start": measure_nothing,
             "metrics_row": measure_nothing,
             "metrics_finish": measure_nothing,
+            **reference_override(kernels),
         },
     )["_run_loop"]
 

@@ -39,6 +39,7 @@ from ..model.dynamics import (
 )
 from ..model.parameters import MAMBO, VehicleParams
 from ..references import PaperTrajectory, Reference
+from ..references import check_registered as check_reference
 from ..results.result import SimResult, from_record
 from .kernel import single_loop_for, work_arrays
 from .settings import SimSettings
@@ -152,6 +153,7 @@ def simulate(
     settings = settings if settings is not None else SimSettings()
     _check_type("controller", controller, Controller, "a Controller (e.g. Backstepping())")
     _check_type("reference", reference, Reference, "a Reference (e.g. PaperTrajectory())")
+    check_reference(reference)
     _check_type("vehicle", vehicle, VehicleParams, "a VehicleParams (e.g. MAMBO)")
     _check_type("plant", plant, PlantSettings, "a PlantSettings")
     _check_type("settings", settings, SimSettings, "a SimSettings")
@@ -187,7 +189,7 @@ def simulate(
     rec = np.empty((L.REC_XC + nxc, n_rec_max))
     # the time loop itself, not run_kernel: one compiled layer (a second of compile per
     # controller, docs/performance.md) less, for the price of allocating its work here
-    loop = single_loop_for(cls.kernels())
+    loop = single_loop_for(cls.kernels(type(reference)))
     work = work_arrays(rec, _NO_METRICS, settings.dt, 0.0)
     tic = time.perf_counter()
     code, n_rec, t_event, axis, value, clips = loop(

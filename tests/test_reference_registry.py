@@ -1,0 +1,165 @@
+"""The reference registry: a reference defined in this file, and nowhere else, is flown
+by simulate, a batch mixing it with a built-in reference, a config file, the CLI and an
+env; its derivatives match finite differences; broken references are refused in one
+line naming their class.
+
+This follows the recipe of docs/references.md ("Your own reference") once, with the
+public names only.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import pytest
+
+from quadblf import Backstepping, SimSettings, simulate
+from quadblf.control import SE3
+from quadblf.errors import ConfigError
+from quadblf.references import (
+    REFERENCES,
+    X,
+    YAW,
+    Y,
+    Z,
+    Circle,
+    Reference,
+    Vec3,
+    by_kind,
+    kernel,
+    reference_from_dict,
+    register,
+    unregister,
+)
+from quadblf.sim.batch import Run, simulate_batch
+
+# --- a throwaway reference: a vertical figure-eight drifting along y, yaw a parabola ---
+# x = x0 + A sin(w t), z = z0 + (A/2) sin(2 w t), y = y0 + v t, psi = q t^2
+
+
+@kernel
+def _bob_eval(p, t, r):
+    x0, y0, z0, a, w, v, q = p[0], p[1], p[2], p[3], p[4], p[5], p[6]
+    s, c = math.sin(w * t), math.cos(w * t)
+    s2, c2 = math.sin(2.0 * w * t), math.cos(2.0 * w * t)
+    r[X] = x0 + a * s
+    r[X + 1] = a * w * c
+    r[X + 2] = -a * w**2 * s
+    r[X + 3] = -a * w**3 * c
+    r[X + 4] = a * w**4 * s
+    r[Y] = y0 + v * t
+    r[Y + 1] = v
+    for k in range(2, 5):
+        r[Y + k] = 0.0
+    b = 0.5 * a
+    r[Z] = z0 + b * s2
+    r[Z + 1] = 2.0 * w * b * c2
+    r[Z + 2] = -4.0 * w**2 * b * s2
+    r[Z + 3] = -8.0 * w**3 * b * c2
+    r[Z + 4] = 16.0 * w**4 * b * s2
+    r[YAW] = q * t * t
+    r[YAW + 1] = 2.0 * q * t
+    r[YAW + 2] = 2.0 * q
+
+
+@dataclass(frozen=True)
+class Bob(Reference):
+    """A vertical figure-eight drifting along y (a test's own reference)."""
+
+    name = "bob"
+    eval = staticmethod(_bob_eval)
+    start: Vec3 = (0.0, 0.0, 1.0)
+    amplitude: float = 0.3
+    omega: float = 0.8
+    drift: float = 0.05
+    yaw_curvature: float = 0.002
+
+
+def bob_closed_form(ref: Bob, t: np.ndarray) -> np.ndarray:
+    """Position (n, 3) and yaw (n,) of the reference, from its formula."""
+    x0, y0, z0 = ref.start
+    a, w = ref.amplitude, ref.omega
+    pos = np.stack(
+        [x0 + a * np.sin(w * t), y0 + ref.drift * t, z0 + 0.5 * a * np.sin(2 * w * t)], axis=1
+    )
+    return pos, ref.yaw_curvature * t**2
+
+
+@pytest.fixture(scope="module", autouse=True)
+def registered():
+    register(Bob)
+    yield
+    unregister("bob")
+
+
+BOB = Bob(start=(0.1, -0.2, 0.8), amplitude=0.4, omega=0.9)
+SHORT = SimSettings(duration=3.0)
+
+
+def test_registered_by_name_with_a_kind_of_its_own():
+    assert REFERENCES["bob"] is Bob
+    assert Bob.kind >= 1000 and by_kind(Bob.kind) is Bob
+    assert reference_from_dict({"type": "bob", "amplitude": 0.4}) == Bob(amplitude=0.4)
+    assert reference_from_dict(BOB.to_dict()) == BOB
+    with pytest.raises(ConfigError, match="reference.radius"):
+        reference_from_dict({"type": "bob", "radius": 1.0})
+    with pytest.raises(ConfigError, match=r"reference.start\[1\]"):
+        Bob(start=(0.0, math.inf, 1.0))
+
+
+def test_evaluate_is_the_closed_form_and_derivatives_match_finite_differences():
+    ts = np.array([0.0, 0.37, 1.3, 4.1, 7.7, 12.9])
+    s = BOB.evaluate(ts)
+    pos, yaw = bob_closed_form(BOB, ts)
+    assert np.allclose(s.position, pos, rtol=0, atol=1e-15)
+    assert np.allclose(s.yaw, yaw, rtol=0, atol=1e-15)
+    assert np.all(s.attitude == 0.0)
+    h = 1e-5
+    chain = ["position", "velocity", "acceleration", "jerk", "snap"]
+    for lower, upper in zip(chain[:-1], chain[1:], strict=True):
+        num = (getattr(BOB.evaluate(ts + h), lower) - getattr(BOB.evaluate(ts - h), lower)) / (
+            2 * h
+        )
+        assert np.allclose(num, getattr(s, upper), rtol=1e-6, atol=1e-8), (lower, upper)
+    for lower, upper in (("yaw", "yaw_rate"), ("yaw_rate", "yaw_acceleration")):
+        num = (getattr(BOB.evaluate(ts + h), lower) - getattr(BOB.evaluate(ts - h), lower)) / (
+            2 * h
+        )
+        assert np.allclose(num, getattr(s, upper), atol=1e-8), (lower, upper)
+
+
+def test_simulate_flies_it_and_a_mixed_batch_gives_the_single_runs_bit_for_bit():
+    x0 = BOB.start_state()
+    single = simulate(SE3(), BOB, x0=x0, settings=SHORT)
+    assert single.status.value == "completed"
+    pos, yaw = bob_closed_form(BOB, single.t)
+    ref = single.reference[:, [X, Y, Z]]
+    assert np.allclose(ref, pos, rtol=0, atol=1e-15)  # the loop evaluated the closed form
+    assert np.allclose(single.reference[:, YAW], yaw, rtol=0, atol=1e-15)
+    err = np.abs(single.x[:, [8, 10, 6]] - pos)
+    assert err[single.t > 2.0].max() < 0.02  # and the controller tracked it
+    circle = simulate(SE3(), Circle(), x0=Circle().start_state(), settings=SHORT)
+    other = simulate(Backstepping(), BOB, x0=x0, settings=SHORT)
+    runs = [
+        Run(SE3(), BOB, x0=x0),
+        Run(SE3(), Circle(), x0=Circle().start_state()),
+        Run(Backstepping(), BOB, x0=x0),
+    ]
+    batch = simulate_batch(runs, settings=SHORT, record="all")
+    for i, res in enumerate((single, circle, other)):
+        for name in ("x", "reference", "u", "controller_states"):
+            assert np.array_equal(getattr(batch.result(i), name), getattr(res, name)), (i, name)
+    online, recorded = batch.metrics(0)["rmse"], single.metrics()["rmse"]  # summed apart
+    assert all(math.isclose(online[a], recorded[a], rel_tol=1e-12) for a in recorded)
+
+
+def test_copies_are_named_by_the_law_and_the_reference():
+    from quadblf.references import reference_kernel, reference_sampler
+
+    tag = SE3.kernels(Bob).tag
+    assert tag.startswith("se3__bob_") and tag != SE3.kernels().tag
+    assert SE3.kernels(Circle) is SE3.kernels()  # a built-in reference: the law's own copies
+    assert reference_sampler(Circle) is reference_kernel
+    assert reference_sampler(Bob) is not reference_kernel

@@ -67,6 +67,7 @@ nav:
   - User guide:
       - Reproducing the paper: reproduction.md
       - Controllers: controllers.md
+      - References: references.md
       - Gain tuning: tuning.md
       - Adaptive backstepping: adaptive.md
       - BLF backstepping: blf.md

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -20,13 +21,13 @@ from quadblf.control import SE3
 from quadblf.errors import ConfigError
 from quadblf.references import (
     REFERENCES,
-    X,
     YAW,
-    Y,
-    Z,
     Circle,
     Reference,
     Vec3,
+    X,
+    Y,
+    Z,
     by_kind,
     kernel,
     reference_from_dict,
@@ -34,6 +35,8 @@ from quadblf.references import (
     unregister,
 )
 from quadblf.sim.batch import Run, simulate_batch
+
+ROOT = Path(__file__).resolve().parents[1]
 
 # --- a throwaway reference: a vertical figure-eight drifting along y, yaw a parabola ---
 # x = x0 + A sin(w t), z = z0 + (A/2) sin(2 w t), y = y0 + v t, psi = q t^2
@@ -163,3 +166,123 @@ def test_copies_are_named_by_the_law_and_the_reference():
     assert SE3.kernels(Circle) is SE3.kernels()  # a built-in reference: the law's own copies
     assert reference_sampler(Circle) is reference_kernel
     assert reference_sampler(Bob) is not reference_kernel
+
+
+# --- mistakes in a reference class: one line naming the class ----------------------------
+
+
+@kernel
+def _yaw_forgotten(p, t, r):
+    for k in range(15):  # the position's 15 slots, none of the yaw's
+        r[k] = 0.0
+
+
+@kernel
+def _past_the_end(p, t, r):
+    _bob_eval(p, t, r)
+    r[24] = 1.0  # one slot past the sample (numba does not check bounds)
+
+
+@kernel
+def _not_finite(p, t, r):
+    _bob_eval(p, t, r)
+    r[Z + 4] = 1.0 / p[7]  # p[7] = 0: the snap of z is infinite
+
+
+def _bob_with(eval_fn, name="broken", **namespace):
+    cls = type(
+        "Broken",
+        (Bob,),
+        {"name": name, "eval": staticmethod(eval_fn) if eval_fn else None, **namespace},
+    )
+    cls.__qualname__ = "Broken"
+    return dataclass(frozen=True)(cls)
+
+
+@pytest.mark.parametrize(
+    ("make", "match"),
+    [
+        (lambda: _bob_with(None), r"Broken\.eval .*compiled f\(p, t, r\)"),
+        (lambda: _bob_with(_bob_eval.py_func), r"Broken\.eval .*decorate it with"),
+        (lambda: _bob_with(_yaw_forgotten), r"Broken\.eval .*r\[YAW, YAW \+ 1, YAW \+ 2\]"),
+        (lambda: _bob_with(_past_the_end), r"Broken\.eval .*a write past r\[23\]"),
+        (lambda: _bob_with(_not_finite), r"Broken\.eval .*r\[Z \+ 4\] at t = 0 s not finite"),
+        (lambda: _bob_with(_bob_eval, name="Bad Name"), r"Broken\.name .*lower-case identifier"),
+        (lambda: _bob_with(_bob_eval, name="circle"), r"Broken\.name .*Circle has it"),
+        (lambda: type("Broken", (Reference,), {"name": "broken"}), r"Broken .*@dataclass"),
+    ],
+    ids=["no eval", "not compiled", "yaw forgotten", "past the end", "not finite", "bad name",
+         "name taken", "not a dataclass"],
+)  # fmt: skip
+def test_broken_references_are_refused_in_one_line_naming_the_class(make, match):
+    cls = make()
+    with pytest.raises(ConfigError, match=match) as err:
+        register(cls)
+    assert "\n" not in str(err.value)
+    assert "broken" not in REFERENCES and REFERENCES["circle"] is Circle
+
+
+def test_an_unregistered_reference_is_refused_before_anything_runs():
+    @dataclass(frozen=True)
+    class Stray(Bob):
+        name = "stray"
+
+    Stray.kind = -1
+    with pytest.raises(ConfigError, match="registered reference class"):
+        simulate(SE3(), Stray(), settings=SHORT)
+    with pytest.raises(ConfigError, match="registered reference class"):
+        Run(SE3(), Stray())
+
+
+# --- every door: config, sweep, CLI (its --plugin), env ----------------------------------
+
+
+def test_config_and_sweep_name_it(tmp_path):
+    from quadblf.config import load_config
+    from quadblf.sweep import parse_sweep
+
+    f = tmp_path / "run.toml"
+    f.write_text('[controller]\ntype = "se3"\n[reference]\ntype = "bob"\namplitude = 0.4\n')
+    assert load_config(f).reference == Bob(amplitude=0.4)
+    spec = parse_sweep(
+        {
+            "sweep": {"runs": 2},
+            "controllers": [{"type": "se3"}],
+            "scenario": {"reference": {"type": "bob", "omega": 0.5}},
+        }
+    )
+    assert spec.reference == Bob(omega=0.5)
+
+
+def test_the_example_plugin_from_the_cli(tmp_path, monkeypatch):
+    import json
+
+    from quadblf.cli import main
+
+    monkeypatch.chdir(ROOT)
+    out = tmp_path / "o"
+    argv = ["--plugin", "examples/custom_reference.py", "simulate", "--controller", "se3"]
+    try:
+        assert main([*argv, "--trajectory", "lissajous", "--duration", "2", "--out", str(out)]) == 0
+    finally:
+        unregister("lissajous")
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["status"] == "completed"
+    assert metrics["rmse"]["x"] < 0.01
+
+
+def test_an_env_flies_it_as_simulate_does():
+    from quadblf.envs import MamboTrackEnv
+
+    sim = SimSettings(duration=1.0, dt=1e-3, controller_rate=100.0)
+    env = MamboTrackEnv(action="residual", controller=SE3(), simulation=sim, reference=BOB,
+                        x0_spread={})  # fmt: skip
+    _, info = env.reset(seed=1)
+    states = [info["state"]]
+    while True:
+        _, _, term, trunc, info = env.step(np.zeros(4, dtype=np.float32))
+        states.append(info["state"])
+        if term or trunc:
+            break
+    res = simulate(SE3(), BOB, settings=sim, x0=states[0])
+    np.testing.assert_allclose(np.array(states), res.x[::10], rtol=1e-12, atol=1e-12)

@@ -378,8 +378,9 @@ def build_parser() -> argparse.ArgumentParser:
         action="append",
         default=[],
         metavar="FILE|MODULE",
-        help="import a .py file or module that registers controllers of your own "
-        "(docs/controllers.md); may be repeated; before the command's name",
+        help="import a .py file or module that registers controllers or references of "
+        "your own (docs/controllers.md, docs/references.md); may be repeated; before the "
+        "command's name",
     )
     from . import __version__
 

@@ -1,10 +1,12 @@
-"""Controllers from the user's own files: importing a module or a ``.py`` file by name.
+"""Controllers and references from the user's own files: importing a module or a
+``.py`` file by name.
 
-A controller written outside the package registers itself when its module is
-imported (``@quadblf.control.register``). :func:`load_plugin` imports one, so
-that the CLI (``quadblf --plugin my_controller.py simulate --controller
-mine``) and sweep files (``[sweep] plugins = ["my_controller.py"]``, imported
-again by every Dask worker) can name controllers that quadblf does not ship.
+A controller or reference written outside the package registers itself when its
+module is imported (``@quadblf.control.register``, ``@quadblf.references.register``).
+:func:`load_plugin` imports one, so that the CLI (``quadblf --plugin mine.py
+simulate --controller mine --trajectory my_path``) and sweep files (``[sweep]
+plugins = ["mine.py"]``, imported again by every Dask worker) can name
+controllers and references that quadblf does not ship.
 
 A file is imported under a module name derived from its absolute path
 (``quadblf_plugin_<stem>_<8 hex digits>``), the same in every process, so a

@@ -485,7 +485,9 @@ def register(cls: type[Reference]) -> type[Reference]:
     if not (isinstance(cls, type) and issubclass(cls, Reference)):
         raise ConfigError("reference class", cls, "a subclass of quadblf.references.Reference")
     where = cls.__qualname__
-    if not is_dataclass(cls) or not cls.__dataclass_params__.frozen:  # type: ignore[attr-defined]
+    # its own decorator, not only the base's fields: else its fields are not parameters
+    own = "__dataclass_params__" in cls.__dict__ and is_dataclass(cls)
+    if not own or not cls.__dataclass_params__.frozen:  # type: ignore[attr-defined]
         raise ConfigError(where, cls.__name__, "a class decorated with @dataclass(frozen=True)")
     name = cls.__dict__.get("name", "")
     if not isinstance(name, str) or not _NAME.match(name):
@@ -707,17 +709,21 @@ def bound_reference_kernel(R: np.ndarray, t: float, r: np.ndarray) -> None:
         reference_kernel(R, t, r)
 
 
-def reference_tag(reference: Any) -> str:
+def _class_of(reference: Reference | type[Reference]) -> type[Reference]:
+    return reference if isinstance(reference, type) else type(reference)
+
+
+def reference_tag(reference: Reference | type[Reference]) -> str:
     """The part of a compiled copy's tag that names the reference it is bound to:
     ``""`` for the built-in ones (the loops' own dispatch), else the name and a
     digest of the files its ``eval`` comes from (:func:`quadblf._compile.specialize.law_tag`)."""
-    cls = reference if isinstance(reference, type) else type(reference)
+    cls = _class_of(reference)
     if cls.eval is None:
         return ""
     return law_tag(cls.name, (cls.eval,))
 
 
-def reference_sampler(reference: Any) -> Any:
+def reference_sampler(reference: Reference | type[Reference]) -> Any:
     """The compiled ``(R, t, r)`` that evaluates a reference (class or instance).
 
     :func:`reference_kernel` for the built-in references; for one from
@@ -725,7 +731,7 @@ def reference_sampler(reference: Any) -> Any:
     ``eval``, made on first use and kept for the process. The simulator binds
     the same function into its loops in place of :func:`reference_kernel`.
     """
-    cls = reference if isinstance(reference, type) else type(reference)
+    cls = _class_of(reference)
     if cls.eval is None:
         return reference_kernel
     tag = reference_tag(cls)

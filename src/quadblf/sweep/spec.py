@@ -4,9 +4,9 @@ A sweep file::
 
     [sweep]
     name = "robustness"
-    plugins = ["my_controller.py"]  # optional: files or modules registering controllers of
-                                    # your own (imported by every worker too; relative paths
-                                    # from the folder quadblf runs in)
+    plugins = ["my_controller.py"]  # optional: files or modules registering controllers or
+                                    # references of your own (imported by every worker too;
+                                    # relative paths from the folder quadblf runs in)
     runs = 1000               # --runs overrides
     seed = 1                  # --seed overrides
     chunk_size = 250          # runs per chunk (the unit of work and of saving)

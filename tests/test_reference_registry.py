@@ -286,3 +286,14 @@ def test_an_env_flies_it_as_simulate_does():
             break
     res = simulate(SE3(), BOB, settings=sim, x0=states[0])
     np.testing.assert_allclose(np.array(states), res.x[::10], rtol=1e-12, atol=1e-12)
+
+
+def test_its_gpu_kernel_compiles_to_ptx():
+    """The CUDA batch kernel with the reference's eval bound in (its ``p = R[1:]`` view of
+    the run's NR registers included) compiles for the device (docs/gpu.md)."""
+    pytest.importorskip("numba_cuda")
+    from quadblf.sim import gpu
+
+    ptx = gpu.compile_ptx("se3", cc=(9, 0), reference=Bob)
+    assert ".target sm_90" in ptx and ".entry" in ptx
+    assert "_bob_eval" in ptx  # the reference's own function, called by the loop

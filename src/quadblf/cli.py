@@ -97,7 +97,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     cfg.controller.initial_state(kwargs["x0"], kwargs["reference"], kwargs["vehicle"])
     from ._compile.progress import compiling
 
-    with compiling([type(cfg.controller)]):
+    with compiling([type(cfg.controller)], reference=type(kwargs["reference"])):
         result = simulate(cfg.controller, **kwargs)
     metrics = result.metrics(constraints=cfg.constraints)
     metrics["gains_source"] = cfg.gains_source

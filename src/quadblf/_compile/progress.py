@@ -7,7 +7,7 @@ import threading
 import time
 from collections.abc import Iterable, Iterator
 from contextlib import contextmanager
-from typing import TextIO
+from typing import Any, TextIO
 
 from ..control.base import Controller
 from .specialize import is_cached, single_run_tag
@@ -24,11 +24,15 @@ compiling at once share both (:func:`quadblf._compile.warmup.warm`), and take ab
 second to start."""
 
 
-def uncached(controllers: Iterable[type[Controller]], kernel: str = "_run_loop") -> list[str]:
-    """Names of the controller classes whose ``kernel`` copy is not in numba's disk cache."""
+def uncached(
+    controllers: Iterable[type[Controller]], kernel: str = "_run_loop", reference: Any = None
+) -> list[str]:
+    """Names of the controller classes whose ``kernel`` copy is not in numba's disk cache
+    (their copy bound to ``reference``, a reference class from outside the package, if
+    given: ``Controller.kernels``)."""
     seen: dict[str, None] = {}
     for cls in controllers:
-        tag = cls.kernels().tag
+        tag = cls.kernels(reference).tag
         if not is_cached(single_run_tag(tag) if kernel == "_run_loop" else tag, kernel):
             seen[cls.name] = None
     return list(seen)
@@ -43,15 +47,17 @@ def compiling(
     what: str = "simulator",
     kernel: str = "_run_loop",
     workers: int = 1,
+    reference: Any = None,
 ) -> Iterator[None]:
     """Announce the compile of uncached controllers, and tick every ``every`` s until done.
 
     Nothing is printed when every controller's ``kernel`` copy is cached.
     ``workers``: controllers compiled at once (:func:`quadblf._compile.warmup.warm`),
-    for the estimate of the wall time.
+    for the estimate of the wall time. ``reference``: the reference class flown (see
+    :func:`uncached`).
     """
     out = sys.stderr if stream is None else stream
-    names = uncached(controllers, kernel)
+    names = uncached(controllers, kernel, reference)
     if not names:
         yield
         return

@@ -252,7 +252,7 @@ def _compute_capability(cc: tuple[int, int]) -> Iterator[None]:
         dispatcher.get_current_device = saved
 
 
-def compile_ptx(controller: Any, cc: tuple[int, int] = (9, 0)) -> str:
+def compile_ptx(controller: Any, cc: tuple[int, int] = (9, 0), reference: Any = None) -> str:
     """PTX of a controller's CUDA batch kernel for compute capability ``cc``.
 
     Needs numba-cuda (with its NVVM, from the ``cuda`` extra) but neither a
@@ -265,6 +265,9 @@ def compile_ptx(controller: Any, cc: tuple[int, int] = (9, 0)) -> str:
         A registered controller.
     cc : (int, int)
         Target compute capability, e.g. ``(9, 0)`` for the H100.
+    reference : Reference class, optional
+        A reference from outside the package: the kernel with its ``eval``
+        bound in (``Controller.kernels``); default the built-in references'.
 
     Returns
     -------
@@ -285,7 +288,7 @@ def compile_ptx(controller: Any, cc: tuple[int, int] = (9, 0)) -> str:
     from ..control import registry
 
     cls = registry.get(controller) if isinstance(controller, str) else controller
-    fn = _kernel_copy(cls.kernels(), nbcuda)
+    fn = _kernel_copy(cls.kernels(reference), nbcuda)
     with _compute_capability(tuple(cc)):  # type: ignore[arg-type]
         ptx, _ = nbcuda.compile_ptx(fn, KERNEL_SIGNATURE, cc=tuple(cc))
     return str(ptx)

@@ -189,6 +189,12 @@ def _not_finite(p, t, r):
     r[Z + 4] = 1.0 / p[7]  # p[7] = 0: the snap of z is infinite
 
 
+def _uncompiled():
+    if not hasattr(_bob_eval, "py_func"):
+        pytest.skip("run as Python (NUMBA_DISABLE_JIT=1): nothing is compiled")
+    return _bob_eval.py_func
+
+
 def _bob_with(eval_fn, name="broken", **namespace):
     cls = type(
         "Broken",
@@ -203,9 +209,9 @@ def _bob_with(eval_fn, name="broken", **namespace):
     ("make", "match"),
     [
         (lambda: _bob_with(None), r"Broken\.eval .*compiled f\(p, t, r\)"),
-        (lambda: _bob_with(_bob_eval.py_func), r"Broken\.eval .*decorate it with"),
+        (lambda: _bob_with(_uncompiled()), r"Broken\.eval .*decorate it with"),
         (lambda: _bob_with(_yaw_forgotten), r"Broken\.eval .*r\[YAW, YAW \+ 1, YAW \+ 2\]"),
-        (lambda: _bob_with(_past_the_end), r"Broken\.eval .*a write past r\[23\]"),
+        (lambda: _bob_with(_past_the_end), r"Broken\.eval .*(past the end of p or r|past r\[23\])"),
         (lambda: _bob_with(_not_finite), r"Broken\.eval .*r\[Z \+ 4\] at t = 0 s not finite"),
         (lambda: _bob_with(_bob_eval, name="Bad Name"), r"Broken\.name .*lower-case identifier"),
         (lambda: _bob_with(_bob_eval, name="circle"), r"Broken\.name .*Circle has it"),
@@ -297,3 +303,22 @@ def test_its_gpu_kernel_compiles_to_ptx():
     ptx = gpu.compile_ptx("se3", cc=(9, 0), reference=Bob)
     assert ".target sm_90" in ptx and ".entry" in ptx
     assert "_bob_eval" in ptx  # the reference's own function, called by the loop
+
+
+def test_custom_reference_example_runs():
+    import subprocess
+    import sys
+
+    out = subprocess.run(
+        [sys.executable, "examples/custom_reference.py", "8"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=900,
+    )
+    assert out.returncode == 0, out.stderr
+    lines = dict(
+        (k.strip(), v.strip()) for k, v in (ln.split(":", 1) for ln in out.stdout.splitlines())
+    )
+    assert lines["lissajous"].startswith("completed"), out.stdout
+    assert lines["circle"].startswith("completed"), out.stdout

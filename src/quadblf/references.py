@@ -565,6 +565,13 @@ def _check_user_reference(cls: type[Reference]) -> None:
         r[L.REF_ATT : L.REF_ATT + 6] = 0.0
         try:
             ev(R[1:], t, r)
+        except IndexError as exc:  # run as Python (NUMBA_DISABLE_JIT=1): bounds are checked
+            raise ConfigError(
+                f"{where}.eval",
+                f"an index past the end of p or r at t = {t:g} s",
+                f"reads p[:{R.size - 1}] and writes the {L.NREF} slots of r only "
+                f"({_one_line(exc)})",
+            ) from None
         except Exception as exc:
             raise ConfigError(
                 f"{where}.eval", f"eval(p, t={t:g}, r)", f"a function that runs ({_one_line(exc)})"

@@ -239,6 +239,19 @@ def test_an_unregistered_reference_is_refused_before_anything_runs():
     with pytest.raises(ConfigError, match="registered reference class"):
         Run(SE3(), Stray())
 
+    @dataclass(frozen=True)
+    class OwnEval(Bob):  # Bob's kind, another eval: it would fly Bob's compiled copies
+        eval = staticmethod(_not_finite)
+
+    with pytest.raises(ConfigError, match="OwnEval"):
+        Run(SE3(), OwnEval())
+
+    @dataclass(frozen=True)
+    class Tweaked(Bob):  # a subclass keeping the registered class's eval flies as it
+        amplitude: float = 0.1
+
+    assert Run(SE3(), Tweaked()).reference == Tweaked()
+
 
 # --- every door: config, sweep, CLI (its --plugin), env ----------------------------------
 

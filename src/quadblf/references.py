@@ -673,7 +673,8 @@ def check_registered(reference: Any, *, field: str = "reference") -> type[Refere
     if not isinstance(reference, Reference):
         raise ConfigError(field, reference, "a Reference (e.g. PaperTrajectory())")
     cls = _BY_KIND.get(type(reference).kind)
-    if cls is None or not isinstance(reference, cls):
+    # a subclass flies as its registered class: with that class's eval, not one of its own
+    if cls is None or not isinstance(reference, cls) or type(reference).eval is not cls.eval:
         raise ConfigError(
             field,
             type(reference).__qualname__,

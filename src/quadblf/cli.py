@@ -114,7 +114,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     cfg.controller.initial_state(kwargs["x0"], kwargs["reference"], kwargs["vehicle"])
     from ._compile.progress import compiling
 
-    with compiling([type(cfg.controller)]):
+    with compiling([type(cfg.controller)], reference=type(kwargs["reference"])):
         result = simulate(cfg.controller, **kwargs)
     metrics = result.metrics(constraints=cfg.constraints)
     metrics["gains_source"] = cfg.gains_source
@@ -396,8 +396,9 @@ def build_parser() -> argparse.ArgumentParser:
         action="append",
         default=[],
         metavar="FILE|MODULE",
-        help="import a .py file or module that registers controllers of your own "
-        "(docs/controllers.md); may be repeated; before the command's name",
+        help="import a .py file or module that registers controllers or references of "
+        "your own (docs/controllers.md, docs/references.md); may be repeated; before the "
+        "command's name",
     )
     from . import __version__
 

@@ -253,7 +253,7 @@ def _compute_capability(cc: tuple[int, int]) -> Iterator[None]:
         dispatcher.get_current_device = saved
 
 
-def compile_ptx(controller: Any, cc: tuple[int, int] = (9, 0)) -> str:
+def compile_ptx(controller: Any, cc: tuple[int, int] = (9, 0), reference: Any = None) -> str:
     """PTX of a controller's CUDA batch kernel for compute capability ``cc``.
 
     Needs numba-cuda (with its NVVM, from the ``cuda`` extra) but neither a
@@ -266,6 +266,9 @@ def compile_ptx(controller: Any, cc: tuple[int, int] = (9, 0)) -> str:
         A registered controller.
     cc : (int, int)
         Target compute capability, e.g. ``(9, 0)`` for the H100.
+    reference : Reference class, optional
+        A reference from outside the package: the kernel with its ``eval``
+        bound in (``Controller.kernels``); default the built-in references'.
 
     Returns
     -------
@@ -286,7 +289,7 @@ def compile_ptx(controller: Any, cc: tuple[int, int] = (9, 0)) -> str:
     from ..control import registry
 
     cls = registry.get(controller) if isinstance(controller, str) else controller
-    fn = _kernel_copy(cls.kernels(), nbcuda)
+    fn = _kernel_copy(cls.kernels(reference), nbcuda)
     with _compute_capability(tuple(cc)):  # type: ignore[arg-type]
         ptx, _ = nbcuda.compile_ptx(fn, KERNEL_SIGNATURE, cc=tuple(cc))
     return str(ptx)
@@ -309,7 +312,7 @@ def _chunk_runs(nbcuda: Any, chunk_size: int | None, per_run_bytes: float) -> in
 
 
 def simulate_groups(
-    groups: list[tuple[Any, np.ndarray]],
+    groups: list[tuple[Any, Any, np.ndarray]],
     P: np.ndarray,
     C: np.ndarray,
     R: np.ndarray,
@@ -343,8 +346,8 @@ def simulate_groups(
     per_run = 8.0 * (2 * n_ring + L.NP + L.NC + L.NR + y0.shape[1] + 12 + MT.NM + 3)
     per_run += 8.0 * 3 * wind.shape[1]
     chunk = _chunk_runs(nbcuda, chunk_size, per_run)
-    for cls, index in groups:
-        kernel = _kernel_for(cls.kernels())
+    for cls, ref, index in groups:
+        kernel = _kernel_for(cls.kernels(ref))
         for first in range(0, index.size, chunk):
             idx = index[first : first + chunk]
             m = idx.size

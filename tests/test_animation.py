@@ -164,3 +164,32 @@ def test_the_clock_never_reads_minus_zero():
     assert _clock_text(0.0, -0.001) == "t =  0.00 s\nheight 0.00 m"
     assert _clock_text(1.5, -0.006) == "t =  1.50 s\nheight -0.01 m"
     assert _clock_text(12.25, 1.0) == "t = 12.25 s\nheight 1.00 m"
+
+
+def test_animations_get_the_mode_of_every_other_output(run_dir, tmp_path):
+    # the temporary file an animation is rendered into is created 0600 (mkstemp); the
+    # published GIF and MP4 must have the mode of a new file, as every other output
+    import os
+    import stat
+
+    from quadblf.animation import write_animation
+    from quadblf.io import write_text_atomic
+    from quadblf.simulation import load_result
+
+    umask = os.umask(0o022)
+    os.umask(umask)
+    expected = 0o666 & ~umask
+    write_text_atomic(tmp_path / "table.md", "x\n")
+    assert stat.S_IMODE((tmp_path / "table.md").stat().st_mode) == expected
+    r = load_result(run_dir)
+    suffixes = [".gif"]
+    try:
+        import imageio_ffmpeg  # noqa: F401
+
+        suffixes.append(".mp4")
+    except ImportError:
+        pass
+    for suffix in suffixes:
+        path = write_animation(r, tmp_path / f"flight{suffix}", fps=2, dpi=20)
+        assert stat.S_IMODE(path.stat().st_mode) == expected, suffix
+    assert not list(tmp_path.glob(".flight*"))  # no temporary file left

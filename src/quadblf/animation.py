@@ -22,8 +22,6 @@ GIF needs only Pillow.
 from __future__ import annotations
 
 import math
-import os
-import tempfile
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -404,19 +402,14 @@ def write_animation(
             if progress:
                 progress(n + 1, len(times))
 
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp_name = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=suffix)
-    os.close(fd)
-    tmp = Path(tmp_name)
-    try:
+    from .io import atomic_file
+
+    # through a temporary file and a rename, with the mode of every other output (0644)
+    with atomic_file(path, suffix=suffix) as tmp:
         if suffix == ".gif":
             _write_gif(tmp, frames(), fps, _artist_colours(anim.figure))
         else:
             _write_mp4(tmp, frames(), fps, imageio_ffmpeg)
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
     return path
 
 

@@ -35,6 +35,7 @@ __all__ = [
     "write_text_atomic",
     "write_bytes_atomic",
     "replace_atomic",
+    "atomic_file",
     "write_figure",
     "to_jsonable",
     "check_output_dir",
@@ -279,12 +280,24 @@ def _commit(stage: Path, target: Path) -> None:
         raise
 
 
+def _publish(tmp: str | Path, path: Path) -> None:
+    """Give the finished temporary file ``tmp`` the mode of a new file and rename it onto ``path``.
+
+    ``tempfile.mkstemp`` creates its file readable by its owner only (0600);
+    every output gets the mode ``open()`` would give a new file instead
+    (0666 less the umask: 0644 under the usual 022), whoever wrote it.
+    """
+    os.chmod(tmp, 0o666 & ~_UMASK)
+    os.replace(tmp, path)
+
+
 def replace_atomic(path: Path, write: Any) -> None:
     """Write a file through a temporary one in the same folder and an atomic rename.
 
     ``write(fh)`` fills the temporary file (opened in binary mode). The rename
     replaces whatever is at ``path`` (a symbolic link planted there is
     replaced, never followed); on any failure the temporary file is removed.
+    The file gets the mode of a new file (0666 less the umask).
     """
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
@@ -293,14 +306,50 @@ def replace_atomic(path: Path, write: Any) -> None:
             write(fh)
             fh.flush()
             os.fsync(fh.fileno())
-        os.chmod(tmp, 0o666 & ~_UMASK)
-        os.replace(tmp, path)
+        _publish(tmp, path)
     except BaseException as exc:
         if os.path.lexists(tmp):
             os.unlink(tmp)
         if isinstance(exc, OSError) and exc.filename is None:  # a write: name the file
             raise OSError(exc.errno, exc.strerror, str(path)) from exc
         raise
+
+
+@contextmanager
+def atomic_file(path: str | Path, *, suffix: str = ".tmp") -> Iterator[Path]:
+    """A temporary file beside ``path`` for a writer that needs a file name; renamed onto
+    ``path`` when the block ends.
+
+    For the writers :func:`replace_atomic` cannot hand a file object (an
+    ffmpeg process, Pillow's GIF writer): the block writes the yielded path,
+    then the file gets the mode of a new file (0666 less the umask) and
+    replaces ``path`` at once. If the block raises, the temporary file is
+    removed and ``path`` is left as it was.
+
+    Parameters
+    ----------
+    path : str or Path
+        The file to write (its folder is created if needed).
+    suffix : str
+        End of the temporary file's name (a writer may pick its format by it).
+
+    Yields
+    ------
+    Path
+        The temporary file, ``.<name>.<random><suffix>`` in ``path``'s folder
+        (empty, created readable by its owner only until it is published).
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, name = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=suffix)
+    os.close(fd)
+    tmp = Path(name)
+    try:
+        yield tmp
+        _publish(tmp, path)
+    finally:
+        if os.path.lexists(tmp):
+            tmp.unlink()
 
 
 def write_bytes_atomic(path: Path, data: bytes) -> None:

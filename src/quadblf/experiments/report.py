@@ -514,7 +514,7 @@ def _outputs(job: _Job) -> list[Path]:
 def _remove_temporaries(job: _Job) -> None:
     """Remove the temporary files a worker stopped while writing ``job`` left.
 
-    ``quadblf.io.replace_atomic`` and ``write_animation`` name them
+    ``quadblf.io.replace_atomic`` and ``quadblf.io.atomic_file`` (``write_animation``) name them
     ``.<file name>.<random>``, beside the file, and remove them themselves
     unless the process is ended from outside.
     """

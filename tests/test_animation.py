@@ -193,3 +193,73 @@ def test_animations_get_the_mode_of_every_other_output(run_dir, tmp_path):
         path = write_animation(r, tmp_path / f"flight{suffix}", fps=2, dpi=20)
         assert stat.S_IMODE(path.stat().st_mode) == expected, suffix
     assert not list(tmp_path.glob(".flight*"))  # no temporary file left
+
+
+def _hovering_far_away(duration: float = 2.0):
+    """A run whose U1 settles to 0.618 N within 1e-5 N, flown 1 km from the origin."""
+    import dataclasses
+
+    from quadblf.simulation import REF_NAMES, STATE_NAMES
+
+    r = simulate(Backstepping(), settings=SimSettings(duration=duration))
+    u = r.u.copy()
+    u[:, 0] = 0.618 + 1e-5 * np.sin(7.0 * r.t)
+    x, ref = r.x.copy(), r.reference.copy()
+    x[:, STATE_NAMES.index("x")] += 1000.0
+    ref[:, REF_NAMES.index("x_d")] += 1000.0
+    return dataclasses.replace(r, u=u, u_applied=u, x=x, reference=ref)
+
+
+def test_no_axis_writes_its_ticks_as_an_offset():
+    # matplotlib's default would label the U1 panel "1e-5+6.18e-1" and the 3-D x axis
+    # "+1e3": every tick must read as the value it marks
+    r = _hovering_far_away()
+    anim = make_figure(r, dpi=40)
+    anim.frame(1.0)
+    for ax in anim.figure.axes:
+        for axis in (ax.xaxis, ax.yaxis, getattr(ax, "zaxis", None)):
+            if axis is not None:
+                assert axis.get_major_formatter().get_offset() == "", (ax, axis)
+    x_ticks = [t.get_text() for t in anim.figure.axes[0].xaxis.get_majorticklabels()]
+    assert any(t.startswith("1000") for t in x_ticks), x_ticks
+    # a U1 constant to 1e-5 N is a flat line with ticks of a few digits, not a wave
+    # magnified to the sixth decimal
+    u1 = anim.figure.axes[-1]
+    assert u1.get_ylabel() == "U1 (N)"
+    labels = [t.get_text() for t in u1.get_yticklabels() if t.get_text()]
+    assert labels and max(len(s) for s in labels) <= 4, labels
+
+
+@pytest.mark.parametrize("size", [{}, "report"])
+def test_no_label_overlaps_a_tick_label_or_another_text(size, monkeypatch):
+    # every text drawn (axis labels, tick labels of the 3-D and the 2-D axes, legends,
+    # the clock) is measured where it is drawn: 3-D tick labels are placed while drawing
+    from matplotlib.text import Text
+
+    from quadblf.experiments.report import ANIMATION_SETTINGS
+
+    kwargs = {}
+    if size == "report":
+        kwargs = {k: ANIMATION_SETTINGS[k] for k in ("width", "height", "dpi")}
+    drawn = {}  # the last place each text was drawn
+    original = Text.draw
+
+    def record(self, renderer):
+        original(self, renderer)
+        if self.get_visible() and self.get_text().strip():
+            drawn[id(self)] = (self.get_text(), self.get_window_extent(renderer))
+
+    monkeypatch.setattr(Text, "draw", record)
+    for ctrl, duration in ((Backstepping(), 5.0), (BLF(), 30.0)):
+        anim = make_figure(simulate(ctrl, settings=SimSettings(duration=duration)), **kwargs)
+        drawn.clear()
+        anim.frame(1.0)
+        texts = list(drawn.values())
+        assert any(s == "height −z (m)" for s, _ in texts)
+        clashes = [
+            (a, b)
+            for i, (a, box_a) in enumerate(texts)
+            for b, box_b in texts[i + 1 :]
+            if box_a.overlaps(box_b)
+        ]
+        assert not clashes, (ctrl.name, clashes)

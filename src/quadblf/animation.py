@@ -30,6 +30,7 @@ from typing import Any
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
+from matplotlib.ticker import MaxNLocator, ScalarFormatter
 
 from ._names import AXES
 from .constraints import PAPER_CONSTRAINTS, Constraints
@@ -183,6 +184,34 @@ def _clock_text(t: float, height: float) -> str:
     return f"t = {t:5.2f} s\nheight {h:.2f} m"
 
 
+LABELPAD_3D = {"x": 6.0, "y": 6.0, "z": 3.0}
+"""Space (points) between each 3-D axis's tick labels and its label: x and y, drawn
+slanted, need more; the upright z label, beside the right-hand panels, less."""
+
+MIN_SPANS = (0.01, 1.0, 0.05)
+"""Smallest height of the error (m), tilt (deg) and U1 (N) panels: a series nearly
+constant (a settled hover: U1 = 0.618 N within 1e-5) is drawn as the flat line it is,
+with ticks of a few digits, not magnified into a wave labelled to the sixth decimal."""
+
+
+def _widen(ax: Any, span: float) -> None:
+    """Widen ``ax``'s y range about its middle to at least ``span``."""
+    lo, hi = ax.get_ylim()
+    if hi - lo < span:
+        mid = 0.5 * (lo + hi)
+        ax.set_ylim(mid - 0.5 * span, mid + 0.5 * span)
+
+
+def _no_offset(ax: Any) -> None:
+    """Tick labels of ``ax`` as plain values, never an offset (``1e-5+6.18e-1``) or a
+    multiplier written apart from them, on each of its axes (x, y and, in 3-D, z)."""
+    for name in ("xaxis", "yaxis", "zaxis"):
+        axis = getattr(ax, name, None)
+        if axis is not None and isinstance(axis.get_major_formatter(), ScalarFormatter):
+            axis.set_major_formatter(ScalarFormatter(useOffset=False))
+            axis.get_major_formatter().set_scientific(False)
+
+
 def make_figure(
     result: SimResult,
     *,
@@ -254,9 +283,14 @@ def make_figure(
     ax3.set_xlim(center[0] - half, center[0] + half)
     ax3.set_ylim(center[1] - half, center[1] + half)
     ax3.set_zlim(center[2] - half, center[2] + half)
-    ax3.set_xlabel("x (m)")
-    ax3.set_ylabel("y (m)")
-    ax3.set_zlabel("height −z (m)")
+    # tick labels at the panels' size, and the axis labels moved out past them (3-D
+    # labels sit a fixed distance from the axis, over the ticks at matplotlib's sizes)
+    ax3.tick_params(labelsize=7, pad=0)
+    for axis in (ax3.xaxis, ax3.yaxis, ax3.zaxis):  # a foreshortened axis: fewer ticks
+        axis.set_major_locator(MaxNLocator(nbins=5, steps=[1, 2, 2.5, 5, 10]))
+    ax3.set_xlabel("x (m)", fontsize=8, labelpad=LABELPAD_3D["x"])
+    ax3.set_ylabel("y (m)", fontsize=8, labelpad=LABELPAD_3D["y"])
+    ax3.set_zlabel("height −z (m)", fontsize=8, labelpad=LABELPAD_3D["z"])
     ax3.plot([], [], color="tab:red", lw=2.2, label="body x (forward)")
     ax3.plot([], [], color="tab:green", lw=2.2, label="body y (right)")
     ax3.plot([], [], color="tab:blue", lw=2.2, label="thrust (−body z)")
@@ -282,11 +316,14 @@ def make_figure(
         series(panels[2], result.u_applied[:, 0], "--", lw=0.9, color="tab:red", label="applied")
     panels[2].set_ylabel("U1 (N)", fontsize=8)
     panels[2].legend(fontsize=6.5, ncol=2, loc="upper right")
-    panels[2].set_xlabel("time (s)")
+    panels[2].set_xlabel("time (s)", fontsize=8)
     cursors = [p.axvline(0.0, color="k", lw=0.8) for p in panels]
-    for p in panels:
+    for p, span in zip(panels, MIN_SPANS, strict=True):
         p.grid(alpha=0.3)
         p.tick_params(labelsize=7)
+        _widen(p, span)
+    for ax in fig.axes:
+        _no_offset(ax)
     status = "" if result.success else f" — {result.message}"
     name = result.settings.get("controller", {}).get("controller", "run")
     fig.suptitle(f"{name}{status}", fontsize=9)

@@ -3,6 +3,7 @@
 import math
 import re
 
+import numpy as np
 import pytest
 
 from quadblf.experiments.columns import (
@@ -32,6 +33,12 @@ from quadblf.experiments.report import _glossary, _html_table
         (None, 3, "—"),
         (math.nan, 3, "n/a"),
         ("tilt_limit", 3, "tilt_limit"),
+        # containers and NumPy values as text, never their Python repr
+        ({"m": 0.3, "Ix": -0.2}, 3, "m=0.300, Ix=−0.200"),
+        ((1, 2.5, None), 3, "1, 2.50, —"),
+        ([np.float64(1e-7)], 3, "1.00×10⁻⁷"),
+        (np.int64(-3), 3, "−3"),
+        (np.array([0.5, 2.0]), 3, "0.500, 2.00"),
     ],
 )
 def test_numbers_have_few_digits_and_no_breakable_exponent(value, digits, text):

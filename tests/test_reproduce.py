@@ -96,6 +96,69 @@ def test_html_is_self_contained(study):
     assert "Table II" in text and "claims" in text
 
 
+class _Cells(__import__("html.parser").parser.HTMLParser):
+    """The text of every table cell (``th`` and ``td``) of an HTML page."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.cells: list[str] = []
+        self._open: list[str] | None = None
+
+    def handle_starttag(self, tag, attrs):
+        if tag in ("td", "th"):
+            self._open = []
+
+    def handle_endtag(self, tag):
+        if tag in ("td", "th") and self._open is not None:
+            self.cells.append("".join(self._open))
+            self._open = None
+
+    def handle_data(self, data):
+        if self._open is not None:
+            self._open.append(data)
+
+
+PYTHON_REPR = re.compile(
+    r"""\{\s*['"]|\[\s*['"\d.-]|\(\s*['"]"""  # a dict, a list, a tuple of strings
+    r"|\(\s*-?[\d.e+-]+(\s*,\s*-?[\d.e+-]+)+\s*,?\s*\)"  # a tuple of numbers
+    r"|\b(np|numpy)\.\w+\(|\barray\(|\b(None|nan|inf)\b|<\w[\w.]* object at 0x"
+)
+"""What a Python repr leaves in text: ``{'m': 0.3``, ``[0.1, ...]``, ``(1, 2)``,
+``np.float64(``, ``array(``, ``None``, ``nan``, ``<... object at 0x``."""
+
+
+@pytest.mark.parametrize(
+    "text",
+    [
+        "plant mismatch {'m': 0.3, 'Ix': 0.2}",
+        "[0.1, 0.2]",
+        "gains ('kp', 'kd')",
+        "(0.3, -0.2)",
+        "np.float64(0.5)",
+        "array([1.])",
+        "None",
+        "nan",
+        "<quadblf.control.pid.PID object at 0x7f00>",
+    ],
+)
+def test_the_repr_pattern_finds_reprs(text):
+    assert PYTHON_REPR.search(text)
+
+
+def test_no_table_cell_of_the_report_shows_a_python_repr(study):
+    parser = _Cells()
+    parser.feed((study / "report.html").read_text(encoding="utf-8"))
+    cells = parser.cells
+    assert len(cells) > 500
+    # words that look alike but are not reprs: a section number, units, a list in prose
+    for fine in ("paper gains (7.1)", "(m)", "hover needs U1 = m g (0.618, 0.804 N for"):
+        assert not PYTHON_REPR.search(fine), fine
+    found = [c for c in cells if PYTHON_REPR.search(c)]
+    assert not found, found[:10]
+    # the mambo adaptive run's plant, in words (it printed {'m': 0.3, ...})
+    assert any("plant mismatch m +30 %, Ix +20 %, Iy −20 %, Iz +20 %" in c for c in cells)
+
+
 def test_report_embeds_one_animation_per_controller_by_default(study):
     import base64
     import io

@@ -164,7 +164,9 @@ def format_number(value: Any, digits: int = 3) -> str:
     notation (``0.0203``, ``1234``), others as ``1.92×10⁻⁴`` with superscript
     digits, so no line break can fall inside the exponent; negative numbers
     use the minus sign (U+2212). Integers and booleans are written as they
-    are, ``None`` as an em dash, non-finite floats as ``n/a``.
+    are, ``None`` as an em dash, non-finite floats as ``n/a``; a dict as
+    ``key=value, ...`` and a list or tuple as ``a, b, ...`` (values formatted
+    alike), a NumPy scalar as its number: a cell never shows a Python repr.
 
     Parameters
     ----------
@@ -179,6 +181,12 @@ def format_number(value: Any, digits: int = 3) -> str:
     """
     if value is None:
         return "—"
+    if hasattr(value, "dtype") and hasattr(value, "tolist"):
+        value = value.tolist()  # a NumPy scalar or array as the Python number(s) it holds
+    if isinstance(value, dict):  # as text, never a repr: "m=0.300, Ix=0.200"
+        return ", ".join(f"{k}={format_number(v, digits)}" for k, v in value.items())
+    if isinstance(value, list | tuple):
+        return ", ".join(format_number(v, digits) for v in value)
     if isinstance(value, bool) or isinstance(value, int):
         return str(value).replace("-", _MINUS)
     if not isinstance(value, float):

@@ -67,6 +67,7 @@ __all__ = [
     "PAPER_TABLE_II",
     "PAPER_HEAVE_FORCE",
     "MISMATCH",
+    "mismatch_text",
     "CONTROLLER_ORDER",
     "VARIANTS",
     "baseline_names",
@@ -84,6 +85,24 @@ UNITS = {"x": "m", "y": "m", "z": "m", "phi": "deg", "theta": "deg", "psi": "deg
 
 MISMATCH = {"m": 0.3, "Ix": 0.2, "Iy": -0.2, "Iz": 0.2}
 """Relative errors of the true plant against the adaptive run's nominal model (mambo variant)."""
+
+
+def mismatch_text(errors: dict[str, float] | None = None) -> str:
+    """Relative parameter errors in words, for notes and the report.
+
+    Parameters
+    ----------
+    errors : dict, optional
+        Parameter name -> relative error of the true plant; default :data:`MISMATCH`.
+
+    Returns
+    -------
+    str
+        ``"m +30 %, Ix +20 %, Iy −20 %, Iz +20 %"`` (percent, the minus sign U+2212).
+    """
+    items = (MISMATCH if errors is None else errors).items()
+    return ", ".join(f"{k} {100 * v:+.3g} %".replace("-", "−") for k, v in items)
+
 
 # Table II as printed (strings kept: the table has typos such as "01,037")
 PAPER_TABLE_II: dict[str, dict[str, str]] = {
@@ -222,7 +241,7 @@ def study_runs(
                     vehicle=true,
                     plant=sat,
                     settings=settings,
-                    note="MAMBO_LIMITS_GAINS; rotor limits; plant mismatch " + str(MISMATCH),
+                    note="MAMBO_LIMITS_GAINS; rotor limits; plant mismatch " + mismatch_text(),
                 ),
                 StudyRun(
                     v,

@@ -102,6 +102,8 @@ def _fmt(v: Any, digits: int = 4) -> str:
         if not math.isfinite(v):
             return "n/a"
         return f"{v:.{digits}g}"
+    if isinstance(v, dict | list | tuple):  # as text, never a Python repr
+        return format_number(v, digits)
     return "—" if v is None else str(v)
 
 

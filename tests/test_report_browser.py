@@ -51,12 +51,31 @@ TABLES_JS = """
 return Array.from(document.querySelectorAll('table')).map(t => {
   const r = t.getBoundingClientRect();
   const box = t.parentElement;
+  const b = box.getBoundingClientRect();
+  let h = (t.closest('.tablewrap') || t).previousElementSibling;
+  while (h && !/^H[1-6]$/.test(h.tagName)) h = h.previousElementSibling;
   return {left: r.left, right: r.right, width: t.scrollWidth,
-          container: box.clientWidth, section: (t.closest('div') || t).previousElementSibling
-            ? (t.closest('div') || t).previousElementSibling.textContent.slice(0, 60) : '',
+          container: box.clientWidth, box_left: b.left, box_right: b.right,
+          box_scroll: box.scrollWidth, section: h ? h.textContent.slice(0, 60) : '',
           cells: Array.from(t.querySelectorAll('th,td')).map(c => c.innerText)};
 });
 """
+MARGIN_PX = 2
+"""Sub-pixel rounding allowed between a table's edge and its container's."""
+
+
+def _overflowing(tables: list[dict]) -> list[tuple[str, float, float]]:
+    """The tables wider than their box (section, table width, box width): a table that
+    sticks out, or one whose scroll container hides a part of it."""
+    return [
+        (t["section"], max(t["width"], t["right"] - t["box_left"]), t["container"])
+        for t in tables
+        if t["width"] > t["container"] + MARGIN_PX
+        or t["right"] > t["box_right"] + MARGIN_PX
+        or t["box_scroll"] > t["container"] + MARGIN_PX
+    ]
+
+
 PAGE_JS = """
 return {inner: window.innerWidth, client: document.documentElement.clientWidth,
         scroll: document.documentElement.scrollWidth};
@@ -156,9 +175,9 @@ def test_report_fits_renders_and_prints_every_column(report, browser):
         assert page["scroll"] <= page["client"], (width, page)
         tables = drv.execute_script(TABLES_JS)
         assert len(tables) >= 6
-        if width == 1280:
-            for t in tables:
-                assert t["width"] <= t["container"] and t["right"] <= width, t["section"]
+        if width == 1280:  # nothing clipped: no table wider than its box, none scrolled
+            assert not _overflowing(tables)
+            assert all(t["right"] <= width for t in tables)
         _shoot(drv, f"{width}_top")
         for s in sections:
             _shoot(drv, f"{width}_{s.split()[0].lower()}_{len(s)}", s)
@@ -228,3 +247,38 @@ def test_report_fits_renders_and_prints_every_column(report, browser):
         if words and words[0] not in flat:
             missing.append(c)
     assert not missing, missing[:20]
+
+
+MIN_SLACK = 0.05
+"""Part of its box a table's narrowest layout leaves free at 1280 px."""
+
+NARROWEST_JS = """
+return Array.from(document.querySelectorAll('table')).map(t => {
+  t.style.width = 'min-content';  // every text wrapped wherever it may, numbers whole
+  const narrowest = t.scrollWidth;
+  t.style.width = '';
+  let h = (t.closest('.tablewrap') || t).previousElementSibling;
+  while (h && !/^H[1-6]$/.test(h.tagName)) h = h.previousElementSibling;
+  return {narrowest: narrowest, container: t.parentElement.clientWidth,
+          section: h ? h.textContent.slice(0, 60) : ''};
+});
+"""
+
+
+def test_every_table_fits_at_1280_px_with_room_to_spare(report, browser):
+    # this short study's tables fit at 1280 px, but the 30-s study's baselines table, with
+    # other numbers, was 7 px wider than its box (its last column clipped): a table that
+    # only just fits one study's numbers does not fit another's. Each table, laid out as
+    # narrow as it can be (text wrapped at every space, numbers never broken), must leave
+    # MIN_SLACK of its box free.
+    drv = browser
+    drv.get((report / "report.html").resolve().as_uri())
+    _viewport(drv, 1280)
+    tables = drv.execute_script(NARROWEST_JS)
+    assert len(tables) >= 6
+    tight = [
+        (t["section"], t["narrowest"], t["container"])
+        for t in tables
+        if t["narrowest"] > (1 - MIN_SLACK) * t["container"]
+    ]
+    assert not tight

@@ -1030,11 +1030,11 @@ def _glossary(names: list[str]) -> str:
 
 
 CSS = """
-body{font-family:system-ui,-apple-system,Segoe UI,Roboto,sans-serif;max-width:1150px;margin:2em auto;padding:0 1em;
+body{font-family:system-ui,-apple-system,Segoe UI,Roboto,sans-serif;max-width:1200px;margin:2em auto;padding:0 1em;
 color:#222;line-height:1.45}
 h1{font-size:1.6em}h2{border-bottom:1px solid #ccc;padding-bottom:.2em;margin-top:2em}
 .tablewrap{max-width:100%;overflow-x:auto;margin:1em 0}
-table{border-collapse:collapse;font-size:.78em}th,td{border:1px solid #ccc;padding:.25em .35em;
+table{border-collapse:collapse;font-size:.76em}th,td{border:1px solid #ccc;padding:.25em .3em;
 vertical-align:top;overflow-wrap:break-word}
 th{background:#f3f3f3;font-weight:600;vertical-align:bottom;text-align:center}th.group{vertical-align:middle}
 th .unit{display:block;font-weight:normal;color:#555;white-space:nowrap}

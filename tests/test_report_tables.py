@@ -177,3 +177,13 @@ def test_no_animations_removes_only_the_study_gifs(tmp_path):
     # the report embeds the first variant's main runs: those, and nothing else, go
     assert gone == {("paper", "backstepping"), ("paper", "adaptive"), ("paper", "blf")}
     assert sorted(removed) == sorted(files[k] for k in gone)
+
+
+def test_a_note_of_an_older_study_shows_its_mismatch_in_words():
+    from quadblf.experiments.paper import MISMATCH, mismatch_text, note_text
+
+    old = "MAMBO_LIMITS_GAINS; rotor limits; plant mismatch " + str(MISMATCH)
+    assert note_text(old) == "MAMBO_LIMITS_GAINS; rotor limits; plant mismatch " + mismatch_text()
+    assert mismatch_text() == "m +30 %, Ix +20 %, Iy −20 %, Iz +20 %"
+    for kept in ("paper gains (7.1)", "a {set} of words", "{'a': 'b'}"):
+        assert note_text(kept) == kept

@@ -104,6 +104,40 @@ def mismatch_text(errors: dict[str, float] | None = None) -> str:
     return ", ".join(f"{k} {100 * v:+.3g} %".replace("-", "−") for k, v in items)
 
 
+def note_text(note: str) -> str:
+    """A run's note as the report shows it, for a study saved by an older quadblf.
+
+    Notes once held the mismatch as a Python dict (``plant mismatch {'m':
+    0.3, ...}``); such a dict of numbers is written as :func:`mismatch_text`
+    writes it, so ``quadblf plot`` of an old folder shows no repr either.
+
+    Parameters
+    ----------
+    note : str
+        The ``note`` of a manifest entry.
+
+    Returns
+    -------
+    str
+        The note, every dict of numbers in it in words.
+    """
+    import ast
+    import re
+
+    def words(found: re.Match[str]) -> str:
+        try:
+            value = ast.literal_eval(found.group(0))
+        except (ValueError, SyntaxError, MemoryError, RecursionError):
+            return found.group(0)
+        if isinstance(value, dict) and all(
+            isinstance(v, int | float) and not isinstance(v, bool) for v in value.values()
+        ):
+            return mismatch_text({str(k): float(v) for k, v in value.items()})
+        return found.group(0)
+
+    return re.sub(r"\{[^{}]*\}", words, note)
+
+
 # Table II as printed (strings kept: the table has typos such as "01,037")
 PAPER_TABLE_II: dict[str, dict[str, str]] = {
     "backstepping": {
@@ -942,7 +976,7 @@ def _measured_rows(
             {
                 "controller": e["controller"],
                 "group": e.get("group", "paper"),
-                "gains": e["note"],
+                "gains": note_text(e["note"]),
                 "status": s["status"],
                 "tracking": s.get("tracking", ""),
                 **{f"rmse_{a}": _num(s.get("rmse", {}).get(a)) for a in AXES},

@@ -48,6 +48,7 @@ from .paper import (
     baselines_table,
     evaluate_claims,
     load_study,
+    note_text,
     summarize_runs,
     table_ii,
     tuned_table,
@@ -1164,7 +1165,8 @@ def _html(
     parts.append("<h2>Settings of every run</h2>")
     for e in manifest["runs"]:
         parts.append(
-            f"<details><summary>{html.escape(e['key'])}: {html.escape(e['note'])}</summary><pre>"
+            f"<details><summary>{html.escape(e['key'])}: {html.escape(note_text(e['note']))}"
+            "</summary><pre>"
             f"{html.escape(json.dumps(e['settings'], indent=1))}</pre></details>"
         )
     parts.append("</body></html>")

@@ -161,6 +161,8 @@ def test_report_fits_renders_and_prints_every_column(report, browser):
     drv.refresh()
 
     sections = [
+        "Summary",
+        "Contents",
         "Runs",
         "Table II",
         "The paper's controllers beside the baselines",
@@ -169,6 +171,13 @@ def test_report_fits_renders_and_prints_every_column(report, browser):
     ]
     for width in (1280, 800):  # every table fits; the page never scrolls sideways
         _viewport(drv, width)
+        # the report answers first: the verdicts are on the first screen
+        top = drv.execute_script(
+            "window.scrollTo(0, 0);"
+            "return document.querySelector('section.summary table.verdicts')"
+            ".getBoundingClientRect().top;"
+        )
+        assert 0 < top < 900, (width, top)
         page = drv.execute_script(PAGE_JS)
         assert page["inner"] == width
         # the page itself never scrolls sideways; a table may scroll only inside its container

@@ -187,3 +187,73 @@ def test_a_note_of_an_older_study_shows_its_mismatch_in_words():
     assert mismatch_text() == "m +30 %, Ix +20 %, Iy −20 %, Iz +20 %"
     for kept in ("paper gains (7.1)", "a {set} of words", "{'a': 'b'}"):
         assert note_text(kept) == kept
+
+
+def _study(rows):
+    """A manifest and runs table of ``(key, status, (rmse_x, rmse_y, rmse_z))`` rows."""
+    manifest = {
+        "runs": [
+            {
+                "key": key,
+                "variant": key.split("/")[0],
+                "controller": key.split("/")[1].removeprefix("tuned_"),
+                "main": not key.split("/")[1].startswith("tuned_"),
+                "group": "tuned" if "tuned_" in key else "paper",
+                "note": "a note",
+                "settings": {"simulation": {"duration": 5.0}},
+            }
+            for key, _, _ in rows
+        ]
+    }
+    runs = [
+        {"run": key, "status": status, "t_end": 5.0 if status == "completed" else 2.5}
+        | {f"rmse_{a}": v for a, v in zip("xyz", rmse, strict=True)}
+        for key, status, rmse in rows
+    ]
+    return manifest, runs
+
+
+def test_tracking_ranking_orders_completed_runs_by_position_rmse():
+    from quadblf.experiments.report import position_rmse, tracking_ranking
+
+    manifest, runs = _study(
+        [
+            ("mambo/backstepping", "completed", (0.15, 0.15, 0.15)),  # 0.26 m
+            ("mambo/tuned_blf", "completed", (0.2, 0.0, 0.0)),  # 0.2 m: best
+            ("mambo/adaptive", "tilt_limit", (0.01, 0.01, 0.01)),  # stopped early: left out
+            ("mambo/blf", "completed", (math.nan, 0.1, 0.1)),  # no number: left out
+            ("paper/blf", "completed", (0.01, 0.0, 0.0)),  # another variant
+        ]
+    )
+    assert position_rmse(runs[0]) == pytest.approx(math.sqrt(3 * 0.15**2))
+    ranked = tracking_ranking(manifest, runs, "mambo")
+    assert [r["key"] for r in ranked] == ["mambo/tuned_blf", "mambo/backstepping"]
+    assert ranked[0]["position_rmse"] == pytest.approx(0.2)
+    assert [r["main"] for r in ranked] == [False, True]
+
+
+def test_summary_says_what_was_left_out_and_why():
+    from quadblf.experiments.paper import Claim
+    from quadblf.experiments.report import _anchor, _summary
+
+    manifest, runs = _study(
+        [
+            ("paper/backstepping", "completed", (0.1, 0.1, 0.1)),
+            ("paper/blf_paper_gains", "barrier_left", (0.1, 0.1, 0.1)),
+        ]
+    )
+    claims = [Claim("paper", "BLF converges within 5 s", "< 5 s", "", "not comparable", "x")]
+    figures = {"paper": [{"svg": "/s/paper/figures/run_blf_paper_gains.svg"}]}
+    text = _summary(manifest, claims, runs, figures, [], True, {"claims": "claims", "runs": "runs"})
+    # only the paper variant: no ranking on the real Mambo, and it says so
+    assert "The mambo variant was not run" in text and "Best tracking" not in text
+    # the run that stopped, linked to the figure of why, with its status and time
+    fig = _anchor("fig", "paper", "run_blf_paper_gains")
+    assert fig == "fig-paper-run_blf_paper_gains"
+    assert (
+        f"<a href='#{fig}'><code>paper/blf_paper_gains</code></a> (barrier_left at 2.50 s)" in text
+    )
+    assert "1 claim verdict(s) not comparable" in text
+    assert "--no-animations" in text and "--timeseries parquet" in text
+    assert "30-s runs" in text  # 5-s runs: the ratios compare runs of different lengths
+    assert "paper variant, 0 of 1 hold (not comparable: 1)" in text

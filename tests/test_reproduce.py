@@ -537,3 +537,83 @@ def test_plot_rebuilds_the_compact_study_identically(compact_study, tmp_path):
     assert main(["plot", str(copy)]) == 0
     for f in (compact_study / "tables").glob("*.csv"):
         assert (copy / "tables" / f.name).read_bytes() == f.read_bytes(), f.name
+
+
+def test_summary_gives_each_claims_verdict_and_links_to_its_row(study):
+    page = (study / "report.html").read_text(encoding="utf-8")
+    summary = page[page.index("<section class='summary'>") : page.index("</section>")]
+    with open(study / "tables" / "claims.csv") as fh:
+        verdict_of = {(c["variant"], c["claim"]): c["verdict"] for c in csv.DictReader(fh)}
+    table = re.search(r"<table class='verdicts'>(.*?)</table>", summary)[1]
+    columns = re.findall(r"<th>(\w+) variant</th>", table)
+    assert columns == ["paper", "mambo"]
+    rows = re.findall(r"<tr><td>([^<]*)</td>(.*?)</tr>", table)
+    assert len(rows) * len(columns) == len(verdict_of) == 12  # six claims, two variants
+    classes = {"holds": "ok", "does not hold": "bad", "not comparable": "nc"}
+    for claim, rest in rows:
+        cells = re.findall(r"<td class='(\w*)'><a href='#(claim-[^']+)'>([^<]+)</a></td>", rest)
+        assert len(cells) == len(columns)
+        for variant, (cls, anchor, verdict) in zip(columns, cells, strict=True):
+            # the verdict of this claim in this column's variant, coloured as in the table
+            assert verdict == verdict_of[(variant, html_unescape(claim))], (variant, claim)
+            assert cls == classes[verdict]
+            # and its link goes to that claim's row of that variant in the claims table
+            row = re.search(rf"<tr id='{anchor}'>(.*?)</tr>", page)
+            assert row, anchor
+            tds = [re.sub(r"<[^>]+>", "", td) for td in re.findall(r"<td[^>]*>(.*?)</td>", row[1])]
+            assert (tds[0], html_unescape(tds[1]), tds[4]) == (
+                variant,
+                html_unescape(claim),
+                verdict,
+            )
+
+
+def html_unescape(text: str) -> str:
+    import html
+
+    return html.unescape(text)
+
+
+def test_summary_names_the_lowest_position_rmse_of_the_completed_mambo_runs(study):
+    # recomputed here from runs.csv: RMS of the position error norm = sqrt(sum of RMSE^2)
+    with open(study / "tables" / "runs.csv") as fh:
+        runs = [r for r in csv.DictReader(fh) if r["run"].startswith("mambo/")]
+    done = [r for r in runs if r["status"] == "completed"]
+    assert len(done) < len(runs)  # runs that stopped early are in the study
+    score = {r["run"]: math.sqrt(sum(float(r[f"rmse_{a}"]) ** 2 for a in "xyz")) for r in done}
+    best = min(score, key=score.get)
+    page = html_unescape((study / "report.html").read_text(encoding="utf-8"))
+    summary = page[page.index("<section class='summary'>") : page.index("</section>")]
+    found = re.search(r"Best tracking on the real Mambo</b>[^<]*<b>([^<]+)</b>, ([^ ]+) m", summary)
+    named = re.search(r"Best tracking on the real Mambo</b>.*?<code>([^<]+)</code>", summary)
+    assert named and named[1] == best
+    assert found and float(found[2]) == pytest.approx(score[best], rel=5e-3)
+    manifest = json.loads((study / "manifest.json").read_text())
+    controller = next(e["controller"] for e in manifest["runs"] if e["key"] == best)
+    assert found[1] in (controller, "BLF")
+    assert "position RMSE" in summary and f"{len(done)} of the variant's {len(runs)}" in summary
+    # what the report holds and leaves out: the animations made, and no note of none
+    assert "3 animations</a>" in summary and "--no-animations" not in summary
+    # the runs that stopped early are said to be left out, each by name
+    for r in runs:
+        if r["status"] != "completed":
+            assert f"<code>{r['run']}</code>" in summary and r["status"] in summary
+
+
+def test_every_link_of_the_report_has_its_target_and_every_section_is_in_the_contents(study):
+    page = (study / "report.html").read_text(encoding="utf-8")
+    ids = re.findall(r"""\sid=['"]([^'"]+)['"]""", page)
+    assert len(ids) == len(set(ids))  # unique
+    links = re.findall(r"""href=['"]#([^'"]+)['"]""", page)
+    assert len(links) > 30
+    assert not set(links) - set(ids)
+    nav = page[page.index("<nav id='contents'") : page.index("</nav>")]
+    in_contents = set(re.findall(r"""href=['"]#([^'"]+)['"]""", nav))
+    sections = re.findall(r"<h([23]) id='([^']+)'>", page)
+    assert {"summary", "runs", "table-ii", "baselines", "claims", "animations", "settings"} <= {
+        s for _, s in sections
+    }
+    assert len(re.findall(r"<h[23][ >]", page)) == len(sections) + 1  # all but Contents' own
+    assert {s for _, s in sections} == in_contents
+    # the summary comes first, then the contents, then the sections
+    assert page.index("id='summary'") < page.index("id='contents'") < page.index("id='variants'")

@@ -36,8 +36,9 @@ from ..constraints import PAPER_CONSTRAINTS, Constraints
 from ..control.adaptive import PARAMETER_NAMES, true_parameters
 from ..errors import check_int
 from ..io import write_figure, write_text_atomic
-from ..parameters import VehicleParams
+from ..parameters import MAMBO, VehicleParams
 from ..simulation import SimResult
+from ..status import Status
 from .columns import AXIS_SYMBOLS, COLUMNS, Column, column, format_bound, format_number
 from .paper import (
     AXES,
@@ -48,13 +49,21 @@ from .paper import (
     baselines_table,
     evaluate_claims,
     load_study,
+    mismatch_text,
     note_text,
     summarize_runs,
     table_ii,
     tuned_table,
 )
 
-__all__ = ["build_outputs", "DrawingWorkers", "write_report_animations", "FIGURE_NUMBERS"]
+__all__ = [
+    "build_outputs",
+    "DrawingWorkers",
+    "write_report_animations",
+    "FIGURE_NUMBERS",
+    "position_rmse",
+    "tracking_ranking",
+]
 
 # paper figure numbers per controller: positions, controls, 3-D, position errors, attitude errors
 FIGURE_NUMBERS = {
@@ -362,6 +371,11 @@ def _animation_jobs(out: Path, manifest: dict[str, Any]) -> list[_Job]:
     ]
 
 
+def _failure_stem(key: str) -> str:
+    """File name (no suffix) of the figure of run ``key`` that is not a main run."""
+    return "run_" + key.split("/", 1)[1]
+
+
 def _figure_jobs(out: Path, manifest: dict[str, Any], variants: list[str]) -> list[_Job]:
     """Every figure of the report, in the report's order."""
     jobs = []
@@ -396,14 +410,13 @@ def _figure_jobs(out: Path, manifest: dict[str, Any], variants: list[str]) -> li
         for e in runs:
             if e["main"] or e.get("group") in ("baselines", "tuned"):
                 continue
-            name = e["key"].split("/", 1)[1]
             figs = out / v / "figures"
             jobs += [
                 _Job(
                     "failure",
                     v,
                     e["key"],
-                    figs / f"run_{name}",
+                    figs / _failure_stem(e["key"]),
                     f"Run {e['key']} ({e['note']})",
                     EXPLAIN["failure"],
                 ),
@@ -411,7 +424,7 @@ def _figure_jobs(out: Path, manifest: dict[str, Any], variants: list[str]) -> li
                     "failure_controls",
                     v,
                     e["key"],
-                    figs / f"run_{name}_controls",
+                    figs / f"{_failure_stem(e['key'])}_controls",
                     f"Inputs of run {e['key']}",
                     EXPLAIN["controls"],
                 ),
@@ -882,7 +895,10 @@ def build_outputs(
         "# Runs\n\n" + _md_table(list(runs[0].keys()), [list(r.values()) for r in runs]),
     )
     embedded = _animations(out, variants)
-    report = _html(manifest, rows, claims, runs, figures, constraints, baselines, embedded, tuned)
+    compact = any(r.compact_every is not None for r in results.values())
+    report = _html(
+        manifest, rows, claims, runs, figures, constraints, baselines, embedded, tuned, compact
+    )
     write_text_atomic(out / "report.html", report)
     if progress:
         progress(f"{n_fig} figures, tables and report.html written to {out}")
@@ -929,12 +945,18 @@ def _th(col: Column, attrs: str = "") -> str:
     return f"<th{attrs}{title}>{html.escape(col.label)}{unit}</th>"
 
 
-def _html_table(names: list[str], rows: list[list[Any]], caption: str = "") -> str:
+def _html_table(
+    names: list[str],
+    rows: list[list[Any]],
+    caption: str = "",
+    row_ids: list[str] | None = None,
+) -> str:
     """A table of named columns: headers in words with units, grouped headers spanning columns.
 
     ``names`` are the machine names (CSV headers) looked up in
     :data:`~quadblf.experiments.columns.COLUMNS`; the table is wrapped in a
-    container that scrolls sideways on a narrow screen.
+    container that scrolls sideways on a narrow screen. ``row_ids``: an
+    ``id`` per row (links to a row), or none.
     """
     cols = [column(n) for n in names]
     grouped = any(c.group for c in cols)
@@ -953,9 +975,10 @@ def _html_table(names: list[str], rows: list[list[Any]], caption: str = "") -> s
         top.append(f'<th colspan="{j - i}" class="group">{html.escape(g)}</th>')
         i = j
     head = "<tr>" + "".join(top) + "</tr>" + ("<tr>" + "".join(sub) + "</tr>" if grouped else "")
+    ids = [f" id='{html.escape(i)}'" for i in row_ids] if row_ids else [""] * len(rows)
     body = "".join(
-        "<tr>" + "".join(_cell(n, v) for n, v in zip(names, row, strict=True)) + "</tr>"
-        for row in rows
+        f"<tr{rid}>" + "".join(_cell(n, v) for n, v in zip(names, row, strict=True)) + "</tr>"
+        for rid, row in zip(ids, rows, strict=True)
     )
     cap = f"<caption>{caption}</caption>" if caption else ""
     return (
@@ -1047,6 +1070,14 @@ dl.glossary dd{margin:0 0 .5em 1em;break-inside:avoid}
 figure{margin:1.5em 0}figure img{max-width:100%;height:auto;border:1px solid #eee}
 figcaption{font-size:.9em;color:#444}figcaption .file{font-family:monospace;color:#777}
 pre{background:#f7f7f7;padding:.8em;overflow-x:auto;font-size:.8em}.note{color:#555;font-size:.9em}
+section.summary{background:#f8f9fb;border:1px solid #dde;border-radius:4px;padding:0 1.2em .6em;
+margin-top:1.5em}section.summary h2{margin-top:.6em}table.verdicts{font-size:.85em}
+table.verdicts td.ok a,table.verdicts td.bad a,table.verdicts td.nc a{color:inherit}
+ul.left-out li{margin:.25em 0}
+#contents>ol{columns:2 24em;column-gap:2em;margin:.4em 0}#contents li{break-inside:avoid}
+#contents ol ol{display:inline;padding:0}#contents ol ol:before{content:": "}
+#contents ol ol li{display:inline}#contents ol ol li+li:before{content:", "}
+:target{scroll-margin-top:.5em}tr:target td{outline:2px solid #c90}
 @page{size:A4;margin:12mm}
 @media print{
 body{max-width:none;margin:0;padding:0;font-size:9pt}
@@ -1056,6 +1087,274 @@ h2,h3{break-after:avoid}figure,tr{break-inside:avoid}
 pre{white-space:pre-wrap;overflow:visible}
 }
 """
+
+
+REAL_VARIANT = "mambo"
+"""The variant that flies the real Mambo (rotor limits): the summary ranks its runs."""
+
+POSITION_AXES = tuple(a for a in AXES if UNITS[a] == "m")
+"""The position axes of the tables (x, y, z)."""
+
+
+def position_rmse(row: dict[str, Any]) -> float:
+    """The position RMSE of a run: the RMS over the whole run of ``‖(e_x, e_y, e_z)‖``.
+
+    Equal to ``√(RMSE_x² + RMSE_y² + RMSE_z²)`` (the mean of a sum is the sum
+    of the means), from the run's row of the runs table.
+
+    Parameters
+    ----------
+    row : dict
+        A row of :func:`~quadblf.experiments.paper.summarize_runs` (``rmse_x``,
+        ``rmse_y``, ``rmse_z`` in m).
+
+    Returns
+    -------
+    float
+        Metres; NaN if an axis has none.
+    """
+    values = [row.get(f"rmse_{a}") for a in POSITION_AXES]
+    numbers = [float(v) for v in values if isinstance(v, int | float)]
+    if len(numbers) < len(values):
+        return math.nan
+    return math.sqrt(sum(v * v for v in numbers))
+
+
+def tracking_ranking(
+    manifest: dict[str, Any], runs: list[dict[str, Any]], variant: str
+) -> list[dict[str, Any]]:
+    """The runs of ``variant`` that completed, best tracking (lowest position RMSE) first.
+
+    A run that stopped early (tilt limit, barrier left, non-finite state) is
+    left out: its RMSE covers only the time it flew.
+
+    Parameters
+    ----------
+    manifest : dict
+        The study's manifest.
+    runs : list of dict
+        :func:`~quadblf.experiments.paper.summarize_runs` of the study (a row
+        per manifest entry, in its order).
+    variant : str
+        The variant whose runs are ranked.
+
+    Returns
+    -------
+    list of dict
+        ``key``, ``controller``, ``group``, ``note`` and ``position_rmse``
+        (:func:`position_rmse`, m) of each run, in ascending ``position_rmse``
+        (runs without a finite one are left out).
+    """
+    ranked = []
+    for e, row in zip(manifest["runs"], runs, strict=True):
+        if e["variant"] != variant or row["status"] != Status.COMPLETED.value:
+            continue
+        value = position_rmse(row)
+        if math.isfinite(value):
+            ranked.append(
+                {
+                    "key": e["key"],
+                    "controller": e["controller"],
+                    "group": e.get("group", "paper"),
+                    "main": bool(e["main"]),
+                    "note": note_text(e["note"]),
+                    "position_rmse": value,
+                }
+            )
+    return sorted(ranked, key=lambda r: r["position_rmse"])
+
+
+def _anchor(*parts: str) -> str:
+    """A stable ``id`` from words and names: lower case, runs of other characters as ``-``."""
+    import re
+
+    return re.sub(r"[^a-z0-9_]+", "-", "-".join(parts).lower()).strip("-")
+
+
+def _link(anchor: str, text: str) -> str:
+    return f"<a href='#{html.escape(anchor)}'>{text}</a>"
+
+
+def _label(controller: str) -> str:
+    """A controller as the report names it (BLF, the registry's name otherwise)."""
+    return html.escape(NAMES.get(controller, controller))
+
+
+def _summary(
+    manifest: dict[str, Any],
+    claims: list[Claim],
+    runs: list[dict[str, Any]],
+    figures: dict[str, list[dict[str, str]]],
+    animations: list[dict[str, str]],
+    compact: bool,
+    anchors: dict[str, str],
+) -> str:
+    """The report's first section: the verdicts, the best tracking on the real Mambo, what was
+    left out. ``anchors``: section name -> id of the sections it links to."""
+    variants = list(figures)
+    out = []
+    # the paper's claims: one row per claim, one column per variant
+    by_claim: dict[str, dict[str, tuple[str, str]]] = {}
+    for v in variants:
+        for i, c in enumerate([c for c in claims if c.variant == v], 1):
+            by_claim.setdefault(c.claim, {})[v] = (c.verdict, _anchor("claim", v, str(i)))
+    if by_claim:
+        counts = []
+        for v in variants:
+            verdicts = [c.verdict for c in claims if c.variant == v]
+            if verdicts:
+                n = {k: verdicts.count(k) for k in VERDICT_CLASSES}
+                rest = [
+                    f"{html.escape(k)}: {n[k]}" for k in VERDICT_CLASSES if k != "holds" and n[k]
+                ]
+                counts.append(
+                    f"{html.escape(v)} variant, {n['holds']} of {len(verdicts)} hold"
+                    + (f" ({', '.join(rest)})" if rest else "")
+                )
+        head = "".join(f"<th>{html.escape(v)} variant</th>" for v in variants)
+        body = []
+        for claim, cells in by_claim.items():
+            row = [f"<td>{html.escape(claim)}</td>"]
+            for v in variants:
+                if v not in cells:
+                    row.append("<td>—</td>")
+                    continue
+                verdict, anchor = cells[v]
+                cls = VERDICT_CLASSES.get(verdict, "")
+                row.append(f"<td class='{cls}'>{_link(anchor, html.escape(verdict))}</td>")
+            body.append("<tr>" + "".join(row) + "</tr>")
+        out += [
+            f"<p><b>The paper's claims</b> ({_link(anchors['claims'], 'measured below')}, "
+            f"verdicts from the data against the bounds of the note under Variants): "
+            + "; ".join(counts)
+            + ".</p>",
+            "<div class='tablewrap'><table class='verdicts'><thead><tr><th>Claim</th>"
+            + head
+            + "</tr></thead><tbody>"
+            + "".join(body)
+            + "</tbody></table></div>",
+        ]
+    else:
+        out.append(
+            "<p><b>The paper's claims</b>: none measured (a variant's three main runs are "
+            "needed to compare them).</p>"
+        )
+    # the best tracking on the real Mambo
+    metric = (
+        "position RMSE: the RMS over the whole run of ‖(e<sub>x</sub>, e<sub>y</sub>, "
+        "e<sub>z</sub>)‖ = √(RMSE<sub>x</sub>² + RMSE<sub>y</sub>² + RMSE<sub>z</sub>²)"
+    )
+    if REAL_VARIANT in variants:
+        ranked = tracking_ranking(manifest, runs, REAL_VARIANT)
+        n_runs = sum(e["variant"] == REAL_VARIANT for e in manifest["runs"])
+        if ranked:
+            best = ranked[0]
+            paper = [r for r in ranked if r["main"]]
+
+            def run(r: dict[str, Any]) -> str:
+                return (
+                    f"<b>{_label(r['controller'])}</b>, {format_number(r['position_rmse'])} m "
+                    f"(<code>{html.escape(r['key'])}</code>: {html.escape(r['note'])})"
+                )
+
+            text = (
+                f"<p><b>Best tracking on the real Mambo</b> (the {REAL_VARIANT} variant, with "
+                f"rotor limits): {run(best)}"
+            )
+            if len(ranked) > 1:
+                text += f"; next {run(ranked[1])}"
+            if paper and paper[0] is not best:
+                text += f"; the best of the paper's controllers as set: {run(paper[0])}"
+            text += (
+                f". Ranked by {metric}, lowest first, among the {len(ranked)} of the variant's "
+                f"{n_runs} runs that completed"
+            )
+            see = [_link(anchors["runs"], "runs")]
+            if f"baselines-{REAL_VARIANT}" in anchors:
+                see.append(_link(anchors[f"baselines-{REAL_VARIANT}"], "baselines"))
+            if f"tuned-{REAL_VARIANT}" in anchors:
+                see.append(_link(anchors[f"tuned-{REAL_VARIANT}"], "tuned presets"))
+            out.append(text + " (every run's numbers: " + ", ".join(see) + ").</p>")
+        else:
+            out.append(
+                f"<p><b>Best tracking on the real Mambo</b>: none of the {REAL_VARIANT} "
+                "variant's runs completed.</p>"
+            )
+    # what was left out, and why
+    left = []
+    missing = [v for v in VARIANTS if v not in variants]
+    for v in missing:
+        left.append(
+            f"The {html.escape(v)} variant was not run (<code>quadblf reproduce --variant "
+            f"{html.escape(variants[0]) if variants else 'all'}</code>)"
+            + (": no ranking on the real Mambo." if v == REAL_VARIANT else ".")
+        )
+    stems = {
+        (v, Path(f["svg"]).stem): _anchor("fig", v, Path(f["svg"]).stem)
+        for v, figs in figures.items()
+        for f in figs
+    }
+    stopped = []
+    for e, summary in zip(manifest["runs"], runs, strict=True):
+        if summary["status"] == Status.COMPLETED.value:
+            continue
+        figure = stems.get((e["variant"], _failure_stem(e["key"])))
+        name = f"<code>{html.escape(e['key'])}</code>"
+        stopped.append(
+            (_link(figure, name) if figure else name)
+            + f" ({html.escape(summary['status'])} at {format_number(summary['t_end'])} s)"
+        )
+    if stopped:
+        left.append(
+            "Runs that stopped before the end, left out of the ranking (their numbers cover "
+            "only the time flown; each has a figure of why): " + ", ".join(stopped) + "."
+        )
+    for v in variants:
+        if not any(c.variant == v for c in claims):
+            left.append(
+                f"No claims measured in the {html.escape(v)} variant: its three main runs are "
+                "not all in the study."
+            )
+    not_comparable = [c for c in claims if c.verdict == "not comparable"]
+    if not_comparable:
+        left.append(
+            f"{len(not_comparable)} claim verdict(s) not comparable (a run they need stopped "
+            f"early): {_link(anchors['claims'], 'reasons in the claims table')}."
+        )
+    if "animations" in anchors:
+        animated = sorted({a["file"].split("/", 1)[0] for a in animations})
+        others = [v for v in variants if v not in animated]
+        left.append(
+            f"{_link(anchors['animations'], f'{len(animations)} animations')}: the main runs of "
+            f"the {', '.join(html.escape(v) for v in animated)} variant"
+            + (
+                f"; none of the {', '.join(html.escape(v) for v in others)} variant "
+                "(<code>quadblf animate RUN_DIR --out FILE.gif</code> makes any run's)."
+                if others
+                else "."
+            )
+        )
+    else:
+        left.append(
+            "No animations: the report was built without them (<code>quadblf reproduce "
+            "--no-animations</code>); <code>quadblf animate RUN_DIR --out FILE.gif</code> "
+            "makes any run's."
+        )
+    if compact:
+        left.append(
+            "The saved time series are compact (a plotting sample of each run; every number "
+            "was computed from every sample before saving): to measure the claims again "
+            "against other bounds, run <code>quadblf reproduce --timeseries parquet</code>."
+        )
+    length, caution = _run_length(manifest)
+    if caution:
+        left.append(f"Runs of the {html.escape(length)}.{html.escape(caution)}")
+    out.append(
+        "<p><b>Left out</b>:</p><ul class='left-out'>"
+        + "".join(f"<li>{x}</li>" for x in left)
+        + "</ul>"
+    )
+    return "".join(out)
 
 
 def _html(
@@ -1068,8 +1367,23 @@ def _html(
     baselines: dict[str, list[dict[str, Any]]] | None = None,
     animations: list[dict[str, str]] | None = None,
     tuned: dict[str, list[dict[str, Any]]] | None = None,
+    compact: bool = False,
 ) -> str:
     length, caution = _run_length(manifest)
+    toc: list[tuple[int, str, str]] = []  # level, id, title (HTML)
+
+    def heading(level: int, anchor: str, title: str) -> str:
+        toc.append((level, anchor, title))
+        return f"<h{level} id='{html.escape(anchor)}'>{title}</h{level}>"
+
+    anchors = {"claims": "claims", "runs": "runs"}
+    for v in baselines or {}:
+        anchors[f"baselines-{v}"] = _anchor("baselines", v)
+    for v in tuned or {}:
+        anchors[f"tuned-{v}"] = _anchor("tuned", v)
+    if animations:
+        anchors["animations"] = "animations"
+    summary_head = heading(2, "summary", "Summary")
     parts = [
         "<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'>",
         "<title>quadblf: reproduction of Khadhraoui, Zouaoui &amp; Saad (2023)</title>",
@@ -1078,32 +1392,40 @@ def _html(
         "quadrotor UAV</i> (Khadhraoui, Zouaoui &amp; Saad, Robotica 2023)</h1>",
         f"<p class='note'>quadblf {html.escape(manifest['version'])}, created {html.escape(manifest['created'])}; "
         f"Python {html.escape(manifest['python'])}, NumPy {html.escape(manifest['numpy'])}, numba "
-        f"{html.escape(manifest['numba'])}. Simulation wall time {manifest['wall_time_s']:.1f} s. "
-        "z points down (the paper's frame): z<sub>d</sub> = 1 m is one metre below the start. "
-        "Errors in plots are actual − desired. The constraint bounds used to measure every run "
-        "(the paper's, section 7.3, unless set otherwise): "
+        f"{html.escape(manifest['numba'])}. {len(manifest['runs'])} runs ({html.escape(length)}); "
+        f"simulation wall time {manifest['wall_time_s']:.1f} s.</p>",
+        "<section class='summary'>" + summary_head,
+        _summary(manifest, claims, runs, figures, animations or [], compact, anchors),
+        "</section>",
+    ]
+    toc_at = len(parts)  # the contents go after the summary, once every heading is known
+    parts += [
+        heading(2, "variants", "Variants"),
+        "<p class='note'>z points down (the paper's frame): z<sub>d</sub> = 1 m is one metre "
+        "below the start. Errors in plots are actual − desired. The constraint bounds used to "
+        "measure every run (the paper's, section 7.3, unless set otherwise): "
         + ", ".join(format_bound(a, b) for a, b in constraints.to_dict().items())
         + ".</p>",
-        "<h2>Variants</h2><ul>"
+        "<ul>"
         "<li><b>paper</b>: the model as printed (no rotor limits, nominal parameters, the paper's gains).</li>"
-        "<li><b>mambo</b>: rotor-speed limits of the real Mambo (372.0–2630.7 rad/s); the adaptive run's plant "
-        "differs from its nominal model (mass +30 %, I<sub>x</sub> +20 %, I<sub>y</sub> −20 %, I<sub>z</sub> "
-        "+20 %); documented gain sets where the paper's fail under limits (the paper's gains are run too: "
-        "<code>*_paper_gains</code>).</li></ul>",
-        "<h2>Runs</h2>",
+        f"<li><b>mambo</b>: rotor-speed limits of the real Mambo ({MAMBO.omega_min:.1f}–"
+        f"{MAMBO.omega_max:.1f} rad/s); the adaptive run's plant differs from its nominal model "
+        f"({html.escape(mismatch_text())}); documented gain sets where the paper's fail under "
+        "limits (the paper's gains are run too: <code>*_paper_gains</code>).</li></ul>",
+        heading(2, "runs", "Runs"),
         _html_table(list(runs[0].keys()), [list(r.values()) for r in runs]),
-        "<h3>What the columns mean</h3>",
+        heading(3, "columns", "What the columns mean"),
         _glossary(list(runs[0].keys()) + [k for b in (baselines or {}).values() for k in b[0]]),
-        "<h2>Table II: RMSE between real and reference states</h2>",
+        heading(2, "table-ii", "Table II: RMSE between real and reference states"),
         f"<p class='note'>Ours: {html.escape(length)}, recomputed from the saved time series; positions in m, angles in "
         "deg. Paper: as printed (its typos kept, e.g. <code>01,037</code>). Ratio = ours / paper."
         f"{html.escape(caution)}</p>",
     ]
     for v in figures:
-        parts += [f"<h3>{v} variant</h3>", _html_table_ii(rows, v)]
+        parts += [heading(3, _anchor("table-ii", v), f"{v} variant"), _html_table_ii(rows, v)]
     if baselines:
         parts += [
-            "<h2>The paper's controllers beside the baselines</h2>",
+            heading(2, "baselines", "The paper's controllers beside the baselines"),
             "<p class='note'>Each baseline (<code>docs/controllers.md</code>) with its default "
             "preset on the variant's scenario (rotor limits in the mambo variant), measured as the "
             "paper's runs are: RMSE over the whole run (m, deg), largest position error after "
@@ -1117,12 +1439,16 @@ def _html(
         ]
         for v, brows in baselines.items():
             parts += [
-                f"<h3>{v} variant</h3>",
+                heading(3, anchors[f"baselines-{v}"], f"{v} variant"),
                 _html_table(list(brows[0].keys()), [list(r.values()) for r in brows]),
             ]
     for v, trows in (tuned or {}).items():
         parts += [
-            f"<h2>Each controller tuned with the same budget ({v} variant)</h2>",
+            heading(
+                2,
+                anchors[f"tuned-{v}"],
+                f"Each controller tuned with the same budget ({v} variant)",
+            ),
             f"<p class='note'>{html.escape(TUNED_NOTE)}</p>",
             # the group column tells the pair apart; the gains notes are in tuned_<variant>.csv
             _html_table(
@@ -1130,16 +1456,23 @@ def _html(
                 [[v for k, v in r.items() if k != "gains"] for r in trows],
             ),
         ]
+    # a row id per claim, the i-th of its variant (the summary links to each)
+    order = {v: 0 for v in dict.fromkeys(c.variant for c in claims)}
+    claim_ids = []
+    for c in claims:
+        order[c.variant] += 1
+        claim_ids.append(_anchor("claim", c.variant, str(order[c.variant])))
     parts += [
-        "<h2>The paper's claims, measured</h2>",
+        heading(2, "claims", "The paper's claims, measured"),
         _html_table(
             ["variant", "claim", "paper", "measured", "verdict", "reason"],
             [[c.variant, c.claim, c.paper, c.measured, c.verdict, c.reason] for c in claims],
+            row_ids=claim_ids,
         ),
     ]
     if animations:
         parts += [
-            "<h2>The flights in 3-D</h2>",
+            heading(2, anchors["animations"], "The flights in 3-D"),
             "<p class='note'>Made by <code>quadblf animate</code> (body frame from the attitude: "
             "body x red, body y green, thrust blue; reference path dashed, flown trace orange; "
             "position errors, tilt and U1 with a time cursor; height = −z). 3 s of flight per "
@@ -1154,20 +1487,46 @@ def _html(
                 "</figcaption></figure>"
             )
     for v, figs in figures.items():
-        parts.append(f"<h2>Figures: {v} variant</h2>")
+        parts.append(heading(2, _anchor("figures", v), f"Figures: {v} variant"))
         for f in figs:
+            stem = Path(f["svg"]).stem
             parts.append(
-                f"<figure><img alt='{html.escape(f['title'])}' width='{f['width']}' "
-                f"src='data:image/svg+xml;base64,{f['data']}'>"
+                f"<figure id='{_anchor('fig', v, stem)}'><img alt='{html.escape(f['title'])}' "
+                f"width='{f['width']}' src='data:image/svg+xml;base64,{f['data']}'>"
                 f"<figcaption>{html.escape(f['explain'])} <span class='file'>"
-                f"{html.escape(Path(f['svg']).stem)}.svg|png</span></figcaption></figure>"
+                f"{html.escape(stem)}.svg|png</span></figcaption></figure>"
             )
-    parts.append("<h2>Settings of every run</h2>")
+    parts.append(heading(2, "settings", "Settings of every run"))
     for e in manifest["runs"]:
         parts.append(
-            f"<details><summary>{html.escape(e['key'])}: {html.escape(note_text(e['note']))}"
-            "</summary><pre>"
+            f"<details id='{_anchor('settings', e['key'])}'><summary>{html.escape(e['key'])}: "
+            f"{html.escape(note_text(e['note']))}</summary><pre>"
             f"{html.escape(json.dumps(e['settings'], indent=1))}</pre></details>"
         )
+    parts.insert(toc_at, _contents(toc))
     parts.append("</body></html>")
     return "\n".join(parts)
+
+
+def _contents(toc: list[tuple[int, str, str]]) -> str:
+    """The table of contents: a link to every ``h2``, its ``h3`` nested under it."""
+    out: list[str] = []
+    nested = False
+    for level, anchor, title in toc:
+        if level == 2 or not out:
+            if out:
+                out.append("</ol></li>" if nested else "</li>")
+            out.append(f"<li>{_link(anchor, title)}")
+            nested = False
+        else:
+            if not nested:
+                out.append("<ol>")
+                nested = True
+            out.append(f"<li>{_link(anchor, title)}</li>")
+    if out:
+        out.append("</ol></li>" if nested else "</li>")
+    return (
+        "<nav id='contents' aria-label='Contents'><h2>Contents</h2><ol class='toc'>"
+        + "".join(out)
+        + "</ol></nav>"
+    )

@@ -1224,10 +1224,9 @@ def _summary(
                 row.append(f"<td class='{cls}'>{_link(anchor, html.escape(verdict))}</td>")
             body.append("<tr>" + "".join(row) + "</tr>")
         out += [
-            f"<p><b>The paper's claims</b> ({_link(anchors['claims'], 'measured below')}, "
-            f"verdicts from the data against the bounds of the note under Variants): "
-            + "; ".join(counts)
-            + ".</p>",
+            f"<p><b>The paper's claims</b> ({_link(anchors['claims'], 'measured below')}; "
+            f"verdicts computed from the data, against the bounds given under "
+            f"{_link('variants', 'Variants')}): " + "; ".join(counts) + ".</p>",
             "<div class='tablewrap'><table class='verdicts'><thead><tr><th>Claim</th>"
             + head
             + "</tr></thead><tbody>"

@@ -255,5 +255,5 @@ def test_summary_says_what_was_left_out_and_why():
     )
     assert "1 claim verdict(s) not comparable" in text
     assert "--no-animations" in text and "--timeseries parquet" in text
-    assert "30-s runs" in text  # 5-s runs: the ratios compare runs of different lengths
+    assert "Runs of 5 s, not the paper's 30 s" in text  # the ratios compare unlike runs
     assert "paper variant, 0 of 1 hold (not comparable: 1)" in text

@@ -1305,8 +1305,8 @@ def _summary(
         )
     if stopped:
         left.append(
-            "Runs that stopped before the end, left out of the ranking (their numbers cover "
-            "only the time flown; each has a figure of why): " + ", ".join(stopped) + "."
+            "Runs that stopped before the end (their numbers cover only the time they flew; "
+            "left out of the ranking; a link opens the figure of why): " + ", ".join(stopped) + "."
         )
     for v in variants:
         if not any(c.variant == v for c in claims):
@@ -1345,9 +1345,13 @@ def _summary(
             "was computed from every sample before saving): to measure the claims again "
             "against other bounds, run <code>quadblf reproduce --timeseries parquet</code>."
         )
-    length, caution = _run_length(manifest)
-    if caution:
-        left.append(f"Runs of the {html.escape(length)}.{html.escape(caution)}")
+    durations = sorted({float(e["settings"]["simulation"]["duration"]) for e in manifest["runs"]})
+    if durations and durations != [PAPER_DURATION]:
+        span = " to ".join(dict.fromkeys(f"{d:g}" for d in (durations[0], durations[-1])))
+        left.append(
+            f"Runs of {span} s, not the paper's {PAPER_DURATION:g} s: the ratios of "
+            f"{_link('table-ii', 'Table II')} compare runs of different lengths."
+        )
     out.append(
         "<p><b>Left out</b>:</p><ul class='left-out'>"
         + "".join(f"<li>{x}</li>" for x in left)

@@ -70,6 +70,7 @@ __all__ = [
     "PAPER_TABLE_II",
     "PAPER_HEAVE_FORCE",
     "MISMATCH",
+    "mismatch_text",
     "CONTROLLER_ORDER",
     "VARIANTS",
     "baseline_names",
@@ -87,6 +88,58 @@ UNITS = {"x": "m", "y": "m", "z": "m", "phi": "deg", "theta": "deg", "psi": "deg
 
 MISMATCH = {"m": 0.3, "Ix": 0.2, "Iy": -0.2, "Iz": 0.2}
 """Relative errors of the true plant against the adaptive run's nominal model (mambo variant)."""
+
+
+def mismatch_text(errors: dict[str, float] | None = None) -> str:
+    """Relative parameter errors in words, for notes and the report.
+
+    Parameters
+    ----------
+    errors : dict, optional
+        Parameter name -> relative error of the true plant; default :data:`MISMATCH`.
+
+    Returns
+    -------
+    str
+        ``"m +30 %, Ix +20 %, Iy −20 %, Iz +20 %"`` (percent, the minus sign U+2212).
+    """
+    items = (MISMATCH if errors is None else errors).items()
+    return ", ".join(f"{k} {100 * v:+.3g} %".replace("-", "−") for k, v in items)
+
+
+def note_text(note: str) -> str:
+    """A run's note as the report shows it, for a study saved by an older quadblf.
+
+    Notes once held the mismatch as a Python dict (``plant mismatch {'m':
+    0.3, ...}``); such a dict of numbers is written as :func:`mismatch_text`
+    writes it, so ``quadblf plot`` of an old folder shows no repr either.
+
+    Parameters
+    ----------
+    note : str
+        The ``note`` of a manifest entry.
+
+    Returns
+    -------
+    str
+        The note, every dict of numbers in it in words.
+    """
+    import ast
+    import re
+
+    def words(found: re.Match[str]) -> str:
+        try:
+            value = ast.literal_eval(found.group(0))
+        except (ValueError, SyntaxError, MemoryError, RecursionError):
+            return found.group(0)
+        if isinstance(value, dict) and all(
+            isinstance(v, int | float) and not isinstance(v, bool) for v in value.values()
+        ):
+            return mismatch_text({str(k): float(v) for k, v in value.items()})
+        return found.group(0)
+
+    return re.sub(r"\{[^{}]*\}", words, note)
+
 
 # Table II as printed (strings kept: the table has typos such as "01,037")
 PAPER_TABLE_II: dict[str, dict[str, str]] = {
@@ -237,7 +290,7 @@ def study_runs(
                     vehicle=true,
                     plant=sat,
                     settings=settings,
-                    note="MAMBO_LIMITS_GAINS; rotor limits; plant mismatch " + str(MISMATCH),
+                    note="MAMBO_LIMITS_GAINS; rotor limits; plant mismatch " + mismatch_text(),
                 ),
                 StudyRun(
                     v,
@@ -938,7 +991,7 @@ def _measured_rows(
             {
                 "controller": e["controller"],
                 "group": e.get("group", "paper"),
-                "gains": e["note"],
+                "gains": note_text(e["note"]),
                 "status": s["status"],
                 "tracking": s.get("tracking", ""),
                 **{f"rmse_{a}": _num(s.get("rmse", {}).get(a)) for a in AXES},

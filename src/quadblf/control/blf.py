@@ -202,6 +202,10 @@ def blf_eval(
     v6, e5, e6, d5, kb5, _, _ = blf_channel(
         psi, dpsi, psi_d, r[L.REF_PSI + 1], r[L.REF_PSI + 2], lo[2], hi[2], k[4], k[5]
     )
+    # the commanded attitude first: the start's command filter is set from it even when
+    # the barrier check below ends the evaluation (a start tilted as commanded is admissible)
+    diag[L.D_PHI_C] = phi_c
+    diag[L.D_THETA_C] = theta_c
     # barrier check, in axis order phi, theta, psi, z, x, y
     if d1 <= 0.0:
         return L.CODE_BARRIER, 0, e1

@@ -249,6 +249,7 @@ def run_sweep(
     n_workers: int = 2,
     on_chunk: Callable[[int], None] | None = None,
     backend: str = "cpu",
+    chunk: Callable[..., pd.DataFrame] | None = None,
 ) -> pd.DataFrame:
     """Run (or finish) a sweep and return the full results table.
 
@@ -277,6 +278,12 @@ def run_sweep(
         machine's cores or its NVIDIA GPU (:mod:`quadblf.gpu`). With
         ``"cuda"`` and no ``chunk_size``, chunks hold at least
         :data:`GPU_CHUNK_SIZE` runs, so that a launch fills the GPU.
+    chunk : callable, optional
+        What simulates a chunk, called as ``chunk(spec.source, spec.runs,
+        spec.seed, indices, threads, backend=...)`` and returning one row per
+        (run, controller); default :func:`simulate_chunk`. A module-level
+        function (Dask sends it to its workers): ``quadblf certify`` passes its
+        own, and gets this function's saving, resuming and repairs.
 
     Raises
     ------
@@ -340,15 +347,16 @@ def run_sweep(
         if stop_after is not None and written >= stop_after:
             raise KeyboardInterrupt
 
+    simulate = simulate_chunk if chunk is None else chunk
     try:
         if scheduler is None:
             for indices in plan:
                 save(
-                    simulate_chunk(spec.source, spec.runs, spec.seed, indices, backend=backend),
+                    simulate(spec.source, spec.runs, spec.seed, indices, None, backend=backend),
                     indices,
                 )
         else:
-            _run_dask(spec, plan, scheduler, save, n_workers)
+            _run_dask(spec, plan, scheduler, save, n_workers, simulate)
     finally:
         if progress:
             print(file=sys.stderr)
@@ -456,7 +464,12 @@ def check_scheduler(scheduler: str | None, *, timeout: float = 5.0) -> str | Non
 
 
 def _run_dask(
-    spec: SweepSpec, plan: list[list[int]], scheduler: str, save: Callable, n_workers: int
+    spec: SweepSpec,
+    plan: list[list[int]],
+    scheduler: str,
+    save: Callable,
+    n_workers: int,
+    simulate: Callable[..., pd.DataFrame] = simulate_chunk,
 ) -> None:
     from dask.distributed import Client, LocalCluster, as_completed
 
@@ -477,7 +490,7 @@ def _run_dask(
     try:
         for indices in plan:
             fut = client.submit(
-                simulate_chunk,
+                simulate,
                 spec.source,
                 spec.runs,
                 spec.seed,

@@ -364,6 +364,75 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_certify(args: argparse.Namespace) -> int:
+    import time
+
+    from .certify import certify, load_certify
+    from .sweep.run import check_resumable, check_scheduler
+
+    spec = load_certify(args.config, runs=args.runs, seed=args.seed)
+    out = check_output_dir(args.out)
+    scheduler = check_scheduler(None if args.scheduler in (None, "none") else args.scheduler)
+    if args.backend == "cuda":
+        from .gpu import require_cuda
+
+        if scheduler is not None:
+            raise ConfigError("--scheduler", scheduler, "none with --backend cuda")
+        require_cuda()
+    for band in spec.bands:  # before anything is written
+        check_resumable(spec.band_spec(band), out / band, resume=args.resume, backend=args.backend)
+    names = ", ".join(c.name for c in spec.sweep.controllers)
+    print(
+        f"quadblf certify {spec.sweep.name!r}: {spec.sweep.runs} starts x "
+        f"{len(spec.bands)} band(s) ({', '.join(spec.bands)}) x {len(spec.sweep.controllers)} "
+        f"controllers ({names}), seed {spec.sweep.seed} -> {out}"
+    )
+    from ._warmup import warm_announced
+
+    warm_announced(
+        [type(c.controller) for c in spec.sweep.controllers], batch=True, backend=args.backend
+    )
+    tic = time.perf_counter()
+    try:
+        result = certify(
+            spec, out, resume=args.resume, scheduler=scheduler, backend=args.backend, progress=True
+        )
+    except KeyboardInterrupt:
+        print(
+            f"interrupted: finished chunks are kept in {out}/inside|outside/chunks; "
+            "rerun with --resume",
+            file=sys.stderr,
+        )
+        return 130
+    s = result.summary
+    pct = f"{100 * spec.confidence:g}%"
+    rows = [
+        [
+            r.band,
+            r.controller,
+            r.flown,
+            r.refused,
+            r.left,
+            r.rate,
+            r.upper,
+            r.ended,
+            r.worst_ratio,
+        ]
+        for r in s.itertuples(index=False)
+    ]
+    headers = ["band", "controller", "flown", "refused", "left", "rate", f"{pct} upper"]
+    print(format_table(headers + ["ended early", "worst |e|/bound"], rows))
+    print(
+        "left: a bound left (a violation, or the BLF's run ended at its barrier); upper: exact "
+        "one-sided Clopper-Pearson bound on the rate; ended early: tilt limit or non-finite"
+    )
+    print(
+        f"{len(result.table)} runs in {time.perf_counter() - tic:.1f} s; wrote "
+        f"{out / 'summary.md'}, certify.parquet, figures/outcomes.png, series/"
+    )
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser (exposed for documentation and tests)."""
     from .control import registry
@@ -531,6 +600,34 @@ def build_parser() -> argparse.ArgumentParser:
         "(needs pip install 'quadblf[cuda]'; see docs/gpu.md)",
     )
     swp.set_defaults(func=_cmd_sweep)
+
+    cer = sub.add_parser(
+        "certify",
+        help="how often each controller leaves a bound from starts inside the barriers, with "
+        "an exact confidence bound",
+    )
+    cer.add_argument("config", type=Path, help="certify file (a sweep file with [certify])")
+    cer.add_argument("--runs", type=int, default=None, help="starts per band (overrides the file)")
+    cer.add_argument("--seed", type=int, default=None, help="random seed (overrides the file)")
+    cer.add_argument(
+        "--out",
+        type=Path,
+        default=Path("quadblf-certify"),
+        help="output folder (default ./quadblf-certify)",
+    )
+    cer.add_argument(
+        "--scheduler",
+        default=None,
+        help="'local' for a Dask LocalCluster, or a scheduler address; default this machine",
+    )
+    cer.add_argument("--resume", action="store_true", help="finish an interrupted certify in --out")
+    cer.add_argument(
+        "--backend",
+        choices=("cpu", "cuda"),
+        default="cpu",
+        help="where the batch kernel runs (as quadblf sweep --backend)",
+    )
+    cer.set_defaults(func=_cmd_certify)
 
     from .tune.cli import add_parser as add_tune_parser
 

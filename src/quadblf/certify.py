@@ -637,7 +637,9 @@ SUMMARY_COLUMNS = (
 )
 
 
-def summarize_certify(table: pd.DataFrame, *, confidence: float = 0.95) -> pd.DataFrame:
+def summarize_certify(
+    table: pd.DataFrame, *, confidence: float = 0.95, order: Sequence[str] | None = None
+) -> pd.DataFrame:
     """Per band and controller: runs, refused starts, bounds left, rate, upper bound, worst margin.
 
     ``flown`` = runs - refused; ``rate`` = left / flown; ``upper`` its exact
@@ -645,10 +647,15 @@ def summarize_certify(table: pd.DataFrame, *, confidence: float = 0.95) -> pd.Da
     ended early otherwise (tilt limit, non-finite) without leaving a bound;
     ``upper_with_ended`` the bound counting those as failures too;
     ``worst_ratio`` the largest ``|e|/bound`` of any flown run and ``worst_axis``
-    its axis; ``statuses`` the count of each status.
+    its axis; ``statuses`` the count of each status. Rows by band, then in
+    ``order`` of the controllers (default: as they first appear).
     """
+    names = list(dict.fromkeys(table["controller"])) if order is None else list(order)
     rows = []
-    for (band, name), g in table.groupby(["band", "controller"], sort=False):
+    groups = table.groupby(["band", "controller"], sort=False)
+    keys = [(b, c) for b in BANDS for c in names if (b, c) in groups.groups]
+    for band, name in keys:
+        g = groups.get_group((band, name))
         refused = int((g["outcome"] == "refused").sum())
         flown = len(g) - refused
         left = int(g["left"].sum())
@@ -955,7 +962,8 @@ def certify(
                 )
             )
         table = pd.concat(tables, ignore_index=True)
-        summary = summarize_certify(table, confidence=spec.confidence)
+        order = [c.name for c in spec.sweep.controllers]
+        summary = summarize_certify(table, confidence=spec.confidence, order=order)
         result = CertifyResult(spec, table, summary, kept_runs(spec, table))
         _write_parquet_atomic(table, out / "certify.parquet")
         write_text_atomic(out / "summary.md", result.markdown(title="How often the bounds hold"))

@@ -185,6 +185,12 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
 
     variants = ("paper", "mambo") if args.variant == "all" else (args.variant,)
     runs = study_runs(variants, duration=args.duration)
+    from .errors import check_int
+    from .experiments.certify_study import CERTIFY_RUNS
+
+    args.certify_runs = check_int(
+        "--certify-runs", CERTIFY_RUNS if args.certify_runs is None else args.certify_runs, 0
+    )
     out = check_output_dir(args.out)
     tic = time.perf_counter()
     print(f"quadblf reproduce: {len(runs)} runs ({', '.join(variants)}) -> {out}")
@@ -212,6 +218,12 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
 
         with early[0] if early else DrawingWorkers(stage) as pool:
             run_study(runs, stage, progress=say, timeseries=args.timeseries)
+            if args.certify_runs:  # issue 29: the table "How often the bounds hold"
+                from .experiments.certify_study import run_certify_study
+
+                run_certify_study(
+                    stage, variants, runs=args.certify_runs, duration=args.duration, progress=say
+                )
             info = build_outputs(stage, progress=say, animations=args.animations, pool=pool)
     _print_study_summary(info)
     print(f"done in {time.perf_counter() - tic:.1f} s; open {out / 'report.html'}")
@@ -547,6 +559,14 @@ def build_parser() -> argparse.ArgumentParser:
         default=True,
         help="one GIF per controller of the first variant in the report (3-D flight, about "
         "200 kB and a few seconds each); default on, --no-animations to leave them out",
+    )
+    rep.add_argument(
+        "--certify-runs",
+        type=int,
+        default=None,
+        metavar="N",
+        help="starts per variant of the table 'How often the bounds hold' (quadblf certify on "
+        "the study's variants; default 100, 0 to leave it out; docs/certify.md)",
     )
     rep.set_defaults(func=_cmd_reproduce)
 

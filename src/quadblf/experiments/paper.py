@@ -953,3 +953,17 @@ def baselines_table(
     ``constraints`` for every controller.
     """
     return _measured_rows(manifest, results, variant, ("paper", "baselines"), constraints)
+
+
+# --- issue 29: "How often the bounds hold" (quadblf certify; experiments/certify_study.py) ---
+
+
+def certify_plant(variant: str) -> PlantSettings:
+    """The plant of a study variant for the certify table: the paper's model as printed
+    (``paper``: no rotor limits) or with the real Mambo's rotor limits (``mambo``)."""
+    if variant not in VARIANTS:
+        raise ConfigError("variant", variant, "paper or mambo")
+    return PlantSettings(rotor_saturation=variant == "mambo")
+
+
+# --- end of issue 29 ---

@@ -880,6 +880,9 @@ def build_outputs(
     )
     embedded = _animations(out, variants)
     report = _html(manifest, rows, claims, runs, figures, constraints, baselines, embedded, tuned)
+    from .certify_study import add_to_report  # issue 29: "How often the bounds hold"
+
+    report = add_to_report(report, out, tables)
     write_text_atomic(out / "report.html", report)
     if progress:
         progress(f"{n_fig} figures, tables and report.html written to {out}")

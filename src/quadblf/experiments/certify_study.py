@@ -1,0 +1,198 @@
+"""The study's table "How often the bounds hold" (issue 29): ``quadblf certify`` in ``reproduce``.
+
+For each variant of the study (the paper's model as printed; the real Mambo
+with rotor limits) :func:`run_certify_study` draws ``runs`` starts uniformly
+strictly inside the paper's barriers and flies the BLF with its presets and
+the other controllers from the same start errors (:mod:`quadblf.certify`),
+into ``OUT/certify/<variant>/``. :func:`add_to_report` reads what is there
+back (so ``quadblf plot`` rebuilds it), writes ``tables/certify.{md,csv}``
+and puts the table into ``report.html``.
+"""
+
+from __future__ import annotations
+
+import html
+import math
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+
+__all__ = ["CERTIFY_RUNS", "certify_file", "run_certify_study", "certify_rows", "add_to_report"]
+
+CERTIFY_RUNS = 100
+"""Starts per variant in ``quadblf reproduce`` (``--certify-runs``): 100 starts x 4
+controllers x 2 variants of 30 s take about half a minute on two cores; zero
+violations in 100 runs bound the rate by 3 % (95 %), so ``--certify-runs 10000``
+for a bound of 0.03 % (``docs/certify.md``)."""
+
+CONTROLLERS = (
+    {"name": "blf (mambo)", "type": "blf", "gain_set": "mambo"},
+    {"name": "blf (paper)", "type": "blf", "gain_set": "paper"},
+    {"name": "backstepping", "type": "backstepping", "gain_set": "paper"},
+    {"name": "adaptive (mambo)", "type": "adaptive", "gain_set": "mambo"},
+)
+
+NOTE = (
+    "Starts drawn uniformly strictly inside every barrier of the paper (section 7.3: "
+    "|e_phi|, |e_theta| < pi/10, |e_psi| < pi, |e_z| < 3 m, |e_x|, |e_y| < 5 m; at rest), "
+    "the same start errors for every controller, on the paper trajectory. left: runs in "
+    "which an error reached its bound (the BLF's run then ends: barrier_left); upper bound: "
+    "exact one-sided 95 % Clopper-Pearson bound on the rate, a statistical statement about "
+    "these starts, not a proof; worst: the largest |e|/bound of any run. "
+    "quadblf reproduce --certify-runs N for more starts; docs/certify.md."
+)
+
+
+def certify_file(variant: str, runs: int, duration: float, seed: int = 29) -> dict[str, Any]:
+    """The certify file (as parsed TOML data) of one study variant.
+
+    Parameters
+    ----------
+    variant : {"paper", "mambo"}
+        The plant of :func:`quadblf.experiments.paper.certify_plant`.
+    runs : int
+        Starts.
+    duration : float
+        Simulated time per run (s).
+    seed : int
+        Of the starts.
+    """
+    from .paper import certify_plant
+
+    plant = certify_plant(variant)
+    return {
+        "sweep": {"name": f"study-{variant}", "runs": runs, "seed": seed, "chunk_size": 500},
+        "controllers": [dict(c) for c in CONTROLLERS],
+        "scenario": {
+            "duration": duration,
+            "dt": 1e-3,
+            "rotor_saturation": plant.rotor_saturation,
+            "model": plant.model,
+            "reference": {"type": "paper"},
+        },
+        "certify": {"outside": False, "keep": 0},
+    }
+
+
+def run_certify_study(
+    out: Path,
+    variants: Sequence[str],
+    *,
+    runs: int = CERTIFY_RUNS,
+    duration: float = 30.0,
+    progress: Callable[[str], None] | None = None,
+) -> pd.DataFrame:
+    """Certify every variant into ``out/certify/<variant>/``; the rows of the table.
+
+    Parameters
+    ----------
+    out : Path
+        The study folder.
+    variants : sequence of str
+        Of :data:`quadblf.experiments.paper.VARIANTS`.
+    runs : int
+        Starts per variant (>= 1).
+    duration : float
+        Simulated time per run (s).
+    progress : callable, optional
+        Called with a line per variant.
+
+    Returns
+    -------
+    DataFrame
+        :func:`certify_rows` of ``out``.
+    """
+    import time
+
+    from ..certify import certify
+
+    for v in variants:
+        tic = time.perf_counter()
+        result = certify(certify_file(v, runs, duration), Path(out) / "certify" / v)
+        if progress is not None:
+            n = len(result.table)
+            progress(
+                f"how often the bounds hold ({v}): {n} runs from {runs} starts in "
+                f"{time.perf_counter() - tic:.1f} s"
+            )
+    return certify_rows(out)
+
+
+def certify_rows(out: Path) -> pd.DataFrame:
+    """The certify summaries found in ``out/certify/<variant>/summary.csv``, one table."""
+    from .paper import VARIANTS
+
+    frames = []
+    for v in VARIANTS:
+        path = Path(out) / "certify" / v / "summary.csv"
+        if path.is_file():
+            df = pd.read_csv(path)
+            df.insert(0, "variant", v)
+            frames.append(df[df["band"] == "inside"])
+    return pd.concat(frames, ignore_index=True) if frames else pd.DataFrame()
+
+
+def _cells(r: dict[str, Any]) -> list[str]:
+    def num(v: Any, fmt: str) -> str:
+        v = float(v)
+        return "" if not math.isfinite(v) else format(v, fmt)
+
+    worst = num(r["worst_ratio"], ".3f")
+    return [
+        str(r["variant"]),
+        str(r["controller"]),
+        str(r["flown"]),
+        str(r["left"]),
+        num(r["rate"], ".3g"),
+        num(r["upper"], ".3g"),
+        str(r["ended"]),
+        f"{worst} ({r['worst_axis']})" if worst else "",
+        str(r["refused"]),
+    ]
+
+
+HEADERS = [
+    "variant",
+    "controller",
+    "runs",
+    "left a bound",
+    "rate",
+    "95 % upper bound",
+    "ended early",
+    "worst |e|/bound",
+    "refused",
+]
+
+
+def add_to_report(report: str, out: Path, tables: Path) -> str:
+    """Write ``tables/certify.{md,csv}`` and put the section into the report's HTML.
+
+    Nothing changes where ``out`` holds no certify results (``--certify-runs 0``).
+    The section goes before "The paper's claims, measured" (at the end if absent).
+    """
+    from ..io import write_text_atomic
+
+    rows = certify_rows(out)
+    if rows.empty:
+        return report
+    cells = [_cells(r) for r in rows.to_dict("records")]
+    write_text_atomic(tables / "certify.csv", rows.to_csv(index=False))
+    md = "| " + " | ".join(h.replace("|", "\\|") for h in HEADERS) + " |\n"
+    md += "|" + "---|" * len(HEADERS) + "\n"
+    md += "".join("| " + " | ".join(c.replace("|", "\\|") for c in row) + " |\n" for row in cells)
+    write_text_atomic(tables / "certify.md", f"# How often the bounds hold\n\n{NOTE}\n\n{md}")
+    head = "".join(f"<th>{html.escape(h)}</th>" for h in HEADERS)
+    body = "".join(
+        "<tr>" + "".join(f"<td>{html.escape(c)}</td>" for c in row) + "</tr>" for row in cells
+    )
+    section = (
+        "<h2>How often the bounds hold</h2>"
+        f"<p class='note'>{html.escape(NOTE)}</p>"
+        f"<table><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>"
+    )
+    anchor = "<h2>The paper's claims, measured</h2>"
+    if anchor in report:
+        return report.replace(anchor, section + "\n" + anchor, 1)
+    return report.replace("</body></html>", section + "\n</body></html>", 1)

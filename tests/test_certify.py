@@ -7,6 +7,7 @@ import pandas as pd
 import pytest
 from scipy.stats import beta, binom, kstest
 
+from quadblf._names import STATE_NAMES as NAMES
 from quadblf.certify import (
     certify,
     clopper_pearson_upper,
@@ -255,13 +256,13 @@ def test_figure_draws_outcomes_and_barriers(small):
 def test_summary_counts_other_ends_apart():
     t = pd.DataFrame(
         {
-            "band": ["inside"] * 4,
-            "controller": ["c"] * 4,
-            "status": ["completed", "tilt_limit", "barrier_left", "completed"],
-            "violations": [0, 0, 0, 2],
-            "start_settled": [True] * 4,
+            "band": ["inside"] * 5,
+            "controller": ["c"] * 5,
+            "status": ["completed", "tilt_limit", "barrier_left", "completed", "refused_start"],
+            "violations": [0, 0, 0, 2, 0],
+            "start_settled": [True] * 5,
             **{
-                f"peak_ratio_{a}": [0.5, 0.7, 0.99, 1.3]
+                f"peak_ratio_{a}": [0.5, 0.7, 0.99, 1.3, np.nan]
                 for a in ("phi", "theta", "psi", "z", "x", "y")
             },
         }
@@ -269,9 +270,11 @@ def test_summary_counts_other_ends_apart():
     from quadblf.certify import _outcomes
 
     _outcomes(t)
-    assert list(t.outcome) == ["kept", "ended", "left", "left"]
+    assert list(t.outcome) == ["kept", "ended", "left", "left", "refused"]
     s = summarize_certify(t).iloc[0]
-    assert (s.left, s.ended, s.flown) == (2, 1, 4)
+    assert (s.runs, s.refused, s.flown, s.left, s.ended) == (5, 1, 4, 2, 1)
+    assert s.rate == 0.5  # refused starts are not flown
+    assert s.upper == pytest.approx(beta.ppf(0.95, 3, 2))
     assert s.upper_with_ended == pytest.approx(beta.ppf(0.95, 4, 1))
     assert s.worst_ratio == 1.3
 
@@ -320,3 +323,26 @@ def test_cli_bad_file_is_one_line_and_exit_2(tmp_path, capsys):
     assert len(err) == 1 and "certify.band" in err[0]
     assert not (tmp_path / "o").exists()
     assert math.isfinite(clopper_pearson_upper(0, 1))
+
+
+def test_a_start_beyond_the_tilt_limit_ends_early_without_flying():
+    import tomllib
+
+    from quadblf.certify import _all_states, _metrics
+    from quadblf.sweep.run import draw_run
+
+    spec = parse_certify(tomllib.loads(CERTIFY))
+    sweep = _all_states(spec.sweep)
+    x0 = np.zeros((3, 12))
+    x0[:, 6] = 1.0
+    x0[1, 2] = -1.49  # theta beyond the 85-degree tilt limit
+    draws = [
+        {**draw_run(spec.sweep, i), **{f"x0_{s}": float(x0[i, k]) for k, s in enumerate(NAMES)}}
+        for i in range(3)
+    ]
+    ctrl = spec.sweep.controllers[1].controller
+    m = _metrics(sweep, ctrl, draws, x0, None, None, "cpu")
+    assert list(m.status) == ["completed", "tilt_limit", "completed"]
+    assert m.event_quantity[1] == "theta" and m.t_end[1] == 0.0
+    alone = _metrics(sweep, ctrl, [draws[0], draws[2]], x0[[0, 2]], None, None, "cpu")
+    pd.testing.assert_frame_equal(m.iloc[[0, 2]].reset_index(drop=True), alone, check_dtype=False)

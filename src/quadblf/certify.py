@@ -545,7 +545,7 @@ def certify_chunk(
     (the fixed point converged), every sweep metric, ``left``, ``outcome``
     (one of :data:`OUTCOMES`) and ``peak_ratio`` (largest ``|e|/bound`` over the axes).
     """
-    from .sweep.batch_runs import chunk_winds, metrics_for_scenarios
+    from .sweep.batch_runs import chunk_winds
     from .sweep.run import RESULT_KEYS
 
     band = source["certify_band"]
@@ -569,9 +569,7 @@ def certify_chunk(
             {**d, **{f"x0_{s}": float(x0[j, k]) for k, s in enumerate(STATE_NAMES)}}
             for j, d in enumerate(draws)
         ]
-        (metrics,) = metrics_for_scenarios(
-            [sweep], [entry.controller], run_draws, threads=threads, winds=[winds], backend=backend
-        )[0]
+        metrics = _metrics(sweep, entry.controller, run_draws, x0, threads, winds, backend)
         head = pd.DataFrame(
             [
                 {
@@ -590,6 +588,45 @@ def certify_chunk(
     out = pd.concat(frames, ignore_index=True)
     _outcomes(out)
     return out.sort_values(list(RESULT_KEYS), kind="stable").reset_index(drop=True)
+
+
+def _metrics(
+    sweep: SweepSpec,
+    controller: Controller,
+    draws: list[dict[str, Any]],
+    x0: np.ndarray,
+    threads: int | None,
+    winds: np.ndarray | None,
+    backend: str,
+) -> pd.DataFrame:
+    """The sweep's metrics of each start; a start tilted to the tilt limit is not flown.
+
+    Such a start (roll or pitch, the desired attitude plus the error, at or beyond
+    ``simulation.tilt_limit``: possible only with attitude barriers wider than the
+    default's) is a row with status ``tilt_limit`` at t = 0: it ended early.
+    """
+    from .sweep.batch_runs import METRIC_COLUMNS, _refused, metrics_for_scenarios
+
+    tilted = np.maximum(np.abs(x0[:, 0]), np.abs(x0[:, 2])) >= sweep.settings.tilt_limit
+    fly = np.nonzero(~tilted)[0]
+    rows = pd.DataFrame(index=range(len(draws)), columns=list(METRIC_COLUMNS), dtype=object)
+    if fly.size:
+        (flown,) = metrics_for_scenarios(
+            [sweep],
+            [controller],
+            [draws[j] for j in fly],
+            threads=threads,
+            winds=[None if winds is None else winds[fly]],
+            backend=backend,
+        )[0]
+        if not tilted.any():
+            return flown
+        rows.iloc[fly] = flown.to_numpy()
+    for j in np.nonzero(tilted)[0]:
+        row = _refused("phi" if abs(x0[j, 0]) >= sweep.settings.tilt_limit else "theta")
+        row["status"] = "tilt_limit"
+        rows.iloc[j] = [row[c] for c in METRIC_COLUMNS]
+    return rows.infer_objects()
 
 
 def _outcomes(df: pd.DataFrame) -> None:

@@ -75,6 +75,7 @@ nav:
           - SE(3): baselines/se3.md
           - LQR: baselines/lqr.md
       - Robustness sweeps: sweeps.md
+      - How often the bounds hold: certify.md
       - Sweep summary (example): sweep_robustness_summary.md
       - Reliability: reliability.md
       - GPU batches: gpu.md

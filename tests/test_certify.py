@@ -346,3 +346,25 @@ def test_a_start_beyond_the_tilt_limit_ends_early_without_flying():
     assert m.event_quantity[1] == "theta" and m.t_end[1] == 0.0
     alone = _metrics(sweep, ctrl, [draws[0], draws[2]], x0[[0, 2]], None, None, "cpu")
     pd.testing.assert_frame_equal(m.iloc[[0, 2]].reset_index(drop=True), alone, check_dtype=False)
+
+
+def test_study_table_goes_into_the_report_and_tables(small, tmp_path):
+    from quadblf.experiments.certify_study import add_to_report, certify_file
+    from quadblf.experiments.paper import certify_plant
+
+    result, _ = small
+    (tmp_path / "certify" / "mambo").mkdir(parents=True)
+    (tmp_path / "certify" / "mambo" / "summary.csv").write_text(result.summary.to_csv(index=False))
+    tables = tmp_path / "tables"
+    tables.mkdir()
+    page = "<html><body><h2>The paper's claims, measured</h2></body></html>"
+    new = add_to_report(page, tmp_path, tables)
+    assert new.index("How often the bounds hold") < new.index("The paper's claims, measured")
+    md = (tables / "certify.md").read_text()
+    assert md.count("| mambo |") == 2  # the inside band's two controllers
+    assert add_to_report(page, tmp_path / "none", tables) == page
+    # the study's variants: the paper's plant, and the same with rotor limits
+    assert not certify_plant("paper").rotor_saturation and certify_plant("mambo").rotor_saturation
+    spec = parse_certify(certify_file("mambo", 5, 1.0))
+    assert spec.sweep.plant.rotor_saturation and spec.sweep.runs == 5 and not spec.outside
+    assert [c.name for c in spec.sweep.controllers][:2] == ["blf (mambo)", "blf (paper)"]

@@ -228,8 +228,8 @@ def start_states(
     Position and yaw: the reference's at ``t0`` plus the error. Roll and
     pitch: the controller's desired attitude at the start (diagnostics
     ``phi_d``, ``theta_d``, as its first sample computes them) plus the
-    error, found by fixed-point iteration (the desired attitude depends on the
-    tilt through ``U1``) to :data:`FIXED_POINT_TOL`. A BLF start with a
+    error, a fixed point (the desired attitude depends on the tilt through
+    ``U1``) solved to :data:`FIXED_POINT_TOL` (:func:`_fixed_point`). A BLF start with a
     position error on or beyond its barrier has no desired attitude (its law
     is undefined there; such a start is refused anyway): roll and pitch are
     then the errors about level.
@@ -300,9 +300,10 @@ def _fixed_point(
     """Solve ``p = F(p)`` for the desired attitude ``p``; leave ``x`` tilted to ``p + e``.
 
     Plain iteration can cycle (a steep tilt lowers the commanded tilt through
-    ``U1``), so the step is damped, halving the damping whenever the residual
-    grows, and a secant-free Newton step (finite-difference Jacobian) polishes
-    it; the result is accepted only if ``|F(p) - p| <= FIXED_POINT_TOL``.
+    ``U1``), so each step is a Newton step on ``F(p) - p`` (forward-difference
+    Jacobian), replaced by a damped step ``p + lam (F(p) - p)`` (``lam`` halved
+    each time) where Newton does not lower the residual. Converged only if
+    ``|F(p) - p| <= FIXED_POINT_TOL`` within :data:`FIXED_POINT_ITERATIONS` steps.
     """
     p = np.zeros(2)
     f = F(p)

@@ -626,7 +626,7 @@ def _metrics(
     for j in np.nonzero(tilted)[0]:
         row = _refused("phi" if abs(x0[j, 0]) >= sweep.settings.tilt_limit else "theta")
         row["status"] = "tilt_limit"
-        rows.iloc[j] = [row[c] for c in METRIC_COLUMNS]
+        rows.loc[int(j), list(METRIC_COLUMNS)] = [row[c] for c in METRIC_COLUMNS]
     return rows.infer_objects()
 
 

@@ -177,7 +177,7 @@ def add_to_report(report: str, out: Path, tables: Path) -> str:
     rows = certify_rows(out)
     if rows.empty:
         return report
-    cells = [_cells(r) for r in rows.to_dict("records")]
+    cells = [_cells({str(k): v for k, v in r.items()}) for r in rows.to_dict("records")]
     write_text_atomic(tables / "certify.csv", rows.to_csv(index=False))
     md = "| " + " | ".join(h.replace("|", "\\|") for h in HEADERS) + " |\n"
     md += "|" + "---|" * len(HEADERS) + "\n"

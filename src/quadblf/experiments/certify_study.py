@@ -104,10 +104,16 @@ def run_certify_study(
     DataFrame
         :func:`certify_rows` of ``out``.
     """
+    import sys
     import time
 
+    from .._warmup import warm_announced
     from ..certify import certify
+    from ..control import registry
 
+    # the batch simulators (compiled once per install), announced as reproduce's others are
+    kinds = list(dict.fromkeys(registry.get(c["type"]) for c in CONTROLLERS))
+    warm_announced(kinds, batch=True, stream=sys.stdout)
     for v in variants:
         tic = time.perf_counter()
         result = certify(certify_file(v, runs, duration), Path(out) / "certify" / v)

@@ -123,7 +123,7 @@ LAYERS: tuple[tuple[str, ...], ...] = (
         "quadblf.bridges",
     ),
     ("quadblf.sweep",),  # 7
-    ("quadblf.tune", "quadblf.experiments"),  # 8
+    ("quadblf.tune", "quadblf.experiments", "quadblf.certify"),  # 8
     ("quadblf.cli", "quadblf.__main__"),  # 9
     ("quadblf",),  # 10: the package's public names
 )

@@ -227,9 +227,10 @@ class Controller(ABC):
         settings, naming the field."""
         gains = getattr(self, "gains", None)
         if isinstance(gains, str):
-            from .registry import preset_gains
-
-            object.__setattr__(self, "gains", preset_gains(type(self), gains, preset_field="gains"))
+            if gains not in self.presets:
+                names = ", ".join(self.presets) or "none (this controller has no presets)"
+                raise ConfigError("gains", gains, f"a {self.name} preset: {names}")
+            object.__setattr__(self, "gains", self.presets[gains])
         elif gains is not None and not isinstance(gains, self.gains_class()):
             names = ", ".join(self.presets) or "none"
             raise ConfigError(

@@ -62,10 +62,11 @@ def test_every_controller_tracks_without_rotor_limits_too(controller):
 
 
 def test_the_paper_gains_failures_stay_visible(tmp_path, capsys):
+    from quadblf.cli import EXIT_RUN_FAILED
+
     out = tmp_path / "a"
-    assert (
-        main(["simulate", "--controller", "adaptive", "--gains", "paper", "--out", str(out)]) == 0
-    )
+    argv = ["simulate", "--controller", "adaptive", "--gains", "paper", "--out", str(out)]
+    assert main(argv) == EXIT_RUN_FAILED  # diverged: a status a script sees (issue 25)
     m = json.loads((out / "metrics.json").read_text())
     assert m["status"] == "completed"  # it reaches 30 s ...
     assert m["tracking"] == "diverged"  # ... having flown away

@@ -349,7 +349,7 @@ def test_a_start_beyond_the_tilt_limit_ends_early_without_flying():
 
 
 def test_study_table_goes_into_the_report_and_tables(small, tmp_path):
-    from quadblf.experiments.certify_study import add_to_report, certify_file
+    from quadblf.experiments.certify_study import certify_file, certify_section
     from quadblf.experiments.paper import certify_plant
 
     result, _ = small
@@ -357,12 +357,12 @@ def test_study_table_goes_into_the_report_and_tables(small, tmp_path):
     (tmp_path / "certify" / "mambo" / "summary.csv").write_text(result.summary.to_csv(index=False))
     tables = tmp_path / "tables"
     tables.mkdir()
-    page = "<html><body><h2>The paper's claims, measured</h2></body></html>"
-    new = add_to_report(page, tmp_path, tables)
-    assert new.index("How often the bounds hold") < new.index("The paper's claims, measured")
+    section = certify_section(tmp_path, tables)
+    assert section is not None and section[0] == "How often the bounds hold"
+    assert section[1].count("<tr>") == 3  # the header and the inside band's two controllers
     md = (tables / "certify.md").read_text()
     assert md.count("| mambo |") == 2  # the inside band's two controllers
-    assert add_to_report(page, tmp_path / "none", tables) == page
+    assert certify_section(tmp_path / "none", tables) is None
     # the study's variants: the paper's plant, and the same with rotor limits
     assert not certify_plant("paper").rotor_saturation and certify_plant("mambo").rotor_saturation
     spec = parse_certify(certify_file("mambo", 5, 1.0))

@@ -16,6 +16,7 @@ import pytest
 from quadblf import PaperTrajectory, SimSettings, simulate
 from quadblf.cli import main
 from quadblf.control import registry
+from quadblf.files import to_jsonable
 
 pytest.importorskip("gymnasium")
 
@@ -56,7 +57,7 @@ def test_python_cli_and_env_fly_the_same_paper_run(name, tmp_path, capsys):
             break
     ep = info["metrics"]
     # the same controller, gains included, behind each door
-    assert cli["settings"]["controller"] == cls().to_dict()
+    assert cli["settings"]["controller"] == json.loads(json.dumps(to_jsonable(cls().to_dict())))
     for m in (cli, ep):
         assert m["status"] == py["status"], (name, m["status"], py["status"])
         assert m["t_end"] == pytest.approx(py["t_end"], abs=1e-12)

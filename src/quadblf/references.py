@@ -36,7 +36,7 @@ import numpy as np
 
 from . import _layout as L
 from ._compile.cache import compiled
-from ._compile.jit import kernel
+from ._compile.jit import kernel as _compile_kernel
 from ._compile.specialize import instantiate, law_tag
 from .errors import ConfigError, check_finite, check_name, check_positive
 
@@ -73,6 +73,29 @@ __all__ = [
     "reference_sampler",
     "reference_tag",
 ]
+
+
+
+def kernel(fn: Any) -> Any:
+    """Compile a reference's ``eval(p, t, r)`` for quadblf's simulators.
+
+    ``numba.njit`` with the options of quadblf's own kernels (machine code cached
+    on disk, apart for each module a file is imported as; NumPy's error model).
+    ``eval`` writes the reference sample ``r`` by name (``r[X + k]``: the k-th
+    derivative of the desired x, ...; see ``docs/references.md``).
+
+    Parameters
+    ----------
+    fn : callable
+        ``fn(p, t, r) -> None``: ``p`` the reference's parameters, ``t`` the time (s).
+
+    Returns
+    -------
+    numba dispatcher
+        What the reference class's ``eval`` takes.
+    """
+    return _compile_kernel(fn)
+
 
 jit = kernel
 

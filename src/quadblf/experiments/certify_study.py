@@ -4,7 +4,7 @@ For each variant of the study (the paper's model as printed; the real Mambo
 with rotor limits) :func:`run_certify_study` draws ``runs`` starts uniformly
 strictly inside the paper's barriers and flies the BLF with its presets and
 the other controllers from the same start errors (:mod:`quadblf.certify`),
-into ``OUT/certify/<variant>/``. :func:`add_to_report` reads what is there
+into ``OUT/certify/<variant>/``. :func:`certify_section` reads what is there
 back (so ``quadblf plot`` rebuilds it), writes ``tables/certify.{md,csv}``
 and puts the table into ``report.html``.
 """
@@ -19,7 +19,10 @@ from typing import Any
 
 import pandas as pd
 
-__all__ = ["CERTIFY_RUNS", "certify_file", "run_certify_study", "certify_rows", "add_to_report"]
+__all__ = ["CERTIFY_RUNS", "certify_file", "run_certify_study", "certify_rows", "certify_section"]
+
+TITLE = "How often the bounds hold"
+"""The certify table's section title (report.html, tables/certify.md)."""
 
 CERTIFY_RUNS = 100
 """Starts per variant in ``quadblf reproduce`` (``--certify-runs``): 100 starts x 4
@@ -172,33 +175,30 @@ HEADERS = [
 ]
 
 
-def add_to_report(report: str, out: Path, tables: Path) -> str:
-    """Write ``tables/certify.{md,csv}`` and put the section into the report's HTML.
+def certify_section(out: Path, tables: Path) -> tuple[str, str] | None:
+    """Write ``tables/certify.{md,csv}`` and give the report's section: its title and body.
 
-    Nothing changes where ``out`` holds no certify results (``--certify-runs 0``).
-    The section goes before "The paper's claims, measured" (at the end if absent).
+    None where ``out`` holds no certify results (``--certify-runs 0``). The
+    report puts the section before "The paper's claims, measured", with an id
+    and an entry in its contents like every other section.
     """
     from ..files import write_text_atomic
 
     rows = certify_rows(out)
     if rows.empty:
-        return report
+        return None
     cells = [_cells({str(k): v for k, v in r.items()}) for r in rows.to_dict("records")]
     write_text_atomic(tables / "certify.csv", rows.to_csv(index=False))
     md = "| " + " | ".join(h.replace("|", "\\|") for h in HEADERS) + " |\n"
     md += "|" + "---|" * len(HEADERS) + "\n"
     md += "".join("| " + " | ".join(c.replace("|", "\\|") for c in row) + " |\n" for row in cells)
-    write_text_atomic(tables / "certify.md", f"# How often the bounds hold\n\n{NOTE}\n\n{md}")
+    write_text_atomic(tables / "certify.md", f"# {TITLE}\n\n{NOTE}\n\n{md}")
     head = "".join(f"<th>{html.escape(h)}</th>" for h in HEADERS)
     body = "".join(
         "<tr>" + "".join(f"<td>{html.escape(c)}</td>" for c in row) + "</tr>" for row in cells
     )
-    section = (
-        "<h2>How often the bounds hold</h2>"
+    return TITLE, (
         f"<p class='note'>{html.escape(NOTE)}</p>"
-        f"<table><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>"
+        f"<div class='tablewrap'><table><thead><tr>{head}</tr></thead><tbody>{body}</tbody>"
+        "</table></div>"
     )
-    anchor = "<h2>The paper's claims, measured</h2>"
-    if anchor in report:
-        return report.replace(anchor, section + "\n" + anchor, 1)
-    return report.replace("</body></html>", section + "\n</body></html>", 1)

@@ -20,7 +20,7 @@ import os
 import signal
 import threading
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
@@ -897,12 +897,14 @@ def build_outputs(
     )
     embedded = _animations(out, variants)
     compact = any(r.compact_every is not None for r in results.values())
-    report = _html(
-        manifest, rows, claims, runs, figures, constraints, baselines, embedded, tuned, compact
-    )
-    from .certify_study import add_to_report  # issue 29: "How often the bounds hold"
+    from .certify_study import certify_section  # issue 29: "How often the bounds hold"
 
-    report = add_to_report(report, out, tables)
+    section = certify_section(out, tables)
+    extra = [("certify", *section)] if section is not None else []
+    report = _html(
+        manifest, rows, claims, runs, figures, constraints, baselines, embedded, tuned, compact,
+        extra=extra,
+    )  # fmt: skip
     write_text_atomic(out / "report.html", report)
     if progress:
         progress(f"{n_fig} figures, tables and report.html written to {out}")
@@ -1375,7 +1377,10 @@ def _html(
     animations: list[dict[str, str]] | None = None,
     tuned: dict[str, list[dict[str, Any]]] | None = None,
     compact: bool = False,
+    extra: Sequence[tuple[str, str, str]] = (),
 ) -> str:
+    """The report's HTML; ``extra``: sections ``(id, title, body)`` placed before the
+    paper's claims (the certify table)."""
     length, caution = _run_length(manifest)
     toc: list[tuple[int, str, str]] = []  # level, id, title (HTML)
 
@@ -1469,6 +1474,8 @@ def _html(
     for c in claims:
         order[c.variant] += 1
         claim_ids.append(_anchor("claim", c.variant, str(order[c.variant])))
+    for anchor, title, body in extra:
+        parts += [heading(2, anchor, html.escape(title)), body]
     parts += [
         heading(2, "claims", "The paper's claims, measured"),
         _html_table(

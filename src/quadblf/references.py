@@ -75,7 +75,6 @@ __all__ = [
 ]
 
 
-
 def kernel(fn: Any) -> Any:
     """Compile a reference's ``eval(p, t, r)`` for quadblf's simulators.
 

@@ -18,6 +18,7 @@ from fractions import Fraction
 from typing import Any
 
 from .._names import ANGLE_AXES, TABLE_AXES
+from ..model.parameters import MAMBO
 
 __all__ = [
     "Column",
@@ -126,7 +127,8 @@ COLUMNS: dict[str, Column] = {
         "Saturated samples",
         "%",
         "share of samples in which a rotor's commanded speed is outside the Mambo's "
-        "372.0–2630.7 rad/s (counted whether or not the plant applies the limit)",
+        f"{MAMBO.omega_min:.1f}–{MAMBO.omega_max:.1f} rad/s (counted whether or not the plant "
+        "applies the limit)",
         scale=100.0,
     ),
     "variant": Column("Variant", "", ""),

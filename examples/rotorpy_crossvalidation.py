@@ -18,9 +18,9 @@ from rotorpy.environments import Environment
 from rotorpy.trajectories.minsnap import MinSnap
 
 from quadblf import SimSettings, simulate
-from quadblf import _layout as L
 from quadblf.bridges import rotorpy as B
 from quadblf.control import registry
+from quadblf.layout import state
 from quadblf.model.dynamics import PlantSettings
 from quadblf.model.parameters import MAMBO
 from quadblf.references import Circle, PaperTrajectory
@@ -78,11 +78,11 @@ def main() -> None:
     minsnap = MinSnap(waypoints, v_avg=1.0, verbose=False)
     table = B.reference_from_rotorpy(minsnap)
     cases = [
-        ("paper, jump at 3 s", PaperTrajectory(), np.zeros(L.NX), None),
+        ("paper, jump at 3 s", PaperTrajectory(), np.zeros(state.N), None),
         (
             "paper, jump at 3.0025 s",
             PaperTrajectory(t_jump=3.0 + 0.5 / RATE),
-            np.zeros(L.NX),
+            np.zeros(state.N),
             None,
         ),
         ("circle", circle, x_circle, None),

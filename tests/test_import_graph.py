@@ -104,6 +104,7 @@ LAYERS: tuple[tuple[str, ...], ...] = (
         "quadblf._compile.jit",
         "quadblf._compile.specialize",
         "quadblf._compile.cache",
+        "quadblf._registry",
         "quadblf.files",
         "quadblf.plugins",
     ),

@@ -25,8 +25,7 @@ from __future__ import annotations
 
 import hashlib
 import math
-import re
-import zlib
+from abc import ABC, abstractmethod
 from collections.abc import Mapping
 from dataclasses import dataclass, fields, is_dataclass
 from types import MappingProxyType
@@ -38,6 +37,7 @@ from . import _layout as L
 from ._compile.cache import compiled
 from ._compile.jit import kernel as _compile_kernel
 from ._compile.specialize import instantiate, law_tag
+from ._registry import NAME, USER_KIND_BASE, ordered_names, remove, user_kind
 from .errors import ConfigError, check_finite, check_name, check_positive
 
 __all__ = [
@@ -434,16 +434,16 @@ Vec3 = tuple[float, float, float]
 
 
 @dataclass(frozen=True)
-class _Header(Reference):
+class _Header(Reference, ABC):
     """The built-in references' layout: ``R = [kind, base point (3), yaw, yaw rate,
     parameters...]``, read by :func:`reference_kernel`.
 
     Common parameters: ``yaw`` (rad) and ``yaw_rate`` (rad/s); ``psi_d = yaw + yaw_rate t``.
     """
 
+    @abstractmethod
     def _base(self) -> tuple[float, float, float]:
         """Base position (start, centre or hover point) in m."""
-        raise NotImplementedError  # pragma: no cover - every built-in reference has one
 
     def _params(self) -> tuple[float, ...]:
         return ()
@@ -464,10 +464,7 @@ class _Header(Reference):
 # the registry
 # ---------------------------------------------------------------------------
 
-USER_KIND_BASE = 1000
-"""Kinds of references registered from outside the package start here."""
-
-_NAME = re.compile(r"^[a-z][a-z0-9_]{0,31}$")
+_NAME = NAME
 _BY_NAME: dict[str, type[Reference]] = {}
 _BY_KIND: dict[int, type[Reference]] = {}
 REFERENCES: Mapping[str, type[Reference]] = MappingProxyType(_BY_NAME)
@@ -476,12 +473,6 @@ REFERENCES: Mapping[str, type[Reference]] = MappingProxyType(_BY_NAME)
 _PROBE_TIMES = (0.0, 0.7310, 2.5)
 _PAST_END = 8  # slots past the sample the probe watches for stray writes
 _SENTINEL = 7.25e301
-
-
-def user_kind(name: str) -> int:
-    """The kind of a reference registered from outside the package (the same in every
-    process): ``1000 + crc32(name) mod 10^9``."""
-    return USER_KIND_BASE + zlib.crc32(name.encode()) % 1_000_000_000
 
 
 def _is_builtin(cls: type) -> bool:
@@ -638,15 +629,12 @@ def _jit_disabled() -> bool:
 
 def unregister(name: str) -> None:
     """Remove a reference from the registry (e.g. one defined by a test)."""
-    cls = _BY_NAME.pop(name, None)
-    if cls is not None:
-        _BY_KIND.pop(cls.kind, None)
+    remove(_BY_NAME, _BY_KIND, name)
 
 
 def names() -> tuple[str, ...]:
     """Registered names: the built-in references by kind, then the others by name."""
-    order = sorted(_BY_NAME.values(), key=lambda c: (c.kind >= USER_KIND_BASE, c.kind, c.name))
-    return tuple(c.name for c in order)
+    return ordered_names(_BY_NAME)
 
 
 def get(name: Any, *, field: str = "reference.type") -> type[Reference]:

@@ -20,13 +20,12 @@ Dask worker included — agrees on it without talking to the others.
 
 from __future__ import annotations
 
-import re
-import zlib
 from collections.abc import Mapping
 from types import MappingProxyType
 from typing import Any
 
 from .. import _layout as L
+from .._registry import NAME, USER_KIND_BASE, ordered_names, remove, user_kind
 from ..errors import ConfigError
 from .base import Controller, Gains
 
@@ -43,19 +42,11 @@ __all__ = [
     "USER_KIND_BASE",
 ]
 
-USER_KIND_BASE = 1000
-"""Kinds of controllers registered from outside the package start here."""
-
-_NAME = re.compile(r"^[a-z][a-z0-9_]{0,31}$")
+_NAME = NAME
 _BY_NAME: dict[str, type[Controller]] = {}
 _BY_KIND: dict[int, type[Controller]] = {}
 REGISTERED: Mapping[str, type[Controller]] = MappingProxyType(_BY_NAME)
 """Registered controller classes by name, in registration order (read-only, live)."""
-
-
-def user_kind(name: str) -> int:
-    """The kind of a controller registered from outside the package."""
-    return USER_KIND_BASE + zlib.crc32(name.encode()) % 1_000_000_000
 
 
 def _is_builtin(cls: type) -> bool:
@@ -129,15 +120,12 @@ def register(cls: type[Controller]) -> type[Controller]:
 
 def unregister(name: str) -> None:
     """Remove a controller from the registry (e.g. one defined by a test)."""
-    cls = _BY_NAME.pop(name, None)
-    if cls is not None:
-        _BY_KIND.pop(cls.kind, None)
+    remove(_BY_NAME, _BY_KIND, name)
 
 
 def names() -> tuple[str, ...]:
     """Registered names: the built-in controllers by kind, then the others by name."""
-    order = sorted(_BY_NAME.values(), key=lambda c: (c.kind >= USER_KIND_BASE, c.kind, c.name))
-    return tuple(c.name for c in order)
+    return ordered_names(_BY_NAME)
 
 
 def get(name: Any, *, field: str = "controller") -> type[Controller]:

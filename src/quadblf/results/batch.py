@@ -9,7 +9,6 @@ recorded. Every metric of the table is an attribute of the same name
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
@@ -278,11 +277,7 @@ def _metric_property(m: T.Metric) -> property:
     return property(get)
 
 
-def _install(cls: type, make: Callable[[T.Metric], property]) -> None:
-    """Give ``cls`` one attribute per metric of the table that has slots."""
-    for m in T.METRICS:
-        if m.width and m.kind != "code" and m.name not in vars(cls):
-            setattr(cls, m.name, make(m))
-
-
-_install(BatchResult, _metric_property)
+# one attribute per metric of the table that has slots (out.rmse, out.violations, ...)
+for _m in T.METRICS:
+    if _m.width and _m.kind != "code" and _m.name not in vars(BatchResult):
+        setattr(BatchResult, _m.name, _metric_property(_m))

@@ -43,7 +43,7 @@ __all__ = [
     "ALWAYS",
 ]
 
-# the {axis} placeholder of a per-axis metric's place in metrics.json
+# in a per-axis metric's place in metrics.json, this key stands for each axis name in turn
 AXIS = "{axis}"
 
 

@@ -197,6 +197,50 @@ def adaptive_constrain(C: np.ndarray, xc: np.ndarray) -> int:
 # a kernel of its own, as every other law, not inlined into its callers: numba then types
 # and lowers it once instead of in the loop and in controller_start (5 s less compile, for
 # a run about 5 % slower; the A/B in docs/performance.md)
+@inline_kernel
+def _update_estimates(
+    C: np.ndarray,
+    xcdot: np.ndarray,
+    est: tuple,
+    errors: tuple,
+    rates: tuple,
+    w: tuple,
+    geometry: tuple,
+) -> None:
+    """The estimates' derivatives into ``xcdot``: theta_hat' = Proj(-gamma e2 phi_j) and
+    b_hat' = Proj(-gamma e2 w), for the 11 estimates ``est`` (XC_EST order), the velocity
+    errors ``(e2, e4, e6, e8, e10, e12)``, the rates ``(phi', theta', psi', Omega_r)``, the
+    applied input ``w`` and ``(c(phi) c(theta), U_x, U_y)`` of the commanded attitude."""
+    a1h, a3h, b1h, a4h, a6h, b2h, a7h, b3h, bzh, bxh, byh = est
+    e2, e4, e6, e8, e10, e12 = errors
+    dphi, dth, dpsi, wr = rates
+    w1, w2, w3, w4 = w
+    cc, ux_c, uy_c = geometry
+    gam = _eleven(C, E_GAMMA)
+    lo = _eleven(C, E_LO)
+    hi = _eleven(C, E_HI)
+    dl = _eleven(C, E_DELTA)
+    o = XC_EST
+    # docs/paper-errata.md#adaptive-roll: eq. (27) writes the b1 update with U2_bar and
+    # carries the sign slip of the change of variable below eq. (21); the consistent
+    # update uses e2 and the applied U2
+    xcdot[o + 0] = project(a1h, -gam[0] * e2 * dth * dpsi, lo[0], hi[0], dl[0])
+    xcdot[o + 1] = project(a3h, -gam[1] * e2 * dth * wr, lo[1], hi[1], dl[1])
+    xcdot[o + 2] = project(b1h, -gam[2] * e2 * w2, lo[2], hi[2], dl[2])
+    # docs/paper-errata.md#adaptive-pitch-yaw: eq. (30) uses e_x3 in the b2 update where
+    # e_x4 belongs
+    xcdot[o + 3] = project(a4h, -gam[3] * e4 * dphi * dpsi, lo[3], hi[3], dl[3])
+    xcdot[o + 4] = project(a6h, -gam[4] * e4 * dphi * wr, lo[4], hi[4], dl[4])
+    xcdot[o + 5] = project(b2h, -gam[5] * e4 * w3, lo[5], hi[5], dl[5])
+    xcdot[o + 6] = project(a7h, -gam[6] * e6 * dth * dphi, lo[6], hi[6], dl[6])
+    xcdot[o + 7] = project(b3h, -gam[7] * e6 * w4, lo[7], hi[7], dl[7])
+    # docs/paper-errata.md#adaptive-translation: eqs. (32)-(34) have sign slips (-k e for
+    # +k e; in eq. 32 also g) and use U_bar where the update needs w; w as in the table above
+    xcdot[o + 8] = project(bzh, -gam[8] * e8 * (-cc * w1), lo[8], hi[8], dl[8])
+    xcdot[o + 9] = project(bxh, -gam[9] * e10 * (w1 * ux_c), lo[9], hi[9], dl[9])
+    xcdot[o + 10] = project(byh, -gam[10] * e12 * (w1 * uy_c), lo[10], hi[10], dl[10])
+
+
 @jit
 def adaptive_eval(
     C: np.ndarray,
@@ -231,35 +275,20 @@ def adaptive_eval(
     # z (eq. 32 corrected, docs/paper-errata.md#adaptive-translation):
     # z'' = g + b_z w, w = -c(phi) c(theta) U1
     vz, e7, e8 = channel_law(
-        r[reference.z],
-        r[reference.z_dot],
-        r[reference.z_ddot],
-        x[state.z],
-        x[state.z_dot],
-        k[6],
-        k[7],
-    )
+        r[reference.z], r[reference.z_dot], r[reference.z_ddot], x[state.z], x[state.z_dot],
+        k[6], k[7],
+    )  # fmt: skip
     u1 = (g - vz) / (bzh * cc)
 
     # x, y (eqs. 33-34 as corrected): x'' = b_x U1 U_x
     vx, e9, e10 = channel_law(
-        r[reference.x],
-        r[reference.x_dot],
-        r[reference.x_ddot],
-        x[state.x],
-        x[state.x_dot],
-        k[8],
-        k[9],
-    )
+        r[reference.x], r[reference.x_dot], r[reference.x_ddot], x[state.x], x[state.x_dot],
+        k[8], k[9],
+    )  # fmt: skip
     vy, e11, e12 = channel_law(
-        r[reference.y],
-        r[reference.y_dot],
-        r[reference.y_ddot],
-        x[state.y],
-        x[state.y_dot],
-        k[10],
-        k[11],
-    )
+        r[reference.y], r[reference.y_dot], r[reference.y_ddot], x[state.y], x[state.y_dot],
+        k[10], k[11],
+    )  # fmt: skip
     u1g = u1
     guard = 0.0
     if u1g < C[controller.u1_min]:
@@ -306,30 +335,10 @@ def adaptive_eval(
     else:
         w1, w2, w3, w4 = u_held[0], u_held[1], u_held[2], u_held[3]
 
-    # updates: theta_hat' = Proj(-gamma e2 phi_j) and b_hat' = Proj(-gamma e2 w)
-    gam = _eleven(C, E_GAMMA)
-    lo = _eleven(C, E_LO)
-    hi = _eleven(C, E_HI)
-    dl = _eleven(C, E_DELTA)
-    o = XC_EST
-    # docs/paper-errata.md#adaptive-roll: eq. (27) writes the b1 update with U2_bar and
-    # carries the sign slip of the change of variable below eq. (21); the consistent
-    # update uses e2 and the applied U2
-    xcdot[o + 0] = project(a1h, -gam[0] * e2 * dth * dpsi, lo[0], hi[0], dl[0])
-    xcdot[o + 1] = project(a3h, -gam[1] * e2 * dth * wr, lo[1], hi[1], dl[1])
-    xcdot[o + 2] = project(b1h, -gam[2] * e2 * w2, lo[2], hi[2], dl[2])
-    # docs/paper-errata.md#adaptive-pitch-yaw: eq. (30) uses e_x3 in the b2 update where
-    # e_x4 belongs
-    xcdot[o + 3] = project(a4h, -gam[3] * e4 * dphi * dpsi, lo[3], hi[3], dl[3])
-    xcdot[o + 4] = project(a6h, -gam[4] * e4 * dphi * wr, lo[4], hi[4], dl[4])
-    xcdot[o + 5] = project(b2h, -gam[5] * e4 * w3, lo[5], hi[5], dl[5])
-    xcdot[o + 6] = project(a7h, -gam[6] * e6 * dth * dphi, lo[6], hi[6], dl[6])
-    xcdot[o + 7] = project(b3h, -gam[7] * e6 * w4, lo[7], hi[7], dl[7])
-    # docs/paper-errata.md#adaptive-translation: eqs. (32)-(34) have sign slips (-k e for
-    # +k e; in eq. 32 also g) and use U_bar where the update needs w; w as in the table above
-    xcdot[o + 8] = project(bzh, -gam[8] * e8 * (-cc * w1), lo[8], hi[8], dl[8])
-    xcdot[o + 9] = project(bxh, -gam[9] * e10 * (w1 * ux_c), lo[9], hi[9], dl[9])
-    xcdot[o + 10] = project(byh, -gam[10] * e12 * (w1 * uy_c), lo[10], hi[10], dl[10])
+    est = (a1h, a3h, b1h, a4h, a6h, b2h, a7h, b3h, bzh, bxh, byh)
+    errors = (e2, e4, e6, e8, e10, e12)
+    _update_estimates(C, xcdot, est, errors, (dphi, dth, dpsi, wr), (w1, w2, w3, w4),
+                      (cc, ux_c, uy_c))  # fmt: skip
 
     if at_sample:
         write_outer_diagnostics(

@@ -132,6 +132,55 @@ def blf_channel(
     return v, e1, e2, d, kb, alpha, alpha_dot
 
 
+@inline_kernel
+def _barrier_reached(position_loop: bool, att: tuple, cz: tuple, cx: tuple, cy: tuple) -> tuple:
+    """``(CODE_BARRIER, axis, e)`` for the first error at its barrier, in axis order phi,
+    theta, psi, z, x, y (x, y only with the position loop), else ``(CODE_OK, -1, 0)``.
+    Each channel is :func:`blf_channel`'s tuple (``e = c[1]``, ``d = c[3]``)."""
+    cphi, cth, cpsi = att
+    if cphi[3] <= 0.0:
+        return controller.BARRIER, 0, cphi[1]
+    if cth[3] <= 0.0:
+        return controller.BARRIER, 1, cth[1]
+    if cpsi[3] <= 0.0:
+        return controller.BARRIER, 2, cpsi[1]
+    if cz[3] <= 0.0:
+        return controller.BARRIER, 3, cz[1]
+    if position_loop:
+        if cx[3] <= 0.0:
+            return controller.BARRIER, 4, cx[1]
+        if cy[3] <= 0.0:
+            return controller.BARRIER, 5, cy[1]
+    return controller.OK, -1, 0.0
+
+
+@inline_kernel
+def _lyapunov(
+    diag: np.ndarray, position_loop: bool, att: tuple, cz: tuple, cx: tuple, cy: tuple
+) -> tuple:
+    """The BLF's ``(V1, V2)`` of the attitude and of the position loops (eq. 44), and the
+    margins ``1 - |e|/kb`` of the six errors into ``diag``."""
+    cphi, cth, cpsi = att
+    v1_att = 0.5 * (
+        math.log(cphi[4] * cphi[4] / cphi[3])
+        + math.log(cth[4] * cth[4] / cth[3])
+        + math.log(cpsi[4] * cpsi[4] / cpsi[3])
+    )
+    v1_pos = 0.5 * math.log(cz[4] * cz[4] / cz[3])
+    v2_pos = 0.5 * cz[2] * cz[2]
+    if position_loop:
+        v1_pos += 0.5 * (math.log(cx[4] * cx[4] / cx[3]) + math.log(cy[4] * cy[4] / cy[3]))
+        v2_pos += 0.5 * (cx[2] * cx[2] + cy[2] * cy[2])
+    v2_att = 0.5 * (cphi[2] * cphi[2] + cth[2] * cth[2] + cpsi[2] * cpsi[2])
+    diag[diagnostics.margin_phi + 0] = 1.0 - abs(cphi[1]) / cphi[4]
+    diag[diagnostics.margin_phi + 1] = 1.0 - abs(cth[1]) / cth[4]
+    diag[diagnostics.margin_phi + 2] = 1.0 - abs(cpsi[1]) / cpsi[4]
+    diag[diagnostics.margin_phi + 3] = 1.0 - abs(cz[1]) / cz[4]
+    diag[diagnostics.margin_phi + 4] = 1.0 - abs(cx[1]) / cx[4]
+    diag[diagnostics.margin_phi + 5] = 1.0 - abs(cy[1]) / cy[4]
+    return v1_att, v2_att, v1_pos, v2_pos
+
+
 @jit
 def blf_eval(
     C: np.ndarray,
@@ -171,48 +220,27 @@ def blf_eval(
 
     # z: eq. (43) with the gravity term restored (docs/paper-errata.md#blf-u1: the paper's
     # U1 omits g)
-    v8, e7, e8, d7, kb7, _, _ = blf_channel(
-        x[state.z],
-        x[state.z_dot],
-        r[reference.z],
-        r[reference.z_dot],
-        r[reference.z_ddot],
-        lo[3],
-        hi[3],
-        k[6],
-        k[7],
-    )
-    u1 = m / cc * (g - v8)
+    cz = blf_channel(
+        x[state.z], x[state.z_dot], r[reference.z], r[reference.z_dot], r[reference.z_ddot],
+        lo[3], hi[3], k[6], k[7],
+    )  # fmt: skip
+    u1 = m / cc * (g - cz[0])
     # x, y: U_x = (m/U1)[-k10 e10 + alpha10' - e9/(eps9^2 - e9^2)]
-    v10, e9, e10, d9, kb9, _, _ = blf_channel(
-        x[state.x],
-        x[state.x_dot],
-        r[reference.x],
-        r[reference.x_dot],
-        r[reference.x_ddot],
-        lo[4],
-        hi[4],
-        k[8],
-        k[9],
-    )
-    v12, e11, e12, d11, kb11, _, _ = blf_channel(
-        x[state.y],
-        x[state.y_dot],
-        r[reference.y],
-        r[reference.y_dot],
-        r[reference.y_ddot],
-        lo[5],
-        hi[5],
-        k[10],
-        k[11],
-    )
+    cx = blf_channel(
+        x[state.x], x[state.x_dot], r[reference.x], r[reference.x_dot], r[reference.x_ddot],
+        lo[4], hi[4], k[8], k[9],
+    )  # fmt: skip
+    cy = blf_channel(
+        x[state.y], x[state.y_dot], r[reference.y], r[reference.y_dot], r[reference.y_ddot],
+        lo[5], hi[5], k[10], k[11],
+    )  # fmt: skip
     u1g = u1
     guard = 0.0
     if u1g < C[controller.u1_min]:
         u1g = C[controller.u1_min]
         guard = 1.0
-    ux = m * v10 / u1g
-    uy = m * v12 / u1g
+    ux = m * cx[0] / u1g
+    uy = m * cy[0] / u1g
     psi_d = r[reference.psi]
     phi_c, theta_c, limited = attitude_command(ux, uy, psi_d, C[controller.max_tilt])
     ad = desired_attitude(C, xc, r, phi_c, theta_c, xcdot)
@@ -220,31 +248,19 @@ def blf_eval(
         return controller.OK, -1, 0.0
 
     # attitude, eq. (43)
-    v2, e1, e2, d1, kb1, _, _ = blf_channel(
-        phi, dphi, ad[0], ad[1], ad[2], lo[0], hi[0], k[0], k[1]
-    )
-    v4, e3, e4, d3, kb3, _, _ = blf_channel(th, dth, ad[3], ad[4], ad[5], lo[1], hi[1], k[2], k[3])
-    v6, e5, e6, d5, kb5, _, _ = blf_channel(
+    cphi = blf_channel(phi, dphi, ad[0], ad[1], ad[2], lo[0], hi[0], k[0], k[1])
+    cth = blf_channel(th, dth, ad[3], ad[4], ad[5], lo[1], hi[1], k[2], k[3])
+    cpsi = blf_channel(
         psi, dpsi, psi_d, r[reference.psi_dot], r[reference.psi_ddot], lo[2], hi[2], k[4], k[5]
     )
     # the commanded attitude first: the start's command filter is set from it even when
     # the barrier check below ends the evaluation (a start tilted as commanded is admissible)
     diag[L.D_PHI_C] = phi_c
     diag[L.D_THETA_C] = theta_c
-    # barrier check, in axis order phi, theta, psi, z, x, y
-    if d1 <= 0.0:
-        return controller.BARRIER, 0, e1
-    if d3 <= 0.0:
-        return controller.BARRIER, 1, e3
-    if d5 <= 0.0:
-        return controller.BARRIER, 2, e5
-    if d7 <= 0.0:
-        return controller.BARRIER, 3, e7
-    if position_loop:
-        if d9 <= 0.0:
-            return controller.BARRIER, 4, e9
-        if d11 <= 0.0:
-            return controller.BARRIER, 5, e11
+    att = (cphi, cth, cpsi)
+    code, axis, e = _barrier_reached(position_loop, att, cz, cx, cy)
+    if code != controller.OK:
+        return code, axis, e
 
     a1 = (iy - iz) / ix
     a3 = -jr / ix
@@ -253,35 +269,16 @@ def blf_eval(
     a7 = (ix - iy) / iz
     u_out[command.U1] = u1
     # (e4 + alpha4) = theta', (e6 + alpha6) = psi', (e2 + alpha2) = phi'
-    u_out[command.U2] = ix * (v2 - a1 * dth * dpsi - a3 * dth * wr)
-    u_out[command.U3] = iy * (v4 - a4 * dphi * dpsi - a6 * dphi * wr)
-    u_out[command.U4] = iz * (v6 - a7 * dth * dphi)
+    u_out[command.U2] = ix * (cphi[0] - a1 * dth * dpsi - a3 * dth * wr)
+    u_out[command.U3] = iy * (cth[0] - a4 * dphi * dpsi - a6 * dphi * wr)
+    u_out[command.U4] = iz * (cpsi[0] - a7 * dth * dphi)
 
-    v1_att = 0.5 * (math.log(kb1 * kb1 / d1) + math.log(kb3 * kb3 / d3) + math.log(kb5 * kb5 / d5))
-    v1_pos = 0.5 * math.log(kb7 * kb7 / d7)
-    v2_pos = 0.5 * e8 * e8
-    if position_loop:
-        v1_pos += 0.5 * (math.log(kb9 * kb9 / d9) + math.log(kb11 * kb11 / d11))
-        v2_pos += 0.5 * (e10 * e10 + e12 * e12)
-    v2_att = 0.5 * (e2 * e2 + e4 * e4 + e6 * e6)
+    v1_att, v2_att, v1_pos, v2_pos = _lyapunov(diag, position_loop, att, cz, cx, cy)
     write_outer_diagnostics(
-        diag,
-        phi_c,
-        theta_c,
-        ad,
-        v1_att + v2_att,
-        v1_pos + v2_pos,
-        guard,
-        limited,
+        diag, phi_c, theta_c, ad, v1_att + v2_att, v1_pos + v2_pos, guard, limited
     )
     diag[diagnostics.V1] = v1_att + v1_pos
     diag[diagnostics.V2] = v1_att + v1_pos + v2_att + v2_pos
-    diag[diagnostics.margin_phi + 0] = 1.0 - abs(e1) / kb1
-    diag[diagnostics.margin_phi + 1] = 1.0 - abs(e3) / kb3
-    diag[diagnostics.margin_phi + 2] = 1.0 - abs(e5) / kb5
-    diag[diagnostics.margin_phi + 3] = 1.0 - abs(e7) / kb7
-    diag[diagnostics.margin_phi + 4] = 1.0 - abs(e9) / kb9
-    diag[diagnostics.margin_phi + 5] = 1.0 - abs(e11) / kb11
     return controller.OK, -1, 0.0
 
 

@@ -158,6 +158,32 @@ def _integrate(e: float, i: float, limit: float) -> float:
     return e
 
 
+@inline_kernel
+def _thrust_direction(
+    ax: float, ay: float, fz: float, fz_min: float, max_tilt: float, psi: float
+) -> tuple:
+    """The attitude ``(phi_c, theta_c)`` that points the thrust along ``f = (a_x, a_y, f_z)``,
+    ``f_z`` at least ``fz_min`` and the tilt at most ``max_tilt``, with the thrust-floor and
+    tilt-limit flags: ``(phi_c, theta_c, guard, limited)``."""
+    guard = 0.0
+    if fz < fz_min:
+        fz = fz_min
+        guard = 1.0
+    ah = math.sqrt(ax * ax + ay * ay)
+    ah_max = fz * math.tan(max_tilt)
+    limited = 0.0
+    if ah > ah_max:
+        scale = ah_max / ah
+        ax *= scale
+        ay *= scale
+        limited = 1.0
+    fn = math.sqrt(ax * ax + ay * ay + fz * fz)
+    phi_c, theta_c, lim2 = attitude_command(ax / fn, ay / fn, psi, max_tilt)
+    if lim2 > 0.0:  # only by rounding: the cone limit keeps both within max_tilt
+        limited = 1.0
+    return phi_c, theta_c, guard, limited
+
+
 @kernel
 def pid_eval(
     C: np.ndarray,
@@ -224,24 +250,9 @@ def pid_eval(
     )
 
     # thrust direction along f = (a_x, a_y, g - a_z), tilt at most max_tilt
-    fz = g - az
-    guard = 0.0
-    fz_min = C[controller.u1_min] / m
-    if fz < fz_min:
-        fz = fz_min
-        guard = 1.0
-    ah = math.sqrt(ax * ax + ay * ay)
-    ah_max = fz * math.tan(max_tilt)
-    limited = 0.0
-    if ah > ah_max:
-        scale = ah_max / ah
-        ax *= scale
-        ay *= scale
-        limited = 1.0
-    fn = math.sqrt(ax * ax + ay * ay + fz * fz)
-    phi_c, theta_c, lim2 = attitude_command(ax / fn, ay / fn, psi, max_tilt)
-    if lim2 > 0.0:  # only by rounding: the cone limit keeps both within max_tilt
-        limited = 1.0
+    phi_c, theta_c, guard, limited = _thrust_direction(
+        ax, ay, g - az, C[controller.u1_min] / m, max_tilt, psi
+    )
 
     ephi = phi_c - phi
     eth = theta_c - th

@@ -22,17 +22,26 @@ Per-drone memory is a few flat arrays (layout below), so that a batch of
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numba
 import numpy as np
 
 from .. import _layout as L
-from .._compile.jit import CACHE, kernel
+from .._compile.jit import CACHE, inline_kernel, kernel
 from ..control.dispatch import controller_constrain, controller_eval, controller_start
 from ..model.disturbances import add_measurement_noise, noise_active
 from ..model.dynamics import actuate, mix_scalar, paper_to_plant_state, plant_to_paper_state
 from ..references import reference_kernel
-from ..results.online import axis_errors, bound_ratio, metrics_finish, metrics_row, metrics_start
+from ..results.online import (
+    Meter,
+    axis_errors,
+    bound_ratio,
+    metrics_finish,
+    metrics_row,
+    metrics_start,
+)
+from ..sim.bundles import Held, Stages, Vectors
 from ..sim.kernel import _omega_r, _rk4_step
 
 # action modes
@@ -96,23 +105,134 @@ O_AXIS = 1  # event index, as run_kernel returns it
 NO = 2
 
 
+class Fleet(NamedTuple):
+    """The drones' arrays, one row per drone (allocated once by ``quadblf.envs.core``)."""
+
+    P: np.ndarray
+    """(n, NP) plant vectors (their noise seeds drawn at each reset)."""
+    WIND: np.ndarray
+    """(n or 1, n_w, 3) wind samples."""
+    Y: np.ndarray
+    """(n, NXP + NXC_MAX) augmented states."""
+    S: np.ndarray
+    """(n, NS) float slots ``S_*``."""
+    II: np.ndarray
+    """(n, NI) integer slots ``I_*``."""
+    WK: np.ndarray
+    """(n, NK, K_WIDTH) work rows ``_K_*``."""
+    MET: np.ndarray
+    """(n, NM) episode metrics."""
+    ACC: np.ndarray
+    """(n, NA) their accumulators."""
+    RING: np.ndarray
+    """(n, 2, n_ring) their U1 rings."""
+
+
+class Drone(NamedTuple):
+    """One drone's rows of a :class:`Fleet`."""
+
+    P: np.ndarray
+    wind: np.ndarray
+    y: np.ndarray
+    s: np.ndarray
+    ii: np.ndarray
+    wk: np.ndarray
+    met: np.ndarray
+    acc: np.ndarray
+    ring: np.ndarray
+
+
+class Task(NamedTuple):
+    """What every drone of an environment shares: controller, reference, bounds, maps."""
+
+    C: np.ndarray
+    """(NC,) controller vector (zeros in the direct action modes)."""
+    R: np.ndarray
+    """(NR,) reference vector."""
+    bounds: np.ndarray
+    """(12,) constraint bounds ``[lower (6), upper (6)]``."""
+    amap: np.ndarray
+    """(2, 4) action offset and scale."""
+    un: np.ndarray
+    """(2, 4) nominal input and input scale (observation and effort)."""
+    rw: np.ndarray
+    """(6,) reward weights."""
+
+
+class Rules(NamedTuple):
+    """How an environment steps and when an episode ends."""
+
+    mode: int
+    """``MODE_*`` action mode."""
+    n_sub: int
+    """RK4 steps per action (the controller period)."""
+    n_steps: int
+    """Steps of an episode."""
+    dt: float
+    """Integration step (s)."""
+    tilt_limit: float
+    """Tilt limit (rad)."""
+    barrier: bool
+    """End an episode when an error leaves its bound."""
+    tol: float
+    """Convergence tolerance of the metrics (m)."""
+
+
+class Answers(NamedTuple):
+    """What the kernels give back, one row per drone."""
+
+    OBS: np.ndarray
+    """(n, NOBS) observations."""
+    EV: np.ndarray
+    """(n, 12) errors and their bound ratios."""
+    F: np.ndarray
+    """(n, NF) float outputs ``F_*``."""
+    O: np.ndarray
+    """(n, NO) integer outputs ``O_*``."""
+
+
+class Answer(NamedTuple):
+    """One drone's rows of :class:`Answers`."""
+
+    obs: np.ndarray
+    ev: np.ndarray
+    f: np.ndarray
+    o: np.ndarray
+
+
+@inline_kernel
+def _drone(fleet: Fleet, i: int) -> Drone:
+    """Drone ``i``'s rows of ``fleet`` (a wind field shared by all when there is one)."""
+    w = fleet.WIND[i if fleet.WIND.shape[0] > 1 else 0]
+    return Drone(
+        fleet.P[i], w, fleet.Y[i], fleet.S[i], fleet.II[i], fleet.WK[i], fleet.MET[i],
+        fleet.ACC[i], fleet.RING[i],
+    )  # fmt: skip
+
+
+@inline_kernel
+def _answer(answers: Answers, i: int) -> Answer:
+    """Drone ``i``'s rows of ``answers``."""
+    return Answer(answers.OBS[i], answers.EV[i], answers.F[i], answers.O[i])
+
+
+@inline_kernel
+def _meter(d: Drone, task: Task, tol: float) -> Meter:
+    """The online metrics' bundle of drone ``d``."""
+    return Meter(d.met, d.acc, d.ring, task.bounds, tol)
+
+
 @kernel
 def _observe(
-    P: np.ndarray,
-    C: np.ndarray,
-    R: np.ndarray,
-    y: np.ndarray,
-    yc: np.ndarray,
-    s: np.ndarray,
-    k: int,
+    d: Drone,
+    task: Task,
     dt: float,
     residual: bool,
+    yc: np.ndarray,
+    k: int,
     xm: np.ndarray,
     r: np.ndarray,
-    bounds: np.ndarray,
-    un: np.ndarray,
-    obs: np.ndarray,
-    ev: np.ndarray,
+    ans: Answer,
 ) -> tuple:
     """The controller sample at step ``k``: measurement, the controller's command, observation.
 
@@ -120,20 +240,26 @@ def _observe(
     state at ``t = k dt`` into ``r``, ``xm``; the measured state (true state
     plus the noise of step ``k``) into ``s[S_XN:]``; in residual mode the law
     evaluated on it (command into ``s[S_UBASE:]``, diagnostics, state
-    derivatives). Then the observation ``obs`` (from the measured state) and
-    ``ev``: errors ``e = actual - desired`` of the true state (6, AXES order)
+    derivatives). Then the observation ``ans.obs`` (from the measured state) and
+    ``ans.ev``: errors ``e = actual - desired`` of the true state (6, AXES order)
     and their bound ratios (6).
 
     Returns ``(code, axis, value)`` of the law (``CODE_BARRIER`` if an error
     reached its barrier).
     """
+    P = d.P
+    s = d.s
+    un = task.un
+    bounds = task.bounds
+    obs = ans.obs
+    ev = ans.ev
     t = k * dt
     xn = s[S_XN : S_XN + L.NX]
     noise = s[S_NOISE : S_NOISE + L.NX]
     diag = s[S_DIAG : S_DIAG + L.ND]
     u_cmd = s[S_UCMD : S_UCMD + 4]
-    reference_kernel(R, t, r)
-    plant_to_paper_state(y, P, xm)
+    reference_kernel(task.R, t, r)
+    plant_to_paper_state(d.y, P, xm)
     for i in range(L.NX):
         xn[i] = xm[i]
     if noise_active(P):
@@ -142,9 +268,9 @@ def _observe(
     axis = -1
     value = 0.0
     if residual:
-        wr = _omega_r(y, P, s[S_WHELD : S_WHELD + 4])
+        wr = _omega_r(d.y, P, s[S_WHELD : S_WHELD + 4])
         code, axis, value = controller_eval(
-            C, t, xn, yc, r, wr, u_cmd, True, s[S_UBASE : S_UBASE + 4], s[S_XCD:], diag
+            task.C, t, xn, yc, r, wr, u_cmd, True, s[S_UBASE : S_UBASE + 4], s[S_XCD:], diag
         )
     em = axis_errors(xn, r, diag)  # desired - actual
     for i in range(L.NX):
@@ -166,29 +292,19 @@ def _observe(
 
 @kernel
 def _reset_one(
-    P: np.ndarray,
-    C: np.ndarray,
-    R: np.ndarray,
-    x0: np.ndarray,
-    extra: np.ndarray,
-    y: np.ndarray,
-    s: np.ndarray,
-    ii: np.ndarray,
-    wk: np.ndarray,
-    met: np.ndarray,
-    acc: np.ndarray,
-    dt: float,
-    residual: bool,
-    bounds: np.ndarray,
-    un: np.ndarray,
-    obs: np.ndarray,
-    ev: np.ndarray,
-    f: np.ndarray,
-    o: np.ndarray,
+    d: Drone, task: Task, rules: Rules, x0: np.ndarray, extra: np.ndarray, ans: Answer
 ) -> None:
     """Start a drone's episode at the paper-form state ``x0`` (as ``simulate`` starts a run)."""
+    C = task.C
+    y = d.y
+    s = d.s
+    ii = d.ii
+    wk = d.wk
+    f = ans.f
+    o = ans.o
+    residual = rules.mode == MODE_RESIDUAL
     nxc = int(C[L.C_NXC])
-    paper_to_plant_state(x0, P, y[: L.NX])
+    paper_to_plant_state(x0, d.P, y[: L.NX])
     for j in range(L.NX, y.shape[0]):
         y[j] = 0.0
     yc = y[L.NXP : L.NXP + nxc]
@@ -197,7 +313,7 @@ def _reset_one(
     ii[I_K] = 0
     ii[I_MASK] = 0
     ii[I_CLIPS] = 0
-    metrics_start(met, acc)
+    metrics_start(_meter(d, task, rules.tol))
     o[O_STATUS] = RUNNING
     o[O_AXIS] = -1
     f[F_REWARD] = 0.0
@@ -208,8 +324,9 @@ def _reset_one(
         for j in range(L.NXC_FILTER, nxc):
             yc[j] = extra[j - L.NXC_FILTER]
         code, axis, value = controller_start(
-            C, R, x0, 0.0, yc, wk[_K_R, : L.NREF], wk[_K_USCR, :4], wk[_K_C1], wk[_K_XMS, : L.ND]
-        )
+            C, task.R, x0, 0.0, yc, wk[_K_R, : L.NREF], wk[_K_USCR, :4], wk[_K_C1],
+            wk[_K_XMS, : L.ND],
+        )  # fmt: skip
         if code == L.CODE_BARRIER:
             o[O_STATUS] = L.ST_BARRIER
             o[O_AXIS] = axis
@@ -218,9 +335,8 @@ def _reset_one(
         for i in range(L.ND):
             s[S_DIAG + i] = 0.0
     code, axis, value = _observe(
-        P, C, R, y, yc, s, 0, dt, residual, wk[_K_XM, : L.NX], wk[_K_R, : L.NREF], bounds, un,
-        obs, ev,
-    )  # fmt: skip
+        d, task, rules.dt, residual, yc, 0, wk[_K_XM, : L.NX], wk[_K_R, : L.NREF], ans
+    )
     if code == L.CODE_BARRIER:
         o[O_STATUS] = L.ST_BARRIER
         o[O_AXIS] = axis
@@ -229,34 +345,21 @@ def _reset_one(
 
 @numba.njit(cache=CACHE, parallel=True, error_model="numpy")
 def reset_kernel(
-    P: np.ndarray,
-    C: np.ndarray,
-    R: np.ndarray,
+    fleet: Fleet,
+    task: Task,
+    rules: Rules,
     X0: np.ndarray,
     extra: np.ndarray,
-    Y: np.ndarray,
-    S: np.ndarray,
-    II: np.ndarray,
-    WK: np.ndarray,
-    MET: np.ndarray,
-    ACC: np.ndarray,
-    dt: float,
-    residual: bool,
-    bounds: np.ndarray,
-    un: np.ndarray,
-    OBS: np.ndarray,
-    EV: np.ndarray,
-    F: np.ndarray,
-    O: np.ndarray,
+    answers: Answers,
     index: np.ndarray,
 ) -> None:
     """Start the episodes of the drones ``index`` at the paper-form states ``X0[index]``."""
+    # the drones' rows are written by _reset_one and _step_one, called functions: inside
+    # a prange loop numba drops writes to a named tuple's array field made in the loop
+    # body itself (numba issues 7135, 10338)
     for j in numba.prange(index.shape[0]):
         i = index[j]
-        _reset_one(
-            P[i], C, R, X0[i], extra, Y[i], S[i], II[i], WK[i], MET[i], ACC[i], dt, residual,
-            bounds, un, OBS[i], EV[i], F[i], O[i],
-        )  # fmt: skip
+        _reset_one(_drone(fleet, i), task, rules, X0[i], extra, _answer(answers, i))
 
 
 @kernel
@@ -275,56 +378,17 @@ def _end(
     f[F_EVENT] = t
 
 
-@kernel
-def _step_one(
-    P: np.ndarray,
-    C: np.ndarray,
-    R: np.ndarray,
-    y: np.ndarray,
-    s: np.ndarray,
-    ii: np.ndarray,
-    wk: np.ndarray,
-    met: np.ndarray,
-    acc: np.ndarray,
-    ring: np.ndarray,
-    wind: np.ndarray,
-    a: np.ndarray,
-    amap: np.ndarray,
-    un: np.ndarray,
-    rw: np.ndarray,
-    mode: int,
-    n_sub: int,
-    n_steps: int,
-    dt: float,
-    tilt_limit: float,
-    bounds: np.ndarray,
-    barrier: bool,
-    tol: float,
-    obs: np.ndarray,
-    ev: np.ndarray,
-    f: np.ndarray,
-    o: np.ndarray,
-) -> None:
-    """Advance one drone by one controller period with the action ``a`` (4,)."""
-    nxc = int(C[L.C_NXC])
+@inline_kernel
+def _command(d: Drone, task: Task, mode: int, a: np.ndarray) -> float:
+    """The command held over the next period from the action ``a`` (into ``s[S_UCMD:]``);
+    returns the period's effort term (squared scaled departure from the nominal)."""
+    s = d.s
+    P = d.P
+    amap = task.amap
+    un = task.un
     residual = mode == MODE_RESIDUAL
-    yp = y[: L.NXP]
-    yc = y[L.NXP : L.NXP + nxc]
-    ysave = wk[_K_YSAVE]
     u_cmd = s[S_UCMD : S_UCMD + 4]
-    u_app = s[S_UAPP : S_UAPP + 4]
-    w_held = s[S_WHELD : S_WHELD + 4]
     u_base = s[S_UBASE : S_UBASE + 4]
-    diag = s[S_DIAG : S_DIAG + L.ND]
-    noise = s[S_NOISE : S_NOISE + L.NX]
-    xcd = s[S_XCD:]
-    xm = wk[_K_XM, : L.NX]
-    r = wk[_K_R, : L.NREF]
-    noisy = residual and noise_active(P)
-    blf = C[L.C_V2] != 0.0
-    k = int(ii[I_K])
-    f[F_REWARD] = 0.0
-    # the command held over this period
     effort = 0.0
     if mode == MODE_ROTOR:
         q0 = amap[0, 0] + amap[1, 0] * a[0]
@@ -341,57 +405,122 @@ def _step_one(
             u_cmd[j] = u_base[j] + amap[1, j] * a[j]
         nominal = u_base[j] if residual else un[0, j]
         effort += ((u_cmd[j] - nominal) / un[1, j]) ** 2
-    for j in range(4):
-        if not math.isfinite(u_cmd[j]):
-            _end(L.ST_NONFINITE, L.EV_CONTROL + j, u_cmd[j], k * dt, f, o)
-            return
-    mask = actuate(u_cmd, P, w_held, u_app)
-    ii[I_MASK] = mask
-    if P[L.P_TAU] > 0.0 and k == 0:
-        for j in range(4):
-            yp[L.NX + j] = w_held[j]
-    for j in range(n_sub):
+    return effort
+
+
+@inline_kernel
+def _integrate(
+    d: Drone,
+    task: Task,
+    rules: Rules,
+    yc: np.ndarray,
+    k: int,
+    mask: int,
+    f: np.ndarray,
+    o: np.ndarray,
+) -> int:
+    """The ``n_sub`` RK4 steps of one period from step ``k``, the held command; returns the
+    step reached (the period's end, or where the episode ended: ``o`` says how)."""
+    P = d.P
+    C = task.C
+    R = task.R
+    y = d.y
+    s = d.s
+    wk = d.wk
+    bounds = task.bounds
+    dt = rules.dt
+    tilt_limit = rules.tilt_limit
+    nxc = int(C[L.C_NXC])
+    residual = rules.mode == MODE_RESIDUAL
+    yp = y[: L.NXP]
+    ysave = wk[_K_YSAVE]
+    H = Held(
+        s[S_UCMD : S_UCMD + 4], s[S_UAPP : S_UAPP + 4], s[S_WHELD : S_WHELD + 4], s[S_XCD:],
+        s[S_DIAG : S_DIAG + L.ND], s[S_NOISE : S_NOISE + L.NX],
+    )  # fmt: skip
+    S = Stages(
+        wk[_K_YT, : L.NXP], wk[_K_YCT], wk[_K_K1, : L.NXP], wk[_K_K2, : L.NXP],
+        wk[_K_K3, : L.NXP], wk[_K_K4, : L.NXP], wk[_K_C1], wk[_K_C2], wk[_K_C3], wk[_K_C4],
+        wk[_K_XMS, : L.NX], wk[_K_RS, : L.NREF], wk[_K_USCR, :4],
+    )  # fmt: skip
+    V = Vectors(P, C, R, d.wind)
+    M = _meter(d, task, rules.tol)
+    xm = wk[_K_XM, : L.NX]
+    r = wk[_K_R, : L.NREF]
+    noisy = residual and noise_active(P)
+    blf = C[L.C_V2] != 0.0
+    for j in range(rules.n_sub):
         t = k * dt
         plant_to_paper_state(yp, P, xm)
         reference_kernel(R, t, r)
-        metrics_row(met, acc, ring, k, t, xm, r, diag, u_cmd, mask, bounds, tol, blf)
+        metrics_row(M, k, t, xm, r, H.diag, H.u_cmd, mask, blf)
         for i in range(L.NXP + nxc):
             ysave[i] = y[i]
-        bad = _rk4_step(
-            t, dt, yp, yc, nxc, P, C, R, u_cmd, u_app, w_held, j == 0, xcd, diag,
-            wk[_K_YT, : L.NXP], wk[_K_YCT], wk[_K_K1, : L.NXP], wk[_K_K2, : L.NXP],
-            wk[_K_K3, : L.NXP], wk[_K_K4, : L.NXP], wk[_K_C1], wk[_K_C2], wk[_K_C3], wk[_K_C4],
-            wk[_K_XMS, : L.NX], wk[_K_RS, : L.NREF], wk[_K_USCR, :4], wind, noise, noisy,
-        )  # fmt: skip
+        bad = _rk4_step(t, dt, yp, yc, nxc, V, H, S, j == 0, noisy)
         if bad >= 0:
             value = y[bad]
             for i in range(L.NXP + nxc):  # keep the last finite state
                 y[i] = ysave[i]
             _end(L.ST_NONFINITE, bad, value, t + dt, f, o)
             break
-        ii[I_CLIPS] += controller_constrain(C, yc)
+        d.ii[I_CLIPS] += controller_constrain(C, yc)
         k += 1
         t = k * dt
         if abs(yp[0]) >= tilt_limit or abs(yp[2]) >= tilt_limit:
             axis = 0 if abs(yp[0]) >= tilt_limit else 1
             _end(L.ST_TILT, axis, yp[2 * axis], t, f, o)
             break
-        if k == n_steps:
+        if k == rules.n_steps:
             break
-        if j < n_sub - 1 and barrier:  # (the last step's state is checked after the sample)
+        if j < rules.n_sub - 1 and rules.barrier:  # (the last step's state: after the sample)
             plant_to_paper_state(yp, P, xm)
             reference_kernel(R, t, r)
-            e = axis_errors(xm, r, diag)
+            e = axis_errors(xm, r, H.diag)
             for ax in range(6):
                 if bound_ratio(-e[ax], bounds[ax], bounds[6 + ax]) >= 1.0:
                     _end(L.ST_BARRIER, ax, -e[ax], t, f, o)
                     break
             if o[O_STATUS] != RUNNING:
                 break
+    return k
+
+
+@kernel
+def _step_one(d: Drone, task: Task, rules: Rules, a: np.ndarray, ans: Answer) -> None:
+    """Advance one drone by one controller period with the action ``a`` (4,)."""
+    C = task.C
+    s = d.s
+    ii = d.ii
+    f = ans.f
+    o = ans.o
+    ev = ans.ev
+    dt = rules.dt
+    nxc = int(C[L.C_NXC])
+    residual = rules.mode == MODE_RESIDUAL
+    yc = d.y[L.NXP : L.NXP + nxc]
+    u_cmd = s[S_UCMD : S_UCMD + 4]
+    u_base = s[S_UBASE : S_UBASE + 4]
+    diag = s[S_DIAG : S_DIAG + L.ND]
+    xm = d.wk[_K_XM, : L.NX]
+    r = d.wk[_K_R, : L.NREF]
+    blf = C[L.C_V2] != 0.0
+    k = int(ii[I_K])
+    f[F_REWARD] = 0.0
+    effort = _command(d, task, rules.mode, a)
+    for j in range(4):
+        if not math.isfinite(u_cmd[j]):
+            _end(L.ST_NONFINITE, L.EV_CONTROL + j, u_cmd[j], k * dt, f, o)
+            return
+    mask = actuate(u_cmd, d.P, s[S_WHELD : S_WHELD + 4], s[S_UAPP : S_UAPP + 4])
+    ii[I_MASK] = mask
+    if d.P[L.P_TAU] > 0.0 and k == 0:
+        for j in range(4):
+            d.y[L.NX + j] = s[S_WHELD + j]
+    k = _integrate(d, task, rules, yc, k, mask, f, o)
     ii[I_K] = k
     t = k * dt
     f[F_TIME] = t
-    code, axis, value = _observe(P, C, R, y, yc, s, k, dt, residual, xm, r, bounds, un, obs, ev)
+    code, axis, value = _observe(d, task, dt, residual, yc, k, xm, r, ans)
     if o[O_STATUS] == RUNNING:
         if code == L.CODE_BARRIER:
             _end(L.ST_BARRIER, axis, value, t, f, o)
@@ -400,68 +529,41 @@ def _step_one(
                 if not math.isfinite(u_base[j]):
                     _end(L.ST_NONFINITE, L.EV_CONTROL + j, u_base[j], t, f, o)
                     break
-    if o[O_STATUS] == RUNNING and barrier:
+    if o[O_STATUS] == RUNNING and rules.barrier:
         for ax in range(6):
             if ev[6 + ax] >= 1.0:
                 _end(L.ST_BARRIER, ax, ev[ax], t, f, o)
                 break
     status = int(o[O_STATUS])
-    if status == RUNNING and k == n_steps:
+    M = _meter(d, task, rules.tol)
+    if status == RUNNING and k == rules.n_steps:
         # the final row, measured as run_kernel measures it (with the controller's command)
         last = u_base if residual else u_cmd
-        metrics_row(met, acc, ring, k, t, xm, r, diag, last, mask, bounds, tol, blf)
-        metrics_finish(met, acc, ring, dt, 0.0, L.ST_COMPLETED, t, -1, 0.0, ii[I_CLIPS])
+        metrics_row(M, k, t, xm, r, diag, last, mask, blf)
+        metrics_finish(M, dt, 0.0, L.ST_COMPLETED, t, -1, 0.0, ii[I_CLIPS])
         o[O_STATUS] = L.ST_COMPLETED
     elif status != RUNNING:
-        metrics_finish(
-            met, acc, ring, dt, 0.0, status, f[F_EVENT], int(o[O_AXIS]), f[F_VALUE], ii[I_CLIPS]
-        )
-    # reward of the state reached (errors of the true state, ev)
+        metrics_finish(M, dt, 0.0, status, f[F_EVENT], int(o[O_AXIS]), f[F_VALUE], ii[I_CLIPS])
+    f[F_REWARD] = _reward(task.rw, ev, xm, r, effort)
+
+
+@kernel
+def _reward(rw: np.ndarray, ev: np.ndarray, xm: np.ndarray, r: np.ndarray, effort: float) -> float:
+    """Reward of the state reached (errors of the true state, ``ev``)."""
     cost = rw[1] * (ev[3] ** 2 + ev[4] ** 2 + ev[5] ** 2)
     evz = xm[7] - r[L.REF_Z + 1]
     evx = xm[9] - r[L.REF_X + 1]
     evy = xm[11] - r[L.REF_Y + 1]
     cost += rw[2] * (evz**2 + evx**2 + evy**2)
     cost += rw[3] * (ev[0] ** 2 + ev[1] ** 2) + rw[4] * ev[2] ** 2 + rw[5] * effort
-    f[F_REWARD] = rw[0] - cost
+    return rw[0] - cost
 
 
 @numba.njit(cache=CACHE, parallel=True, error_model="numpy")
 def step_kernel(
-    P: np.ndarray,
-    C: np.ndarray,
-    R: np.ndarray,
-    Y: np.ndarray,
-    S: np.ndarray,
-    II: np.ndarray,
-    WK: np.ndarray,
-    MET: np.ndarray,
-    ACC: np.ndarray,
-    RING: np.ndarray,
-    WIND: np.ndarray,
-    A: np.ndarray,
-    amap: np.ndarray,
-    un: np.ndarray,
-    rw: np.ndarray,
-    mode: int,
-    n_sub: int,
-    n_steps: int,
-    dt: float,
-    tilt_limit: float,
-    bounds: np.ndarray,
-    barrier: bool,
-    tol: float,
-    OBS: np.ndarray,
-    EV: np.ndarray,
-    F: np.ndarray,
-    O: np.ndarray,
-    index: np.ndarray,
+    fleet: Fleet, task: Task, rules: Rules, A: np.ndarray, answers: Answers, index: np.ndarray
 ) -> None:
     """Advance the drones ``index`` by one controller period each, in parallel."""
     for j in numba.prange(index.shape[0]):
         i = index[j]
-        w = WIND[i if WIND.shape[0] > 1 else 0]
-        _step_one(
-            P[i], C, R, Y[i], S[i], II[i], WK[i], MET[i], ACC[i], RING[i], w, A[i], amap, un, rw,
-            mode, n_sub, n_steps, dt, tilt_limit, bounds, barrier, tol, OBS[i], EV[i], F[i], O[i],
-        )  # fmt: skip
+        _step_one(_drone(fleet, i), task, rules, A[i], _answer(answers, i))

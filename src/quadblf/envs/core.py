@@ -292,7 +292,7 @@ def _make_environment_kernels(
     )
     return instantiate(
         vars(K),
-        ("_observe", "_reset_one", "reset_kernel", "_step_one", "step_kernel"),
+        ("_observe", "_reset_one", "reset_kernel", "_integrate", "_step_one", "step_kernel"),
         {
             "_rk4_step": sim["_rk4_step"],
             "controller_eval": ev,
@@ -389,6 +389,17 @@ class Engine:
         self.X0 = np.zeros((n, L.NX))
         self.A = np.zeros((n, 4))
         self.all = np.arange(n, dtype=np.int64)
+        # the kernels' bundles (sim.bundles, envs._kernel), of the arrays above
+        self.fleet = K.Fleet(
+            self.P, self.WIND, self.Y, self.S, self.I, self.WK, self.MET, self.ACC, self.RING
+        )
+        self.task = K.Task(self.C, self.R, self.bounds, self.amap, self.un, self.rw)
+        sim = s.simulation
+        self.rules = K.Rules(
+            int(self.mode), int(self.n_sub), int(self.n_steps), float(self.dt),
+            float(sim.tilt_limit), bool(s.terminate_on_barrier), float(s.tol),
+        )  # fmt: skip
+        self.answers = K.Answers(self.OBS, self.EV, self.F, self.O)
 
     # -- episodes ---------------------------------------------------------------
     def reset(
@@ -413,9 +424,7 @@ class Engine:
                 self.WIND[i] = s.wind.sample(self.wind_t, seed=rng)
         self._call(
             "reset_kernel", index.size,
-            self.P, self.C, self.R, self.X0, self.extra, self.Y, self.S, self.I, self.WK,
-            self.MET, self.ACC, self.dt, self.residual, self.bounds, self.un, self.OBS, self.EV,
-            self.F, self.O, index,
+            self.fleet, self.task, self.rules, self.X0, self.extra, self.answers, index,
         )  # fmt: skip
         bad = index[self.O[index, K.O_STATUS] != K.RUNNING]
         if bad.size:
@@ -430,14 +439,8 @@ class Engine:
     def step(self, actions: np.ndarray, index: np.ndarray) -> None:
         """Advance drones ``index`` by one controller period with ``actions[index]``."""
         self.A[index] = actions[index] if actions.shape[0] == self.n else actions
-        self._call(
-            "step_kernel", index.size,
-            self.P, self.C, self.R, self.Y, self.S, self.I, self.WK, self.MET, self.ACC,
-            self.RING, self.WIND, self.A, self.amap, self.un, self.rw, self.mode, self.n_sub,
-            self.n_steps, self.dt, self.settings.simulation.tilt_limit, self.bounds,
-            self.settings.terminate_on_barrier, self.settings.tol, self.OBS, self.EV, self.F,
-            self.O, index,
-        )  # fmt: skip
+        bundles = (self.fleet, self.task, self.rules, self.A, self.answers)
+        self._call("step_kernel", index.size, *bundles, index)
 
     def _call(self, name: str, n_active: int, *args: Any) -> None:
         """Run a compiled kernel on as many threads as ``n_active`` drones are worth."""

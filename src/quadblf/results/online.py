@@ -27,6 +27,7 @@ Layout of the metric vector: :mod:`quadblf.results.table` (the ``M_*`` offsets).
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 
@@ -36,6 +37,7 @@ from ..layout import diagnostics, reference, state
 from . import table as T
 
 __all__ = [
+    "Meter",
     "metrics_start",
     "metrics_row",
     "metrics_finish",
@@ -47,6 +49,21 @@ __all__ = [
 
 RAD2DEG = 180.0 / math.pi
 """The factor of ``numpy.degrees`` (``np.degrees(e) == e * RAD2DEG`` bit for bit)."""
+
+
+class Meter(NamedTuple):
+    """What the online metrics of one run read and write (a bundle numba passes as a struct)."""
+
+    met: np.ndarray
+    """(NM,) the metric vector (layout :mod:`quadblf.results.table`)."""
+    acc: np.ndarray
+    """(NA,) accumulators between rows."""
+    ring: np.ndarray
+    """(2, n) ``(t, U1)`` of the latest rows, for the steady U1."""
+    bounds: np.ndarray
+    """(12,) constraint bounds ``[lower (6), upper (6)]`` in AXES order."""
+    tol: float
+    """Convergence tolerance (m)."""
 
 
 @kernel
@@ -67,8 +84,10 @@ def measure_nothing(*args: object) -> None:
 
 
 @kernel
-def metrics_start(met: np.ndarray, acc: np.ndarray) -> None:
-    """Initialise a metric vector ``met`` (NM,) and its accumulators ``acc`` (NA,)."""
+def metrics_start(M: Meter) -> None:
+    """Initialise the metric vector ``M.met`` (NM,) and its accumulators ``M.acc`` (NA,)."""
+    met = M.met
+    acc = M.acc
     for i in range(T.NM):
         met[i] = 0.0
     for i in range(L.NA):
@@ -110,9 +129,7 @@ def axis_errors(xm: np.ndarray, r: np.ndarray, diag: np.ndarray) -> tuple:
 
 @kernel
 def metrics_row(
-    met: np.ndarray,
-    acc: np.ndarray,
-    ring: np.ndarray,
+    M: Meter,
     i: int,
     t: float,
     xm: np.ndarray,
@@ -120,15 +137,20 @@ def metrics_row(
     diag: np.ndarray,
     u_cmd: np.ndarray,
     mask: int,
-    bounds: np.ndarray,
-    tol: float,
     blf: bool,
 ) -> None:
-    """Account for row ``i`` (time ``t``) of the run.
+    """Account for row ``i`` (time ``t``) of the run: paper-form state ``xm``,
+    reference ``r``, diagnostics ``diag``, commanded input ``u_cmd``, rotor mask
+    ``mask``; ``blf``: the run's controller reports V2 (its first value is a metric).
 
-    ``bounds`` (12,) holds ``[lower (6), upper (6)]`` of the constraints in
-    AXES order; ``ring`` (2, n) receives ``(t, U1)`` of the latest rows.
+    ``M.bounds`` (12,) holds ``[lower (6), upper (6)]`` of the constraints in
+    AXES order; ``M.ring`` (2, n) receives ``(t, U1)`` of the latest rows.
     """
+    met = M.met
+    acc = M.acc
+    ring = M.ring
+    bounds = M.bounds
+    tol = M.tol
     e = axis_errors(xm, r, diag)
     if i > 0:
         dt_prev = t - acc[L.A_PREV_T]
@@ -189,9 +211,7 @@ def metrics_row(
 
 @kernel
 def metrics_finish(
-    met: np.ndarray,
-    acc: np.ndarray,
-    ring: np.ndarray,
+    M: Meter,
     dt: float,
     steady_last: float,
     status: int,
@@ -201,6 +221,9 @@ def metrics_finish(
     clips: int,
 ) -> None:
     """Turn the accumulators into the metrics after the last row."""
+    met = M.met
+    acc = M.acc
+    ring = M.ring
     n = int(met[T.M_SAMPLES])
     met[T.M_STATUS] = status
     met[T.M_CLIPS] = clips

@@ -56,6 +56,7 @@ from ..references import PaperTrajectory, Reference
 from ..results import table as MT
 from ..results.batch import BatchResult
 from ..results.result import SimResult, from_record
+from .bundles import BatchRows, BatchWrites, Outputs, Steps, Vectors, steps_of
 from .kernel import run_kernel, run_kernel_for
 from .settings import SimSettings
 
@@ -546,28 +547,19 @@ def _validate(
 
 @numba.njit(cache=CACHE, parallel=True, error_model="numpy")
 def _batch_kernel(
-    P: np.ndarray,
-    C: np.ndarray,
-    R: np.ndarray,
-    Y0: np.ndarray,
-    B: np.ndarray,
-    WIND: np.ndarray,
-    wind_index: np.ndarray,
-    dt: float,
-    n_steps: int,
-    ctrl_every: int,
-    rec_every: int,
-    tilt_limit: float,
+    rows: BatchRows,
+    steps: Steps,
     tol: float,
     steady_last: float,
-    slot: np.ndarray,
-    recs: np.ndarray,
-    met: np.ndarray,
-    n_rec: np.ndarray,
+    writes: BatchWrites,
     chunk: int,
     index: np.ndarray,
 ) -> None:
     """Integrate the runs ``index`` (all of one controller), ``chunk`` runs a task."""
+    # the bundles' arrays as locals: inside a prange loop numba drops writes to an array
+    # reached as a named tuple's field (numba issues 7135, 10338; still so in 0.68)
+    P, C, R, Y0, B, WIND, wind_index = rows
+    slot, recs, met, n_rec = writes
     n = index.shape[0]
     n_chunks = (n + chunk - 1) // chunk
     for c in numba.prange(n_chunks):
@@ -578,10 +570,13 @@ def _batch_kernel(
             rec = recs[max(s, 0), : L.REC_XC + nxc, :]
             if s < 0:
                 rec = rec[:, :0]
+            wind = WIND[max(wind_index[i], 0)]
             out = run_kernel(
-                P[i], C[i], R[i], Y0[i], WIND[max(wind_index[i], 0)], dt, n_steps, ctrl_every,
-                rec_every, tilt_limit, rec, met[i], B[i], tol, steady_last,
-            )  # fmt: skip
+                Vectors(P[i], C[i], R[i], wind),
+                Y0[i],
+                steps,
+                Outputs(rec, met[i], B[i], tol, steady_last),
+            )
             n_rec[i] = out[1]
 
 
@@ -734,21 +729,17 @@ def simulate_arrays(
                           max_record_bytes)  # fmt: skip
     met, n_rec = np.empty((n, MT.NM)), np.zeros(n, dtype=np.int64)
     B = np.ascontiguousarray(np.concatenate([bounds[:, :, 0], bounds[:, :, 1]], axis=1))
+    steps = steps_of(settings)._replace(rec_every=int(rec_every))
+    rows = BatchRows(P, C, R, y0, B, wind, wind_index)
+    writes = BatchWrites(slot, recs, met, n_rec)
+    measured = (float(tol), float(steady_last))  # the kernels' types
     tic = time.perf_counter()
     if backend == "cuda":
         from .gpu import simulate_groups
 
-        simulate_groups(
-            groups, P, C, R, y0, B, wind, wind_index, dt=settings.dt, n_steps=settings.n_steps,
-            ctrl_every=settings.control_every, rec_every=rec_every,
-            tilt_limit=settings.tilt_limit, tol=tol, steady_last=steady_last, slot=slot,
-            recs=recs, met=met, n_rec=n_rec, chunk_size=chunk_size,
-        )  # fmt: skip
+        simulate_groups(groups, rows, steps, *measured, writes, chunk_size=chunk_size)
     else:
-        s = settings
-        args = (s.dt, s.n_steps, s.control_every, rec_every, s.tilt_limit, tol, steady_last)
-        arrays = (P, C, R, y0, B, wind, wind_index)
-        _run_cpu(groups, kernels, (*arrays, *args), (slot, recs, met, n_rec), n_threads, chunk_size)
+        _run_cpu(groups, kernels, (rows, steps, *measured), writes, n_threads, chunk_size)
     wall = time.perf_counter() - tic
     results = _recorded_results(runs, slot, recs, met, n_rec, C, settings, rec_every)
     return BatchResult(
@@ -796,7 +787,7 @@ def _run_cpu(
     groups: list[Group],
     kernels: list[Any],
     inputs: tuple[Any, ...],
-    outputs: tuple[np.ndarray, ...],
+    writes: BatchWrites,
     n_threads: int,
     chunk_size: int | None,
 ) -> None:
@@ -807,7 +798,7 @@ def _run_cpu(
         with numba.parallel_chunksize(1):  # dynamic scheduling of the chunks
             for (_cls, _ref, index), batch_kernel in zip(groups, kernels, strict=True):
                 chunk = chunk_size or max(1, -(-index.size // (8 * int(n_threads))))
-                batch_kernel(*inputs, *outputs, int(chunk), index)
+                batch_kernel(*inputs, writes, int(chunk), index)
     finally:
         numba.set_num_threads(old_threads)
 

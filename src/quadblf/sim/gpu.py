@@ -44,6 +44,7 @@ from .._compile.specialize import instantiate
 from ..errors import BackendUnavailableError
 from ..results import table as MT
 from ..results.online import ring_size
+from .bundles import BatchRows, BatchWrites, Outputs, Steps, Vectors, Work
 from .kernel import _CHUNK, _W_ROWS, _W_WIDTH, run_loop_for
 
 __all__ = [
@@ -130,34 +131,22 @@ def require_cuda() -> Any:
 
 
 def _cuda_batch_kernel(
-    P: Any,
-    C: Any,
-    R: Any,
-    Y0: Any,
-    B: Any,
-    WIND: Any,
-    wind_index: Any,
-    dt: float,
-    n_steps: int,
-    ctrl_every: int,
-    rec_every: int,
-    tilt_limit: float,
+    rows: BatchRows,
+    steps: Steps,
     tol: float,
     steady_last: float,
-    slot: Any,
-    recs: Any,
+    writes: BatchWrites,
     bufs: Any,
-    met: Any,
-    n_rec: Any,
     RING: Any,
 ) -> None:
     """Integrate run ``cuda.grid(1)`` of a chunk (rows of every array; see ``run_kernel``).
 
-    ``slot[j] >= 0``: the run is recorded into ``recs[slot[j]]`` through the
-    chunk buffer ``bufs[slot[j]]``. ``RING[:, :, j]``: its U1 ring buffer.
+    ``writes.slot[j] >= 0``: the run is recorded into ``writes.recs[slot[j]]``
+    through the chunk buffer ``bufs[slot[j]]``. ``RING[:, :, j]``: its U1 ring
+    buffer.
     """
     j = cuda.grid(1)
-    if j >= P.shape[0]:
+    if j >= rows.P.shape[0]:
         return
     W = cuda.local.array((_WR, _WW), np.float64)
     for a in range(_WR):
@@ -169,41 +158,56 @@ def _cuda_batch_kernel(
     m = cuda.local.array(_NM, np.float64)
     p = cuda.local.array(_NP, np.float64)
     for a in range(_NP):
-        p[a] = P[j, a]
+        p[a] = rows.P[j, a]
     c = cuda.local.array(_NC, np.float64)
     for a in range(_NC):
-        c[a] = C[j, a]
+        c[a] = rows.C[j, a]
     r = cuda.local.array(_NR, np.float64)
     for a in range(_NR):
-        r[a] = R[j, a]
+        r[a] = rows.R[j, a]
     bounds = cuda.local.array(_NB, np.float64)
     for a in range(_NB):
-        bounds[a] = B[j, a]
+        bounds[a] = rows.B[j, a]
     ring = RING[:, :, j]
     for a in range(ring.shape[0]):
         for b in range(ring.shape[1]):
             ring[a, b] = 0.0
     nxc = int(c[_C_NXC])
-    s = slot[j]
-    rec = recs[max(s, 0), : _REC_XC + nxc, :]
+    s = writes.slot[j]
+    rec = writes.recs[max(s, 0), : _REC_XC + nxc, :]
     if s < 0:
         rec = rec[:, :0]
     buf = bufs[max(s, 0), :, : _REC_XC + nxc]
     out = _run_loop(
-        p, c, r, Y0[j], WIND[max(wind_index[j], 0)], dt, n_steps, ctrl_every, rec_every,
-        tilt_limit, rec, m, bounds, tol, steady_last, W, buf, acc, ring,
-    )  # fmt: skip
+        Vectors(p, c, r, rows.WIND[max(rows.wind_index[j], 0)]),
+        rows.Y0[j],
+        steps,
+        Outputs(rec, m, bounds, tol, steady_last),
+        Work(W, buf, acc, ring),
+    )
     for a in range(_NM):
-        met[j, a] = m[a]
-    n_rec[j] = out[1]
+        writes.met[j, a] = m[a]
+    writes.n_rec[j] = out[1]
 
 
-KERNEL_SIGNATURE = (
-    "void(f8[:, ::1], f8[:, ::1], f8[:, ::1], f8[:, ::1], f8[:, ::1], f8[:, :, ::1], i8[::1], "
-    "f8, i8, i8, i8, f8, f8, f8, i8[::1], f8[:, :, ::1], f8[:, :, ::1], f8[:, ::1], i8[::1], "
-    "f8[:, :, ::1])"
-)
-"""The types :func:`_cuda_batch_kernel` is launched with (for :func:`compile_ptx`)."""
+def kernel_signature() -> Any:
+    """The types :func:`_cuda_batch_kernel` is launched with (for :func:`compile_ptx`): those
+    numba gives arguments of the shapes :func:`simulate_groups` passes."""
+    import numba
+
+    f2 = np.zeros((1, 1))
+    f3 = np.zeros((1, 1, 1))
+    i1 = np.zeros(1, dtype=np.int64)
+    args = (
+        BatchRows(f2, f2, f2, f2, f2, f3, i1),
+        Steps(1e-3, 1, 1, 1, 1.0),
+        1.0,
+        1.0,
+        BatchWrites(i1, f3, f2, i1),
+        f3,
+        f3,
+    )
+    return numba.types.void(*(numba.typeof(a) for a in args))
 
 
 def _kernel_copy(kernels: Any, nbcuda: Any) -> Any:
@@ -291,7 +295,7 @@ def compile_ptx(controller: Any, cc: tuple[int, int] = (9, 0), reference: Any = 
     cls = registry.get(controller) if isinstance(controller, str) else controller
     fn = _kernel_copy(cls.kernels(reference), nbcuda)
     with _compute_capability(tuple(cc)):  # type: ignore[arg-type]
-        ptx, _ = nbcuda.compile_ptx(fn, KERNEL_SIGNATURE, cc=tuple(cc))
+        ptx, _ = nbcuda.compile_ptx(fn, kernel_signature(), cc=tuple(cc))
     return str(ptx)
 
 
@@ -313,75 +317,98 @@ def _chunk_runs(nbcuda: Any, chunk_size: int | None, per_run_bytes: float) -> in
 
 def simulate_groups(
     groups: list[tuple[Any, Any, np.ndarray]],
-    P: np.ndarray,
-    C: np.ndarray,
-    R: np.ndarray,
-    y0: np.ndarray,
-    B: np.ndarray,
-    wind: np.ndarray,
-    wind_index: np.ndarray,
-    *,
-    dt: float,
-    n_steps: int,
-    ctrl_every: int,
-    rec_every: int,
-    tilt_limit: float,
+    rows: BatchRows,
+    steps: Steps,
     tol: float,
     steady_last: float,
-    slot: np.ndarray,
-    recs: np.ndarray,
-    met: np.ndarray,
-    n_rec: np.ndarray,
+    writes: BatchWrites,
+    *,
     chunk_size: int | None = None,
 ) -> None:
     """Run checked, stacked batch inputs on the GPU (what ``simulate_arrays`` does on cores).
 
-    Arguments as the CPU batch kernel's; ``met``, ``n_rec`` and the recorded
-    slots of ``recs`` are filled in place. ``chunk_size``: most runs per
-    launch.
+    Arguments as the CPU batch kernel's; ``writes.met``, ``writes.n_rec`` and the
+    recorded slots of ``writes.recs`` are filled in place. ``chunk_size``: most
+    runs per launch.
     """
     nbcuda = require_cuda()
-    n_ring = int(ring_size(steady_last, dt))
-    width = recs.shape[1]
-    per_run = 8.0 * (2 * n_ring + L.NP + L.NC + L.NR + y0.shape[1] + 12 + MT.NM + 3)
-    per_run += 8.0 * 3 * wind.shape[1]
+    n_ring = int(ring_size(steady_last, steps.dt))
+    width = writes.recs.shape[1]
+    per_run = 8.0 * (2 * n_ring + L.NP + L.NC + L.NR + rows.Y0.shape[1] + 12 + MT.NM + 3)
+    per_run += 8.0 * 3 * rows.WIND.shape[1]
     chunk = _chunk_runs(nbcuda, chunk_size, per_run)
     for cls, ref, index in groups:
         kernel = _kernel_for(cls.kernels(ref))
         for first in range(0, index.size, chunk):
             idx = index[first : first + chunk]
-            m = idx.size
-            s = slot[idx]
-            recorded = np.nonzero(s >= 0)[0]
-            local_slot = np.full(m, -1, dtype=np.int64)
-            local_slot[recorded] = np.arange(recorded.size)
-            n_slots = max(recorded.size, 1)
-            d_recs = nbcuda.device_array((n_slots, width, recs.shape[2] if recorded.size else 0))
-            d_bufs = nbcuda.device_array((n_slots, _CHUNK if recorded.size else 1, width))
-            wi = wind_index[idx]
-            used = np.unique(wi[wi >= 0])
-            if used.size:
-                w = np.ascontiguousarray(wind[used])
-                li = np.where(wi >= 0, np.searchsorted(used, wi), -1).astype(np.int64)
-            else:
-                w = np.zeros((1, 1, 3))
-                li = np.full(m, -1, dtype=np.int64)
-            d_met = nbcuda.device_array((m, MT.NM))
-            d_nrec = nbcuda.device_array(m, dtype=np.int64)
-            d_ring = nbcuda.device_array((2, n_ring, m))
-            blocks = math.ceil(m / THREADS_PER_BLOCK)
-            kernel[blocks, THREADS_PER_BLOCK](
-                nbcuda.to_device(np.ascontiguousarray(P[idx])),
-                nbcuda.to_device(np.ascontiguousarray(C[idx])),
-                nbcuda.to_device(np.ascontiguousarray(R[idx])),
-                nbcuda.to_device(np.ascontiguousarray(y0[idx])),
-                nbcuda.to_device(np.ascontiguousarray(B[idx])),
-                nbcuda.to_device(w), nbcuda.to_device(li),
-                float(dt), int(n_steps), int(ctrl_every), int(rec_every), float(tilt_limit),
-                float(tol), float(steady_last), nbcuda.to_device(local_slot),
-                d_recs, d_bufs, d_met, d_nrec, d_ring,
-            )  # fmt: skip
-            met[idx] = d_met.copy_to_host()
-            n_rec[idx] = d_nrec.copy_to_host()
-            if recorded.size:
-                recs[s[recorded]] = d_recs.copy_to_host()
+            _launch(kernel, nbcuda, rows, steps, tol, steady_last, writes, idx, n_ring, width)
+
+
+def _as_kernel_arguments(bundle: Any) -> Any:
+    """``bundle`` as the kernel should receive it: itself on a GPU (numba-cuda passes a
+    tuple of device arrays field by field); under numba-cuda's simulator, its device
+    arrays wrapped as the simulator wraps a kernel's array arguments (it does not look
+    inside tuples, and its bare device arrays index differently from arrays in a kernel).
+    """
+    from numba.core import config
+
+    if not getattr(config, "ENABLE_CUDASIM", False):
+        return bundle
+    from numba.cuda.simulator.cudadrv.devicearray import (
+        FakeCUDAArray,
+        FakeWithinKernelCUDAArray,
+    )
+
+    return type(bundle)(
+        *(FakeWithinKernelCUDAArray(a) if isinstance(a, FakeCUDAArray) else a for a in bundle)
+    )
+
+
+def _launch(
+    kernel: Any,
+    nbcuda: Any,
+    rows: BatchRows,
+    steps: Steps,
+    tol: float,
+    steady_last: float,
+    writes: BatchWrites,
+    idx: np.ndarray,
+    n_ring: int,
+    width: int,
+) -> None:
+    """One launch of ``kernel`` over the runs ``idx``, its outputs copied into ``writes``."""
+    m = idx.size
+    s = writes.slot[idx]
+    recorded = np.nonzero(s >= 0)[0]
+    local_slot = np.full(m, -1, dtype=np.int64)
+    local_slot[recorded] = np.arange(recorded.size)
+    n_slots = max(recorded.size, 1)
+    d_recs = nbcuda.device_array((n_slots, width, writes.recs.shape[2] if recorded.size else 0))
+    d_bufs = nbcuda.device_array((n_slots, _CHUNK if recorded.size else 1, width))
+    wi = rows.wind_index[idx]
+    used = np.unique(wi[wi >= 0])
+    if used.size:
+        w = np.ascontiguousarray(rows.WIND[used])
+        li = np.where(wi >= 0, np.searchsorted(used, wi), -1).astype(np.int64)
+    else:
+        w = np.zeros((1, 1, 3))
+        li = np.full(m, -1, dtype=np.int64)
+    d_met = nbcuda.device_array((m, MT.NM))
+    d_nrec = nbcuda.device_array(m, dtype=np.int64)
+    d_ring = nbcuda.device_array((2, n_ring, m))
+
+    def dev(a: np.ndarray) -> Any:
+        return nbcuda.to_device(np.ascontiguousarray(a[idx]))
+
+    d_rows = BatchRows(
+        dev(rows.P), dev(rows.C), dev(rows.R), dev(rows.Y0), dev(rows.B),
+        nbcuda.to_device(w), nbcuda.to_device(li),
+    )  # fmt: skip
+    d_writes = BatchWrites(nbcuda.to_device(local_slot), d_recs, d_met, d_nrec)
+    blocks = math.ceil(m / THREADS_PER_BLOCK)
+    d_rows, d_writes = _as_kernel_arguments(d_rows), _as_kernel_arguments(d_writes)
+    kernel[blocks, THREADS_PER_BLOCK](d_rows, steps, tol, steady_last, d_writes, d_bufs, d_ring)
+    writes.met[idx] = d_met.copy_to_host()
+    writes.n_rec[idx] = d_nrec.copy_to_host()
+    if recorded.size:
+        writes.recs[s[recorded]] = d_recs.copy_to_host()

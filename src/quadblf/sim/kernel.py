@@ -37,7 +37,15 @@ from ..model.dynamics import (
     plant_to_paper_state,
 )
 from ..references import reference_kernel
-from ..results.online import measure_nothing, metrics_finish, metrics_row, metrics_start, ring_size
+from ..results.online import (
+    Meter,
+    measure_nothing,
+    metrics_finish,
+    metrics_row,
+    metrics_start,
+    ring_size,
+)
+from .bundles import Held, Outputs, Stages, Steps, Vectors, Work
 
 __all__ = ["run_kernel", "run_kernel_for", "single_loop_for", "run_loop_for", "work_arrays"]
 
@@ -62,15 +70,9 @@ def _record(
     y: np.ndarray,
     yc: np.ndarray,
     nxc: int,
-    u_cmd: np.ndarray,
-    u_app: np.ndarray,
-    w_held: np.ndarray,
+    H: Held,
     mask: int,
-    diag: np.ndarray,
-    lag: bool,
-    b: float,
-    l: float,
-    d: float,
+    P: np.ndarray,
 ) -> None:
     """Write recorded row ``j`` into the row-major chunk buffer ``rec`` (``rec[j, REC_*]``)."""
     rec[j, L.REC_T] = t
@@ -78,7 +80,7 @@ def _record(
         rec[j, L.REC_X + i] = xm[i]
     for i in range(L.NREF):
         rec[j, L.REC_REF + i] = r[i]
-    if lag:
+    if P[L.P_TAU] > 0.0:  # motor lag: the rotor speeds are states
         w1 = y[L.NX + 0]
         w2 = y[L.NX + 1]
         w3 = y[L.NX + 2]
@@ -88,24 +90,24 @@ def _record(
         rec[j, L.REC_W + 2] = w3
         rec[j, L.REC_W + 3] = w4
         ua1, ua2, ua3, ua4 = mix_scalar(
-            w1 * abs(w1), w2 * abs(w2), w3 * abs(w3), w4 * abs(w4), b, l, d
+            w1 * abs(w1), w2 * abs(w2), w3 * abs(w3), w4 * abs(w4), P[L.P_B], P[L.P_L], P[L.P_D]
         )
     else:
         for i in range(4):
-            rec[j, L.REC_W + i] = w_held[i]
-        ua1 = u_app[0]
-        ua2 = u_app[1]
-        ua3 = u_app[2]
-        ua4 = u_app[3]
+            rec[j, L.REC_W + i] = H.w_held[i]
+        ua1 = H.u_app[0]
+        ua2 = H.u_app[1]
+        ua3 = H.u_app[2]
+        ua4 = H.u_app[3]
     for i in range(4):
-        rec[j, L.REC_UCMD + i] = u_cmd[i]
+        rec[j, L.REC_UCMD + i] = H.u_cmd[i]
     rec[j, L.REC_UAPP + 0] = ua1
     rec[j, L.REC_UAPP + 1] = ua2
     rec[j, L.REC_UAPP + 2] = ua3
     rec[j, L.REC_UAPP + 3] = ua4
     rec[j, L.REC_SAT] = mask
     for i in range(L.ND):
-        rec[j, L.REC_DIAG + i] = diag[i]
+        rec[j, L.REC_DIAG + i] = H.diag[i]
     for i in range(nxc):
         rec[j, L.REC_XC + i] = yc[i]
 
@@ -129,49 +131,44 @@ def _stage(
     t: float,
     y: np.ndarray,
     yc: np.ndarray,
-    P: np.ndarray,
-    C: np.ndarray,
-    R: np.ndarray,
-    u_cmd: np.ndarray,
-    u_app: np.ndarray,
-    w_held: np.ndarray,
+    V: Vectors,
+    H: Held,
+    S: Stages,
     with_controller: bool,
     ref_ready: bool,
-    diag: np.ndarray,
     dy: np.ndarray,
     dyc: np.ndarray,
-    xm: np.ndarray,
-    r: np.ndarray,
-    u_scr: np.ndarray,
-    wind: np.ndarray,
-    noise: np.ndarray,
     noisy: bool,
 ) -> None:
     """Derivative of the augmented state at one RK4 stage.
 
     Plant part into ``dy``; with ``with_controller``, the controller-state
-    derivatives into ``dyc`` (the held command ``u_cmd`` and the held
-    commanded attitude in ``diag``, read only). Controllers whose state
+    derivatives into ``dyc`` (the held command ``H.u_cmd`` and the held
+    commanded attitude in ``H.diag``, read only). Controllers whose state
     dynamics depend on the plant (adaptive) also get the reference at ``t``,
-    which is taken as already in ``r`` when ``ref_ready`` (RK4 stages 2 and 3
-    share their time). The wind's drag (``wind``, see
+    which is taken as already in ``S.r`` when ``ref_ready`` (RK4 stages 2 and 3
+    share their time). The wind's drag (``V.wind``, see
     :func:`~quadblf.model.disturbances.add_wind_drag`) acts on the plant; the
     controller sees the stage state plus the measurement noise held since the
-    last sample (``noise``, when ``noisy``).
+    last sample (``H.noise``, when ``noisy``).
     """
-    plant_rhs(y, u_app, w_held, P, dy)
-    add_wind_drag(t, y, P, wind, dy)
+    P = V.P
+    C = V.C
+    plant_rhs(y, H.u_app, H.w_held, P, dy)
+    add_wind_drag(t, y, P, V.wind, dy)
     if with_controller:
         wr = 0.0
+        xm = S.xm
+        r = S.r
         if C[L.C_NEEDS_PLANT] != 0.0:
             if not ref_ready:
-                reference_kernel(R, t, r)
+                reference_kernel(V.R, t, r)
             plant_to_paper_state(y, P, xm)
             if noisy:
                 for i in range(L.NX):
-                    xm[i] += noise[i]
-            wr = _omega_r(y, P, w_held)
-        controller_eval(C, t, xm, yc, r, wr, u_cmd, False, u_scr, dyc, diag)
+                    xm[i] += H.noise[i]
+            wr = _omega_r(y, P, H.w_held)
+        controller_eval(C, t, xm, yc, r, wr, H.u_cmd, False, S.u, dyc, H.diag)
 
 
 @inline_kernel
@@ -181,38 +178,18 @@ def _rk4_step(
     y: np.ndarray,
     yc: np.ndarray,
     nxc: int,
-    P: np.ndarray,
-    C: np.ndarray,
-    R: np.ndarray,
-    u_cmd: np.ndarray,
-    u_app: np.ndarray,
-    w_held: np.ndarray,
+    V: Vectors,
+    H: Held,
+    S: Stages,
     sample: bool,
-    xcdot_s: np.ndarray,
-    diag: np.ndarray,
-    yt: np.ndarray,
-    yct: np.ndarray,
-    k1: np.ndarray,
-    k2: np.ndarray,
-    k3: np.ndarray,
-    k4: np.ndarray,
-    c1: np.ndarray,
-    c2: np.ndarray,
-    c3: np.ndarray,
-    c4: np.ndarray,
-    xm_s: np.ndarray,
-    r_s: np.ndarray,
-    u_scr: np.ndarray,
-    wind: np.ndarray,
-    noise: np.ndarray,
     noisy: bool,
 ) -> int:
     """One RK4 step of the augmented state ``(y, yc)`` from ``t`` to ``t + h``, in place.
 
-    The input ``u_cmd``/``u_app``/``w_held`` is held over the step. At a
+    The input ``H.u_cmd``/``H.u_app``/``H.w_held`` is held over the step. At a
     controller sample (``sample``) the controller-state derivatives of the
-    first stage are ``xcdot_s``, which the law wrote at the sample; otherwise
-    the first stage evaluates them. ``yt`` .. ``u_scr`` are work space. The
+    first stage are ``H.xcdot``, which the law wrote at the sample; otherwise
+    the first stage evaluates them. ``S`` is work space. The
     one step shared by :func:`run_kernel` (single runs and batches) and the
     Gymnasium environments (:mod:`quadblf.envs`).
 
@@ -223,6 +200,16 @@ def _rk4_step(
     """
     hh = 0.5 * h
     h6 = h / 6.0
+    yt = S.yt
+    yct = S.yct
+    k1 = S.k1
+    k2 = S.k2
+    k3 = S.k3
+    k4 = S.k4
+    c1 = S.c1
+    c2 = S.c2
+    c3 = S.c3
+    c4 = S.c4
     # one stage call in a loop, not four inlined copies: a quarter of the stage code
     # for numba and LLVM to compile, per controller
     for st in range(4):
@@ -234,31 +221,10 @@ def _rk4_step(
             ts, yy, yyc, kk, cc = t + hh, yt, yct, k3, c3
         else:
             ts, yy, yyc, kk, cc = t + h, yt, yct, k4, c4
-        _stage(
-            ts,
-            yy,
-            yyc,
-            P,
-            C,
-            R,
-            u_cmd,
-            u_app,
-            w_held,
-            st > 0 or not sample,
-            st == 2,
-            diag,
-            kk,
-            cc,
-            xm_s,
-            r_s,
-            u_scr,
-            wind,
-            noise,
-            noisy,
-        )
+        _stage(ts, yy, yyc, V, H, S, st > 0 or not sample, st == 2, kk, cc, noisy)
         if st == 0 and sample:
             for i in range(nxc):
-                c1[i] = xcdot_s[i]
+                c1[i] = H.xcdot[i]
         f = h if st == 2 else hh
         if st < 3:
             for i in range(L.NXP):
@@ -278,48 +244,27 @@ def _rk4_step(
 
 
 @engine
-def run_kernel(
-    P: np.ndarray,
-    C: np.ndarray,
-    R: np.ndarray,
-    y0: np.ndarray,
-    wind: np.ndarray,
-    dt: float,
-    n_steps: int,
-    ctrl_every: int,
-    rec_every: int,
-    tilt_limit: float,
-    rec: np.ndarray,
-    met: np.ndarray,
-    bounds: np.ndarray,
-    tol: float,
-    steady_last: float,
-) -> tuple:
+def run_kernel(V: Vectors, y0: np.ndarray, steps: Steps, out: Outputs) -> tuple:
     """Integrate one closed-loop run (the one kernel behind single runs and batches).
 
     Parameters
     ----------
-    P, C, R : (NP,), (NC,), (NR,)
-        Plant, controller and reference vectors (``quadblf._layout``).
+    V : Vectors
+        Plant, controller and reference vectors (``quadblf._layout``) and the
+        wind velocity samples (m/s, paper frame) every ``P[P_WDT]`` s, acting
+        through the drag ``P[P_DRAG]``; unused when ``P[P_WDT] = 0``.
     y0 : (NXP + C[C_NXC],)
         Augmented initial state: 16 plant states (12 rigid-body, 4 motor)
         followed by the controller states.
-    wind : (n_w, 3)
-        Wind velocity samples (m/s, paper frame) every ``P[P_WDT]`` s, acting
-        through the drag ``P[P_DRAG]``; unused when ``P[P_WDT] = 0``.
-    dt, n_steps, ctrl_every, rec_every, tilt_limit
+    steps : Steps
         Step (s), number of steps, controller period and record period (in
         steps), tilt limit (rad).
-    rec : (REC_XC + nxc, n_rows)
-        Signal-major record: column ``j`` receives the ``j``-th recorded step
-        (every ``rec_every``-th). ``n_rows = 0``: nothing recorded.
-    met : (NM,) or (0,)
-        Receives the per-run metrics of :mod:`quadblf.results.online`
-        (computed at every step, whatever ``rec_every``); size 0: none.
-    bounds : (12,)
-        Constraint bounds ``[lower (6), upper (6)]`` for the metrics.
-    tol, steady_last : float
-        Convergence tolerance (m) and the final window of the steady U1 (s).
+    out : Outputs
+        The signal-major record (column ``j`` receives the ``j``-th recorded
+        step, every ``rec_every``-th; no columns: nothing recorded), the metric
+        vector of :mod:`quadblf.results.online` (computed at every step,
+        whatever ``rec_every``; size 0: none), the constraint bounds, the
+        convergence tolerance (m) and the final window of the steady U1 (s).
 
     After each step the controller's state constraints are applied (the
     discrete part of the adaptive estimates' projection); the number of
@@ -342,28 +287,8 @@ def run_kernel(
     clips : int
         Total number of controller-state components moved by constraints.
     """
-    W, buf, acc, ring = _work_arrays(rec, met, dt, steady_last)
-    return _run_loop(
-        P,
-        C,
-        R,
-        y0,
-        wind,
-        dt,
-        n_steps,
-        ctrl_every,
-        rec_every,
-        tilt_limit,
-        rec,
-        met,
-        bounds,
-        tol,
-        steady_last,
-        W,
-        buf,
-        acc,
-        ring,
-    )
+    work = _work_arrays(out.rec, out.met, steps.dt, out.steady_last)
+    return _run_loop(V, y0, steps, out, work)
 
 
 # rows of the run's work array (views of one allocation: no reference counting in the loop)
@@ -398,7 +323,7 @@ _W_WIDTH = max(L.NXP, L.NXC_MAX, L.NREF, L.ND)
 _W_ROWS = 25
 
 
-def work_arrays(rec: np.ndarray, met: np.ndarray, dt: float, steady_last: float) -> tuple:
+def work_arrays(rec: np.ndarray, met: np.ndarray, dt: float, steady_last: float) -> Work:
     """The work arrays :func:`_run_loop` takes after the arguments of :func:`run_kernel`.
 
     ``W`` (the loop's state, stages and scratch, one row each), ``buf`` (the
@@ -412,7 +337,7 @@ def work_arrays(rec: np.ndarray, met: np.ndarray, dt: float, steady_last: float)
     buf = np.empty((_CHUNK if record else 1, rec.shape[0]))
     acc = np.zeros(L.NA)
     ring = np.zeros((2, ring_size(steady_last, dt) if measure else 1))
-    return W, buf, acc, ring
+    return Work(W, buf, acc, ring)
 
 
 _work_arrays = engine(work_arrays)
@@ -420,29 +345,61 @@ _work_arrays = engine(work_arrays)
 Python: nothing to compile)."""
 
 
-@loop_kernel
-def _run_loop(
-    P: np.ndarray,
-    C: np.ndarray,
-    R: np.ndarray,
-    y0: np.ndarray,
-    wind: np.ndarray,
-    dt: float,
-    n_steps: int,
-    ctrl_every: int,
-    rec_every: int,
-    tilt_limit: float,
-    rec: np.ndarray,
-    met: np.ndarray,
-    bounds: np.ndarray,
-    tol: float,
-    steady_last: float,
-    W: np.ndarray,
-    buf: np.ndarray,
-    acc: np.ndarray,
-    ring: np.ndarray,
+@inline_kernel
+def _held_and_stages(W: np.ndarray) -> tuple:
+    """The :class:`Held` and :class:`Stages` views of the work array ``W``."""
+    H = Held(
+        W[_W_UCMD, :4], W[_W_UAPP, :4], W[_W_WHELD, :4], W[_W_XCDOT], W[_W_DIAG, : L.ND],
+        W[_W_NOISE, : L.NX],
+    )  # fmt: skip
+    S = Stages(
+        W[_W_YT, : L.NXP], W[_W_YCT], W[_W_K1, : L.NXP], W[_W_K2, : L.NXP], W[_W_K3, : L.NXP],
+        W[_W_K4, : L.NXP], W[_W_C1], W[_W_C2], W[_W_C3], W[_W_C4], W[_W_XMS, : L.NX],
+        W[_W_RS, : L.NREF], W[_W_USCR, :4],
+    )  # fmt: skip
+    return H, S
+
+
+@inline_kernel
+def _sample(
+    V: Vectors, k: int, t: float, y: np.ndarray, yc: np.ndarray, W: np.ndarray, H: Held, noisy: bool
 ) -> tuple:
+    """The controller sample at step ``k``: the law's new command into ``W[_W_UNEW]``.
+
+    The reference and the true paper-form state at ``t`` into ``W[_W_R]``,
+    ``W[_W_XM]``; the law sees the latter plus the measurement noise of step
+    ``k`` (drawn into ``H.noise``) when ``noisy``. Returns the law's
+    ``(code, axis, value)``.
+    """
+    P = V.P
+    xm = W[_W_XM, : L.NX]
+    r = W[_W_R, : L.NREF]
+    reference_kernel(V.R, t, r)
+    plant_to_paper_state(y, P, xm)
+    wr = _omega_r(y, P, H.w_held)
+    xs = xm  # what the controller measures
+    if noisy:
+        xn = W[_W_XN, : L.NX]  # the state the controller sees (with measurement noise)
+        for i in range(L.NX):
+            xn[i] = xm[i]
+        add_measurement_noise(P, k, xn, H.noise)
+        xs = xn
+    # one call site: the law is compiled into the loop once
+    return controller_eval(V.C, t, xs, yc, r, wr, H.u_cmd, True, W[_W_UNEW, :4], H.xcdot, H.diag)
+
+
+@loop_kernel
+def _run_loop(V: Vectors, y0: np.ndarray, steps: Steps, out: Outputs, work: Work) -> tuple:
     """The time loop of :func:`run_kernel`, on preallocated work arrays."""
+    P = V.P
+    C = V.C
+    R = V.R
+    dt = steps.dt
+    n_steps = steps.n_steps
+    tilt_limit = steps.tilt_limit
+    W = work.W
+    buf = work.buf
+    rec = out.rec
     nxc = int(C[L.C_NXC])
     y = W[_W_Y, : L.NXP]
     yc = W[_W_YC]
@@ -450,40 +407,19 @@ def _run_loop(
         y[i] = y0[i]
     for i in range(nxc):
         yc[i] = y0[L.NXP + i]
-    yt = W[_W_YT, : L.NXP]
-    yct = W[_W_YCT]
-    k1 = W[_W_K1, : L.NXP]
-    k2 = W[_W_K2, : L.NXP]
-    k3 = W[_W_K3, : L.NXP]
-    k4 = W[_W_K4, : L.NXP]
-    c1 = W[_W_C1]
-    c2 = W[_W_C2]
-    c3 = W[_W_C3]
-    c4 = W[_W_C4]
+    H, S = _held_and_stages(W)
     xm = W[_W_XM, : L.NX]  # paper-form state at the current step
     r = W[_W_R, : L.NREF]  # reference at the current step
-    xm_s = W[_W_XMS, : L.NX]  # ... and at RK4 stages
-    r_s = W[_W_RS, : L.NREF]
-    u_cmd = W[_W_UCMD, :4]
     u_new = W[_W_UNEW, :4]
-    u_app = W[_W_UAPP, :4]
-    u_scr = W[_W_USCR, :4]
-    w_held = W[_W_WHELD, :4]
-    xcdot_s = W[_W_XCDOT]
-    diag = W[_W_DIAG, : L.ND]
-    xn = W[_W_XN, : L.NX]  # the state the controller sees (with measurement noise)
-    noise = W[_W_NOISE, : L.NX]  # the noise drawn at the last sample
     noisy = noise_active(P)
     record = rec.shape[1] > 0
     n_buf = 0
-    measure = met.shape[0] > 0
+    M = Meter(out.met, work.acc, work.ring, out.bounds, out.tol)
+    measure = out.met.shape[0] > 0
     if measure:
-        metrics_start(met, acc)
+        metrics_start(M)
     blf = C[L.C_V2] != 0.0  # the V2 diagnostic at t = 0 is a metric
     lag = P[L.P_TAU] > 0.0
-    b = P[L.P_B]
-    l = P[L.P_L]
-    d = P[L.P_D]
     mask = 0
     # int(0), not 0: a literal 0 makes numba compile the callees these reach (_flush,
     # metrics_finish) once more, for the literal, before the loop's type is settled
@@ -493,7 +429,6 @@ def _run_loop(
     ev_axis = -1
     ev_val = 0.0
     clips = int(0)  # noqa: UP018
-    h = dt
     to_sample = 0  # steps until the next controller sample
     to_record = 0 if record else -1  # steps until the next recorded row
     for k in range(n_steps + 1):
@@ -506,20 +441,8 @@ def _run_loop(
             break
         sample = to_sample == 0
         if sample:
-            to_sample = ctrl_every
-            reference_kernel(R, t, r)
-            plant_to_paper_state(y, P, xm)
-            wr = _omega_r(y, P, w_held)
-            xs = xm  # what the controller measures
-            if noisy:
-                for i in range(L.NX):
-                    xn[i] = xm[i]
-                add_measurement_noise(P, k, xn, noise)
-                xs = xn
-            # one call site: the law is compiled into the loop once
-            code, axis, value = controller_eval(
-                C, t, xs, yc, r, wr, u_cmd, True, u_new, xcdot_s, diag
-            )
+            to_sample = steps.ctrl_every
+            code, axis, value = _sample(V, k, t, y, yc, W, H, noisy)
             if code == L.CODE_BARRIER:
                 status = L.ST_BARRIER
                 t_event = t
@@ -538,11 +461,11 @@ def _run_loop(
                 ev_val = u_new[bad]
                 break
             for i in range(4):
-                u_cmd[i] = u_new[i]
-            mask = actuate(u_cmd, P, w_held, u_app)
+                H.u_cmd[i] = u_new[i]
+            mask = actuate(H.u_cmd, P, H.w_held, H.u_app)
             if lag and k == 0:
                 for i in range(4):
-                    y[L.NX + i] = w_held[i]
+                    y[L.NX + i] = H.w_held[i]
         to_sample -= 1
         row = to_record == 0
         if (row or measure) and not sample:
@@ -550,12 +473,10 @@ def _run_loop(
             plant_to_paper_state(y, P, xm)
             reference_kernel(R, t, r)
         if measure:
-            metrics_row(met, acc, ring, k, t, xm, r, diag, u_cmd, mask, bounds, tol, blf)
+            metrics_row(M, k, t, xm, r, H.diag, H.u_cmd, mask, blf)
         if row:
-            to_record = rec_every
-            _record(
-                buf, n_buf, t, xm, r, y, yc, nxc, u_cmd, u_app, w_held, mask, diag, lag, b, l, d
-            )
+            to_record = steps.rec_every
+            _record(buf, n_buf, t, xm, r, y, yc, nxc, H, mask, P)
             n_buf += 1
             if n_buf == _CHUNK:
                 _flush(buf, n_buf, rec, n_rec)
@@ -564,13 +485,10 @@ def _run_loop(
         to_record -= 1
         if k == n_steps:
             break
-        bad = _rk4_step(
-            t, h, y, yc, nxc, P, C, R, u_cmd, u_app, w_held, sample, xcdot_s, diag,
-            yt, yct, k1, k2, k3, k4, c1, c2, c3, c4, xm_s, r_s, u_scr, wind, noise, noisy,
-        )  # fmt: skip
+        bad = _rk4_step(t, dt, y, yc, nxc, V, H, S, sample, noisy)
         if bad >= 0:
             status = L.ST_NONFINITE
-            t_event = t + h
+            t_event = t + dt
             ev_axis = bad
             ev_val = y[bad] if bad < L.NXP else yc[bad - L.NXP]
             break
@@ -579,7 +497,7 @@ def _run_loop(
         _flush(buf, n_buf, rec, n_rec)
         n_rec += n_buf
     if measure:
-        metrics_finish(met, acc, ring, dt, steady_last, status, t_event, ev_axis, ev_val, clips)
+        metrics_finish(M, dt, out.steady_last, status, t_event, ev_axis, ev_val, clips)
     return status, n_rec, t_event, ev_axis, ev_val, clips
 
 
@@ -603,7 +521,7 @@ def _measuring_copies(kernels: Kernels) -> dict[str, Any]:
     """The loop and :func:`run_kernel` bound to a controller, with the online metrics."""
     return _copies(
         kernels.tag,
-        ("_stage", "_rk4_step", "_run_loop", "run_kernel"),
+        ("_stage", "_rk4_step", "_sample", "_run_loop", "run_kernel"),
         {
             "controller_eval": kernels.eval,
             "controller_constrain": kernels.constrain,
@@ -636,7 +554,7 @@ def single_loop_for(kernels: Kernels) -> Any:
     """
     return _copies(
         single_run_tag(kernels.tag),
-        ("_stage", "_rk4_step", "_run_loop"),
+        ("_stage", "_rk4_step", "_sample", "_run_loop"),
         {
             "controller_eval": kernels.eval,
             "controller_constrain": kernels.constrain,

@@ -41,6 +41,7 @@ from ..model.parameters import MAMBO, VehicleParams
 from ..references import PaperTrajectory, Reference
 from ..references import check_registered as check_reference
 from ..results.result import SimResult, from_record
+from .bundles import Outputs, Vectors, steps_of
 from .kernel import single_loop_for, work_arrays
 from .settings import SimSettings
 
@@ -199,7 +200,6 @@ def simulate(
     R = reference.pack()
     y0 = _initial_vector(controller, reference, vehicle, P, x0)
     nxc = y0.size - L.NXP
-    n_steps = settings.n_steps
     n_rec_max = check_record_size(controller, settings, max_record_bytes)
     # signal-major: each recorded signal is one contiguous row, handed out as a view
     rec = np.empty((L.REC_XC + nxc, n_rec_max))
@@ -209,22 +209,11 @@ def simulate(
     work = work_arrays(rec, _NO_METRICS, settings.dt, 0.0)
     tic = time.perf_counter()
     code, n_rec, t_event, axis, value, clips = loop(
-        P,
-        C,
-        R,
+        Vectors(P, C, R, W),
         y0,
-        W,
-        settings.dt,
-        n_steps,
-        settings.control_every,
-        settings.record_every,
-        settings.tilt_limit,
-        rec,
-        _NO_METRICS,
-        _NO_BOUNDS,
-        0.0,
-        0.0,
-        *work,
+        steps_of(settings),
+        Outputs(rec, _NO_METRICS, _NO_BOUNDS, 0.0, 0.0),
+        work,
     )
     wall = time.perf_counter() - tic
     return from_record(

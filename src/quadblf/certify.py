@@ -53,6 +53,7 @@ from .control.blf import BLF
 from .errors import ConfigError, check_int, check_range
 from .model.constraints import Constraints
 from .model.parameters import MAMBO
+from .results.status import Status
 
 if TYPE_CHECKING:  # pragma: no cover
     from matplotlib.figure import Figure
@@ -625,7 +626,7 @@ def _metrics(
         rows.iloc[fly] = flown.to_numpy()
     for j in np.nonzero(tilted)[0]:
         row = _refused("phi" if abs(x0[j, 0]) >= sweep.settings.tilt_limit else "theta")
-        row["status"] = "tilt_limit"
+        row["status"] = Status.TILT_LIMIT.value
         rows.loc[int(j), list(METRIC_COLUMNS)] = [row[c] for c in METRIC_COLUMNS]
     return rows.infer_objects()
 
@@ -640,9 +641,9 @@ def _outcomes(df: pd.DataFrame) -> None:
     leaving, and the conservative figures count it as well.
     """
     status = df["status"].astype(str)
-    left = (df["violations"].fillna(0) > 0) | (status == "barrier_left")
-    refused = status == "refused_start"
-    ended = ~left & ~refused & (status != "completed")
+    left = (df["violations"].fillna(0) > 0) | (status == Status.BARRIER_LEFT.value)
+    refused = status == Status.REFUSED_START.value
+    ended = ~left & ~refused & (status != Status.COMPLETED.value)
     df["left"] = left
     df["outcome"] = np.select([refused, left, ended], ["refused", "left", "ended"], "kept")
     ratios = df[[f"peak_ratio_{a}" for a in AXES]].to_numpy(dtype=float)

@@ -20,6 +20,7 @@ from matplotlib.ticker import LogFormatterSciNotation, NullLocator
 from ._names import AXES
 from .model.constraints import PAPER_CONSTRAINTS, Constraints, bound_fraction
 from .results.result import SimResult
+from .results.status import Status
 
 __all__ = [
     "plot_positions",
@@ -138,7 +139,7 @@ def series_styles(names: Sequence[str]) -> dict[str, tuple[str, str]]:
 
 def _title(fig: Figure, title: str | None, result: SimResult) -> None:
     text = title or ""
-    if result.status.value != "completed":
+    if result.status is not Status.COMPLETED:
         text += ("\n" if text else "") + f"ended: {result.message}"
     if text:
         fig.suptitle(text, fontsize=10)
@@ -482,7 +483,7 @@ FRACTION_FLOOR = 1e-6
 
 def _mark_event(axes, result: SimResult) -> None:
     """A vertical line where a run that did not complete stopped, labelled with its cause."""
-    if result.status.value == "completed":
+    if result.status is Status.COMPLETED:
         return
     t = result.t_end
     for ax in np.ravel(axes):

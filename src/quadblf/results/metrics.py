@@ -15,6 +15,7 @@ import numpy as np
 from .._names import ANGLE_AXES, AXES
 from ..errors import ConfigError
 from ..model.constraints import PAPER_CONSTRAINTS, Constraints, constraint_violations, prop1_bound
+from .status import Status, Tracking
 from .table import AXIS, METRICS
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -181,7 +182,9 @@ TRACKING_WINDOW = 0.2
 """The tracking verdict looks at the last fifth of the run."""
 DIVERGED_ERROR = 2.0
 """A position error above this (m, any axis, any time) is a diverged run."""
-TRACKING_VERDICTS = ("converged", "not_converged", "diverged")
+TRACKING_VERDICTS = tuple(v.value for v in Tracking)
+"""The values of :class:`~quadblf.results.status.Tracking`, in its order."""
+_ENDED_DIVERGED = (Status.NONFINITE.value, Status.TILT_LIMIT.value)
 
 
 def tracking_verdict(
@@ -213,12 +216,16 @@ def tracking_verdict(
     max_position_error : float
         Largest |x|, |y| or |z| tracking error over the run (m).
     """
-    if status in ("non_finite", "tilt_limit") or not max_position_error <= DIVERGED_ERROR:
-        return "diverged"
+    if status in _ENDED_DIVERGED or not max_position_error <= DIVERGED_ERROR:
+        return Tracking.DIVERGED.value
     ct = convergence_time
-    if status == "completed" and ct is not None and ct <= (1.0 - TRACKING_WINDOW) * t_end:
-        return "converged"
-    return "not_converged"
+    if (
+        status == Status.COMPLETED.value
+        and ct is not None
+        and ct <= (1.0 - TRACKING_WINDOW) * t_end
+    ):
+        return Tracking.CONVERGED.value
+    return Tracking.NOT_CONVERGED.value
 
 
 def summary(
@@ -254,7 +261,7 @@ def summary(
             "t_end": result.t_end,
             "event": result.event,
             "samples": 0,
-            "tracking": "diverged",
+            "tracking": Tracking.DIVERGED.value,
         }
     ct = convergence_time(result, tol=tol)
     mx = max_abs_error(result)

@@ -1,7 +1,9 @@
 """How a run ended: the status codes of the kernels, their names and messages.
 
 Defined once for single runs (:func:`quadblf.simulate`) and batches
-(:func:`quadblf.simulate_batch`, sweeps).
+(:func:`quadblf.simulate_batch`, sweeps, certify), with the tracking verdict
+of a run (:class:`Tracking`). Where a status is stored as text (``metrics.json``,
+CSV, Parquet) it is the member's ``value``.
 """
 
 from __future__ import annotations
@@ -11,7 +13,7 @@ from enum import Enum
 from .. import _layout as L
 from .._names import AXES, STATE_NAMES
 
-__all__ = ["Status", "STATUS_OF_CODE", "event_quantity", "status_message"]
+__all__ = ["Status", "Tracking", "STATUS_OF_CODE", "event_quantity", "status_message"]
 
 
 class Status(Enum):
@@ -25,6 +27,20 @@ class Status(Enum):
     """|phi| or |theta| reached the tilt limit (eq. 45 and U1 singular near pi/2)."""
     BARRIER_LEFT = "barrier_left"
     """A barrier controller's tracking error reached its barrier."""
+    REFUSED_START = "refused_start"
+    """Never flown: a sweep's or certify's BLF start lay outside a barrier (no kernel
+    code; a single run raises ``ConfigError`` for such a start instead)."""
+
+
+class Tracking(Enum):
+    """Whether a run tracked its reference (:func:`quadblf.results.metrics.tracking_verdict`)."""
+
+    CONVERGED = "converged"
+    """Completed, and the position error stayed within tolerance over the last fifth."""
+    NOT_CONVERGED = "not_converged"
+    """Anything else short of diverging (still off its reference, or left a barrier)."""
+    DIVERGED = "diverged"
+    """Ended non-finite or at the tilt limit, or a position error passed 2 m."""
 
 
 STATUS_OF_CODE = {

@@ -22,6 +22,7 @@ from ..errors import ConfigError
 from ..model.disturbances import WIND_DT, wind_series
 from ..model.dynamics import PlantSettings
 from ..model.parameters import MAMBO
+from ..results.status import Status
 from ..results.table import missing_row, summary_row, sweep_columns
 from ..sim.batch import BatchInputs, Run, pack_runs, simulate_arrays
 from .spec import ControllerEntry, SweepSpec
@@ -40,7 +41,7 @@ def _row(s: dict[str, Any]) -> dict[str, Any]:
 
 def _refused(axis: str) -> dict[str, Any]:
     """A BLF run whose initial error lies outside a barrier: refused, recorded as such."""
-    return missing_row(AXES, status="refused_start", t_end=0.0, event_quantity=axis)
+    return missing_row(AXES, status=Status.REFUSED_START.value, t_end=0.0, event_quantity=axis)
 
 
 def _plant(spec: SweepSpec, draw: dict[str, Any]) -> PlantSettings:

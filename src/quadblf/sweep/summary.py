@@ -12,6 +12,7 @@ from matplotlib.figure import Figure
 from scipy import stats
 
 from ..plots import series_styles
+from ..results.status import Status
 
 __all__ = [
     "summarize",
@@ -65,7 +66,7 @@ def summarize(table: pd.DataFrame, *, level: float = 0.95) -> dict[str, Any]:
     }
     wide = {c: table[table["controller"] == c].set_index("run").sort_index() for c in controllers}
     for c, df in wide.items():
-        ok = df["status"] == "completed"
+        ok = df["status"] == Status.COMPLETED.value
         entry: dict[str, Any] = {
             "runs": int(len(df)),
             "success_rate": float(ok.mean()),
@@ -84,9 +85,11 @@ def summarize(table: pd.DataFrame, *, level: float = 0.95) -> dict[str, Any]:
         out["per_controller"][c] = entry
     for a, b in combinations(controllers, 2):
         A, B = wide[a], wide[b]
-        both = (A["status"] == "completed") & (B["status"] == "completed")
+        both = (A["status"] == Status.COMPLETED.value) & (B["status"] == Status.COMPLETED.value)
         pair: dict[str, Any] = {"a": a, "b": b, "n_both_completed": int(both.sum()), "metrics": {}}
-        s = (A["status"] == "completed").astype(float) - (B["status"] == "completed").astype(float)
+        s = (A["status"] == Status.COMPLETED.value).astype(float) - (
+            B["status"] == Status.COMPLETED.value
+        ).astype(float)
         mean, lo, hi = _ci(s.to_numpy())
         pair["success_rate"] = {"mean_diff": mean, "ci_low": lo, "ci_high": hi}
         for m in METRICS:
@@ -156,7 +159,7 @@ def plot_rmse_distributions(table: pd.DataFrame) -> Figure:
     axes = fig.subplots(1, 3)
     for ax, axis in zip(axes, ("x", "y", "z"), strict=True):
         data = [
-            table[(table["controller"] == c) & (table["status"] == "completed")][
+            table[(table["controller"] == c) & (table["status"] == Status.COMPLETED.value)][
                 f"rmse_{axis}"
             ].dropna()
             for c in controllers
@@ -218,7 +221,7 @@ def _sampled_columns(table: pd.DataFrame) -> list[str]:
 
 
 def _bad(table: pd.DataFrame) -> pd.Series:
-    return (table["violations"] > 0) | (table["status"] != "completed")
+    return (table["violations"] > 0) | (table["status"] != Status.COMPLETED.value)
 
 
 def influential_columns(table: pd.DataFrame, n: int = 2) -> list[str]:
@@ -295,12 +298,12 @@ def plot_failure_map(
     fig = Figure(figsize=(4.0 * len(controllers), 3.8), layout="constrained")
     axes = np.atleast_1d(fig.subplots(1, len(controllers), sharex=True, sharey=True))
     styles = {
-        "completed": ("tab:green", ".", 6),
+        Status.COMPLETED.value: ("tab:green", ".", 6),
         "violated": ("tab:orange", "o", 8),
-        "barrier_left": ("tab:red", "x", 14),
-        "tilt_limit": ("tab:purple", "^", 14),
-        "non_finite": ("k", "s", 14),
-        "refused_start": ("tab:gray", "d", 14),
+        Status.BARRIER_LEFT.value: ("tab:red", "x", 14),
+        Status.TILT_LIMIT.value: ("tab:purple", "^", 14),
+        Status.NONFINITE.value: ("k", "s", 14),
+        Status.REFUSED_START.value: ("tab:gray", "d", 14),
     }
     for ax, c in zip(axes, controllers, strict=True):
         df = table[table["controller"] == c].head(max_points)
@@ -310,8 +313,8 @@ def plot_failure_map(
         xs = df[x].to_numpy()
         ys = df[y].to_numpy() if y else np.zeros(len(df))
         outcome = np.where(
-            df["status"] == "completed",
-            np.where(df["violations"] > 0, "violated", "completed"),
+            df["status"] == Status.COMPLETED.value,
+            np.where(df["violations"] > 0, "violated", Status.COMPLETED.value),
             df["status"],
         )
         for name, (color, marker, size) in styles.items():

@@ -35,6 +35,7 @@ import pandas as pd
 
 from .._names import TABLE_AXES
 from ..control import Controller
+from ..results.status import Status
 from ..sweep.batch_runs import chunk_winds, metrics_for_scenarios
 from ..sweep.run import draw_run
 from ..sweep.spec import SweepSpec
@@ -72,7 +73,7 @@ def feasible(runs: pd.DataFrame) -> np.ndarray:
     """True for a run that completed without violating a bound."""
     status = runs["status"].to_numpy()
     viol = runs["violations"].to_numpy(dtype=float)
-    return (status == "completed") & (viol == 0)
+    return (status == Status.COMPLETED.value) & (viol == 0)
 
 
 def statistic(values: np.ndarray, objective: Objective) -> float:
@@ -201,7 +202,7 @@ def summary_row(ev: Evaluation, c: int) -> dict[str, Any]:
     return {
         "runs": int(m.sum()),
         "infeasible": int(ev.n_infeasible[c]),
-        "barrier_left": int((r["status"] == "barrier_left").sum()),
+        "barrier_left": int((r["status"] == Status.BARRIER_LEFT.value).sum()),
         "violations": int(r["violations"].fillna(0).sum()),
         "score": float(ev.score[c]),
         "objective": float(ev.value[c]),

@@ -27,6 +27,7 @@ from typing import Any
 from ._text import format_table
 from .errors import ConfigError, OutputFolderError, escape
 from .files import check_output_dir
+from .results.status import Status, Tracking
 
 __all__ = ["main", "format_table", "EXIT_RUN_FAILED"]
 
@@ -51,7 +52,7 @@ def _summary_text(metrics: dict[str, Any], name: str, gains: str = "") -> str:
             ("psi", "deg"),
         )
     ]
-    completed = metrics["status"] == "completed"
+    completed = metrics["status"] == Status.COMPLETED.value
     u1 = f"U1 commanded {metrics.get('u1_min', nan):.4g} to {metrics.get('u1_peak', nan):.4g} N"
     if "u1_applied_min" in metrics and metrics.get("saturation_fraction", 0) > 0:
         u1 += (
@@ -128,7 +129,10 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     suffix = "parquet" if args.timeseries == "compact" else args.timeseries
     files = [] if args.timeseries == "none" else [str(out / f"timeseries.{suffix}")]
     print(f"wrote {' and '.join([*files, str(out / 'metrics.json')])}")
-    failed = metrics["status"] != "completed" or metrics.get("tracking") == "diverged"
+    failed = (
+        metrics["status"] != Status.COMPLETED.value
+        or metrics.get("tracking") == Tracking.DIVERGED.value
+    )
     return EXIT_RUN_FAILED if failed else 0
 
 

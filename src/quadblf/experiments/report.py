@@ -209,7 +209,8 @@ def _table_ii_wide(rows: list[dict[str, Any]], variant: str) -> tuple[list[str],
         if not sel:
             continue
         row: list[Any] = [
-            NAMES[c] + ("" if sel["x"]["status"] == "completed" else f" ({sel['x']['status']})")
+            NAMES[c]
+            + ("" if sel["x"]["status"] == Status.COMPLETED.value else f" ({sel['x']['status']})")
         ]
         for a in AXES:
             row += [sel[a]["ours"], sel[a]["paper"], sel[a]["ratio"]]
@@ -1005,7 +1006,7 @@ def _html_table_ii(rows: list[dict[str, Any]], variant: str) -> str:
     sub = []
     for c in ctrls:
         status = sel[(c, AXES[0])]["status"]
-        extra = "" if status == "completed" else f" ({html.escape(status)})"
+        extra = "" if status == Status.COMPLETED.value else f" ({html.escape(status)})"
         top.append(f'<th colspan="3" class="group">{html.escape(NAMES[c])}{extra}</th>')
         sub += ["<th>ours</th>", "<th>paper</th>", '<th title="ours / paper">ratio</th>']
     body = []

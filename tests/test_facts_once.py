@@ -11,6 +11,8 @@ from __future__ import annotations
 import ast
 from pathlib import Path
 
+import pytest
+
 from quadblf.results.status import Status, Tracking
 
 SRC = Path(__file__).resolve().parents[1] / "src" / "quadblf"
@@ -57,3 +59,85 @@ def test_statuses_written_by_sweeps_are_members():
 
     assert Status(_refused("x")["status"]) is Status.REFUSED_START
     assert Status.REFUSED_START.value == "refused_start"  # the stored text is unchanged
+
+
+# ---------------------------------------------------------------------------
+# controller labels, colours and the paper's controllers: from the classes
+# ---------------------------------------------------------------------------
+
+
+def test_every_registered_controller_has_a_label_and_its_own_colour():
+    from quadblf.control import registry
+
+    names = registry.names()
+    assert len(names) >= 6
+    for n in names:
+        assert registry.label(n), n
+        assert registry.colour(n), n
+    colours = [registry.colour(n) for n in names]
+    assert len(set(colours)) == len(colours), colours
+
+
+def test_paper_controllers_are_those_whose_law_cites_a_paper_section():
+    """The paper's controllers (the paper study's, a sweep's default) in section order,
+    checked against the section each class's ``reference`` text cites."""
+    import re
+
+    from quadblf.control import registry
+    from quadblf.experiments.paper import CONTROLLER_ORDER
+    from quadblf.sweep.spec import parse_sweep
+
+    cited = {}
+    for n in registry.names():
+        m = re.match(r"paper section (\d+)", registry.get(n).reference)
+        if m:
+            cited[n] = int(m.group(1))
+    assert cited == {"backstepping": 4, "adaptive": 5, "blf": 6}
+    order = tuple(sorted(cited, key=cited.__getitem__))
+    assert registry.paper_controllers() == order
+    assert CONTROLLER_ORDER == order
+    spec = parse_sweep({"sweep": {"runs": 1}})
+    assert tuple(e.name for e in spec.controllers) == order
+
+
+@pytest.fixture(scope="module")
+def short_run():
+    from quadblf import Backstepping, SimSettings, simulate
+
+    return simulate(Backstepping(), settings=SimSettings(duration=0.05))
+
+
+def _legend(fig) -> dict[str, str]:
+    """Legend text -> the colour of its line, as drawn."""
+    from matplotlib.colors import to_hex
+
+    leg = fig.axes[0].get_legend()
+    return {
+        t.get_text(): to_hex(h.get_color())
+        for t, h in zip(leg.get_texts(), leg.legend_handles, strict=True)
+    }
+
+
+def test_figures_and_the_report_name_and_colour_controllers_as_their_classes_say(
+    short_run, monkeypatch
+):
+    """Change a class's label and colour: the legend and the report follow (a copy
+    kept in plots or report would not)."""
+    from matplotlib.colors import to_hex
+
+    from quadblf.control import BLF, registry
+    from quadblf.experiments import report
+    from quadblf.plots import plot_compare_errors
+
+    names = registry.names()
+    drawn = _legend(plot_compare_errors(dict.fromkeys(names, short_run)))
+    assert drawn == {(registry.get(n).label or n): to_hex(registry.get(n).colour) for n in names}
+    assert drawn["BLF"] == to_hex("tab:green")  # the paper figures' colour, kept
+
+    monkeypatch.setattr(BLF, "label", "Barrier Lyapunov")
+    monkeypatch.setattr(BLF, "colour", "tab:cyan")
+    drawn = _legend(plot_compare_errors({"blf": short_run, "my run": short_run}))
+    assert drawn["Barrier Lyapunov"] == to_hex("tab:cyan")
+    assert "my run" in drawn  # a name no controller has is shown as it is
+    assert report._label("blf") == "Barrier Lyapunov"
+    assert report._label("blf (mambo)") == "blf (mambo)"

@@ -7,10 +7,9 @@ import pytest
 from matplotlib.colors import to_rgba
 
 from quadblf import BLF, Adaptive, Backstepping, PlantSettings, SimSettings, simulate
+from quadblf.control import registry
 from quadblf.model.constraints import Constraints, bound_fraction, constraint_violations
 from quadblf.plots import (
-    COLORS,
-    LABELS,
     plot_attitude_errors,
     plot_compare_margins,
     plot_controls,
@@ -46,7 +45,7 @@ def test_series_styles_are_distinct_for_any_number_and_keep_the_paper_colours():
     six = ["backstepping", "adaptive", "blf", "pid", "se3", "lqr"]
     st = series_styles(six)
     assert len(set(st.values())) == 6
-    assert all(st[c][0] == COLORS[c] for c in ("backstepping", "adaptive", "blf"))
+    assert all(st[c][0] == registry.get(c).colour for c in ("backstepping", "adaptive", "blf"))
     many = [f"s{i}" for i in range(33)]
     assert len(set(series_styles(many).values())) == 33
 
@@ -92,7 +91,7 @@ def test_error_panels_scale_to_the_error_and_show_the_fraction_of_the_bound(nomi
 def test_margins_of_six_controllers_use_six_styles(nominal):
     results = {n: nominal for n in ("backstepping", "adaptive", "blf", "pid", "se3", "lqr")}
     fig = plot_compare_margins(results)
-    labels = {LABELS.get(n, n) for n in results}
+    labels = {registry.label(n) for n in results}
     styles = {_style(ln) for ln in fig.axes[0].lines if ln.get_label() in labels}
     assert len(styles) == 6
     assert len(fig.axes[0].get_legend().get_texts()) == 6 + 1  # six runs and the bound

@@ -18,6 +18,7 @@ from matplotlib.lines import Line2D
 from matplotlib.ticker import LogFormatterSciNotation, NullLocator
 
 from ._names import AXES
+from .control import registry
 from .model.constraints import PAPER_CONSTRAINTS, Constraints, bound_fraction
 from .results.result import SimResult
 from .results.status import Status
@@ -35,10 +36,9 @@ __all__ = [
     "plot_run_failure",
     "series_styles",
     "bound_fraction",
-    "COLORS",
+    "PALETTE",
 ]
 
-COLORS = {"backstepping": "tab:blue", "adaptive": "tab:orange", "blf": "tab:green"}
 PALETTE = (
     "tab:blue",
     "tab:orange",
@@ -52,7 +52,6 @@ PALETTE = (
     "tab:cyan",
 )
 LINESTYLES = ("-", "--", "-.", ":")
-LABELS = {"backstepping": "backstepping", "adaptive": "adaptive", "blf": "BLF"}
 AXIS_LABELS = {
     "x": "x (m)",
     "y": "y (m)",
@@ -102,8 +101,9 @@ def _fig(
 def series_styles(names: Sequence[str]) -> dict[str, tuple[str, str]]:
     """A distinct ``(colour, linestyle)`` for each of any number of series.
 
-    The paper's controllers keep their :data:`COLORS`; every other series takes
-    the next colour of :data:`PALETTE` not yet used, and after ten series the
+    A series named after a registered controller keeps the colour its class
+    declares (``colour``, :func:`quadblf.control.registry.colour`); every other
+    series takes the next colour of :data:`PALETTE` not yet used, and after ten series the
     colours repeat with the next line style of :data:`LINESTYLES`, so no two
     series look alike.
 
@@ -120,8 +120,9 @@ def series_styles(names: Sequence[str]) -> dict[str, tuple[str, str]]:
     out: dict[str, tuple[str, str]] = {}
     used: set[tuple[str, str]] = set()
     for n in names:
-        if n in COLORS and (COLORS[n], "-") not in used:
-            out[n] = (COLORS[n], "-")
+        c = registry.colour(n)
+        if c is not None and (c, "-") not in used:
+            out[n] = (c, "-")
             used.add(out[n])
     k = 0
     for n in names:
@@ -572,7 +573,7 @@ def _each(results: Mapping[str, SimResult]):
     styles = series_styles(list(results))
     for name, r in results.items():
         color, ls = styles[name]
-        yield name, r, color, ls, LABELS.get(name, name)
+        yield name, r, color, ls, registry.label(name)
 
 
 def plot_compare_errors(

@@ -403,6 +403,9 @@ class Adaptive(Controller):
     states_need_plant = True
     extra_states = tuple(f"{n}_hat" for n in PARAMETER_NAMES)
     reference = "paper section 5, corrected as in docs/adaptive.md"
+    label = "adaptive"
+    colour = "tab:orange"
+    paper_section = 5
     presets = {
         "paper": AdaptiveGains(),
         "mambo": MAMBO_LIMITS_GAINS,

@@ -192,6 +192,9 @@ class Backstepping(Controller):
     kind = 0
     law = staticmethod(backstepping_eval)
     reference = "paper section 4; x/y laws: docs/design.md"
+    label = "backstepping"
+    colour = "tab:blue"
+    paper_section = 4
     presets = {
         "paper": BacksteppingGains(),
         "tuned": tuned_preset("backstepping", BacksteppingGains),  # docs/tuning.md

@@ -187,6 +187,15 @@ class Controller(ABC):
     ``presets``, ``default_preset``
         Named gain sets of its gains type, and the one a run uses when none is
         chosen (None: the gains type's defaults).
+    ``label``, ``colour``
+        How figures, tables and reports show it: its display name (empty: the
+        registry name) and a Matplotlib colour (None: the next free one of
+        :data:`quadblf.plots.PALETTE`). Read through
+        :func:`quadblf.control.registry.label` and ``registry.colour``.
+    ``paper_section``
+        The section of Khadhraoui, Zouaoui & Saad (2023) that gives the law
+        (4, 5, 6), None for a baseline: the paper study runs, in section order,
+        the controllers that declare one (:func:`quadblf.control.registry.paper_controllers`).
     a ``gains`` field
         With a default; its type (a :class:`Gains` subclass) is the
         controller's gains type.
@@ -215,6 +224,12 @@ class Controller(ABC):
     default_preset: ClassVar[str | None] = None
     reference: ClassVar[str] = ""
     """Where the law comes from (paper, section), for the docs' controller table."""
+    label: ClassVar[str] = ""
+    """Display name in figures and tables; empty: the registry ``name``."""
+    colour: ClassVar[str | None] = None
+    """Matplotlib colour of its series; None: the next free palette colour."""
+    paper_section: ClassVar[int | None] = None
+    """Section of the paper that gives the law (4, 5, 6); None for a baseline."""
     positive_slots: ClassVar[slice | None] = None
     """Slots of ``C`` that must be positive (its gains), checked in stacked batch inputs."""
 

@@ -316,6 +316,9 @@ class BLF(Controller):
     kind = 2
     law = staticmethod(blf_eval)
     reference = "paper section 6; asymmetric barriers: Tee, Ge & Tay, Automatica 2009"
+    label = "BLF"
+    colour = "tab:green"
+    paper_section = 6
     presets = {
         "paper": BLFGains(),
         "mambo": BLF_MAMBO_GAINS,

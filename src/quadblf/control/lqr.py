@@ -293,6 +293,7 @@ class LQR(Controller):
     law = staticmethod(lqr_eval)
     uses_command_filter = False
     reference = "LQR about hover on eq. (4) via python-control (docs/baselines/lqr.md)"
+    colour = "tab:brown"
     presets = {
         "mambo": MAMBO_LQR_GAINS,
         "tuned": tuned_preset("lqr", LQRGains),  # docs/tuning.md

@@ -340,6 +340,7 @@ class PID(Controller):
     uses_command_filter = False
     extra_states = PID_STATE_NAMES
     reference = "MathWorks Parrot Minidrone flight controller structure (docs/baselines/pid.md)"
+    colour = "tab:red"
     presets = {
         "mambo": MAMBO_PID_GAINS,
         "tuned": tuned_preset("pid", PIDGains),  # docs/tuning.md

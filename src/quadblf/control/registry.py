@@ -38,6 +38,9 @@ __all__ = [
     "check_registered",
     "preset_gains",
     "make",
+    "label",
+    "colour",
+    "paper_controllers",
     "REGISTERED",
     "USER_KIND_BASE",
 ]
@@ -99,6 +102,13 @@ def register(cls: type[Controller]) -> type[Controller]:
                 f"a {what} no other controller has "
                 f"({other.__module__}.{other.__qualname__} has it)",
             )
+    if not isinstance(cls.label, str):
+        raise ConfigError(f"{name}.label", cls.label, "a display name (str; empty: the name)")
+    if cls.colour is not None and (not isinstance(cls.colour, str) or not cls.colour):
+        raise ConfigError(f"{name}.colour", cls.colour, "a Matplotlib colour name or None")
+    section = cls.paper_section
+    if section is not None and (not isinstance(section, int) or isinstance(section, bool)):
+        raise ConfigError(f"{name}.paper_section", section, "a section number (int) or None")
     gains_type = cls.gains_class()
     if not issubclass(gains_type, Gains):
         raise ConfigError(f"{cls.__qualname__}.gains", gains_type, "a quadblf.control.Gains type")
@@ -201,6 +211,28 @@ def make(name: Any, preset: Any = None, **settings: Any) -> Controller:
     cls = get(name) if not isinstance(name, type) else name
     kwargs: dict[str, Any] = {"gains": preset_gains(cls, preset), **settings}
     return cls(**kwargs)
+
+
+def label(name: str) -> str:
+    """How figures and tables name the series ``name``: its controller's ``label``
+    (the registry name if it declares none), or ``name`` itself when no controller
+    is registered under it (a sweep entry's own name, ``"blf (mambo)"``)."""
+    cls = _BY_NAME.get(name)
+    return (cls.label or cls.name) if cls is not None else name
+
+
+def colour(name: str) -> str | None:
+    """The Matplotlib colour its controller declares for the series ``name``; None when
+    it declares none or no controller is registered under ``name``."""
+    cls = _BY_NAME.get(name)
+    return cls.colour if cls is not None else None
+
+
+def paper_controllers() -> tuple[str, ...]:
+    """The paper's controllers, in the order of its sections (each class's
+    ``paper_section``): ``("backstepping", "adaptive", "blf")``."""
+    found = [(c.paper_section, n) for n, c in _BY_NAME.items() if c.paper_section is not None]
+    return tuple(n for _, n in sorted(found))
 
 
 def check_registered(controller: Any, *, field: str = "controller") -> type[Controller]:

@@ -513,6 +513,7 @@ class SE3(Controller):
     kind = 4
     law = staticmethod(se3_eval)
     reference = "Lee, Leok & McClamroch, CDC 2010 (as RotorPy SE3Control, Crazyflie Mellinger)"
+    colour = "tab:purple"
     states_need_plant = False
     uses_command_filter = False
     extra_states = ()

@@ -386,7 +386,7 @@ def _sweep_table(
 
 def _controllers(data: dict[str, Any]) -> tuple[ControllerEntry, ...]:
     """``controllers = [...]``: distinct entries."""
-    ctrl_list = data.get("controllers", ["backstepping", "adaptive", "blf"])
+    ctrl_list = data.get("controllers", list(registry.paper_controllers()))
     if not isinstance(ctrl_list, list) or not ctrl_list:
         raise ConfigError("controllers", ctrl_list, "a non-empty list of controllers")
     controllers = tuple(_controller(i, c) for i, c in enumerate(ctrl_list))

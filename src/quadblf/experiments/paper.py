@@ -82,7 +82,7 @@ __all__ = [
 ]
 
 VARIANTS = ("paper", "mambo")
-CONTROLLER_ORDER = ("backstepping", "adaptive", "blf")
+CONTROLLER_ORDER = registry.paper_controllers()  # backstepping, adaptive, blf
 AXES = TABLE_AXES  # the order of the tables
 UNITS = {"x": "m", "y": "m", "z": "m", "phi": "deg", "theta": "deg", "psi": "deg"}
 

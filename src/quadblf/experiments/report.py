@@ -32,6 +32,7 @@ from matplotlib.figure import Figure
 
 from .. import plots
 from .._compile.warmup import _cores
+from ..control import registry
 from ..control.adaptive import PARAMETER_NAMES, true_parameters
 from ..errors import check_int
 from ..files import write_figure, write_text_atomic
@@ -79,7 +80,6 @@ CAPTIONS = {
     "position_errors": "Position tracking errors",
     "attitude_errors": "Attitude tracking errors",
 }
-NAMES = {"backstepping": "backstepping", "adaptive": "adaptive", "blf": "BLF"}
 PNG_DPI = 200
 """Resolution of every PNG figure (SVGs are vector)."""
 
@@ -209,7 +209,7 @@ def _table_ii_wide(rows: list[dict[str, Any]], variant: str) -> tuple[list[str],
         if not sel:
             continue
         row: list[Any] = [
-            NAMES[c]
+            registry.label(c)
             + ("" if sel["x"]["status"] == Status.COMPLETED.value else f" ({sel['x']['status']})")
         ]
         for a in AXES:
@@ -333,7 +333,7 @@ def _animations(out: Path, variants: list[str]) -> list[dict[str, str]]:
                 size = im.size
             found.append(
                 {
-                    "title": f"{NAMES.get(gif.stem, gif.stem)}, {v} variant",
+                    "title": f"{registry.label(gif.stem)}, {v} variant",
                     "file": f"{v}/animations/{gif.name}",
                     "data": base64.b64encode(data).decode("ascii"),
                     "about": f"{n_frames} frames, {size[0]}×{size[1]} px, {len(data) / 1e3:.0f} kB",
@@ -385,7 +385,7 @@ def _figure_jobs(out: Path, manifest: dict[str, Any], variants: list[str]) -> li
             continue
         c, v = e["controller"], e["variant"]
         for num, kind in zip(FIGURE_NUMBERS[c], KINDS, strict=True):
-            title = f"Fig. {num}: {CAPTIONS[kind]} ({NAMES[c]}, {v} variant)"
+            title = f"Fig. {num}: {CAPTIONS[kind]} ({registry.label(c)}, {v} variant)"
             path = out / v / "figures" / f"fig{num:02d}_{c}_{kind}"
             jobs.append(_Job(kind, v, e["key"], path, title, EXPLAIN[kind]))
     for v in variants:
@@ -1007,7 +1007,7 @@ def _html_table_ii(rows: list[dict[str, Any]], variant: str) -> str:
     for c in ctrls:
         status = sel[(c, AXES[0])]["status"]
         extra = "" if status == Status.COMPLETED.value else f" ({html.escape(status)})"
-        top.append(f'<th colspan="3" class="group">{html.escape(NAMES[c])}{extra}</th>')
+        top.append(f'<th colspan="3" class="group">{html.escape(registry.label(c))}{extra}</th>')
         sub += ["<th>ours</th>", "<th>paper</th>", '<th title="ours / paper">ratio</th>']
     body = []
     for a in AXES:
@@ -1183,8 +1183,8 @@ def _link(anchor: str, text: str) -> str:
 
 
 def _label(controller: str) -> str:
-    """A controller as the report names it (BLF, the registry's name otherwise)."""
-    return html.escape(NAMES.get(controller, controller))
+    """A controller as the report names it (its class's ``label``, :func:`registry.label`)."""
+    return html.escape(registry.label(controller))
 
 
 def _summary(

@@ -141,3 +141,45 @@ def test_figures_and_the_report_name_and_colour_controllers_as_their_classes_say
     assert "my run" in drawn  # a name no controller has is shown as it is
     assert report._label("blf") == "Barrier Lyapunov"
     assert report._label("blf (mambo)") == "blf (mambo)"
+
+
+# ---------------------------------------------------------------------------
+# one name for the preset: configs, sweeps, certify and tune
+# ---------------------------------------------------------------------------
+
+
+def test_sweeps_and_tune_choose_a_preset_by_the_name_configs_use():
+    import tomllib
+
+    from quadblf.config import build_config
+    from quadblf.control import BLF
+    from quadblf.errors import ConfigError
+    from quadblf.sweep.spec import parse_sweep
+    from tests.test_tune import small
+
+    paper = BLF.presets["paper"]
+    assert paper != BLF.presets[BLF.default_preset]  # the choice is visible
+    cfg = build_config(tomllib.loads('[controller]\ntype = "blf"\n[gains]\npreset = "paper"\n'))
+    assert cfg.controller.gains == paper
+    for key in ("preset", "gain_set"):  # gain_set: the old spelling, still read
+        spec = parse_sweep(tomllib.loads(f'[[controllers]]\ntype = "blf"\n{key} = "paper"\n'))
+        assert spec.controllers[0].controller.gains == paper, key
+    with pytest.raises(ConfigError, match=r"controllers\[0\]\.preset"):
+        parse_sweep(tomllib.loads('[[controllers]]\ntype = "blf"\npreset = "fast"\n'))
+    with pytest.raises(ConfigError, match=r"controllers\[0\]\.gain_set"):
+        parse_sweep(
+            tomllib.loads('[[controllers]]\ntype = "blf"\npreset = "paper"\ngain_set = "paper"\n')
+        )
+
+    from quadblf.tune import parse_tune
+
+    for key in ("preset", "start"):  # start: the old spelling, still read
+        data = small()
+        data["controllers"]["blf"].pop("start")
+        data["controllers"]["blf"][key] = "paper"
+        search = parse_tune(data).search("blf")
+        assert search.start_preset == "paper" and search.base.gains == paper, key
+    data = small()
+    data["controllers"]["blf"]["preset"] = "paper"  # beside start = "mambo"
+    with pytest.raises(ConfigError, match=r"controllers\.blf\.start"):
+        parse_tune(data)

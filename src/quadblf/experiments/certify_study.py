@@ -31,10 +31,10 @@ violations in 100 runs bound the rate by 3 % (95 %), so ``--certify-runs 10000``
 for a bound of 0.03 % (``docs/certify.md``)."""
 
 CONTROLLERS = (
-    {"name": "blf (mambo)", "type": "blf", "gain_set": "mambo"},
-    {"name": "blf (paper)", "type": "blf", "gain_set": "paper"},
-    {"name": "backstepping", "type": "backstepping", "gain_set": "paper"},
-    {"name": "adaptive (mambo)", "type": "adaptive", "gain_set": "mambo"},
+    {"name": "blf (mambo)", "type": "blf", "preset": "mambo"},
+    {"name": "blf (paper)", "type": "blf", "preset": "paper"},
+    {"name": "backstepping", "type": "backstepping", "preset": "paper"},
+    {"name": "adaptive (mambo)", "type": "adaptive", "preset": "mambo"},
 )
 
 NOTE = (

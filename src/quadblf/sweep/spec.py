@@ -18,14 +18,14 @@ A sweep file::
     [[controllers]]
     name = "adaptive"
     type = "adaptive"
-    gain_set = "mambo"        # a preset of the controller (quadblf gains lists them) or a
+    preset = "mambo"          # a preset of the controller (quadblf gains lists them) or a
                               # preset file ("tune-blf/blf.toml", as simulate --gains reads it);
                               # default its default preset; single gains in a
-                              # [controllers.gains] table
+                              # [controllers.gains] table. (``gain_set``: its old name.)
     gamma = 0.05              # any adaptive setting
     [[controllers]]
     type = "blf"
-    gain_set = "mambo"
+    preset = "mambo"
 
     [scenario]
     duration = 30.0
@@ -235,6 +235,16 @@ def _int(field_name: str, value: Any, low: int) -> int:
     return value
 
 
+def _preset_key(table: Mapping[str, Any], prefix: str) -> str:
+    """Which key names an entry's preset: ``preset``, or ``gain_set``, its old spelling
+    (still read; not both)."""
+    if "preset" in table and "gain_set" in table:
+        raise ConfigError(
+            f"{prefix}.gain_set", table["gain_set"], "absent beside preset (its old name)"
+        )
+    return "gain_set" if "gain_set" in table else "preset"
+
+
 def _controller(i: int, table: Any) -> ControllerEntry:
     prefix = f"controllers[{i}]"
     if isinstance(table, str):
@@ -250,14 +260,15 @@ def _controller(i: int, table: Any) -> ControllerEntry:
             f"{prefix}.name", name, "a non-empty printable string of <= 64 characters"
         )
     kwargs: dict[str, Any] = {}
-    gain_set = t.pop("gain_set", None)
+    key = _preset_key(t, prefix)
+    gain_set = t.pop(key, None)
     gains_table = t.pop("gains", None)
     if gains_table is not None and not isinstance(gains_table, Mapping):
         names = ", ".join(cls.gains_class().names())
         raise ConfigError(f"{prefix}.gains", gains_table, f"a table of gains ({names})")
     if gain_set is not None and not isinstance(gain_set, str):
         raise ConfigError(
-            f"{prefix}.gain_set", gain_set, "a preset name or a preset file (e.g. quadblf tune's)"
+            f"{prefix}.{key}", gain_set, "a preset name or a preset file (e.g. quadblf tune's)"
         )
     if isinstance(gain_set, str) and (gain_set.endswith(".toml") or "/" in gain_set):
         # a preset file, as simulate --gains FILE reads it (relative to the working folder)
@@ -271,7 +282,7 @@ def _controller(i: int, table: Any) -> ControllerEntry:
         )
     else:
         kwargs["gains"] = registry.preset_gains(
-            cls, gain_set, gains_table, prefix=f"{prefix}.gains", preset_field=f"{prefix}.gain_set"
+            cls, gain_set, gains_table, prefix=f"{prefix}.gains", preset_field=f"{prefix}.{key}"
         )
     outer = t.pop("outer_loop", None)
     if outer is not None:

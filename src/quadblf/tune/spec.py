@@ -15,7 +15,8 @@ A tune file (``examples/tune_blf_mambo.toml`` is a commented one)::
     runs = 8                  # mismatch draws per reference (every candidate sees the same)
 
     [controllers.blf]         # per controller (optional): where it starts and what is searched
-    start = "mambo"           # a preset (default: the controller's default preset)
+    preset = "mambo"          # the preset it starts from (default: the controller's default
+                              # preset; ``start``: its old name)
     range = 10.0              # default bounds [start / range, start * range]
     tune = ["k1", "k2"]       # the gains searched (default: all); the others stay at start
     bounds = { k1 = [100.0, 3000.0] }   # explicit bounds of single gains
@@ -242,20 +243,23 @@ def _references(value: Any, field_name: str) -> list[dict[str, Any]]:
 
 
 def _search(name: str, table: dict[str, Any], prefix: str) -> ControllerSearch:
-    _known(table, prefix, ("start", "range", "tune", "bounds", "settings"))
+    _known(table, prefix, ("preset", "start", "range", "tune", "bounds", "settings"))
     cls = registry.get(name, field=prefix)
-    start = table.get("start", cls.default_preset)
+    if "preset" in table and "start" in table:
+        raise ConfigError(f"{prefix}.start", table["start"], "absent beside preset (its old name)")
+    key = "start" if "start" in table else "preset"
+    start = table.get(key, cls.default_preset)
     if not isinstance(start, str) or start not in cls.presets:
         raise ConfigError(
-            f"{prefix}.start",
+            f"{prefix}.{key}",
             start,
             f"a {name} preset: " + (", ".join(cls.presets) or "none (it has no presets)"),
         )
     settings = _table(table, "settings", prefix + ".")
-    for k in ("type", "name", "gain_set", "gains"):
+    for k in ("type", "name", "preset", "gain_set", "gains"):
         if k in settings:
             raise ConfigError(f"{prefix}.settings.{k}", settings[k], "a setting of the controller")
-    entry = _controller(0, {"type": name, "gain_set": start, **settings})
+    entry = _controller(0, {"type": name, "preset": start, **settings})
     base = entry.controller
     gains_cls = cls.gains_class()
     all_names = gains_cls.names()

@@ -490,3 +490,109 @@ def test_smooth_projection_keeps_the_estimate_and_never_raises_v() -> None:
         star = rng.uniform(lo + delta, hi - delta)
         assert (theta - star) * (got - tau) <= 1e-12
     assert project(hi, 3.0, lo, hi, delta) == 0.0 and project(lo, -3.0, lo, hi, delta) == 0.0
+
+
+# eq. (3): U4 = d(-w1^2 + w2^2 - w3^2 + w4^2) is the body's reaction to the rotors'
+# drag torques, so rotor i spins about body +z with the sign -(its U4 coefficient):
+# 1 and 3 counter-clockwise seen from above, 2 and 4 clockwise (as printed, not via mix)
+EQ3_SPINS = np.array([1.0, -1.0, 1.0, -1.0])
+
+
+@pytest.mark.parametrize("model", ["rigid_body", "paper"])
+def test_physical_gyroscopic_sign_is_newton_euler_with_the_rotor_momenta(model) -> None:
+    """``gyroscopic_sign="physical"``: the rotational rows of the plant are Euler's
+    equations J w' = tau - w x J w - w x h with h = sum_i J_r s_i w_i z, the angular
+    momentum of each rotor spinning as eq. (3) says, written here with numpy; the
+    paper's sign (the default) differs from them by exactly the rotor term."""
+    rng = np.random.default_rng(RNG_SEED + 4)
+    J = np.diag([MAMBO.Ix, MAMBO.Iy, MAMBO.Iz])
+    physical = PlantSettings(model=model, gyroscopic_sign="physical")
+    paper = PlantSettings(model=model)
+    for x in _tilted_states(50, rng):
+        w = rng.uniform(400.0, 2600.0, 4) * rng.choice([-1.0, 1.0], 4)
+        wr = w[3] + w[1] - w[0] - w[2]  # eq. (3)'s w_r, what the plant is given
+        tau = rng.normal(scale=1e-3, size=3)
+        u = np.array([0.3, *tau])
+        omega = x[[1, 3, 5]]  # body rates (eq. 2 takes the Euler rates for them)
+        h = MAMBO.Jr * np.sum(EQ3_SPINS * w) * np.array([0.0, 0.0, 1.0])
+        rotor = np.linalg.solve(J, -np.cross(omega, h))
+        expected = np.linalg.solve(J, tau - np.cross(omega, J @ omega)) + rotor
+        got = state_derivative(x, u, wr, MAMBO, physical)[[1, 3, 5]]
+        np.testing.assert_allclose(got, expected, rtol=1e-9, atol=1e-9)
+        as_printed = state_derivative(x, u, wr, MAMBO, paper)[[1, 3, 5]]
+        np.testing.assert_allclose(as_printed, expected - 2.0 * rotor, rtol=1e-9, atol=1e-9)
+        assert np.abs(rotor).max() > 1e-6 * np.abs(expected).max()
+
+
+def test_gyroscopic_sign_is_validated_and_read_from_a_config_file() -> None:
+    import tomllib
+
+    from quadblf import ConfigError
+    from quadblf.config import build_config
+
+    with pytest.raises(ConfigError, match="plant.gyroscopic_sign"):
+        PlantSettings(gyroscopic_sign="up")  # type: ignore[arg-type]
+    cfg = build_config(
+        tomllib.loads('[plant]\nmodel = "rigid_body"\ngyroscopic_sign = "physical"\n')
+    )
+    assert cfg.plant == PlantSettings(model="rigid_body", gyroscopic_sign="physical")
+
+
+def _newton_euler_flight(u: np.ndarray, w: np.ndarray, p0: float, spins: np.ndarray):
+    """1 s of open-loop flight from level hover at rest (roll rate ``p0``), written
+    with a rotation matrix: R' = R W^, J W' = tau - W x J W - W x h (h the rotor
+    momenta, ``spins`` per rotor), p'' = U1 R e3 / m - g e3 in the z-up frame.
+    Returns the final position in the package's frame (x, y, z down)."""
+    from scipy.integrate import solve_ivp
+
+    J = np.diag([MAMBO.Ix, MAMBO.Iy, MAMBO.Iz])
+    h = MAMBO.Jr * np.sum(spins * w) * np.array([0.0, 0.0, 1.0])
+    e3 = np.array([0.0, 0.0, 1.0])
+
+    def rhs(_t, y):
+        R = y[6:15].reshape(3, 3)
+        W = y[15:18]
+        Wx = np.array([[0.0, -W[2], W[1]], [W[2], 0.0, -W[0]], [-W[1], W[0], 0.0]])
+        dW = np.linalg.solve(J, u[1:] - np.cross(W, J @ W) - np.cross(W, h))
+        acc = u[0] * (R @ e3) / MAMBO.m - MAMBO.g * e3
+        return np.concatenate([y[3:6], acc, (R @ Wx).ravel(), dW])
+
+    y0 = np.concatenate([np.zeros(6), np.eye(3).ravel(), [p0, 0.0, 0.0]])
+    sol = solve_ivp(rhs, (0.0, 1.0), y0, rtol=1e-11, atol=1e-12)
+    x, y, up = sol.y[0:3, -1]
+    return np.array([x, y, -up])
+
+
+def test_the_two_gyroscopic_signs_part_under_a_yaw_differential() -> None:
+    """Open loop on the rigid body for 1 s: hover thrust, rotors 2/4 100 rad/s above
+    and 1/3 100 rad/s below hover (a yaw differential, w_r = 400 rad/s), a small roll
+    torque and a 0.5 rad/s initial roll rate. The package's plant with each sign
+    follows the test's own Newton-Euler flight with the matching rotor momenta
+    (eq. 3's spins, or their opposite for the paper's sign), and the two flights
+    end about 0.45 m apart (docs/paper-errata.md#gyroscopic)."""
+    from scipy.integrate import solve_ivp
+
+    wh = MAMBO.hover_rotor_speed
+    w = np.array([wh - 100.0, wh + 100.0, wh - 100.0, wh + 100.0])
+    b, d, arm = MAMBO.b, MAMBO.d, MAMBO.l
+    w2 = w**2
+    u = np.array([b * w2.sum(), 2e-4, 0.0, d * (-w2[0] + w2[1] - w2[2] + w2[3])])  # eq. (3)
+    assert b * arm * (w2[0] - w2[1] - w2[2] + w2[3]) == 0.0  # the differential rolls nothing
+    wr = w[3] + w[1] - w[0] - w[2]
+    end = {}
+    for sign, spins in (("physical", EQ3_SPINS), ("paper", -EQ3_SPINS)):
+        expected = _newton_euler_flight(u, w, 0.5, spins)
+        st = PlantSettings(model="rigid_body", gyroscopic_sign=sign)
+        x0 = np.zeros(12)
+        x0[1] = 0.5
+        sol = solve_ivp(
+            lambda _t, x, st=st: state_derivative(x, u, wr, MAMBO, st),
+            (0.0, 1.0),
+            x0,
+            rtol=1e-11,
+            atol=1e-12,
+        )
+        end[sign] = sol.y[[8, 10, 6], -1]
+        np.testing.assert_allclose(end[sign], expected, atol=1e-6)
+    apart = float(np.linalg.norm(end["physical"] - end["paper"]))
+    assert 0.40 < apart < 0.50, apart

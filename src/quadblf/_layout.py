@@ -31,7 +31,8 @@ P_DRAG = 17  # 1/2 rho C_D A (kg/m): quadratic drag on the air-relative velocity
 P_WDT = 18  # sample step of the run's wind series (s); 0: still air
 P_NSEED = 19  # seed of the measurement noise (an integer < 2^53)
 P_NOISE = 20  # 12 standard deviations of the measurement noise, paper-state order
-NP = 32
+P_GYRO = 32  # 0: the paper's gyroscopic sign (eq. 2); 1: the physical one (eq. 3's spins)
+NP = 33
 
 MODEL_PAPER = 0
 MODEL_RIGID_BODY = 1

@@ -27,6 +27,7 @@ A configuration file may contain these tables, every key optional::
     model = "paper"         # or "rigid_body"
     rotor_saturation = false
     motor_time_constant = 0.0
+    gyroscopic_sign = "paper"   # or "physical" (docs/paper-errata.md, entry 7)
 
     [simulation]            # SimSettings
     duration = 30.0

@@ -17,6 +17,9 @@ Two rotational models are offered (:class:`PlantSettings` ``model``):
     kinematics. State slots 1, 3, 5 then hold ``p, q, r``; controllers and
     results always see the paper-form state (Euler-angle rates).
 
+Both carry the rotor gyroscopic torque with the paper's sign unless
+:class:`PlantSettings` ``gyroscopic_sign = "physical"`` (docs/paper-errata.md#gyroscopic).
+
 All kernels are pure functions of float64 arrays, compiled with numba (and
 still runnable with ``NUMBA_DISABLE_JIT=1``).
 """
@@ -81,6 +84,14 @@ class PlantSettings:
     noise_seed : int
         Seed of the noise, an integer in [0, 2^52); the noise depends only
         on the seed, the step and the state index.
+    gyroscopic_sign : {"paper", "physical"}
+        Sign of the rotor gyroscopic torque in both plants. ``"paper"``
+        (default) is eq. (2)'s ``-J_r theta' w_r`` in roll and ``+J_r phi' w_r``
+        in pitch, the rotor momentum ``(0, 0, J_r w_r)`` in the body frame;
+        ``"physical"`` is the momentum of rotors spinning as eq. (3)'s torque
+        row says, ``(0, 0, -J_r w_r)``: both terms change sign
+        (docs/paper-errata.md#gyroscopic). The controllers keep cancelling the
+        paper's term, so ``"physical"`` is a model error for them.
     """
 
     model: Literal["paper", "rigid_body"] = "paper"
@@ -89,9 +100,11 @@ class PlantSettings:
     drag_area: float = 0.0
     noise_std: Any = ()
     noise_seed: int = 0
+    gyroscopic_sign: Literal["paper", "physical"] = "paper"
 
     def __post_init__(self) -> None:
         check_choice("plant.model", self.model, ("paper", "rigid_body"))
+        check_choice("plant.gyroscopic_sign", self.gyroscopic_sign, ("paper", "physical"))
         if not isinstance(self.rotor_saturation, bool):
             raise ConfigError("plant.rotor_saturation", self.rotor_saturation, "true or false")
         check_positive("plant.motor_time_constant", self.motor_time_constant, "s", allow_zero=True)
@@ -149,6 +162,7 @@ def pack_plant(vehicle: VehicleParams = MAMBO, settings: PlantSettings | None = 
     p[L.P_TAU] = settings.motor_time_constant
     p[L.P_DRAG] = 0.5 * MAMBO_RHO * settings.drag_area
     p[L.P_NSEED] = settings.noise_seed
+    p[L.P_GYRO] = 1.0 if settings.gyroscopic_sign == "physical" else 0.0
     if settings.noise_std:
         p[L.P_NOISE : L.P_NOISE + L.NX] = settings.noise_std
     return p
@@ -228,7 +242,8 @@ def paper_rhs(
     P: np.ndarray,
     dx: np.ndarray,
 ) -> None:
-    """Eq. (2)/(4) with the y-row typo fixed (docs/paper-errata.md#y-row).
+    """Eq. (2)/(4) with the y-row typo fixed (docs/paper-errata.md#y-row); with
+    ``P[P_GYRO]`` the gyroscopic terms take the physical sign (docs/paper-errata.md#gyroscopic).
 
     ``x`` (>= 12,) paper state, ``u1..u4`` the inputs ``[U1..U4]``, ``wr``
     rotor speed imbalance (rad/s), ``P`` plant vector; writes ``dx[0:12]``.
@@ -239,6 +254,8 @@ def paper_rhs(
     iz = P[L.P_IZ]
     g = P[L.P_G]
     jr = P[L.P_JR]
+    if P[L.P_GYRO] != 0.0:  # docs/paper-errata.md#gyroscopic: the physical sign
+        jr = -jr
     phi = x[0]
     dphi = x[1]
     th = x[2]
@@ -288,7 +305,8 @@ def rigid_body_rhs(
 ) -> None:
     """Full rigid body: slots 1, 3, 5 of ``x`` hold body rates p, q, r.
 
-    Euler's equations ``J w' = tau - w x J w - w x (0, 0, J_r w_r)`` and the ZYX
+    Euler's equations ``J w' = tau - w x J w - w x (0, 0, J_r w_r)`` (``-J_r w_r``
+    with ``P[P_GYRO]``, the physical sign) and the ZYX
     kinematics ``[phi', theta', psi'] = W(phi, theta) [p, q, r]``. Translation
     is as in eq. (2) (it is exact there). Writes ``dx[0:12]``.
     """
@@ -298,6 +316,8 @@ def rigid_body_rhs(
     iz = P[L.P_IZ]
     g = P[L.P_G]
     jr = P[L.P_JR]
+    if P[L.P_GYRO] != 0.0:  # docs/paper-errata.md#gyroscopic: the physical sign
+        jr = -jr
     phi = x[0]
     p = x[1]
     th = x[2]

@@ -339,3 +339,94 @@ def test_tracks_every_reference_with_rotor_limits(ref, model, rate):
     late = res.t > 10.0
     assert np.abs(res.tracking_error("phi")[late]).max() < 1e-3
     assert np.abs(res.tracking_error("theta")[late]).max() < 1e-3
+
+
+def zyx_body_rates(phi, theta, dphi, dtheta, dpsi):
+    """Body rates of ZYX Euler-angle rates (the textbook W^-1)."""
+    return np.array(
+        [
+            dphi - dpsi * math.sin(theta),
+            dtheta * math.cos(phi) + dpsi * math.sin(phi) * math.cos(theta),
+            -dtheta * math.sin(phi) + dpsi * math.cos(phi) * math.cos(theta),
+        ]
+    )
+
+
+def _rotorpy_params():
+    """RotorPy's Crazyflie parameters with the Mambo's mass and inertia (no kp_att /
+    kd_att keys: SE3Control then takes its own defaults)."""
+    from rotorpy.vehicles.crazyflie_params import quad_params
+
+    p = {k: v for k, v in quad_params.items() if k not in ("kp_att", "kd_att")}
+    p.update(mass=M, Ixx=IX, Iyy=IY, Izz=IZ, Ixy=0.0, Ixz=0.0, Iyz=0.0)
+    return p
+
+
+def test_rotorpy_variant_is_rotorpys_se3control_command():
+    """``SE3(variant="rotorpy", gains="rotorpy")`` gives the thrust and moments that
+    RotorPy's own ``SE3Control.update`` computes (its default gains, the Mambo's
+    mass and inertia) for the same state and flat outputs, mapped to RotorPy's
+    z-up frame here: position (x, y, -z), scipy's quaternion of R = Rz Ry Rx, body
+    rates by differencing R. The default law differs from it (its feed-forward)."""
+    pytest.importorskip("rotorpy", reason="RotorPy not installed")
+    from rotorpy.controllers.quadrotor_control import SE3Control
+
+    theirs = SE3Control(_rotorpy_params())
+    assert (theirs.kp_att, theirs.kd_att, theirs.g) == (310, 57.0, G)  # RotorPy 3.0.0
+    np.testing.assert_array_equal(theirs.kp_pos, [6.5, 6.5, 15.0])
+    np.testing.assert_array_equal(theirs.kd_pos, [4.0, 4.0, 9.0])
+    ours = SE3(variant="rotorpy", gains="rotorpy").pack(MAMBO)
+    default = SE3(gains="rotorpy").pack(MAMBO)
+    rng = np.random.default_rng(25)
+    up = np.array([1.0, 1.0, -1.0])
+    differs = 0.0
+    checked = 0
+    for _ in range(200):
+        x, r = random_case(rng)
+        x[[1, 3, 5]] *= 0.3
+        r[[L.REF_X + 3, L.REF_Y + 3, L.REF_Z + 3]] *= 5.0  # jerk: what the variant ignores
+        state = {
+            "x": up * x[[8, 10, 6]],
+            "v": up * x[[9, 11, 7]],
+            "q": Rotation.from_matrix(rot(x[0], x[2], x[4])).as_quat(),
+            "w": zyx_body_rates(*x[[0, 2, 1, 3, 5]]),
+        }
+        flat = {
+            "x": up * r[[L.REF_X, L.REF_Y, L.REF_Z]],
+            "x_dot": up * r[[L.REF_X + 1, L.REF_Y + 1, L.REF_Z + 1]],
+            "x_ddot": up * r[[L.REF_X + 2, L.REF_Y + 2, L.REF_Z + 2]],
+            "x_dddot": up * r[[L.REF_X + 3, L.REF_Y + 3, L.REF_Z + 3]],
+            "x_ddddot": up * r[[L.REF_X + 4, L.REF_Y + 4, L.REF_Z + 4]],
+            "yaw": r[L.REF_PSI],
+            "yaw_dot": r[L.REF_PSI + 1],
+        }
+        cmd = theirs.update(0.0, state, flat)
+        expected = np.array([cmd["cmd_thrust"], *cmd["cmd_moment"]])
+        u, *_, guard, limited = se3_law(ours, x, r, 300.0)
+        if guard or limited:  # our guards (RotorPy has none): the law differs there
+            continue
+        checked += 1
+        assert expected[0] > 0.0
+        np.testing.assert_allclose(u, expected, rtol=1e-12, atol=1e-15)
+        differs = max(
+            differs, float(np.abs(np.array(se3_law(default, x, r, 300.0)[0]) - expected).max())
+        )
+    assert checked >= 100 and differs > 1e-4
+
+
+def test_variant_is_a_validated_setting_read_from_a_config_file():
+    import tomllib
+
+    from quadblf.config import build_config
+
+    cfg = build_config(
+        tomllib.loads(
+            '[controller]\ntype = "se3"\nvariant = "rotorpy"\n[gains]\npreset = "rotorpy"\n'
+        )
+    )
+    assert cfg.controller == SE3(variant="rotorpy", gains=SE3.presets["rotorpy"])
+    assert SE3().variant == "flatness"
+    with pytest.raises(ConfigError, match="controller.variant"):
+        SE3(variant="lee")
+    with pytest.raises(ConfigError, match="controller.variant"):
+        SE3.settings_from_dict({"variant": "lee"}, prefix="controller")

@@ -86,6 +86,12 @@ Choices and deviations, each for a reason:
   ``f`` itself uses the unmodified ``A``; ``U1 = max(f, 0)`` is the only
   change to it.
 
+``SE3(variant="rotorpy")`` drops the choices above that RotorPy's
+``SE3Control`` does not make (heading ``c1``, ``Omega_d = (0, 0, psi_d')``
+subtracted from ``Omega`` directly, no ``Omega_d'`` nor rotor term), so that
+with the ``rotorpy`` preset it computes RotorPy 3.0.0's command
+(:class:`SE3`; ``docs/baselines/se3.md``).
+
 Diagnostics: ``phi_d, theta_d`` are the ZYX angles of ``R_d``, their rates
 and second derivatives follow from ``Omega_d, Omega_d'`` by the ZYX
 kinematics, ``phi_c, theta_c`` equal ``phi_d, theta_d`` (no command filter),
@@ -123,6 +129,10 @@ __all__ = [
     "E_ROTATION",
     "ROT_RIGID_BODY",
     "ROT_PAPER",
+    "E_VARIANT",
+    "VARIANT_FLATNESS",
+    "VARIANT_ROTORPY",
+    "SE3_ROTORPY_GAINS",
 ]
 
 E_GAINS = controller.EXTRA  # kx_xy, kx_z, kv_xy, kv_z, kR_xy, kR_z, kW_xy, kW_z
@@ -130,6 +140,10 @@ N_GAINS = 8
 E_ROTATION = controller.EXTRA + N_GAINS  # ROT_RIGID_BODY or ROT_PAPER: what Omega is
 ROT_RIGID_BODY = 0  # Omega = W(phi, theta)^-1 (phi', theta', psi'), the rigid body's body rates
 ROT_PAPER = 1  # Omega = (phi', theta', psi'): eq. (2) identifies body and Euler rates
+E_VARIANT = E_ROTATION + 1  # VARIANT_FLATNESS or VARIANT_ROTORPY: which form of the law
+VARIANT_FLATNESS = 0  # Omega_d, Omega_d' from jerk and snap, heading c2, rotor term (default)
+VARIANT_ROTORPY = 1  # RotorPy 3.0.0's SE3Control: Omega_d = (0, 0, psi_d'), heading c1
+VARIANTS = ("flatness", "rotorpy")  # SE3.variant, in the order of the codes above
 
 
 # ---------------------------------------------------------------------------
@@ -337,14 +351,29 @@ def se3_law(C: np.ndarray, x: np.ndarray, r: np.ndarray, wr: float) -> tuple:
     if guard != 0.0 or limited != 0.0:
         da = (0.0, 0.0, 0.0)
         dda = (0.0, 0.0, 0.0)
-    b1d, b2d, b3d, wd, dwd = se3_desired_attitude(
-        (scale * a[0], scale * a[1], az),
-        da,
-        dda,
-        r[reference.psi],
-        r[reference.psi_dot],
-        r[reference.psi_ddot],
-    )
+    rotorpy = C[E_VARIANT] == VARIANT_ROTORPY
+    if rotorpy:
+        # RotorPy's SE3Control: b2_d = b3_d x c1 / |.|, c1 = (c psi_d, s psi_d, 0), b1_d =
+        # b2_d x b3_d; its "oversimplified" desired rate (0, 0, psi_d'), no Omega_d'
+        fa = (scale * a[0], scale * a[1], az)
+        na = math.sqrt(_dot(fa, fa))
+        b3d = (fa[0] / na, fa[1] / na, fa[2] / na)
+        psi_d = r[reference.psi]
+        t2 = _cross(b3d, (math.cos(psi_d), math.sin(psi_d), 0.0))
+        n2 = math.sqrt(_dot(t2, t2))
+        b2d = (t2[0] / n2, t2[1] / n2, t2[2] / n2)
+        b1d = _cross(b2d, b3d)
+        wd = (0.0, 0.0, r[reference.psi_dot])
+        dwd = (0.0, 0.0, 0.0)
+    else:
+        b1d, b2d, b3d, wd, dwd = se3_desired_attitude(
+            (scale * a[0], scale * a[1], az),
+            da,
+            dda,
+            r[reference.psi],
+            r[reference.psi_dot],
+            r[reference.psi_ddot],
+        )
 
     # attitude and body rates of the rigid body (ZYX)
     phi = x[state.phi]
@@ -374,6 +403,16 @@ def se3_law(C: np.ndarray, x: np.ndarray, r: np.ndarray, wr: float) -> tuple:
     v = _combo(dwd, b1d, b2d, b3d)
     dwdb = (_dot(b1, v), _dot(b2, v), _dot(b3, v))
     ew = (w[0] - wdb[0], w[1] - wdb[1], w[2] - wdb[2])  # Lee et al.
+
+    if rotorpy:
+        # RotorPy: w_err = Omega - (0, 0, psi_d'); M = J(-KR e_R - KW e_W) + W x J W
+        ew = (w[0], w[1], w[2] - r[reference.psi_dot])
+        jw = (ix * w[0], iy * w[1], iz * w[2])
+        gyro = _cross(w, jw)
+        mx = ix * (-kr_xy * er[0] - kw_xy * ew[0]) + gyro[0]
+        my = iy * (-kr_xy * er[1] - kw_xy * ew[1]) + gyro[1]
+        mz = iz * (-kr_z * er[2] - kw_z * ew[2]) + gyro[2]
+        return (u1, mx, my, mz), ex, ev, er, ew, b1d, b2d, b3d, wd, dwd, w, guard, limited
 
     # moments (Lee et al.): J(-KR e_R - KW e_W) + W x JW - J(W^ R^T R_d W_d - R^T R_d W_d')
     jw = (ix * w[0], iy * w[1], iz * w[2] + jr * wr)  # J Omega plus the rotor momentum
@@ -475,13 +514,27 @@ error asks ``Ix kR 0.3 = 7e-3 N m`` of the 0.037 N m that the rotor limits
 leave about hover (0.148 N per rotor down to 372 rad/s, lever ``l``). Yaw
 ``wn = 5 rad/s`` (``kR = 25``, ``kW = 10``): the drag-torque lever
 ``d/b = 2.4 mm`` leaves only 1.4e-3 N m (14 rad/s^2) about hover; RotorPy's
-yaw gain (544) saturates the rotors. Position ``wn = 2.5 rad/s`` on every
+hummingbird yaw gain (544) saturates the rotors. Position ``wn = 2.5 rad/s`` on every
 axis (``kx = 6.25``, ``kv = 5``), eight times below the attitude loop: the
 paper trajectory's 1 m start offset then asks ``g - 6.25 = 3.6 m/s^2`` of
 vertical force, above the thrust-floor guard (1.6 m/s^2), and a 1 m climb
 ``m (g + 6.25) = 1.0 N`` of the 1.31 N available; a 1 m horizontal error asks
 a 32 deg tilt, inside the 60 deg limit. ``docs/baselines/se3.md`` has the
 measurements.
+"""
+
+
+SE3_ROTORPY_GAINS = SE3Gains(
+    kx_xy=6.5, kx_z=15.0, kv_xy=4.0, kv_z=9.0, kR_xy=310.0, kR_z=310.0, kW_xy=57.0, kW_z=57.0
+)
+"""The ``rotorpy`` preset: RotorPy 3.0.0's ``SE3Control`` defaults
+(``rotorpy/controllers/quadrotor_control.py``: ``kp_pos = (6.5, 6.5, 15)``,
+``kd_pos = (4, 4, 9)``, ``kp_att = quad_params.get("kp_att", 310)``,
+``kd_att = quad_params.get("kd_att", 57.0)``, one attitude pair for all three
+axes; the same normalisation as ours). Its vehicle files may override the
+attitude pair (``hummingbird_params``: 544, 46.64). With ``variant="rotorpy"``
+the law is RotorPy's (:class:`SE3`). Not tuned for the Mambo: its yaw pair
+saturates the Mambo's rotors (``docs/baselines/se3.md``).
 """
 
 
@@ -501,6 +554,16 @@ class SE3(Controller):
         Which body rates the law uses: ``"rigid_body"`` (default, the
         physical vehicle) ``Omega = W^-1 (phi', theta', psi')``; ``"paper"``
         (eq. 2) ``Omega = (phi', theta', psi')``. Either runs on either plant.
+    variant : {"flatness", "rotorpy"}
+        Which form of the law: ``"flatness"`` (default) is the module
+        docstring's; ``"rotorpy"`` is the law exactly as RotorPy 3.0.0's
+        ``SE3Control.update`` computes it, to reproduce RotorPy's numbers: heading
+        ``b2_d ∝ b3_d x (c psi_d, s psi_d, 0)``, ``e_W = Omega - (0, 0, psi_d')``
+        (no ``Omega_d`` from jerk, no ``Omega_d'``, no ``Omega x R^T R_d Omega_d``
+        term) and no rotor gyroscopic compensation. The guards and
+        ``U1 = max(f, 0)`` stay (RotorPy has none; they act only where
+        ``R_d`` would not exist or the thrust would pull down). With the
+        ``rotorpy`` preset these are RotorPy's default gains too.
     outer : OuterLoopSettings
         Only ``thrust_floor`` and ``max_tilt`` are used (the guards on the
         direction of ``b3_d``); the command-filter settings do not apply and
@@ -520,16 +583,19 @@ class SE3(Controller):
     presets = {
         "mambo": SE3_MAMBO_GAINS,
         "tuned": tuned_preset("se3", SE3Gains),  # docs/tuning.md
+        "rotorpy": SE3_ROTORPY_GAINS,
     }
     default_preset = "mambo"
     positive_slots = slice(E_GAINS, E_GAINS + N_GAINS)
     # the recommended preset (default_preset); SE3(gains="paper") for another
     gains: SE3Gains = field(default_factory=lambda: SE3.default_gains())
     rotation_model: Literal["rigid_body", "paper"] = "rigid_body"
+    variant: Literal["flatness", "rotorpy"] = "flatness"
 
     def __post_init__(self) -> None:
         super().__post_init__()
         check_choice("controller.rotation_model", self.rotation_model, ("rigid_body", "paper"))
+        check_choice("controller.variant", self.variant, VARIANTS)
         if self.outer.attitude_source != "position_loop":
             raise ConfigError(
                 "outer_loop.attitude_source",
@@ -539,14 +605,16 @@ class SE3(Controller):
 
     @classmethod
     def settings_from_dict(cls, table: dict[str, Any], *, prefix: str) -> dict[str, Any]:
-        """``rotation_model`` from a config table; any other key raises ``ConfigError``."""
+        """``rotation_model`` and ``variant`` from a config table; any other key raises
+        ``ConfigError``."""
+        choices = {"rotation_model": ("rigid_body", "paper"), "variant": VARIANTS}
         out: dict[str, Any] = {}
         for key, value in table.items():
-            if key != "rotation_model":
+            if key not in choices:
                 raise ConfigError(
-                    f"{prefix}.{key}", value, "no such se3 setting (known: rotation_model)"
+                    f"{prefix}.{key}", value, "no such se3 setting (known: rotation_model, variant)"
                 )
-            out[key] = check_choice(f"{prefix}.{key}", value, ("rigid_body", "paper"))
+            out[key] = check_choice(f"{prefix}.{key}", value, choices[key])
         return out
 
     def diagnostic_names(self) -> tuple[str, ...]:
@@ -555,3 +623,4 @@ class SE3(Controller):
     def _pack_extra(self, C: np.ndarray, vehicle: VehicleParams) -> None:
         C[E_GAINS : E_GAINS + N_GAINS] = self.gains.as_array()
         C[E_ROTATION] = ROT_PAPER if self.rotation_model == "paper" else ROT_RIGID_BODY
+        C[E_VARIANT] = VARIANT_ROTORPY if self.variant == "rotorpy" else VARIANT_FLATNESS

@@ -229,6 +229,7 @@ def _inputs(n=3):
         (lambda b: b.bounds.__setitem__((2, 4, 0), 0.5), "bounds[2, x]"),
         (lambda b: b.y0.__setitem__((1, 2), 1.5), "y0[1, theta]"),
         (lambda b: b.P.__setitem__((2, L.P_MODEL), 0.5), "P[2, model]"),
+        (lambda b: b.P.__setitem__((1, L.P_GYRO), -1.0), "P[1, gyroscopic_sign]"),
         (lambda b: b.C.__setitem__((0, L.C_MAXTILT), 2.0), "C[0, max_tilt]"),
     ],
 )

@@ -376,6 +376,7 @@ _P_NAMES = {
     L.P_WDT: "wind_dt",
     L.P_NSEED: "noise_seed",
     **{L.P_NOISE + j: f"noise_std[{j}]" for j in range(12)},
+    L.P_GYRO: "gyroscopic_sign",
 }
 _C_NAMES = {
     L.C_KIND: "kind",
@@ -499,7 +500,7 @@ def _validate(
     ):
         _check_col("P", P, j, _P_NAMES, P[:, j] >= 0.0, ">= 0")
     _check_col("P", P, L.P_WMIN, _P_NAMES, P[:, L.P_WMIN] < P[:, L.P_WMAX], "< omega_max")
-    for j in (L.P_MODEL, L.P_SAT):
+    for j in (L.P_MODEL, L.P_SAT, L.P_GYRO):
         _check_col("P", P, j, _P_NAMES, np.isin(P[:, j], (0.0, 1.0)), "0 or 1")
     rk = R[:, L.R_KIND]
     ok = np.isin(rk, references.kinds())

@@ -240,7 +240,9 @@ def test_roll_channel_composite_lyapunov_non_increasing():
     ref = AttitudeTrajectory(
         position=(0.0, 0.0, 0.0), roll_amplitude=0.2, roll_omega=2.0, pitch_amplitude=0.0
     )
-    r = simulate(ctrl, ref, vehicle=true, settings=SimSettings(duration=20.0, dt=5e-4))
+    # from rest at the origin: the roll rate's initial error drives the adaptation
+    settings = SimSettings(duration=20.0, dt=5e-4)
+    r = simulate(ctrl, ref, vehicle=true, settings=settings, x0="origin")
     assert r.success
     V = ctrl.composite_lyapunov(r, true, channels=("roll",))
     est = r.controller_states[:, 4 + IDX["b1"]]
@@ -328,6 +330,7 @@ def test_persistently_exciting_references_drive_estimates_to_truth():
         AttitudeTrajectory(),
         vehicle=true,
         settings=SimSettings(duration=40.0),
+        x0="origin",  # from rest: the start's errors excite it too
     )
     erra = np.abs(ra.controller_states[:, 4:] / true_parameters(true) - 1.0)
     assert erra[-1, IDX["b1"]] < erra[0, IDX["b1"]] / 2.0

@@ -142,9 +142,10 @@ def test_metric_arrays_and_dataframe(batch):
 @pytest.mark.filterwarnings("ignore:overflow encountered:RuntimeWarning")
 def test_non_finite_run_metrics():
     settings = SimSettings(duration=2.0, dt=0.01)
-    run = Run(Backstepping(gains=BacksteppingGains(k5=1e5, k6=1e5)), reference=Hover(yaw=0.5))
+    gains = BacksteppingGains(k5=1e5, k6=1e5)
+    run = Run(Backstepping(gains=gains), reference=Hover(yaw=0.5), x0="origin")  # a yaw error
     out = simulate_batch([run], settings=settings, record=[0])
-    single = simulate(run.controller, run.reference, settings=settings)
+    single = simulate(run.controller, run.reference, settings=settings, x0=run.x0)
     assert single.status is Status.NONFINITE
     _same_result(single, out.result(0))
     _assert_close(summary(single), out.metrics(0))

@@ -106,7 +106,7 @@ def test_tracking_verdict_from_the_series_and_from_the_batch_agree():
     runs = [
         Run(registry.make("blf"), Circle(), plant=plant, x0=Circle().start_state()),
         Run(registry.make("adaptive", "paper"), plant=plant),
-        Run(registry.make("backstepping"), Circle(), plant=plant),  # from the origin
+        Run(registry.make("backstepping"), Circle(), plant=plant, x0=np.zeros(12)),  # origin
     ]
     settings = SimSettings(duration=12.0)
     out = simulate_batch(runs, settings=settings)

@@ -266,7 +266,8 @@ def position_error(res):
 @pytest.mark.slow
 @pytest.mark.parametrize("reference", REFERENCES, ids=lambda r: r.name)
 def test_tracks_each_reference_within_5_cm_after_10_s_with_rotor_limits(reference):
-    res = simulate(PID(), reference, plant=PlantSettings(rotor_saturation=True))
+    # from the origin: the clamp must act on the big initial errors (below)
+    res = simulate(PID(), reference, plant=PlantSettings(rotor_saturation=True), x0="origin")
     assert res.status.value == "completed" and res.t[-1] == pytest.approx(30.0)
     assert position_error(res)[res.t > 10].max() < 0.05
     # the integrators stay within their limits; the clamp acted on the big initial errors
@@ -293,6 +294,6 @@ def test_rigid_body_at_200_hz(reference):
 def test_tracks_at_any_heading():
     """The roll/pitch commands are built at the measured yaw: a circle flown at psi_d = 2 rad
     (the vehicle starts at psi = 0) is tracked as well."""
-    res = simulate(PID(), Circle(yaw=2.0), plant=PlantSettings(rotor_saturation=True))
+    res = simulate(PID(), Circle(yaw=2.0), plant=PlantSettings(rotor_saturation=True), x0="origin")
     assert res.status.value == "completed"
     assert position_error(res)[res.t > 10].max() < 0.05

@@ -98,7 +98,8 @@ def registered():
     unregister("throwaway")
 
 
-HOVER = Hover(position=(0.0, 0.0, 0.5))  # z_d = 0.5 m below the start
+HOVER = Hover(position=(0.0, 0.0, 0.5))  # z_d = 0.5 m below the start, the origin
+ORIGIN = np.zeros(12)  # (simulate() would start on the reference: no error to close)
 
 
 def _zoh_z(g: _ZGains, n: int, h: float) -> np.ndarray:
@@ -132,7 +133,7 @@ def _linear_z(g: _ZGains, t: np.ndarray) -> np.ndarray:
 
 
 def test_registered_controller_runs_and_matches_the_closed_form_loop():
-    res = simulate(Throwaway(), HOVER, settings=SimSettings(duration=5.0))
+    res = simulate(Throwaway(), HOVER, settings=SimSettings(duration=5.0), x0=ORIGIN)
     assert res.status.value == "completed"
     assert res.controller_state_names == ("i_z",)
     z = res.state("z")
@@ -148,7 +149,7 @@ def test_registered_controller_runs_and_matches_the_closed_form_loop():
 
 def test_constraint_hook_runs_after_each_step():
     gains = _ZGains(i_max=0.05)
-    res = simulate(Throwaway(gains=gains), HOVER, settings=SimSettings(duration=3.0))
+    res = simulate(Throwaway(gains=gains), HOVER, settings=SimSettings(duration=3.0), x0=ORIGIN)
     assert res.projection_clips > 0
     assert np.max(res.controller_states[:, 0]) <= 0.05 + 1e-15
 

@@ -187,7 +187,10 @@ def test_status_non_finite():
     # an absurd yaw gain with a coarse step makes RK4 diverge on the yaw channel
     gains = BacksteppingGains(k5=1e5, k6=1e5)
     r = simulate(
-        Backstepping(gains=gains), Hover(yaw=0.5), settings=SimSettings(duration=2.0, dt=0.01)
+        Backstepping(gains=gains),
+        Hover(yaw=0.5),
+        settings=SimSettings(duration=2.0, dt=0.01),
+        x0="origin",  # a 0.5 rad yaw error to start with
     )
     assert r.status is Status.NONFINITE
     assert r.event["quantity"] in (*STATE_NAMES, "U1", "U2", "U3", "U4")
@@ -200,7 +203,9 @@ def test_non_finite_controller_state_is_named_after_it():
     # the filter's states overflow while the plant, driven by the held input,
     # is still finite
     ctrl = Backstepping(outer=OuterLoopSettings(filter_omega=1e80))
-    r = simulate(ctrl, Hover(position=(0.5, 0.0, 1.0)), settings=SimSettings(duration=1.0))
+    # from the origin: a 0.5 m x error to command a tilt through the filter
+    hover = Hover(position=(0.5, 0.0, 1.0))
+    r = simulate(ctrl, hover, settings=SimSettings(duration=1.0), x0="origin")
     assert r.status is Status.NONFINITE
     assert r.event["quantity"] in ctrl.state_names(), r.event
     assert r.event["quantity"] in r.message

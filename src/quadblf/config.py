@@ -66,7 +66,7 @@ from .errors import ConfigError, check_finite
 from .model.constraints import PAPER_CONSTRAINTS, Constraints
 from .model.dynamics import PlantSettings
 from .model.parameters import VehicleParams
-from .references import Reference, reference_from_dict
+from .references import START_RULES, Reference, reference_from_dict, run_start
 from .sim.settings import SimSettings
 
 __all__ = ["RunConfig", "load_config", "build_config", "load_preset_file", "read_toml", "TABLES"]
@@ -194,11 +194,10 @@ def build_config(data: dict[str, Any], **overrides: Any) -> RunConfig:
     start = init.pop("start", "auto")
     if overrides.get("start") is not None:
         start = overrides["start"]
-    if start not in ("auto", "origin", "reference"):
-        raise ConfigError("initial_state.start", start, "one of auto, origin, reference")
-    if start == "auto":
-        start = "origin" if init or reference.name == "paper" else "reference"
-    x0 = [0.0] * len(STATE_NAMES) if start == "origin" else list(reference.start_state())
+    if start not in START_RULES:  # the states themselves are not a config's start
+        raise ConfigError("initial_state.start", start, "one of " + ", ".join(START_RULES))
+    start, base = run_start(reference, start, states_given=bool(init), field="initial_state.start")
+    x0 = [float(v) for v in base]
     for key, value in init.items():
         if key not in STATE_NAMES:
             raise ConfigError(

@@ -72,6 +72,9 @@ __all__ = [
     "reference_kernel",
     "reference_sampler",
     "reference_tag",
+    "START_RULES",
+    "start_rule",
+    "run_start",
 ]
 
 
@@ -625,6 +628,51 @@ def _jit_disabled() -> bool:
     import numba
 
     return bool(getattr(numba.config, "DISABLE_JIT", False))
+
+
+START_RULES = ("auto", "origin", "reference")
+"""Where a run may start: ``x0="auto"`` (the default), ``"origin"`` or ``"reference"``."""
+
+
+def start_rule(
+    reference: Reference, start: Any = "auto", *, states_given: bool = False, field: str = "x0"
+) -> str:
+    """Where a run on ``reference`` starts: ``"origin"`` or ``"reference"``.
+
+    The one rule :func:`quadblf.simulate`, :class:`quadblf.sim.batch.Run` and the CLI
+    (``--start``, ``[initial_state] start``) follow. ``"auto"`` is the origin for the
+    paper's trajectory (its section 7 starts there) or when single initial states are
+    given (``states_given``: the CLI's ``[initial_state] z = ...`` then sets them from
+    the origin), and the reference at t = 0 otherwise (:meth:`Reference.start_state`),
+    so that a circle or a hover elsewhere starts without a jump.
+
+    Parameters
+    ----------
+    reference : Reference
+    start : {"auto", "origin", "reference"}
+    states_given : bool
+        Whether single states of the start are given, to be set from its base.
+    field : str
+        Field name in the error message.
+
+    Raises
+    ------
+    ConfigError
+        For any other ``start``.
+    """
+    if not isinstance(start, str) or start not in START_RULES:
+        raise ConfigError(field, start, "one of " + ", ".join(START_RULES) + " or 12 states")
+    if start != "auto":
+        return start
+    return "origin" if states_given or reference.name == PaperTrajectory.name else "reference"
+
+
+def run_start(
+    reference: Reference, start: Any = "auto", *, states_given: bool = False, field: str = "x0"
+) -> tuple[str, np.ndarray]:
+    """The rule :func:`start_rule` chooses and the paper-form state ``(12,)`` it gives."""
+    rule = start_rule(reference, start, states_given=states_given, field=field)
+    return rule, np.zeros(L.NX) if rule == "origin" else reference.start_state()
 
 
 def unregister(name: str) -> None:

@@ -37,6 +37,9 @@ SHORT = SimSettings(duration=6.0)
 WIND = np.load(Path(__file__).with_name("wind_mean2_turbulent_seed3.npy"))
 
 
+ORIGIN = np.zeros(12)
+
+
 def scenarios() -> dict:
     """Name -> keyword arguments of :func:`quadblf.simulate`."""
     sat = PlantSettings(rotor_saturation=True)
@@ -50,7 +53,11 @@ def scenarios() -> dict:
         "adaptive_paper": dict(controller=Adaptive(gains="paper"), settings=SHORT),
         "blf_paper": dict(controller=BLF(gains="paper"), settings=SHORT),
         "backstepping_circle_sat": dict(
-            controller=Backstepping(), reference=Circle(), plant=sat, settings=SHORT
+            controller=Backstepping(),
+            reference=Circle(),
+            plant=sat,
+            settings=SHORT,
+            x0=ORIGIN,  # stored from the origin, before simulate() started on the reference
         ),
         "adaptive_limits_mismatch": dict(
             controller=Adaptive(gains=MAMBO_LIMITS_GAINS, nominal=MAMBO),
@@ -64,7 +71,7 @@ def scenarios() -> dict:
             settings=SimSettings(duration=6.0, controller_rate=200.0),
         ),
         "backstepping_rigid_lag_helix": dict(
-            controller=Backstepping(), reference=Helix(), plant=rb, settings=SHORT
+            controller=Backstepping(), reference=Helix(), plant=rb, settings=SHORT, x0=ORIGIN
         ),
         "adaptive_limits_noise_wind": dict(
             controller=Adaptive(gains=MAMBO_LIMITS_GAINS),

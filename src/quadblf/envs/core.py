@@ -24,7 +24,7 @@ from ..model.disturbances import WIND_DT
 from ..model.dynamics import PlantSettings, pack_plant
 from ..model.parameters import MAMBO, VehicleParams
 from ..model.wind import WindModel
-from ..references import PaperTrajectory, Reference, reference_sampler, reference_tag
+from ..references import PaperTrajectory, Reference, reference_sampler, reference_tag, run_start
 from ..references import check_registered as check_reference
 from ..results import table as MT
 from ..results.online import ring_size
@@ -128,10 +128,14 @@ class EnvSettings:
         End an episode when an error reaches its bound. Default True.
     x0, x0_spread : 12 values or a table by state name
         Initial paper-form state; each episode starts at ``x0 + U(-spread,
-        spread)`` drawn from the environment's generator. Default: on the
-        reference at t = 0 (``reference.start_state()``), 0.1 m spread in z
-        (a horizontal offset at t = 0 makes the BLF command more tilt than
-        its attitude barrier admits).
+        spread)`` drawn from the environment's generator. ``x0`` may also name
+        a start rule of :func:`~quadblf.references.start_rule` (``"auto"``,
+        ``"origin"``, ``"reference"``; ``"auto"`` starts where
+        :func:`~quadblf.simulate` does). Default: on the reference at t = 0
+        (``"reference"``, for every reference, the paper's included: an agent
+        learns to track from the reference, not to fly the paper's 1 m climb
+        from the origin first; a horizontal offset at t = 0 makes the BLF
+        command more tilt than its attitude barrier admits), 0.1 m spread in z.
     wind : WindModel or (n, 3) array, optional
         A :class:`~quadblf.model.wind.WindModel` (sampled afresh each episode from
         the environment's generator) or fixed samples every ``wind_dt`` s.
@@ -182,8 +186,9 @@ class EnvSettings:
             raise ConfigError("env.constraints", self.constraints, "a Constraints or None")
         if not isinstance(self.terminate_on_barrier, bool):
             raise ConfigError("env.terminate_on_barrier", self.terminate_on_barrier, "true/false")
-        if self.x0 is None:
-            x0 = tuple(float(v) for v in self.reference.start_state(0.0))
+        if self.x0 is None or isinstance(self.x0, str):  # simulate()'s rule, by name
+            rule = "reference" if self.x0 is None else self.x0
+            x0 = tuple(float(v) for v in run_start(self.reference, rule, field="env.x0")[1])
         else:
             x0 = _state_vector("env.x0", self.x0, allow_negative=True)
         spread = _state_vector("env.x0_spread", self.x0_spread, allow_negative=False)

@@ -103,8 +103,10 @@ class Run:
         True plant parameters; default the Mambo of Table I.
     plant : PlantSettings, optional
         Default :class:`~quadblf.model.dynamics.PlantSettings` (the paper's plant).
-    x0 : (12,) array_like, optional
-        Initial paper-form state; default zero. Stored as a tuple.
+    x0 : (12,) array_like or {"auto", "origin", "reference"}, optional
+        Initial paper-form state, or the rule giving it, as for
+        :func:`~quadblf.sim.single.simulate` (default ``"auto"``: the origin for the
+        paper's trajectory, the reference at t = 0 for any other). Stored as a tuple.
     """
 
     controller: Controller
@@ -127,7 +129,11 @@ class Run:
             object.__setattr__(self, "plant", PlantSettings())
         elif not isinstance(self.plant, PlantSettings):
             raise ConfigError("plant", self.plant, "a quadblf.model.dynamics.PlantSettings")
-        x0 = np.zeros(L.NX) if self.x0 is None else np.asarray(self.x0, dtype=float)
+        x0 = self.x0
+        if x0 is None or isinstance(x0, str):  # the start rule simulate() follows
+            assert self.reference is not None
+            x0 = references.run_start(self.reference, "auto" if x0 is None else x0)[1]
+        x0 = np.asarray(x0, dtype=float)
         if x0.shape != (L.NX,):
             raise ConfigError("x0", x0.shape, "shape (12,)")
         if not np.all(np.isfinite(x0)):

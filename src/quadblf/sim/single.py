@@ -38,7 +38,7 @@ from ..model.dynamics import (
     paper_to_plant_state,
 )
 from ..model.parameters import MAMBO, VehicleParams
-from ..references import PaperTrajectory, Reference
+from ..references import PaperTrajectory, Reference, run_start
 from ..references import check_registered as check_reference
 from ..results.result import SimResult, from_record
 from .kernel import single_loop_for, work_arrays
@@ -97,9 +97,11 @@ def _check_wind(wind: Any, wind_dt: float, plant: PlantSettings) -> np.ndarray:
     return W
 
 
-def _check_x0(x0: Any, settings: SimSettings) -> np.ndarray:
-    """The initial paper-form state, checked (zeros for None)."""
-    x0 = np.zeros(L.NX) if x0 is None else np.asarray(x0, dtype=float)
+def _check_x0(x0: Any, settings: SimSettings, reference: Reference) -> np.ndarray:
+    """The initial paper-form state, checked (None or a rule name: :func:`run_start`'s)."""
+    if x0 is None or isinstance(x0, str):
+        x0 = run_start(reference, "auto" if x0 is None else x0)[1]
+    x0 = np.asarray(x0, dtype=float)
     if x0.shape != (L.NX,):
         raise ConfigError("x0", x0.shape, "shape (12,)")
     if not np.all(np.isfinite(x0)):
@@ -136,7 +138,7 @@ def simulate(
     vehicle: VehicleParams = MAMBO,
     plant: PlantSettings | None = None,
     settings: SimSettings | None = None,
-    x0: np.ndarray | None = None,
+    x0: np.ndarray | str | None = None,
     wind: np.ndarray | None = None,
     wind_dt: float = WIND_DT,
     max_record_bytes: float = 4e9,
@@ -156,8 +158,13 @@ def simulate(
         Rotational model, rotor saturation, motor lag. Default: the paper's.
     settings : SimSettings, optional
         Duration, step, controller rate. Default: 30 s at 1 ms.
-    x0 : (12,) array, optional
-        Initial paper-form state; default all zero (paper section 7).
+    x0 : (12,) array or {"auto", "origin", "reference"}, optional
+        Initial paper-form state, or the rule that gives it
+        (:func:`~quadblf.references.start_rule`, the CLI's ``--start``): ``"origin"``
+        (all zero), ``"reference"`` (on the reference at t = 0,
+        :meth:`~quadblf.references.Reference.start_state`) or ``"auto"``
+        (None, the default): the origin for the paper's trajectory (its section 7),
+        the reference for any other.
     wind : (n, 3) array, optional
         Wind velocity (m/s, paper frame: z down) sampled every ``wind_dt``
         seconds from t = 0 (held after its end), e.g. from
@@ -190,7 +197,7 @@ def simulate(
     _check_type("plant", plant, PlantSettings, "a PlantSettings")
     _check_type("settings", settings, SimSettings, "a SimSettings")
     cls = check_registered(controller)
-    x0 = _check_x0(x0, settings)
+    x0 = _check_x0(x0, settings, reference)
     P = pack_plant(vehicle, plant)
     W = _check_wind(wind, wind_dt, plant)
     if wind is not None:

@@ -18,6 +18,7 @@ __all__ = [
     "ConfigError",
     "OutputFolderError",
     "BackendUnavailableError",
+    "ControllerDefinitionError",
     "check_finite",
     "check_positive",
     "check_range",
@@ -114,6 +115,33 @@ class BackendUnavailableError(ConfigError):
     numba-cuda, without a CUDA driver or without a CUDA device;
     ``allowed`` says what is missing and how to get it.
     """
+
+
+class ControllerDefinitionError(ConfigError):
+    """A controller class (the user's own, ``docs/controllers.md``) is declared wrongly.
+
+    Raised when the class is registered (:func:`quadblf.control.register`, so when its
+    file is imported or named with ``--plugin``), or when numba cannot compile its law,
+    before anything is simulated. The message is at most three lines; the first names
+    the file, line and function of the mistake. The command line prints it alone and
+    exits with status 2.
+
+    Parameters
+    ----------
+    where : str
+        ``"path:line: function"`` of the mistake.
+    problem : str
+        What is wrong, in one line.
+    fix : str
+        What to do instead, in one line ("" for none).
+    """
+
+    def __init__(self, where: str, problem: str, fix: str = "") -> None:
+        self.field = where
+        self.value = problem
+        self.allowed = fix
+        lines = [f"{escape(where)}: {escape(problem)}"] + ([f"  {escape(fix)}"] if fix else [])
+        ValueError.__init__(self, "\n".join(lines))
 
 
 def check_finite(field: str, value: Any) -> float:

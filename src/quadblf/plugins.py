@@ -19,6 +19,7 @@ from __future__ import annotations
 import hashlib
 import importlib
 import importlib.util
+import os
 import sys
 from pathlib import Path
 from types import ModuleType
@@ -36,10 +37,25 @@ def plugin_module_name(path: Path) -> str:
     return f"quadblf_plugin_{stem}_{digest}"
 
 
+def _imported_from(path: Path) -> ModuleType | None:
+    """A module already imported from the file ``path`` (``import mine`` before
+    ``--plugin mine.py``), else None."""
+    real = os.path.realpath(path)
+    for module in list(sys.modules.values()):
+        file = getattr(module, "__file__", None)
+        if isinstance(file, str) and os.path.basename(file) == path.name:
+            if os.path.realpath(file) == real:
+                return module
+    return None
+
+
 def load_plugin(spec: str, *, field: str = "plugin") -> ModuleType:
     """Import a plugin: a module name (``my_pkg.controllers``) or a ``.py`` file path.
 
-    Importing it again returns the module already imported.
+    Importing it again returns the module already imported, and so does naming
+    the file of a module imported otherwise (``import mine``, then ``--plugin
+    mine.py``): the file runs once, its controllers are registered and compiled
+    once.
 
     Raises
     ------
@@ -56,6 +72,10 @@ def load_plugin(spec: str, *, field: str = "plugin") -> ModuleType:
         name = plugin_module_name(path)
         if name in sys.modules:
             return sys.modules[name]
+        imported = _imported_from(path)
+        if imported is not None:  # the same file imported already: its classes, compiled once
+            sys.modules[name] = imported
+            return imported
         loader_spec = importlib.util.spec_from_file_location(name, path.resolve())
         if loader_spec is None or loader_spec.loader is None:  # pragma: no cover
             raise ConfigError(field, spec, "a Python source file")

@@ -24,6 +24,7 @@ from .._names import AXES, AXIS_UNITS
 from ..errors import ConfigError, check_positive
 from ..model.parameters import MAMBO, VehicleParams
 from ..references import Reference, reference_sampler
+from .checks import user_law_errors
 from .dispatch import Kernels, controller_kernels
 from .outer import OuterLoopSettings
 
@@ -362,17 +363,18 @@ class Controller(ABC):
         """
         xc = np.concatenate([np.zeros(self.n_filter_states), self.extra_initial_state(vehicle)])
         n = max(xc.size, 1)
-        code, axis, value = self.kernels(type(reference)).start(
-            self.pack(vehicle),
-            reference.pack(),
-            np.ascontiguousarray(x0, dtype=float),
-            float(t0),
-            xc if xc.size else np.zeros(1),
-            np.empty(L.NREF),
-            np.empty(4),
-            np.empty(n),
-            np.empty(L.ND),
-        )
+        with user_law_errors(type(self)):  # the law compiles here first: say where it fails
+            code, axis, value = self.kernels(type(reference)).start(
+                self.pack(vehicle),
+                reference.pack(),
+                np.ascontiguousarray(x0, dtype=float),
+                float(t0),
+                xc if xc.size else np.zeros(1),
+                np.empty(L.NREF),
+                np.empty(4),
+                np.empty(n),
+                np.empty(L.ND),
+            )
         if code == L.CODE_BARRIER:
             raise self.barrier_start_error(int(axis), float(value), "x0")
         return xc
@@ -431,19 +433,20 @@ class Controller(ABC):
         u = np.zeros(4)
         xcdot = np.zeros(max(self.n_states, 1))
         diag = np.zeros(L.ND)
-        code, axis, _value = self.kernels().eval(
-            C,
-            float(t),
-            np.ascontiguousarray(x, dtype=float),
-            xc if xc.size else np.zeros(1),
-            r,
-            float(omega_r),
-            u,
-            True,
-            u,
-            xcdot,
-            diag,
-        )
+        with user_law_errors(type(self)):
+            code, axis, _value = self.kernels().eval(
+                C,
+                float(t),
+                np.ascontiguousarray(x, dtype=float),
+                xc if xc.size else np.zeros(1),
+                r,
+                float(omega_r),
+                u,
+                True,
+                u,
+                xcdot,
+                diag,
+            )
         names = self.diagnostic_names()
         return ControlOutput(
             u=u.copy(),

@@ -28,6 +28,7 @@ from .. import _layout as L
 from .._registry import NAME, USER_KIND_BASE, ordered_names, remove, user_kind
 from ..errors import ConfigError
 from .base import Controller, Gains
+from .checks import check_definition
 
 __all__ = [
     "register",
@@ -58,10 +59,17 @@ def register(cls: type[Controller]) -> type[Controller]:
 
     Checks what the class declares (a valid, unused ``name``; a compiled
     ``law``; state names; presets of its gains type; a ``default_preset``
-    among them) and gives a class from outside the package its kind.
+    among them) and gives a class from outside the package its kind. A class
+    from outside the package is also built and its law called once, interpreted
+    (:func:`~quadblf.control.checks.check_definition`).
 
     Raises
     ------
+    ControllerDefinitionError
+        For a class from outside the package with a method missing, a law of
+        the wrong arguments, or a probe call of the law that fails, returns
+        anything but ``(code, axis, value)`` or writes past the end of an output
+        array: at most three lines naming the file, line and function.
     ConfigError
         If the declaration is incomplete or the name or kind is taken by
         another class. Registering the same class again (a module reloaded)
@@ -74,6 +82,8 @@ def register(cls: type[Controller]) -> type[Controller]:
         raise ConfigError(
             f"{cls.__qualname__}.name", name, "a lower-case identifier of at most 32 characters"
         )
+    if not _is_builtin(cls):  # the package's own classes are held to this by its tests
+        check_definition(cls)
     law = cls.law  # a staticmethod gives its function
     if law is None or not callable(law):
         raise ConfigError(f"{cls.__qualname__}.law", law, "the controller's compiled law")

@@ -47,6 +47,7 @@ from .._names import AXES
 from ..control import registry
 from ..control.base import Controller
 from ..control.blf import BLF
+from ..control.checks import user_law_errors
 from ..control.dispatch import Kernels, controller_start
 from ..errors import ConfigError, check_choice, check_positive
 from ..model.constraints import PAPER_CONSTRAINTS, Constraints
@@ -339,9 +340,10 @@ def initial_states(
     values = np.zeros(n)
     work = np.zeros((4, max(L.NREF, L.NXC_MAX, L.ND)))
     for cls, ref, index in _groups(C, R):
-        _batch_kernels(cls.kernels(ref))["_initial_states_kernel"](
-            P, C, R, x0, extra, float(t0), y0, codes, values, work, index
-        )
+        with user_law_errors(cls):  # a user's law compiles here first: say where it fails
+            _batch_kernels(cls.kernels(ref))["_initial_states_kernel"](
+                P, C, R, x0, extra, float(t0), y0, codes, values, work, index
+            )
     bad = np.nonzero(codes[:, 0] == L.CODE_BARRIER)[0]
     if bad.size:
         i = int(bad[0])
@@ -811,9 +813,10 @@ def _run_cpu(
     try:
         numba.set_num_threads(int(n_threads))
         with numba.parallel_chunksize(1):  # dynamic scheduling of the chunks
-            for (_cls, _ref, index), batch_kernel in zip(groups, kernels, strict=True):
+            for (cls, _ref, index), batch_kernel in zip(groups, kernels, strict=True):
                 chunk = chunk_size or max(1, -(-index.size // (8 * int(n_threads))))
-                batch_kernel(*inputs, *outputs, int(chunk), index)
+                with user_law_errors(cls):
+                    batch_kernel(*inputs, *outputs, int(chunk), index)
     finally:
         numba.set_num_threads(old_threads)
 

@@ -29,6 +29,7 @@ import numpy as np
 
 from .. import _layout as L
 from ..control.base import Controller
+from ..control.checks import user_law_errors
 from ..control.registry import check_registered
 from ..errors import ConfigError, check_positive
 from ..model.disturbances import WIND_DT
@@ -215,24 +216,25 @@ def simulate(
     loop = single_loop_for(cls.kernels(type(reference)))
     work = work_arrays(rec, _NO_METRICS, settings.dt, 0.0)
     tic = time.perf_counter()
-    code, n_rec, t_event, axis, value, clips = loop(
-        P,
-        C,
-        R,
-        y0,
-        W,
-        settings.dt,
-        n_steps,
-        settings.control_every,
-        settings.record_every,
-        settings.tilt_limit,
-        rec,
-        _NO_METRICS,
-        _NO_BOUNDS,
-        0.0,
-        0.0,
-        *work,
-    )
+    with user_law_errors(cls):
+        code, n_rec, t_event, axis, value, clips = loop(
+            P,
+            C,
+            R,
+            y0,
+            W,
+            settings.dt,
+            n_steps,
+            settings.control_every,
+            settings.record_every,
+            settings.tilt_limit,
+            rec,
+            _NO_METRICS,
+            _NO_BOUNDS,
+            0.0,
+            0.0,
+            *work,
+        )
     wall = time.perf_counter() - tic
     return from_record(
         rec[:, :n_rec],

@@ -47,6 +47,7 @@ from .._names import AXES
 from ..control import registry
 from ..control.base import Controller
 from ..control.blf import BLF
+from ..control.checks import user_law_errors
 from ..control.dispatch import Kernels, controller_start
 from ..errors import ConfigError, check_choice, check_positive
 from ..model.constraints import PAPER_CONSTRAINTS, Constraints
@@ -104,8 +105,10 @@ class Run:
         True plant parameters; default the Mambo of Table I.
     plant : PlantSettings, optional
         Default :class:`~quadblf.model.dynamics.PlantSettings` (the paper's plant).
-    x0 : (12,) array_like, optional
-        Initial paper-form state; default zero. Stored as a tuple.
+    x0 : (12,) array_like or {"auto", "origin", "reference"}, optional
+        Initial paper-form state, or the rule giving it, as for
+        :func:`~quadblf.sim.single.simulate` (default ``"auto"``: the origin for the
+        paper's trajectory, the reference at t = 0 for any other). Stored as a tuple.
     """
 
     controller: Controller
@@ -128,7 +131,11 @@ class Run:
             object.__setattr__(self, "plant", PlantSettings())
         elif not isinstance(self.plant, PlantSettings):
             raise ConfigError("plant", self.plant, "a quadblf.model.dynamics.PlantSettings")
-        x0 = np.zeros(L.NX) if self.x0 is None else np.asarray(self.x0, dtype=float)
+        x0 = self.x0
+        if x0 is None or isinstance(x0, str):  # the start rule simulate() follows
+            assert self.reference is not None
+            x0 = references.run_start(self.reference, "auto" if x0 is None else x0)[1]
+        x0 = np.asarray(x0, dtype=float)
         if x0.shape != (L.NX,):
             raise ConfigError("x0", x0.shape, "shape (12,)")
         if not np.all(np.isfinite(x0)):
@@ -334,9 +341,10 @@ def initial_states(
     values = np.zeros(n)
     work = np.zeros((4, max(L.NREF, L.NXC_MAX, L.ND)))
     for cls, ref, index in _groups(C, R):
-        _batch_kernels(cls.kernels(ref))["_initial_states_kernel"](
-            P, C, R, x0, extra, float(t0), y0, codes, values, work, index
-        )
+        with user_law_errors(cls):  # a user's law compiles here first: say where it fails
+            _batch_kernels(cls.kernels(ref))["_initial_states_kernel"](
+                P, C, R, x0, extra, float(t0), y0, codes, values, work, index
+            )
     bad = np.nonzero(codes[:, 0] == L.CODE_BARRIER)[0]
     if bad.size:
         i = int(bad[0])
@@ -797,9 +805,10 @@ def _run_cpu(
     try:
         numba.set_num_threads(int(n_threads))
         with numba.parallel_chunksize(1):  # dynamic scheduling of the chunks
-            for (_cls, _ref, index), batch_kernel in zip(groups, kernels, strict=True):
+            for (cls, _ref, index), batch_kernel in zip(groups, kernels, strict=True):
                 chunk = chunk_size or max(1, -(-index.size // (8 * int(n_threads))))
-                batch_kernel(*inputs, writes, int(chunk), index)
+                with user_law_errors(cls):
+                    batch_kernel(*inputs, writes, int(chunk), index)
     finally:
         numba.set_num_threads(old_threads)
 

@@ -64,3 +64,23 @@ def test_the_hot_path_is_found():
 def test_the_argument_count_counts_every_kind_of_argument():
     node = ast.parse("def f(a, /, b, *c, d, **e): pass").body[0]
     assert isinstance(node, ast.FunctionDef) and _n_args(node) == 5
+
+
+def test_every_law_and_its_call_site_take_the_one_law_signature():
+    # issue 26: the law's signature is stated once (quadblf.layout.controller.LAW_ARGUMENTS);
+    # each definition is read here, by name and order
+    import inspect
+
+    from quadblf.control import dispatch, registry
+    from quadblf.layout.controller import LAW_ARGUMENTS, LAW_SCALARS
+
+    def names(fn):
+        return tuple(inspect.signature(getattr(fn, "py_func", fn)).parameters)
+
+    sites = {"dispatch.controller_eval": dispatch.controller_eval}
+    sites["dispatch._unbound_law"] = dispatch._unbound_law
+    for name in registry.names():
+        sites[f"{name} law"] = registry.get(name).kernels().law
+    wrong = {k: names(f) for k, f in sites.items() if names(f) != LAW_ARGUMENTS}
+    assert not wrong, wrong
+    assert set(LAW_SCALARS) <= set(LAW_ARGUMENTS)

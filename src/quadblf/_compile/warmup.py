@@ -91,8 +91,11 @@ def law_kernels(classes: Iterable[type[Controller]]) -> list[tuple[Any, tuple[An
     ``controller_eval`` and ``controller_constrain`` (:mod:`quadblf.control.dispatch`)."""
     from numba import types as nt
 
+    from ..layout.controller import LAW_ARGUMENTS, LAW_SCALARS
+
     a1, _, f, _ = _arg_types()
-    law = (a1, f, a1, a1, a1, f, a1, nt.boolean, a1, a1, a1)
+    scalar = {"float": f, "bool": nt.boolean}
+    law = tuple(scalar[LAW_SCALARS[n]] if n in LAW_SCALARS else a1 for n in LAW_ARGUMENTS)
     out: list[tuple[Any, tuple[Any, ...]]] = []
     for cls in classes:
         k = cls.kernels()

@@ -37,8 +37,8 @@ from ..model.parameters import MAMBO
 
 __all__ = ["check_definition", "compile_error", "definition_site", "user_law_errors"]
 
-LAW_ARGUMENTS = ("C", "t", "x", "xc", "r", "wr", "u_held", "at_sample", "u_out", "xcdot", "diag")
-"""The arguments of a controller's law, in order (``docs/controllers.md``)."""
+LAW_ARGUMENTS = layout_controller.LAW_ARGUMENTS
+"""The arguments of a law, in order (:data:`quadblf.layout.controller.LAW_ARGUMENTS`)."""
 
 _SENTINEL = -7.291e303
 """Fills the entry past the end of each output array of the probe; a law never writes it."""

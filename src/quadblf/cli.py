@@ -465,9 +465,6 @@ def _cmd_certify(args: argparse.Namespace) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser (exposed for documentation and tests)."""
-    from .control import registry
-    from .references import REFERENCES
-
     parser = _Parser(
         prog="quadblf",
         description="Backstepping, adaptive and barrier-Lyapunov control of a Parrot Mambo.",
@@ -485,9 +482,34 @@ def build_parser() -> argparse.ArgumentParser:
 
     parser.add_argument("--version", action="version", version=f"quadblf {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
+    _add_gains_parser(sub)
+    _add_simulate_parser(sub)
+    _add_reproduce_parser(sub)
+    _add_plot_parser(sub)
+    _add_animate_parser(sub)
+    _add_sweep_parser(sub)
+    _add_certify_parser(sub)
+    from .tune.cli import add_parser as add_tune_parser
+
+    add_tune_parser(sub)
+    _add_bench_parser(sub)
+    return parser
+
+
+def _add_gains_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    """``quadblf gains``: the gain presets of every controller."""
+    from .control import registry
+
     gns = sub.add_parser("gains", help="list every controller's gain presets and their values")
     gns.add_argument("controller", nargs="?", choices=registry.names(), help="only this controller")
     gns.set_defaults(func=_cmd_gains)
+
+
+def _add_simulate_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    """``quadblf simulate``: one closed-loop run."""
+    from .control import registry
+    from .references import REFERENCES
+
     sim = sub.add_parser(
         "simulate", help="simulate one closed-loop run and write its time series and metrics"
     )
@@ -540,6 +562,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sim.set_defaults(func=_cmd_simulate)
 
+
+def _add_reproduce_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    """``quadblf reproduce``: the paper's comparison study."""
     rep = sub.add_parser(
         "reproduce", help="run the paper's comparison study: figures, Table II, claims, report.html"
     )
@@ -589,12 +614,18 @@ def build_parser() -> argparse.ArgumentParser:
     )
     rep.set_defaults(func=_cmd_reproduce)
 
+
+def _add_plot_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    """``quadblf plot``: the figures, tables and report again, from saved data."""
     plo = sub.add_parser(
         "plot", help="regenerate figures, tables and report.html from a reproduce folder"
     )
     plo.add_argument("directory", type=Path, help="folder written by quadblf reproduce")
     plo.set_defaults(func=_cmd_plot)
 
+
+def _add_animate_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    """``quadblf animate``: a run's flight in 3-D."""
     ani = sub.add_parser(
         "animate",
         help="the flight in 3-D: body frame, reference, trace, position bounds (MP4 or GIF)",
@@ -614,6 +645,9 @@ def build_parser() -> argparse.ArgumentParser:
     ani.add_argument("--dpi", type=int, default=100, help="pixels per inch of the 9.6x5.4-in frame")
     ani.set_defaults(func=_cmd_animate)
 
+
+def _add_sweep_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    """``quadblf sweep``: a Monte Carlo sweep."""
     swp = sub.add_parser("sweep", help="Monte Carlo sweep over uncertainty, wind, noise and limits")
     swp.add_argument("sweep", type=Path, help="sweep file (TOML)")
     swp.add_argument("--runs", type=int, default=None, help="number of runs (overrides the file)")
@@ -640,6 +674,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     swp.set_defaults(func=_cmd_sweep)
 
+
+def _add_certify_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    """``quadblf certify``: how often the bounds hold."""
     cer = sub.add_parser(
         "certify",
         help="how often each controller leaves a bound from starts inside the barriers, with "
@@ -668,10 +705,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     cer.set_defaults(func=_cmd_certify)
 
-    from .tune.cli import add_parser as add_tune_parser
 
-    add_tune_parser(sub)
-
+def _add_bench_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    """``quadblf bench``: the benchmarks."""
     bench = sub.add_parser(
         "bench",
         help="run the benchmarks (benchmarks/suite.py): print a table, write docs/performance.md",
@@ -697,7 +733,6 @@ def build_parser() -> argparse.ArgumentParser:
         "--envs-only", action="store_true", help="only the Gymnasium environments' steps/s"
     )
     bench.set_defaults(func=_cmd_bench)
-    return parser
 
 
 def _plugins_first(argv: Sequence[str]) -> list[str]:

@@ -238,6 +238,63 @@ def make_figure(
     -------
     AnimationFigure
     """
+    scene = _scene(result, arm)
+    fig = Figure(figsize=(width, height), dpi=dpi, layout="constrained")
+    FigureCanvasAgg(fig)
+    grid = fig.add_gridspec(3, 2, width_ratios=(1.35, 1.0))
+    trace, body, arms, box, clock = _draw_3d(fig, grid[:, 0], scene)
+    cursors = _draw_panels(fig, [grid[i, 1] for i in range(3)], result)
+    for ax in fig.axes:
+        _no_offset(ax)
+    status = "" if result.success else f" — {result.message}"
+    name = result.settings.get("controller", {}).get("controller", "run")
+    fig.suptitle(f"{name}{status}", fontsize=9)
+    moving = [trace, *body, arms, *box, clock, *cursors]
+    update = _updater(result, scene, trace, body, arms, box, clock, cursors)
+    for artist in moving:
+        artist.set_animated(True)
+    update(0.0)
+    fig.canvas.draw()  # lay out once (constrained); frames then only move artists
+    fig.set_layout_engine("none")
+    info = {
+        "bounds_label": scene.bounds_label,
+        "box_in_view": scene.box_in_view,
+        "arm": scene.arm_len,
+    }
+    return AnimationFigure(fig, update, info, moving)
+
+
+_BODY_COLOURS = ("tab:red", "tab:green", "tab:blue")
+"""Body x, body y and thrust in the 3-D panel; e_x, e_y, e_z in the error panel."""
+
+
+@dataclass(frozen=True)
+class _Scene:
+    """What the 3-D panel shows of a run: positions and reference as x, y and height
+    ``h = -z`` (m), the view (its centre and half width), the arm length, the position
+    bounds ``[lower, upper]`` of the errors in x, y and height, and ``k``: the stride of
+    the drawn reference path and trace."""
+
+    t: np.ndarray
+    x: np.ndarray
+    y: np.ndarray
+    h: np.ndarray
+    xd: np.ndarray
+    yd: np.ndarray
+    hd: np.ndarray
+    center: np.ndarray
+    half: float
+    arm_len: float
+    bounds_label: str
+    bx: np.ndarray
+    by: np.ndarray
+    bh: np.ndarray
+    box_in_view: bool
+    k: int
+
+
+def _scene(result: SimResult, arm: float | None) -> _Scene:
+    """The :class:`_Scene` of ``result`` (``arm``: as :func:`make_figure`'s)."""
     t = result.t
     if t.size < 2:
         raise ConfigError("result", f"{t.size} samples", "a run with at least two samples")
@@ -255,29 +312,36 @@ def make_figure(
     bx, by, bz = b[AXES.index("x")], b[AXES.index("y")], b[AXES.index("z")]
     bh = np.array([-bz[1], -bz[0]])  # an error of +e in z is -e in height
     box_in_view = max(bx[1] - bx[0], by[1] - by[0], bh[1] - bh[0]) <= 3.0 * extent
+    if box_in_view:
+        m = max(half, 0.55 * float(max(bx[1] - bx[0], by[1] - by[0], bh[1] - bh[0])))
+        half = m
+    k = max(1, t.size // 3000)
+    return _Scene(
+        t, x, y, h, xd, yd, hd, center, half, arm_len, bounds_label, bx, by, bh, box_in_view, k
+    )
 
-    fig = Figure(figsize=(width, height), dpi=dpi, layout="constrained")
-    FigureCanvasAgg(fig)
-    grid = fig.add_gridspec(3, 2, width_ratios=(1.35, 1.0))
-    ax3 = fig.add_subplot(grid[:, 0], projection="3d")
+
+def _draw_3d(fig: Figure, where: Any, s: _Scene) -> tuple[Any, list[Any], Any, list[Any], Any]:
+    """The 3-D panel at ``where`` of ``fig``: the reference path, the axes, the legend;
+    its moving artists (the trace, the body axes, the arms, the bound box, the clock)."""
+    ax3 = fig.add_subplot(where, projection="3d")
     # a little smaller than its box: the 3-D tick and axis labels, which the layout does
     # not see, stay clear of the panels on the right
     ax3.set_box_aspect(None, zoom=0.88)
-    k = max(1, t.size // 3000)
+    k, xd, yd, hd = s.k, s.xd, s.yd, s.hd
     ax3.plot(xd[::k], yd[::k], hd[::k], "k--", lw=0.9, label="reference path")
     (trace,) = ax3.plot([], [], [], color="tab:orange", lw=1.4, label="flown")
-    colors = ("tab:red", "tab:green", "tab:blue")
+    colors = _BODY_COLOURS
     body = [ax3.plot([], [], [], color=c, lw=2.2)[0] for c in colors]
     arms = ax3.plot([], [], [], color="0.2", lw=3.0, solid_capstyle="round")[0]
     box = [ax3.plot([], [], [], color="tab:purple", lw=0.8, alpha=0.7)[0] for _ in _BOX_EDGES]
-    if box_in_view:
-        box[0].set_label(bounds_label)
-        m = max(half, 0.55 * float(max(bx[1] - bx[0], by[1] - by[0], bh[1] - bh[0])))
-        half = m
+    bx, by, bh, center, half = s.bx, s.by, s.bh, s.center, s.half
+    if s.box_in_view:
+        box[0].set_label(s.bounds_label)
     else:
         sizes = f"x {bx[0]:g}…{bx[1]:g} m, y {by[0]:g}…{by[1]:g} m, height {bh[0]:g}…{bh[1]:g} m"
         ax3.text2D(
-            0.0, 0.72, f"{bounds_label}:\n{sizes}\naround the reference (outside the view)",
+            0.0, 0.72, f"{s.bounds_label}:\n{sizes}\naround the reference (outside the view)",
             transform=ax3.transAxes, fontsize=6.5, color="tab:purple", va="top",
         )  # fmt: skip
     ax3.set_xlim(center[0] - half, center[0] + half)
@@ -296,14 +360,20 @@ def make_figure(
     ax3.plot([], [], color="tab:blue", lw=2.2, label="thrust (−body z)")
     ax3.legend(loc="upper left", fontsize=6.5)
     clock = ax3.text2D(0.98, 0.98, "", transform=ax3.transAxes, ha="right", va="top", fontsize=9)
+    return trace, body, arms, box, clock
 
-    panels = [fig.add_subplot(grid[i, 1]) for i in range(3)]
+
+def _draw_panels(fig: Figure, where: list[Any], result: SimResult) -> list[Any]:
+    """The three panels at ``where`` of ``fig`` (position errors, tilt, U1 over the whole
+    run); their time cursors."""
+    t = result.t
+    panels = [fig.add_subplot(w) for w in where]
 
     def series(ax: Any, y: np.ndarray, *args: Any, **kwargs: Any) -> None:
         tt, yy = _thin(t, y, 1000)  # min/max per bucket: peaks survive, frames stay cheap
         ax.plot(tt, yy, *args, **kwargs)
 
-    for a, lab, col in zip(("x", "y", "z"), ("e_x", "e_y", "e_z"), colors, strict=True):
+    for a, lab, col in zip(("x", "y", "z"), ("e_x", "e_y", "e_z"), _BODY_COLOURS, strict=True):
         series(panels[0], result.state(a) - result.ref(f"{a}_d"), color=col, lw=0.9, label=lab)
     panels[0].set_ylabel("error (m)", fontsize=8)
     panels[0].legend(fontsize=6.5, ncol=3, loc="upper right")
@@ -322,11 +392,22 @@ def make_figure(
         p.grid(alpha=0.3)
         p.tick_params(labelsize=7)
         _widen(p, span)
-    for ax in fig.axes:
-        _no_offset(ax)
-    status = "" if result.success else f" — {result.message}"
-    name = result.settings.get("controller", {}).get("controller", "run")
-    fig.suptitle(f"{name}{status}", fontsize=9)
+    return cursors
+
+
+def _updater(
+    result: SimResult,
+    s: _Scene,
+    trace: Any,
+    body: list[Any],
+    arms: Any,
+    box: list[Any],
+    clock: Any,
+    cursors: list[Any],
+) -> Callable[[float], None]:
+    """The figure's ``update(t)``: sets the moving artists of :func:`make_figure` to the
+    state at time ``t``."""
+    t, x, y, h, k, arm_len = s.t, s.x, s.y, s.h, s.k, s.arm_len
 
     def update(time: float) -> None:
         i = min(max(int(np.searchsorted(t, time, side="right")) - 1, 0), t.size - 1)
@@ -345,10 +426,15 @@ def make_figure(
         a1, a2 = R[:, 0] * flip * 0.6 * arm_len, R[:, 1] * flip * 0.6 * arm_len
         cross = np.array([p + a1, p - a1, p, p + a2, p - a2])
         arms.set_data_3d(cross[:, 0], cross[:, 1], cross[:, 2])
-        if box_in_view:
-            ref = np.array([xd[i], yd[i], hd[i]])
+        if s.box_in_view:
+            ref = np.array([s.xd[i], s.yd[i], s.hd[i]])
             corners = np.array(
-                [[ref[0] + ex, ref[1] + ey, ref[2] + eh] for eh in bh for ey in by for ex in bx]
+                [
+                    [ref[0] + ex, ref[1] + ey, ref[2] + eh]
+                    for eh in s.bh
+                    for ey in s.by
+                    for ex in s.bx
+                ]
             )
             for line, (u, v) in zip(box, _BOX_EDGES, strict=True):
                 seg = corners[[u, v]]
@@ -357,14 +443,7 @@ def make_figure(
         for c in cursors:
             c.set_xdata([t[i], t[i]])
 
-    moving = [trace, *body, arms, *box, clock, *cursors]
-    for artist in moving:
-        artist.set_animated(True)
-    update(0.0)
-    fig.canvas.draw()  # lay out once (constrained); frames then only move artists
-    fig.set_layout_engine("none")
-    info = {"bounds_label": bounds_label, "box_in_view": box_in_view, "arm": arm_len}
-    return AnimationFigure(fig, update, info, moving)
+    return update
 
 
 def write_animation(

@@ -712,200 +712,254 @@ def evaluate_claims(
         }
         done = {c: R[c].status is Status.COMPLETED for c in CONTROLLER_ORDER}
         failed = [c for c in CONTROLLER_ORDER if not done[c]]
-
-        def nc(reason: str) -> tuple[str, str]:
-            return "not comparable", reason
-
-        # 1. heave force
-        steady = {c: _num(Q[c]["u1_steady"]) for c in CONTROLLER_ORDER}
-        peak = {c: _num(Q[c]["u1_peak"]) for c in CONTROLLER_ORDER}
-        measured = (
-            "steady U1 (mean of last 1 s): "
-            + ", ".join(f"{c} {steady[c]:.3f} N" for c in ("blf", "adaptive", "backstepping"))
-            + "; peak U1: "
-            + ", ".join(f"{c} {peak[c]:.3f} N" for c in ("blf", "adaptive", "backstepping"))
-        )
-        if failed:
-            verdict, reason = nc(f"{', '.join(failed)} did not complete")
-        else:
-            order = steady["blf"] < steady["adaptive"] < steady["backstepping"]
-            close = all(abs(steady[c] - PAPER_HEAVE_FORCE[c]) <= 0.05 for c in CONTROLLER_ORDER)
-            verdict = "holds" if order and close else "does not hold"
-            hover = {
-                c: R[c].settings.get("vehicle", {}).get("m", MAMBO.m) * MAMBO.g
-                for c in CONTROLLER_ORDER
-            }
-            reason = (
-                "ordering BLF < adaptive < backstepping "
-                + ("holds" if order else "does not hold")
-                + " and the values "
-                + ("match" if close else "do not match")
-                + " 0.6/0.8/0.9 N within 0.05 N; "
-                + "a steady hover needs U1 = m g ("
-                + ", ".join(f"{hover[c]:.3f}" for c in CONTROLLER_ORDER)
-                + " N for the simulated masses) whatever the controller"
-            )
-        claims.append(
-            Claim(
-                variant,
-                "Less heave force with BLF: 0.6 N (BLF), 0.8 N (adaptive), 0.9 N (backstepping)",
-                "0.6 / 0.8 / 0.9 N",
-                measured,
-                verdict,
-                reason,
-            )
-        )
-
-        # 2. BLF converges within 5 s
-        ct = Q["blf"]["convergence_time"] if done["blf"] else None
-        ct_jump = Q["blf"]["convergence_time_after_jump"] if done["blf"] else None
-        measured = (
-            f"position error norm below {convergence_tol} m from t = {ct:.2f} s"
-            if ct is not None
-            else "never settles below the tolerance"
-        ) + (f" (after the t = 3 s jump: {ct_jump - 3.0:.2f} s)" if ct_jump is not None else "")
-        if not done["blf"]:
-            verdict, reason = nc(f"BLF run ended early: {R['blf'].message}")
-        else:
-            verdict = "holds" if ct is not None and ct <= 5.0 else "does not hold"
-            reason = (
-                f"convergence time with tolerance {convergence_tol} m on ||(e_x, e_y, e_z)||, "
-                "measured from t = 0"
-            )
-        claims.append(
-            Claim(variant, "BLF converges within 5 s", "< 5 s", measured, verdict, reason)
-        )
-
-        # 3./4. constraint violations
-        viol = {c: Q[c]["violations"] for c in CONTROLLER_ORDER}
-        count = {c: sum(v["count"] for v in viol[c].values()) for c in CONTROLLER_ORDER}
-        peak_ratio = {
-            c: max(_num(v["peak_ratio"]) for v in viol[c].values()) for c in CONTROLLER_ORDER
-        }
-        measured = "; ".join(
-            f"{c}: {count[c]} violation(s), largest |e|/bound {peak_ratio[c]:.3f}"
-            for c in CONTROLLER_ORDER
-        )
-        if R["blf"].status is Status.BARRIER_LEFT:
-            verdict, reason = "does not hold", f"the BLF run left its barrier: {R['blf'].message}"
-        elif not done["blf"]:
-            verdict, reason = nc(f"BLF run ended early: {R['blf'].message}")
-        else:
-            verdict = "holds" if count["blf"] == 0 else "does not hold"
-            reason = "errors (actual − desired) against the bounds " + ", ".join(
-                format_bound(axis, b, text=True) for axis, b in constraints.to_dict().items()
-            )
-        claims.append(
-            Claim(
-                variant,
-                "BLF never violates its constraints",
-                "no violation",
-                measured,
-                verdict,
-                reason,
-            )
-        )
-        others = [c for c in ("backstepping", "adaptive") if count[c] > 0]
-        if any(not done[c] for c in ("backstepping", "adaptive")) and not others:
-            verdict, reason = nc("a run ended early")
-        else:
-            verdict = "holds" if len(others) == 2 else "does not hold"
-            reason = (
-                "both violate"
-                if len(others) == 2
-                else ("only " + others[0] + " violates" if others else "neither violates")
-            ) + " the same bounds in this scenario"
-        claims.append(
-            Claim(
-                variant,
-                "Backstepping and adaptive violate the same bounds",
-                "they do",
-                measured,
-                verdict,
-                reason,
-            )
-        )
-
-        # 5. BLF smallest RMSE
-        rm = {
-            c: {a: _num(v) for a, v in Q[c]["summary"].get("rmse", {}).items()}
-            for c in CONTROLLER_ORDER
-        }
-        not_smallest = [
-            a for a in AXES if rm["blf"][a] > min(rm["backstepping"][a], rm["adaptive"][a])
-        ]
-        measured = (
-            "; ".join(
-                f"{a}: " + "/".join(f"{rm[c][a]:.3g}" for c in CONTROLLER_ORDER) for a in AXES
-            )
-            + " (backstepping/adaptive/BLF; m or deg)"
-        )
-        if failed:
-            verdict, reason = nc(f"{', '.join(failed)} did not complete")
-        else:
-            verdict = "holds" if not not_smallest else "does not hold"
-            reason = (
-                "BLF smallest on every axis"
-                if not not_smallest
-                else "BLF is not the smallest on " + ", ".join(not_smallest)
-            )
-        claims.append(
-            Claim(
-                variant,
-                "BLF has the smallest RMSE (Table II)",
-                "BLF smallest",
-                measured,
-                verdict,
-                reason,
-            )
-        )
-
-        # 6. adaptive removes the classical x error (on the same plant as the adaptive run)
-        same_plant = f"{variant}/backstepping_mismatch"
-        classical = results[same_plant] if same_plant in results else R["backstepping"]
-        q_classical = (
-            _quantities(manifest, results, same_plant, constraints, convergence_tol)
-            if same_plant in results
-            else Q["backstepping"]
-        )
-        ex = {
-            "backstepping": _num(q_classical["steady_error"]["x"]),
-            "adaptive": _num(Q["adaptive"]["steady_error"]["x"]),
-        }
-        ez = {
-            "backstepping": _num(q_classical["steady_error"]["z"]),
-            "adaptive": _num(Q["adaptive"]["steady_error"]["z"]),
-        }
-        measured = (
-            f"max |e_x| over the last 10 s: backstepping {ex['backstepping']:.3g} m, "
-            f"adaptive {ex['adaptive']:.3g} m "
-            f"(|e_z|: {ez['backstepping']:.3g} m, {ez['adaptive']:.3g} m)"
-            + (
-                "; backstepping on the adaptive run's mismatched plant"
-                if same_plant in results
-                else ""
-            )
-        )
-        if classical.status is not Status.COMPLETED or not done["adaptive"]:
-            verdict, reason = nc("a run ended early")
-        else:
-            verdict = "holds" if ex["adaptive"] < 0.5 * ex["backstepping"] else "does not hold"
-            reason = "holds if the adaptive steady x error is less than half the classical one"
-            if ex["backstepping"] < 1e-3:
-                reason += (
-                    "; the classical steady x error is already below 1 mm: there is none to remove"
-                )
-        claims.append(
-            Claim(
-                variant,
-                "Adaptive (and BLF) remove the classical x error",
-                "x error eliminated",
-                measured,
-                verdict,
-                reason,
-            )
-        )
+        var = _Variant(variant, R, Q, done, failed, manifest, results, constraints, convergence_tol)
+        for check in CLAIM_CHECKS:
+            claims += check(var)
     return claims
+
+
+@dataclass(frozen=True)
+class _Variant:
+    """What a claim check measures one variant by: its main runs (``R``) and their
+    numbers (``Q``: :func:`report_quantities`) by controller, which of them completed
+    (``done``) and which did not (``failed``), the study and the bounds."""
+
+    variant: str
+    R: dict[str, SimResult]
+    Q: dict[str, dict[str, Any]]
+    done: dict[str, bool]
+    failed: list[str]
+    manifest: dict[str, Any]
+    results: dict[str, SimResult]
+    constraints: Constraints
+    convergence_tol: float
+
+
+def _nc(reason: str) -> tuple[str, str]:
+    return "not comparable", reason
+
+
+def _claim_heave_force(var: _Variant) -> list[Claim]:
+    """Less heave force with the BLF (0.6 / 0.8 / 0.9 N)."""
+    variant, R, Q, failed = var.variant, var.R, var.Q, var.failed
+    claims: list[Claim] = []
+    # 1. heave force
+    steady = {c: _num(Q[c]["u1_steady"]) for c in CONTROLLER_ORDER}
+    peak = {c: _num(Q[c]["u1_peak"]) for c in CONTROLLER_ORDER}
+    measured = (
+        "steady U1 (mean of last 1 s): "
+        + ", ".join(f"{c} {steady[c]:.3f} N" for c in ("blf", "adaptive", "backstepping"))
+        + "; peak U1: "
+        + ", ".join(f"{c} {peak[c]:.3f} N" for c in ("blf", "adaptive", "backstepping"))
+    )
+    if failed:
+        verdict, reason = _nc(f"{', '.join(failed)} did not complete")
+    else:
+        order = steady["blf"] < steady["adaptive"] < steady["backstepping"]
+        close = all(abs(steady[c] - PAPER_HEAVE_FORCE[c]) <= 0.05 for c in CONTROLLER_ORDER)
+        verdict = "holds" if order and close else "does not hold"
+        hover = {
+            c: R[c].settings.get("vehicle", {}).get("m", MAMBO.m) * MAMBO.g
+            for c in CONTROLLER_ORDER
+        }
+        reason = (
+            "ordering BLF < adaptive < backstepping "
+            + ("holds" if order else "does not hold")
+            + " and the values "
+            + ("match" if close else "do not match")
+            + " 0.6/0.8/0.9 N within 0.05 N; "
+            + "a steady hover needs U1 = m g ("
+            + ", ".join(f"{hover[c]:.3f}" for c in CONTROLLER_ORDER)
+            + " N for the simulated masses) whatever the controller"
+        )
+    claims.append(
+        Claim(
+            variant,
+            "Less heave force with BLF: 0.6 N (BLF), 0.8 N (adaptive), 0.9 N (backstepping)",
+            "0.6 / 0.8 / 0.9 N",
+            measured,
+            verdict,
+            reason,
+        )
+    )
+    return claims
+
+
+def _claim_convergence(var: _Variant) -> list[Claim]:
+    """The BLF converges within 5 s."""
+    variant, R, Q, done = var.variant, var.R, var.Q, var.done
+    convergence_tol = var.convergence_tol
+    claims: list[Claim] = []
+    # 2. BLF converges within 5 s
+    ct = Q["blf"]["convergence_time"] if done["blf"] else None
+    ct_jump = Q["blf"]["convergence_time_after_jump"] if done["blf"] else None
+    measured = (
+        f"position error norm below {convergence_tol} m from t = {ct:.2f} s"
+        if ct is not None
+        else "never settles below the tolerance"
+    ) + (f" (after the t = 3 s jump: {ct_jump - 3.0:.2f} s)" if ct_jump is not None else "")
+    if not done["blf"]:
+        verdict, reason = _nc(f"BLF run ended early: {R['blf'].message}")
+    else:
+        verdict = "holds" if ct is not None and ct <= 5.0 else "does not hold"
+        reason = (
+            f"convergence time with tolerance {convergence_tol} m on ||(e_x, e_y, e_z)||, "
+            "measured from t = 0"
+        )
+    claims.append(Claim(variant, "BLF converges within 5 s", "< 5 s", measured, verdict, reason))
+    return claims
+
+
+def _claims_violations(var: _Variant) -> list[Claim]:
+    """The BLF never violates its constraints; backstepping and adaptive violate them."""
+    variant, R, Q, done = var.variant, var.R, var.Q, var.done
+    constraints = var.constraints
+    claims: list[Claim] = []
+    # 3./4. constraint violations
+    viol = {c: Q[c]["violations"] for c in CONTROLLER_ORDER}
+    count = {c: sum(v["count"] for v in viol[c].values()) for c in CONTROLLER_ORDER}
+    peak_ratio = {c: max(_num(v["peak_ratio"]) for v in viol[c].values()) for c in CONTROLLER_ORDER}
+    measured = "; ".join(
+        f"{c}: {count[c]} violation(s), largest |e|/bound {peak_ratio[c]:.3f}"
+        for c in CONTROLLER_ORDER
+    )
+    if R["blf"].status is Status.BARRIER_LEFT:
+        verdict, reason = "does not hold", f"the BLF run left its barrier: {R['blf'].message}"
+    elif not done["blf"]:
+        verdict, reason = _nc(f"BLF run ended early: {R['blf'].message}")
+    else:
+        verdict = "holds" if count["blf"] == 0 else "does not hold"
+        reason = "errors (actual − desired) against the bounds " + ", ".join(
+            format_bound(axis, b, text=True) for axis, b in constraints.to_dict().items()
+        )
+    claims.append(
+        Claim(
+            variant,
+            "BLF never violates its constraints",
+            "no violation",
+            measured,
+            verdict,
+            reason,
+        )
+    )
+    others = [c for c in ("backstepping", "adaptive") if count[c] > 0]
+    if any(not done[c] for c in ("backstepping", "adaptive")) and not others:
+        verdict, reason = _nc("a run ended early")
+    else:
+        verdict = "holds" if len(others) == 2 else "does not hold"
+        reason = (
+            "both violate"
+            if len(others) == 2
+            else ("only " + others[0] + " violates" if others else "neither violates")
+        ) + " the same bounds in this scenario"
+    claims.append(
+        Claim(
+            variant,
+            "Backstepping and adaptive violate the same bounds",
+            "they do",
+            measured,
+            verdict,
+            reason,
+        )
+    )
+    return claims
+
+
+def _claim_rmse(var: _Variant) -> list[Claim]:
+    """The BLF has the smallest RMSE on every axis (Table II)."""
+    variant, Q, failed = var.variant, var.Q, var.failed
+    claims: list[Claim] = []
+    # 5. BLF smallest RMSE
+    rm = {
+        c: {a: _num(v) for a, v in Q[c]["summary"].get("rmse", {}).items()}
+        for c in CONTROLLER_ORDER
+    }
+    not_smallest = [a for a in AXES if rm["blf"][a] > min(rm["backstepping"][a], rm["adaptive"][a])]
+    measured = (
+        "; ".join(f"{a}: " + "/".join(f"{rm[c][a]:.3g}" for c in CONTROLLER_ORDER) for a in AXES)
+        + " (backstepping/adaptive/BLF; m or deg)"
+    )
+    if failed:
+        verdict, reason = _nc(f"{', '.join(failed)} did not complete")
+    else:
+        verdict = "holds" if not not_smallest else "does not hold"
+        reason = (
+            "BLF smallest on every axis"
+            if not not_smallest
+            else "BLF is not the smallest on " + ", ".join(not_smallest)
+        )
+    claims.append(
+        Claim(
+            variant,
+            "BLF has the smallest RMSE (Table II)",
+            "BLF smallest",
+            measured,
+            verdict,
+            reason,
+        )
+    )
+    return claims
+
+
+def _claim_x_error(var: _Variant) -> list[Claim]:
+    """Adaptive (and BLF) remove the classical steady x error."""
+    variant, R, Q, done = var.variant, var.R, var.Q, var.done
+    manifest, results = var.manifest, var.results
+    constraints, convergence_tol = var.constraints, var.convergence_tol
+    claims: list[Claim] = []
+    # 6. adaptive removes the classical x error (on the same plant as the adaptive run)
+    same_plant = f"{variant}/backstepping_mismatch"
+    classical = results[same_plant] if same_plant in results else R["backstepping"]
+    q_classical = (
+        _quantities(manifest, results, same_plant, constraints, convergence_tol)
+        if same_plant in results
+        else Q["backstepping"]
+    )
+    ex = {
+        "backstepping": _num(q_classical["steady_error"]["x"]),
+        "adaptive": _num(Q["adaptive"]["steady_error"]["x"]),
+    }
+    ez = {
+        "backstepping": _num(q_classical["steady_error"]["z"]),
+        "adaptive": _num(Q["adaptive"]["steady_error"]["z"]),
+    }
+    measured = (
+        f"max |e_x| over the last 10 s: backstepping {ex['backstepping']:.3g} m, "
+        f"adaptive {ex['adaptive']:.3g} m "
+        f"(|e_z|: {ez['backstepping']:.3g} m, {ez['adaptive']:.3g} m)"
+        + ("; backstepping on the adaptive run's mismatched plant" if same_plant in results else "")
+    )
+    if classical.status is not Status.COMPLETED or not done["adaptive"]:
+        verdict, reason = _nc("a run ended early")
+    else:
+        verdict = "holds" if ex["adaptive"] < 0.5 * ex["backstepping"] else "does not hold"
+        reason = "holds if the adaptive steady x error is less than half the classical one"
+        if ex["backstepping"] < 1e-3:
+            reason += (
+                "; the classical steady x error is already below 1 mm: there is none to remove"
+            )
+    claims.append(
+        Claim(
+            variant,
+            "Adaptive (and BLF) remove the classical x error",
+            "x error eliminated",
+            measured,
+            verdict,
+            reason,
+        )
+    )
+    return claims
+
+
+CLAIM_CHECKS: tuple[Callable[[_Variant], list[Claim]], ...] = (
+    _claim_heave_force,
+    _claim_convergence,
+    _claims_violations,
+    _claim_rmse,
+    _claim_x_error,
+)
+"""The checks of :func:`evaluate_claims`, in the order of the claims table: each measures
+one variant and gives its claims (one, or two for the constraint violations)."""
 
 
 def summarize_runs(manifest: dict[str, Any], results: dict[str, SimResult]) -> list[dict[str, Any]]:

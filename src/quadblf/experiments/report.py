@@ -1198,6 +1198,20 @@ def _summary(
     """The report's first section: the verdicts, the best tracking on the real Mambo, what was
     left out. ``anchors``: section name -> id of the sections it links to."""
     variants = list(figures)
+    out = _summary_claims(claims, variants, anchors)
+    out += _summary_best(manifest, runs, variants, anchors)
+    left = _left_out_runs(manifest, runs, figures)
+    left += _left_out_rest(manifest, claims, variants, animations, compact, anchors)
+    out.append(
+        "<p><b>Left out</b>:</p><ul class='left-out'>"
+        + "".join(f"<li>{x}</li>" for x in left)
+        + "</ul>"
+    )
+    return "".join(out)
+
+
+def _summary_claims(claims: list[Claim], variants: list[str], anchors: dict[str, str]) -> list[str]:
+    """The summary's verdicts: a line of counts per variant and a table, a claim per row."""
     out = []
     # the paper's claims: one row per claim, one column per variant
     by_claim: dict[str, dict[str, tuple[str, str]]] = {}
@@ -1244,6 +1258,17 @@ def _summary(
             "<p><b>The paper's claims</b>: none measured (a variant's three main runs are "
             "needed to compare them).</p>"
         )
+    return out
+
+
+def _summary_best(
+    manifest: dict[str, Any],
+    runs: list[dict[str, Any]],
+    variants: list[str],
+    anchors: dict[str, str],
+) -> list[str]:
+    """The summary's best tracking on the real Mambo (nothing without its variant)."""
+    out = []
     # the best tracking on the real Mambo
     metric = (
         "position RMSE: the RMS over the whole run of ‖(e<sub>x</sub>, e<sub>y</sub>, "
@@ -1285,6 +1310,16 @@ def _summary(
                 f"<p><b>Best tracking on the real Mambo</b>: none of the {REAL_VARIANT} "
                 "variant's runs completed.</p>"
             )
+    return out
+
+
+def _left_out_runs(
+    manifest: dict[str, Any],
+    runs: list[dict[str, Any]],
+    figures: dict[str, list[dict[str, str]]],
+) -> list[str]:
+    """What was left out: the variants not run, the runs that stopped before the end."""
+    variants = list(figures)
     # what was left out, and why
     left = []
     missing = [v for v in VARIANTS if v not in variants]
@@ -1314,6 +1349,20 @@ def _summary(
             "Runs that stopped before the end (their numbers cover only the time they flew; "
             "left out of the ranking; a link opens the figure of why): " + ", ".join(stopped) + "."
         )
+    return left
+
+
+def _left_out_rest(
+    manifest: dict[str, Any],
+    claims: list[Claim],
+    variants: list[str],
+    animations: list[dict[str, str]],
+    compact: bool,
+    anchors: dict[str, str],
+) -> list[str]:
+    """What was left out: claims not measured or not comparable, animations, every
+    sample's series, the paper's run length."""
+    left = []
     for v in variants:
         if not any(c.variant == v for c in claims):
             left.append(
@@ -1358,12 +1407,7 @@ def _summary(
             f"Runs of {span} s, not the paper's {PAPER_DURATION:g} s: the ratios of "
             f"{_link('table-ii', 'Table II')} compare runs of different lengths."
         )
-    out.append(
-        "<p><b>Left out</b>:</p><ul class='left-out'>"
-        + "".join(f"<li>{x}</li>" for x in left)
-        + "</ul>"
-    )
-    return "".join(out)
+    return left
 
 
 def _html(
@@ -1397,6 +1441,30 @@ def _html(
         anchors["animations"] = "animations"
     summary_head = heading(2, "summary", "Summary")
     parts = [
+        *_html_start(manifest, length),
+        "<section class='summary'>" + summary_head,
+        _summary(manifest, claims, runs, figures, animations or [], compact, anchors),
+        "</section>",
+    ]
+    toc_at = len(parts)  # the contents go after the summary, once every heading is known
+    parts += _html_runs(heading, manifest, rows, runs, figures, constraints, baselines)
+    parts += _html_baselines(heading, anchors, baselines, tuned)
+    parts += _html_claims(heading, claims, extra)
+    parts += _html_animations(heading, anchors, animations)
+    parts += _html_figures(heading, figures)
+    parts += _html_settings(heading, manifest)
+    parts.insert(toc_at, _contents(toc))
+    parts.append("</body></html>")
+    return "\n".join(parts)
+
+
+Heading = Callable[[int, str, str], str]
+"""``heading(level, id, title)``: an ``<h2>``/``<h3>`` of the report, entered in its contents."""
+
+
+def _html_start(manifest: dict[str, Any], length: str) -> list[str]:
+    """The document's head, title and the line on the software and the runs."""
+    return [
         "<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'>",
         "<title>quadblf: reproduction of Khadhraoui, Zouaoui &amp; Saad (2023)</title>",
         f"<style>{CSS}</style></head><body>",
@@ -1406,11 +1474,21 @@ def _html(
         f"Python {html.escape(manifest['python'])}, NumPy {html.escape(manifest['numpy'])}, numba "
         f"{html.escape(manifest['numba'])}. {len(manifest['runs'])} runs ({html.escape(length)}); "
         f"simulation wall time {manifest['wall_time_s']:.1f} s.</p>",
-        "<section class='summary'>" + summary_head,
-        _summary(manifest, claims, runs, figures, animations or [], compact, anchors),
-        "</section>",
     ]
-    toc_at = len(parts)  # the contents go after the summary, once every heading is known
+
+
+def _html_runs(
+    heading: Heading,
+    manifest: dict[str, Any],
+    rows: list[dict[str, Any]],
+    runs: list[dict[str, Any]],
+    figures: dict[str, list[dict[str, str]]],
+    constraints: Constraints,
+    baselines: dict[str, list[dict[str, Any]]] | None,
+) -> list[str]:
+    """The sections Variants, Runs (with the glossary) and Table II."""
+    length, caution = _run_length(manifest)
+    parts: list[str] = []
     parts += [
         heading(2, "variants", "Variants"),
         "<p class='note'>z points down (the paper's frame): z<sub>d</sub> = 1 m is one metre "
@@ -1435,6 +1513,17 @@ def _html(
     ]
     for v in figures:
         parts += [heading(3, _anchor("table-ii", v), f"{v} variant"), _html_table_ii(rows, v)]
+    return parts
+
+
+def _html_baselines(
+    heading: Heading,
+    anchors: dict[str, str],
+    baselines: dict[str, list[dict[str, Any]]] | None,
+    tuned: dict[str, list[dict[str, Any]]] | None,
+) -> list[str]:
+    """The baselines' tables and the tuned presets' (nothing where the study has none)."""
+    parts: list[str] = []
     if baselines:
         parts += [
             heading(2, "baselines", "The paper's controllers beside the baselines"),
@@ -1468,6 +1557,14 @@ def _html(
                 [[v for k, v in r.items() if k != "gains"] for r in trows],
             ),
         ]
+    return parts
+
+
+def _html_claims(
+    heading: Heading, claims: list[Claim], extra: Sequence[tuple[str, str, str]]
+) -> list[str]:
+    """The ``extra`` sections (the certify table), then the claims table."""
+    parts: list[str] = []
     # a row id per claim, the i-th of its variant (the summary links to each)
     order = {v: 0 for v in dict.fromkeys(c.variant for c in claims)}
     claim_ids = []
@@ -1484,6 +1581,14 @@ def _html(
             row_ids=claim_ids,
         ),
     ]
+    return parts
+
+
+def _html_animations(
+    heading: Heading, anchors: dict[str, str], animations: list[dict[str, str]] | None
+) -> list[str]:
+    """The GIFs (nothing without them)."""
+    parts: list[str] = []
     if animations:
         parts += [
             heading(2, anchors["animations"], "The flights in 3-D"),
@@ -1500,6 +1605,12 @@ def _html(
                 f"{html.escape(a['about'])} <span class='file'>{html.escape(a['file'])}</span>"
                 "</figcaption></figure>"
             )
+    return parts
+
+
+def _html_figures(heading: Heading, figures: dict[str, list[dict[str, str]]]) -> list[str]:
+    """Every variant's figures, embedded as SVG."""
+    parts: list[str] = []
     for v, figs in figures.items():
         parts.append(heading(2, _anchor("figures", v), f"Figures: {v} variant"))
         for f in figs:
@@ -1510,6 +1621,12 @@ def _html(
                 f"<figcaption>{html.escape(f['explain'])} <span class='file'>"
                 f"{html.escape(stem)}.svg|png</span></figcaption></figure>"
             )
+    return parts
+
+
+def _html_settings(heading: Heading, manifest: dict[str, Any]) -> list[str]:
+    """Every run's settings, folded."""
+    parts: list[str] = []
     parts.append(heading(2, "settings", "Settings of every run"))
     for e in manifest["runs"]:
         parts.append(
@@ -1517,9 +1634,7 @@ def _html(
             f"{html.escape(note_text(e['note']))}</summary><pre>"
             f"{html.escape(json.dumps(e['settings'], indent=1))}</pre></details>"
         )
-    parts.insert(toc_at, _contents(toc))
-    parts.append("</body></html>")
-    return "\n".join(parts)
+    return parts
 
 
 def _contents(toc: list[tuple[int, str, str]]) -> str:

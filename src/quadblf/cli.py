@@ -496,7 +496,7 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _add_gains_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+def _add_gains_parser(sub: argparse._SubParsersAction[_Parser]) -> None:
     """``quadblf gains``: the gain presets of every controller."""
     from .control import registry
 
@@ -505,7 +505,7 @@ def _add_gains_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) 
     gns.set_defaults(func=_cmd_gains)
 
 
-def _add_simulate_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+def _add_simulate_parser(sub: argparse._SubParsersAction[_Parser]) -> None:
     """``quadblf simulate``: one closed-loop run."""
     from .control import registry
     from .references import REFERENCES
@@ -563,7 +563,7 @@ def _add_simulate_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser
     sim.set_defaults(func=_cmd_simulate)
 
 
-def _add_reproduce_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+def _add_reproduce_parser(sub: argparse._SubParsersAction[_Parser]) -> None:
     """``quadblf reproduce``: the paper's comparison study."""
     rep = sub.add_parser(
         "reproduce", help="run the paper's comparison study: figures, Table II, claims, report.html"
@@ -615,7 +615,7 @@ def _add_reproduce_parser(sub: argparse._SubParsersAction[argparse.ArgumentParse
     rep.set_defaults(func=_cmd_reproduce)
 
 
-def _add_plot_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+def _add_plot_parser(sub: argparse._SubParsersAction[_Parser]) -> None:
     """``quadblf plot``: the figures, tables and report again, from saved data."""
     plo = sub.add_parser(
         "plot", help="regenerate figures, tables and report.html from a reproduce folder"
@@ -624,7 +624,7 @@ def _add_plot_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -
     plo.set_defaults(func=_cmd_plot)
 
 
-def _add_animate_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+def _add_animate_parser(sub: argparse._SubParsersAction[_Parser]) -> None:
     """``quadblf animate``: a run's flight in 3-D."""
     ani = sub.add_parser(
         "animate",
@@ -646,7 +646,7 @@ def _add_animate_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]
     ani.set_defaults(func=_cmd_animate)
 
 
-def _add_sweep_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+def _add_sweep_parser(sub: argparse._SubParsersAction[_Parser]) -> None:
     """``quadblf sweep``: a Monte Carlo sweep."""
     swp = sub.add_parser("sweep", help="Monte Carlo sweep over uncertainty, wind, noise and limits")
     swp.add_argument("sweep", type=Path, help="sweep file (TOML)")
@@ -675,7 +675,7 @@ def _add_sweep_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) 
     swp.set_defaults(func=_cmd_sweep)
 
 
-def _add_certify_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+def _add_certify_parser(sub: argparse._SubParsersAction[_Parser]) -> None:
     """``quadblf certify``: how often the bounds hold."""
     cer = sub.add_parser(
         "certify",
@@ -706,7 +706,7 @@ def _add_certify_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]
     cer.set_defaults(func=_cmd_certify)
 
 
-def _add_bench_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+def _add_bench_parser(sub: argparse._SubParsersAction[_Parser]) -> None:
     """``quadblf bench``: the benchmarks."""
     bench = sub.add_parser(
         "bench",

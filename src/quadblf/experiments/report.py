@@ -802,9 +802,70 @@ def build_outputs(
             f"pool: workers started for {pool.out} and other bounds cannot draw {out}"
         )  # a caller's bug, not input
     manifest, results = load_study(out)
+    variants = sorted({e["variant"] for e in manifest["runs"]}, key=VARIANTS.index)
+    figures = _draw_figures(
+        out,
+        manifest,
+        results,
+        constraints,
+        variants,
+        progress=progress,
+        animations=animations,
+        workers=workers,
+        pool=pool,
+    )
+    n_fig = sum(len(f) for f in figures.values())
+    rows = table_ii(manifest, results)
+    claims = evaluate_claims(manifest, results, constraints=constraints)
+    runs = summarize_runs(manifest, results)
+    tables = out / "tables"
+    _write_table_ii(tables, manifest, rows, variants)
+    _write_claims(tables, claims)
+    baselines, tuned = _write_baselines(tables, manifest, results, variants, constraints)
+    write_text_atomic(tables / "runs.csv", _csv(runs))
+    write_text_atomic(
+        tables / "runs.md",
+        "# Runs\n\n" + _md_table(list(runs[0].keys()), [list(r.values()) for r in runs]),
+    )
+    embedded = _animations(out, variants)
+    compact = any(r.compact_every is not None for r in results.values())
+    from .certify_study import certify_section  # issue 29: "How often the bounds hold"
+
+    section = certify_section(out, tables)
+    extra = [("certify", *section)] if section is not None else []
+    report = _html(
+        manifest, rows, claims, runs, figures, constraints, baselines, embedded, tuned, compact,
+        extra=extra,
+    )  # fmt: skip
+    write_text_atomic(out / "report.html", report)
+    if progress:
+        progress(f"{n_fig} figures, tables and report.html written to {out}")
+    return {
+        "table2": rows,
+        "claims": claims,
+        "runs": runs,
+        "figures": figures,
+        "baselines": baselines,
+        "tuned": tuned,
+    }
+
+
+def _draw_figures(
+    out: Path,
+    manifest: dict[str, Any],
+    results: dict[str, SimResult],
+    constraints: Constraints,
+    variants: list[str],
+    *,
+    progress: Callable[[str], None] | None,
+    animations: bool | None,
+    workers: int,
+    pool: DrawingWorkers | None,
+) -> dict[str, list[dict[str, str]]]:
+    """Draw every figure (and, if ``animations``, the GIFs first) as :func:`build_outputs`
+    says; each variant's figure records in the report's order."""
     if animations is not None and not animations:
         remove_report_animations(out)
-    variants = sorted({e["variant"] for e in manifest["runs"]}, key=VARIANTS.index)
     jobs = _animation_jobs(out, manifest) if animations else []
     jobs += _figure_jobs(out, manifest, variants)
     if progress is not None:
@@ -824,13 +885,14 @@ def build_outputs(
     for job, rec in zip(jobs, records, strict=True):
         if job.kind != "animation":
             figures[job.variant].append(rec)
-    n_fig = sum(len(f) for f in figures.values())
+    return figures
 
-    rows = table_ii(manifest, results)
+
+def _write_table_ii(
+    tables: Path, manifest: dict[str, Any], rows: list[dict[str, Any]], variants: list[str]
+) -> None:
+    """``table2.csv``, ``table2.md`` and ``table2.tex``."""
     length, caution = _run_length(manifest)
-    claims = evaluate_claims(manifest, results, constraints=constraints)
-    runs = summarize_runs(manifest, results)
-    tables = out / "tables"
     write_text_atomic(tables / "table2.csv", _csv(rows))
     md = [
         "# Table II: RMSE between real and reference states\n",
@@ -844,6 +906,10 @@ def build_outputs(
         tex.append(_tex_table(h, b, f"Table II reproduced ({v} variant): RMSE ours vs paper"))
     write_text_atomic(tables / "table2.md", "".join(md))
     write_text_atomic(tables / "table2.tex", "\n".join(tex))
+
+
+def _write_claims(tables: Path, claims: list[Claim]) -> None:
+    """``claims.csv`` and ``claims.md``."""
     claim_rows = [c.__dict__ for c in claims]
     write_text_atomic(tables / "claims.csv", _csv(claim_rows))
     write_text_atomic(
@@ -854,6 +920,17 @@ def build_outputs(
             [[c.variant, c.claim, c.paper, c.measured, c.verdict, c.reason] for c in claims],
         ),
     )
+
+
+def _write_baselines(
+    tables: Path,
+    manifest: dict[str, Any],
+    results: dict[str, SimResult],
+    variants: list[str],
+    constraints: Constraints,
+) -> tuple[dict[str, list[dict[str, Any]]], dict[str, list[dict[str, Any]]]]:
+    """The baselines' and the tuned presets' tables of each variant that has them
+    (``baselines_<variant>.csv``, ``tuned_<variant>.csv``, ``baselines.md``)."""
     baselines = {
         v: baselines_table(manifest, results, v, constraints=constraints)
         for v in variants
@@ -890,32 +967,7 @@ def build_outputs(
                 _md_table(list(trows[0].keys()), [list(r.values()) for r in trows]),
             ]
         write_text_atomic(tables / "baselines.md", "".join(bmd))
-    write_text_atomic(tables / "runs.csv", _csv(runs))
-    write_text_atomic(
-        tables / "runs.md",
-        "# Runs\n\n" + _md_table(list(runs[0].keys()), [list(r.values()) for r in runs]),
-    )
-    embedded = _animations(out, variants)
-    compact = any(r.compact_every is not None for r in results.values())
-    from .certify_study import certify_section  # issue 29: "How often the bounds hold"
-
-    section = certify_section(out, tables)
-    extra = [("certify", *section)] if section is not None else []
-    report = _html(
-        manifest, rows, claims, runs, figures, constraints, baselines, embedded, tuned, compact,
-        extra=extra,
-    )  # fmt: skip
-    write_text_atomic(out / "report.html", report)
-    if progress:
-        progress(f"{n_fig} figures, tables and report.html written to {out}")
-    return {
-        "table2": rows,
-        "claims": claims,
-        "runs": runs,
-        "figures": figures,
-        "baselines": baselines,
-        "tuned": tuned,
-    }
+    return baselines, tuned
 
 
 TUNED_NOTE = (

@@ -3,7 +3,10 @@
 Every table of :mod:`quadblf.experiments.report` keeps its machine-readable
 column names (``rmse_x``, ``saturation_fraction``) in the CSV and Markdown
 files; the HTML report shows them through :data:`COLUMNS`, which is also the
-report's glossary, so a column's words, unit and meaning are written once.
+report's glossary, so a column's words, unit and meaning are written once: a
+metric's column in its entry of the metric table (:attr:`Metric.report
+<quadblf.results.table.Metric.report>`), the report's own columns (the run, the
+controller, the claims' columns) here.
 Formatting helpers render numbers with a few significant digits as text that
 cannot break inside (``1.92×10⁻⁴``) and bounds as the user wrote them
 (``π/10``, degrees otherwise).
@@ -17,8 +20,8 @@ from dataclasses import dataclass
 from fractions import Fraction
 from typing import Any
 
-from .._names import ANGLE_AXES, TABLE_AXES
-from ..model.parameters import MAMBO
+from .._names import ANGLE_AXES
+from ..results.table import ReportColumn, report_columns, report_unit
 
 __all__ = [
     "Column",
@@ -32,8 +35,6 @@ __all__ = [
 
 AXIS_SYMBOLS = {"x": "x", "y": "y", "z": "z", "phi": "φ", "theta": "θ", "psi": "ψ"}
 """How an axis is written in the report (the paper's Greek letters for the angles)."""
-
-_TABLE_UNITS = {a: ("deg" if a in ANGLE_AXES else "m") for a in TABLE_AXES}
 
 
 @dataclass(frozen=True)
@@ -62,7 +63,18 @@ class Column:
     scale: float = 1.0
 
 
-_RMSE = "RMSE over the whole run"
+def _metric_column(c: ReportColumn) -> Column:
+    """The words of a metric's column, from its entry in the metric table."""
+    m, shown = c.metric, c.metric.report
+    assert shown is not None
+    return Column(
+        AXIS_SYMBOLS[c.axis] if c.axis else m.label,
+        report_unit(c),
+        shown.description or m.description,
+        group=shown.group,
+        scale=shown.scale,
+    )
+
 
 COLUMNS: dict[str, Column] = {
     "run": Column("Run", "", "variant/controller; the folder of the run's saved series"),
@@ -71,65 +83,12 @@ COLUMNS: dict[str, Column] = {
         "Family", "", "paper: the paper's three controllers; baselines: the comparison laws"
     ),
     "gains": Column("Gains", "", "the gain set of the run (a named preset)"),
-    "status": Column(
-        "Status",
-        "",
-        "how the run ended: completed, or stopped early (non-finite state, tilt limit, "
-        "barrier left) at the time in 'Ends at'",
-    ),
-    "t_end": Column("Ends at", "s", "time of the last simulated sample"),
-    "tracking": Column(
-        "Tracking",
-        "",
-        "converged: the position error norm stayed below 0.05 m over the run's last fifth; "
-        "diverged: the run ended on a non-finite state or the tilt limit, or a position "
-        "error exceeded 2 m; not converged: anything else "
-        "(quadblf.results.metrics.tracking_verdict)",
-    ),
-    **{
-        f"rmse_{a}": Column(
-            AXIS_SYMBOLS[a],
-            _TABLE_UNITS[a],
-            "root-mean-square tracking error over the whole run, as in the paper's Table II "
-            "(positions in m, angles in degrees)",
-            group=_RMSE,
-        )
-        for a in TABLE_AXES
-    },
+    # every metric column of the report's tables, in the metric table's words
+    **{c.name: _metric_column(c) for c in report_columns()},
     "max_pos_err_after_10s": Column(
         "Largest position error after 10 s",
         "m",
         "largest Euclidean position error ‖(e_x, e_y, e_z)‖ for t ≥ 10 s",
-    ),
-    "effort": Column(
-        "Control effort",
-        "N²·s",
-        "∫ ‖u‖² dt of the commanded [U1, U2, U3, U4] (U1 in N dominates; torques in N·m)",
-    ),
-    "u1_peak": Column("Peak U1", "N", "largest commanded heave force U1"),
-    "u1_min": Column("Lowest U1", "N", "smallest commanded heave force U1"),
-    "u1_steady": Column(
-        "U1 at the end", "N", "mean commanded heave force over the run's last second"
-    ),
-    "convergence_time": Column(
-        "Converged at",
-        "s",
-        "time from which the position error norm stays below 0.05 m to the end "
-        "(— if it is above at the end)",
-    ),
-    "violations": Column(
-        "Bound violations",
-        "count",
-        "number of times a tracking error left the paper's bound (entries into "
-        "e ≤ lower or e ≥ upper), summed over the six axes",
-    ),
-    "saturation_fraction": Column(
-        "Saturated samples",
-        "%",
-        "share of samples in which a rotor's commanded speed is outside the Mambo's "
-        f"{MAMBO.omega_min:.1f}–{MAMBO.omega_max:.1f} rad/s (counted whether or not the plant "
-        "applies the limit)",
-        scale=100.0,
     ),
     "variant": Column("Variant", "", ""),
     "claim": Column("Claim", "", ""),

@@ -56,6 +56,7 @@ from ..references import PaperTrajectory, Reference
 from ..results.metrics import convergence_time, summary, thrust_peak, thrust_steady
 from ..results.result import SimResult, load_result
 from ..results.status import Status
+from ..results.table import report_cells
 from ..sim.settings import SimSettings
 from ..sim.single import simulate
 from .columns import format_bound
@@ -79,6 +80,7 @@ __all__ = [
     "report_quantities",
     "tuned_runs",
     "tuned_table",
+    "OWN_COLUMNS",
 ]
 
 VARIANTS = ("paper", "mambo")
@@ -967,22 +969,24 @@ def summarize_runs(manifest: dict[str, Any], results: dict[str, SimResult]) -> l
     rows = []
     for e in manifest["runs"]:
         s = _quantities(manifest, results, e["key"])["summary"]
-        rows.append(
-            {
-                "run": e["key"],
-                "status": s["status"],
-                "tracking": s.get("tracking", ""),
-                "t_end": s["t_end"],
-                **{f"rmse_{a}": _num(s.get("rmse", {}).get(a)) for a in AXES},
-                "u1_peak": _num(s.get("u1_peak")),
-                "u1_min": _num(s.get("u1_min")),
-                "u1_steady": _num(s.get("u1_steady")),
-                "convergence_time": s.get("convergence_time"),
-                "violations": sum(v["count"] for v in s.get("constraint_violations", {}).values()),
-                "saturation_fraction": _num(s.get("saturation_fraction")),
-            }
-        )
+        rows.append(_report_row("runs", s, run=e["key"]))
     return rows
+
+
+OWN_COLUMNS = {
+    "runs": {"run": 0},
+    "measured": {"controller": 0, "group": 1, "gains": 2, "max_pos_err_after_10s": 6},
+}
+"""The report's own columns of each table of :data:`quadblf.results.table.REPORT_TABLES`
+(those that are no metric), by position among the metric columns (the positions of
+:attr:`Metric.report <quadblf.results.table.Metric.report>`)."""
+
+
+def _report_row(table: str, s: dict[str, Any], **own: Any) -> dict[str, Any]:
+    """A row of report table ``table``: its metric columns from the summary ``s``, and its
+    own columns (:data:`OWN_COLUMNS`) given by name, in the order of their positions."""
+    cells = [(OWN_COLUMNS[table][k], k, v) for k, v in own.items()] + report_cells(s, table)
+    return {name: v for _, name, v in sorted(cells, key=lambda c: c[0])}
 
 
 def tuned_table(
@@ -1040,23 +1044,15 @@ def _measured_rows(
     rows = []
     for e in _measured_entries(manifest, variant, groups):
         q = _quantities(manifest, results, e["key"], constraints)
-        s = q["summary_eval"]
-        rows.append(
-            {
-                "controller": e["controller"],
-                "group": e.get("group", "paper"),
-                "gains": note_text(e["note"]),
-                "status": s["status"],
-                "tracking": s.get("tracking", ""),
-                **{f"rmse_{a}": _num(s.get("rmse", {}).get(a)) for a in AXES},
-                "max_pos_err_after_10s": _num(q["max_pos_err_after_10s"]),
-                "effort": _num(s.get("control_effort")),
-                "u1_peak": _num(s.get("u1_peak")),
-                "u1_min": _num(s.get("u1_min")),
-                "saturation_fraction": _num(s.get("saturation_fraction")),
-                "violations": sum(v["count"] for v in s.get("constraint_violations", {}).values()),
-            }
+        row = _report_row(
+            "measured",
+            q["summary_eval"],
+            controller=e["controller"],
+            group=e.get("group", "paper"),
+            gains=note_text(e["note"]),
+            max_pos_err_after_10s=_num(q["max_pos_err_after_10s"]),
         )
+        rows.append(row)
     return rows
 
 

@@ -13,7 +13,12 @@ are derived:
   <quadblf.sim.batch.BatchResult.columns>`: ``rmse_x``, ``violations_phi``, ...);
 * the per-run rows of sweeps and tunes (:func:`summary_row`, :func:`sweep_columns`);
 * the report's and the docs' words for each metric (:attr:`Metric.label`,
-  :attr:`Metric.description`).
+  :attr:`Metric.description`);
+* the metric columns of the report's tables (:attr:`Metric.report`,
+  :func:`report_columns`, :func:`report_cells`): which tables show the metric,
+  where, in which words and unit; :mod:`quadblf.experiments.columns` and the
+  report's rows (:func:`quadblf.experiments.paper.summarize_runs`, the baselines'
+  and tuned presets' tables) take them from here.
 
 Adding a metric is one entry here plus its two computations: online, in
 :func:`quadblf.results.online.metrics_row` / ``metrics_finish`` (its slot is
@@ -26,12 +31,15 @@ from __future__ import annotations
 import math
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
-from .._names import AXES, TABLE_AXES
+from .._names import ANGLE_AXES, AXES, TABLE_AXES
+from ..model.parameters import MAMBO
 
 __all__ = [
     "Metric",
+    "InReport",
+    "REPORT_TABLES",
     "METRICS",
     "metric",
     "slot",
@@ -40,11 +48,62 @@ __all__ = [
     "sweep_columns",
     "summary_row",
     "missing_row",
+    "ReportColumn",
+    "report_columns",
+    "report_unit",
+    "report_cells",
     "ALWAYS",
 ]
 
 # in a per-axis metric's place in metrics.json, this key stands for each axis name in turn
 AXIS = "{axis}"
+
+
+REPORT_TABLES = ("runs", "measured")
+"""The report's tables of metrics: ``runs`` (a row per run, measured against the run's own
+bounds) and ``measured`` (the baselines' and the tuned presets' tables, measured against
+the study's bounds)."""
+
+
+@dataclass(frozen=True)
+class InReport:
+    """How the report's tables show a metric.
+
+    A per-axis metric is shown as a column per axis (``name_<axis>``, in
+    ``TABLE_AXES`` order), or, if it has a total, as the total alone.
+
+    Attributes
+    ----------
+    tables : tuple of (str, int)
+        ``(table, position)``: each table of :data:`REPORT_TABLES` it is a column
+        of, and its place there: the columns are shown in ascending position,
+        the report's own columns (the run's name, the controller, ...: positions
+        in :data:`quadblf.experiments.paper.OWN_COLUMNS`) among them.
+    column : str
+        Its column name (the CSV header) where it is not the metric's name.
+    unit : str or None
+        The shown unit where it is not the metric's (``%`` for a fraction shown
+        scaled by 100); a per-axis metric's ``"m, deg"`` gives m to the positions
+        and deg to the angles.
+    description : str
+        The report's glossary entry where it says more than the metric's
+        :attr:`~Metric.description`.
+    group : str
+        Header spanning a per-axis metric's columns (their labels are the axes).
+    scale : float
+        Factor from the value to the shown one (100 for a fraction in %).
+    """
+
+    tables: tuple[tuple[str, int], ...]
+    column: str = ""
+    unit: str | None = None
+    description: str = ""
+    group: str = ""
+    scale: float = 1.0
+
+    def position(self, table: str) -> int | None:
+        """Its position in report table ``table``; None if it is not a column of it."""
+        return dict(self.tables).get(table)
 
 
 @dataclass(frozen=True)
@@ -82,6 +141,8 @@ class Metric:
         Sweep tables also carry ``name``: the sum over the axes.
     slot : int or None
         First index in the metric vector; None for a derived metric.
+    report : InReport or None
+        The report's tables that show it, and how; None: none does.
     """
 
     name: str
@@ -95,6 +156,7 @@ class Metric:
     sweep: bool = True
     total: bool = False
     slot: int | None = None
+    report: InReport | None = None
 
     @property
     def width(self) -> int:
@@ -109,7 +171,19 @@ class Metric:
 _BOUND = "the paper's bound (or the controller's own, for the BLF)"
 
 _ENTRIES = (
-    Metric("status", "Status", "", "how the run ended (Status)", kind="code", place=("status",)),
+    Metric(
+        "status",
+        "Status",
+        "",
+        "how the run ended (Status)",
+        kind="code",
+        place=("status",),
+        report=InReport(
+            (("runs", 1), ("measured", 3)),
+            description="how the run ended: completed, or stopped early (non-finite state, "
+            "tilt limit, barrier left) at the time in 'Ends at'",
+        ),
+    ),
     Metric(
         "tracking",
         "Tracking",
@@ -118,8 +192,22 @@ _ENTRIES = (
         kind="derived",
         place=("tracking",),
         sweep=False,
+        report=InReport(
+            (("runs", 2), ("measured", 4)),
+            description="converged: the position error norm stayed below 0.05 m over the run's "
+            "last fifth; diverged: the run ended on a non-finite state or the tilt limit, or a "
+            "position error exceeded 2 m; not converged: anything else "
+            "(quadblf.results.metrics.tracking_verdict)",
+        ),
     ),
-    Metric("t_end", "Ends at", "s", "time of the last simulated sample", place=("t_end",)),
+    Metric(
+        "t_end",
+        "Ends at",
+        "s",
+        "time of the last simulated sample",
+        place=("t_end",),
+        report=InReport((("runs", 3),)),
+    ),
     Metric(
         "event_time",
         "Early end at",
@@ -174,6 +262,12 @@ _ENTRIES = (
         "paper's Table II (positions in m, angles in degrees)",
         axes=True,
         place=("rmse", AXIS),
+        report=InReport(
+            (("runs", 4), ("measured", 5)),
+            description="root-mean-square tracking error over the whole run, as in the paper's "
+            "Table II (positions in m, angles in degrees)",
+            group="RMSE over the whole run",
+        ),
     ),
     Metric(
         "max_abs_error",
@@ -183,8 +277,22 @@ _ENTRIES = (
         axes=True,
         place=("max_abs_error", AXIS),
     ),
-    Metric("u1_peak", "Peak U1", "N", "largest commanded heave force U1", place=("u1_peak",)),
-    Metric("u1_min", "Lowest U1", "N", "smallest commanded heave force U1", place=("u1_min",)),
+    Metric(
+        "u1_peak",
+        "Peak U1",
+        "N",
+        "largest commanded heave force U1",
+        place=("u1_peak",),
+        report=InReport((("runs", 5), ("measured", 8))),
+    ),
+    Metric(
+        "u1_min",
+        "Lowest U1",
+        "N",
+        "smallest commanded heave force U1",
+        place=("u1_min",),
+        report=InReport((("runs", 6), ("measured", 9))),
+    ),
     Metric("u1_final", "Final U1", "N", "commanded U1 at the last step", place=("u1_final",)),
     Metric(
         "u1_steady",
@@ -192,6 +300,7 @@ _ENTRIES = (
         "N",
         "mean commanded heave force over the run's last second",
         place=("u1_steady",),
+        report=InReport((("runs", 7),)),
     ),
     Metric(
         "control_effort",
@@ -199,6 +308,7 @@ _ENTRIES = (
         "N²·s",
         "∫ ‖u‖² dt of the commanded [U1, U2, U3, U4] (U1 in N dominates; torques in N·m)",
         place=("control_effort",),
+        report=InReport((("measured", 7),), column="effort"),
     ),
     Metric(
         "saturation_fraction",
@@ -207,6 +317,14 @@ _ENTRIES = (
         "share of samples in which a rotor's commanded speed is outside its limits "
         "(counted whether or not the plant applies the limit)",
         place=("saturation_fraction",),
+        report=InReport(
+            (("runs", 10), ("measured", 10)),
+            unit="%",
+            description="share of samples in which a rotor's commanded speed is outside the "
+            f"Mambo's {MAMBO.omega_min:.1f}–{MAMBO.omega_max:.1f} rad/s (counted whether or not "
+            "the plant applies the limit)",
+            scale=100.0,
+        ),
     ),
     Metric(
         "convergence_time",
@@ -216,6 +334,11 @@ _ENTRIES = (
         "end; none if it is above at the end",
         kind="optional",
         place=("convergence_time",),
+        report=InReport(
+            (("runs", 8),),
+            description="time from which the position error norm stays below 0.05 m to the "
+            "end (— if it is above at the end)",
+        ),
     ),
     Metric(
         "thrust_guard_fraction",
@@ -243,6 +366,12 @@ _ENTRIES = (
         place=("constraint_violations", AXIS, "count"),
         missing=0.0,
         total=True,
+        report=InReport(
+            (("runs", 9), ("measured", 11)),
+            unit="count",
+            description="number of times a tracking error left the paper's bound (entries into "
+            "e ≤ lower or e ≥ upper), summed over the six axes",
+        ),
     ),
     Metric(
         "time_outside",
@@ -437,3 +566,78 @@ def missing_row(axes: Sequence[str] = TABLE_AXES, **values: Any) -> dict[str, An
     row.update({m.name: 0 for m in METRICS if m.sweep and m.total})
     row.update(values)
     return row
+
+
+class ReportColumn(NamedTuple):
+    """A metric column of a report table: its position there, its name (the CSV header), the
+    metric and the axis it shows (``""`` for a single value or a total over the axes)."""
+
+    position: int
+    name: str
+    metric: Metric
+    axis: str
+
+
+def _report_columns_of(m: Metric, position: int) -> list[ReportColumn]:
+    assert m.report is not None
+    name = m.report.column or m.name
+    if m.axes and not m.total:
+        return [ReportColumn(position, f"{name}_{a}", m, a) for a in TABLE_AXES]
+    return [ReportColumn(position, name, m, "")]
+
+
+def report_columns(table: str | None = None) -> list[ReportColumn]:
+    """The metric columns of the report's table ``table`` (one of :data:`REPORT_TABLES`),
+    in ascending position; None: those of every table, each once, in the metric table's
+    order."""
+    if table is not None and table not in REPORT_TABLES:
+        raise KeyError(f"no report table {table!r}: {', '.join(REPORT_TABLES)}")
+    out: dict[str, ReportColumn] = {}
+    for m in METRICS:
+        if m.report is None:
+            continue
+        tables = REPORT_TABLES if table is None else (table,)
+        for t in tables:
+            pos = m.report.position(t)
+            if pos is not None:
+                for c in _report_columns_of(m, pos):
+                    out.setdefault(c.name, c)
+    return (
+        sorted(out.values(), key=lambda c: c.position) if table is not None else list(out.values())
+    )
+
+
+def report_unit(c: ReportColumn) -> str:
+    """The unit a report column shows (an axis's part of a per-axis metric's ``"m, deg"``)."""
+    assert c.metric.report is not None
+    unit = c.metric.unit if c.metric.report.unit is None else c.metric.report.unit
+    if c.axis and ", " in unit:
+        positions, angles = unit.split(", ", 1)
+        return angles if c.axis in ANGLE_AXES else positions
+    return unit
+
+
+def _report_value(m: Metric, s: Mapping[str, Any], axis: str) -> Any:
+    assert m.place is not None, f"{m.name}: a metric the report shows has a place in summary()"
+    if m.axes and m.total:  # the total over the axes a summary has
+        counts = (_lookup(s, tuple(a if k == AXIS else k for k in m.place)) for a in AXES)
+        return sum(v for v in counts if v is not None)
+    v = _lookup(s, tuple(axis if k == AXIS else k for k in m.place))
+    if m.kind in ("code", "derived"):
+        return "" if v is None else v
+    if m.kind == "optional":  # None stays None: "—" in the report, empty in its CSV
+        return v
+    if m.kind == "count":
+        return m.missing if v is None else v
+    return math.nan if v is None else float(v)
+
+
+def report_cells(s: Mapping[str, Any], table: str) -> list[tuple[int, str, Any]]:
+    """``(position, column, value)`` of each metric column of report table ``table``, from a
+    :func:`~quadblf.results.metrics.summary` dictionary.
+
+    Values as the report shows them: a float (NaN where the summary has none), an
+    optional metric's None kept (shown "—"), a code or verdict as its text (``""``
+    where none), a count's total over the axes an integer.
+    """
+    return [(c.position, c.name, _report_value(c.metric, s, c.axis)) for c in report_columns(table)]

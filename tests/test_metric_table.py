@@ -3,9 +3,10 @@
 The recipe of ``docs/design.md`` ("Add a metric") is followed once, on a copy of
 the package: a throwaway metric ``u4_peak`` (the largest |U4| commanded) is added
 as one table entry plus its two computations, and must then appear in the batch
-result (attribute, column, ``metrics()``), in the sweep columns and in
-``summary()``, with the online value equal to one computed here from the
-recorded series.
+result (attribute, column, ``metrics()``), in the sweep columns, in ``summary()``
+and in the report's tables (the runs table and the baselines' table, their CSV,
+their HTML with the entry's words and unit, the glossary), with the online value
+equal to one computed here from the recorded series.
 """
 
 from __future__ import annotations
@@ -87,6 +88,7 @@ ENTRY = """    Metric(
         "N m",
         "largest |U4| commanded (a throwaway metric of tests/test_metric_table.py)",
         place=("u4_peak",),
+        report=InReport((("runs", 99), ("measured", 99))),
     ),
 )
 """
@@ -128,7 +130,26 @@ runs = [Run(Backstepping(), PaperTrajectory(), x0=x0[0]),
         Run(Backstepping(), PaperTrajectory(), vehicle=MAMBO.with_errors(m=0.2), x0=x0[1])]
 out = simulate_batch(runs, settings=settings, record="all", threads=1)
 single = simulate(Backstepping(), PaperTrajectory(), settings=settings, x0=x0[0])
+# the report's tables of a study of these two runs (built as quadblf reproduce builds them)
+from quadblf.experiments.paper import baselines_table, summarize_runs
+from quadblf.experiments.report import _csv, _glossary, _html_table
+results = {"paper/one": out.result(0), "paper/two": out.result(1)}
+manifest = {"runs": [{"key": k, "variant": "paper", "controller": "backstepping", "main": False,
+                      "group": "baselines", "note": "a run", "settings": r.settings}
+                     for k, r in results.items()]}
+runs, measured = summarize_runs(manifest, results), baselines_table(manifest, results, "paper")
+html = _html_table(list(runs[0]), [list(r.values()) for r in runs])
+html += _html_table(list(measured[0]), [list(r.values()) for r in measured])
 print(json.dumps({
+    "report": {
+        "runs": [r["u4_peak"] for r in runs],
+        "measured": [r["u4_peak"] for r in measured],
+        "last": [list(runs[0])[-1], list(measured[0])[-1]],
+        "csv": _csv(runs).splitlines()[0].split(",")[-1],
+        "header": html.count('title="largest |U4| commanded (a throwaway metric of tests/'
+                             'test_metric_table.py)">Peak |U4|<span class="unit">(N m)</span></th>'),
+        "glossary": "<code>u4_peak</code>" in _glossary(list(runs[0])),
+    },
     "attr": out.u4_peak.tolist(),
     "column": out.to_dataframe()["u4_peak"].tolist(),
     "metrics": [out.metrics(i)["u4_peak"] for i in range(2)],
@@ -180,3 +201,11 @@ def test_a_metric_added_by_the_recipe_reaches_every_table(tmp_path):
     # the online value is the series' value (independent: numpy over the record)
     np.testing.assert_allclose(got["attr"], got["series"], rtol=0, atol=0)
     assert got["summary"] == got["series"][0]
+    # the report's tables show it: a column (last, at position 99) of the runs table and of
+    # the baselines' table, in the CSV, in the HTML with its entry's words and unit (one
+    # header per table), in the glossary; its values the series' (the report recomputes
+    # every number from the saved series)
+    rep = got["report"]
+    assert rep["runs"] == rep["measured"] == got["series"]
+    assert rep["last"] == ["u4_peak", "u4_peak"] and rep["csv"] == "u4_peak"
+    assert rep["header"] == 2 and rep["glossary"]

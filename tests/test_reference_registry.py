@@ -158,6 +158,39 @@ def test_simulate_flies_it_and_a_mixed_batch_gives_the_single_runs_bit_for_bit()
     assert all(math.isclose(online[a], recorded[a], rel_tol=1e-12) for a in recorded)
 
 
+def test_its_runs_are_rows_of_the_batch_table_and_of_the_reports_tables():
+    """Flown in a batch, the reference's run is a row of the batch table with its own numbers,
+    and, in a study of those runs, a row of the report's runs table and baselines' table
+    (the same numbers, recomputed from the series) and an entry of its settings."""
+    from quadblf.experiments.paper import baselines_table, summarize_runs
+    from quadblf.experiments.report import _html_settings, _html_table
+
+    sim = SimSettings(duration=1.0)
+    runs = [Run(SE3(), BOB, x0=BOB.start_state()), Run(SE3(), Circle(), x0=Circle().start_state())]
+    batch = simulate_batch(runs, settings=sim, record="all", threads=1)
+    table = batch.to_dataframe()
+    assert len(table) == 2 and table["status"].tolist() == ["completed", "completed"]
+    single = simulate(SE3(), BOB, x0=BOB.start_state(), settings=sim).metrics()
+    assert math.isclose(table["rmse_x"][0], single["rmse"]["x"], rel_tol=1e-12)
+    assert not math.isclose(table["rmse_x"][0], table["rmse_x"][1], rel_tol=1e-3)  # not Circle's
+
+    results = {"paper/bob": batch.result(0), "paper/circle": batch.result(1)}
+    assert results["paper/bob"].settings["reference"]["type"] == "bob"
+    manifest = {"runs": [{"key": k, "variant": "paper", "controller": "se3", "main": False,
+                          "group": "baselines", "note": k, "settings": r.settings}
+                         for k, r in results.items()]}  # fmt: skip
+    rows = summarize_runs(manifest, results)
+    measured = baselines_table(manifest, results, "paper")
+    assert [r["run"] for r in rows] == ["paper/bob", "paper/circle"]
+    for row in (rows[0], measured[0]):
+        assert row["status"] == "completed"
+        assert math.isclose(row["rmse_x"], single["rmse"]["x"], rel_tol=1e-12)
+    html = _html_table(list(rows[0]), [list(r.values()) for r in rows])
+    assert "<td>paper/<wbr>bob</td>" in html
+    settings = "".join(_html_settings(lambda level, anchor, title: title, manifest))
+    assert "&quot;type&quot;: &quot;bob&quot;" in settings
+
+
 def test_copies_are_named_by_the_law_and_the_reference():
     from quadblf.references import reference_kernel, reference_sampler
 

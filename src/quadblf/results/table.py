@@ -587,9 +587,20 @@ def _report_columns_of(m: Metric, position: int) -> list[ReportColumn]:
 
 
 def report_columns(table: str | None = None) -> list[ReportColumn]:
-    """The metric columns of the report's table ``table`` (one of :data:`REPORT_TABLES`),
-    in ascending position; None: those of every table, each once, in the metric table's
-    order."""
+    """The metric columns of a report table, from the entries' :attr:`Metric.report`.
+
+    Parameters
+    ----------
+    table : str, optional
+        One of :data:`REPORT_TABLES`; None: the columns of every table, each once.
+
+    Returns
+    -------
+    list of ReportColumn
+        In ascending position (ties in the metric table's order, a per-axis
+        metric's columns in ``TABLE_AXES`` order); for None, in the metric
+        table's order.
+    """
     if table is not None and table not in REPORT_TABLES:
         raise KeyError(f"no report table {table!r}: {', '.join(REPORT_TABLES)}")
     out: dict[str, ReportColumn] = {}
@@ -608,7 +619,19 @@ def report_columns(table: str | None = None) -> list[ReportColumn]:
 
 
 def report_unit(c: ReportColumn) -> str:
-    """The unit a report column shows (an axis's part of a per-axis metric's ``"m, deg"``)."""
+    """The unit a report column shows.
+
+    Parameters
+    ----------
+    c : ReportColumn
+        A column of :func:`report_columns`.
+
+    Returns
+    -------
+    str
+        :attr:`InReport.unit` or the metric's unit; of a per-axis metric's
+        ``"m, deg"``, ``m`` for a position's column and ``deg`` for an angle's.
+    """
     assert c.metric.report is not None
     unit = c.metric.unit if c.metric.report.unit is None else c.metric.report.unit
     if c.axis and ", " in unit:
@@ -633,11 +656,21 @@ def _report_value(m: Metric, s: Mapping[str, Any], axis: str) -> Any:
 
 
 def report_cells(s: Mapping[str, Any], table: str) -> list[tuple[int, str, Any]]:
-    """``(position, column, value)`` of each metric column of report table ``table``, from a
-    :func:`~quadblf.results.metrics.summary` dictionary.
+    """The metric cells of a row of a report table, from a run's summary.
 
-    Values as the report shows them: a float (NaN where the summary has none), an
-    optional metric's None kept (shown "—"), a code or verdict as its text (``""``
-    where none), a count's total over the axes an integer.
+    Parameters
+    ----------
+    s : mapping
+        A :func:`~quadblf.results.metrics.summary` dictionary.
+    table : str
+        One of :data:`REPORT_TABLES`.
+
+    Returns
+    -------
+    list of (int, str, Any)
+        ``(position, column, value)`` in the order of :func:`report_columns`.
+        Values as the report shows them: a float (NaN where the summary has
+        none), an optional metric's None kept (shown "—"), a code or verdict as
+        its text (``""`` where none), a total over the axes an integer.
     """
     return [(c.position, c.name, _report_value(c.metric, s, c.axis)) for c in report_columns(table)]

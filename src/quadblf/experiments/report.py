@@ -803,9 +803,70 @@ def build_outputs(
             f"pool: workers started for {pool.out} and other bounds cannot draw {out}"
         )  # a caller's bug, not input
     manifest, results = load_study(out)
+    variants = sorted({e["variant"] for e in manifest["runs"]}, key=VARIANTS.index)
+    figures = _draw_figures(
+        out,
+        manifest,
+        results,
+        constraints,
+        variants,
+        progress=progress,
+        animations=animations,
+        workers=workers,
+        pool=pool,
+    )
+    n_fig = sum(len(f) for f in figures.values())
+    rows = table_ii(manifest, results)
+    claims = evaluate_claims(manifest, results, constraints=constraints)
+    runs = summarize_runs(manifest, results)
+    tables = out / "tables"
+    _write_table_ii(tables, manifest, rows, variants)
+    _write_claims(tables, claims)
+    baselines, tuned = _write_baselines(tables, manifest, results, variants, constraints)
+    write_text_atomic(tables / "runs.csv", _csv(runs))
+    write_text_atomic(
+        tables / "runs.md",
+        "# Runs\n\n" + _md_table(list(runs[0].keys()), [list(r.values()) for r in runs]),
+    )
+    embedded = _animations(out, variants)
+    compact = any(r.compact_every is not None for r in results.values())
+    from .certify_study import certify_section  # issue 29: "How often the bounds hold"
+
+    section = certify_section(out, tables)
+    extra = [("certify", *section)] if section is not None else []
+    report = _html(
+        manifest, rows, claims, runs, figures, constraints, baselines, embedded, tuned, compact,
+        extra=extra,
+    )  # fmt: skip
+    write_text_atomic(out / "report.html", report)
+    if progress:
+        progress(f"{n_fig} figures, tables and report.html written to {out}")
+    return {
+        "table2": rows,
+        "claims": claims,
+        "runs": runs,
+        "figures": figures,
+        "baselines": baselines,
+        "tuned": tuned,
+    }
+
+
+def _draw_figures(
+    out: Path,
+    manifest: dict[str, Any],
+    results: dict[str, SimResult],
+    constraints: Constraints,
+    variants: list[str],
+    *,
+    progress: Callable[[str], None] | None,
+    animations: bool | None,
+    workers: int,
+    pool: DrawingWorkers | None,
+) -> dict[str, list[dict[str, str]]]:
+    """Draw every figure (and, if ``animations``, the GIFs first) as :func:`build_outputs`
+    says; each variant's figure records in the report's order."""
     if animations is not None and not animations:
         remove_report_animations(out)
-    variants = sorted({e["variant"] for e in manifest["runs"]}, key=VARIANTS.index)
     jobs = _animation_jobs(out, manifest) if animations else []
     jobs += _figure_jobs(out, manifest, variants)
     if progress is not None:
@@ -825,13 +886,14 @@ def build_outputs(
     for job, rec in zip(jobs, records, strict=True):
         if job.kind != "animation":
             figures[job.variant].append(rec)
-    n_fig = sum(len(f) for f in figures.values())
+    return figures
 
-    rows = table_ii(manifest, results)
+
+def _write_table_ii(
+    tables: Path, manifest: dict[str, Any], rows: list[dict[str, Any]], variants: list[str]
+) -> None:
+    """``table2.csv``, ``table2.md`` and ``table2.tex``."""
     length, caution = _run_length(manifest)
-    claims = evaluate_claims(manifest, results, constraints=constraints)
-    runs = summarize_runs(manifest, results)
-    tables = out / "tables"
     write_text_atomic(tables / "table2.csv", _csv(rows))
     md = [
         "# Table II: RMSE between real and reference states\n",
@@ -845,6 +907,10 @@ def build_outputs(
         tex.append(_tex_table(h, b, f"Table II reproduced ({v} variant): RMSE ours vs paper"))
     write_text_atomic(tables / "table2.md", "".join(md))
     write_text_atomic(tables / "table2.tex", "\n".join(tex))
+
+
+def _write_claims(tables: Path, claims: list[Claim]) -> None:
+    """``claims.csv`` and ``claims.md``."""
     claim_rows = [c.__dict__ for c in claims]
     write_text_atomic(tables / "claims.csv", _csv(claim_rows))
     write_text_atomic(
@@ -855,6 +921,17 @@ def build_outputs(
             [[c.variant, c.claim, c.paper, c.measured, c.verdict, c.reason] for c in claims],
         ),
     )
+
+
+def _write_baselines(
+    tables: Path,
+    manifest: dict[str, Any],
+    results: dict[str, SimResult],
+    variants: list[str],
+    constraints: Constraints,
+) -> tuple[dict[str, list[dict[str, Any]]], dict[str, list[dict[str, Any]]]]:
+    """The baselines' and the tuned presets' tables of each variant that has them
+    (``baselines_<variant>.csv``, ``tuned_<variant>.csv``, ``baselines.md``)."""
     baselines = {
         v: baselines_table(manifest, results, v, constraints=constraints)
         for v in variants
@@ -891,32 +968,7 @@ def build_outputs(
                 _md_table(list(trows[0].keys()), [list(r.values()) for r in trows]),
             ]
         write_text_atomic(tables / "baselines.md", "".join(bmd))
-    write_text_atomic(tables / "runs.csv", _csv(runs))
-    write_text_atomic(
-        tables / "runs.md",
-        "# Runs\n\n" + _md_table(list(runs[0].keys()), [list(r.values()) for r in runs]),
-    )
-    embedded = _animations(out, variants)
-    compact = any(r.compact_every is not None for r in results.values())
-    from .certify_study import certify_section  # issue 29: "How often the bounds hold"
-
-    section = certify_section(out, tables)
-    extra = [("certify", *section)] if section is not None else []
-    report = _html(
-        manifest, rows, claims, runs, figures, constraints, baselines, embedded, tuned, compact,
-        extra=extra,
-    )  # fmt: skip
-    write_text_atomic(out / "report.html", report)
-    if progress:
-        progress(f"{n_fig} figures, tables and report.html written to {out}")
-    return {
-        "table2": rows,
-        "claims": claims,
-        "runs": runs,
-        "figures": figures,
-        "baselines": baselines,
-        "tuned": tuned,
-    }
+    return baselines, tuned
 
 
 TUNED_NOTE = (
@@ -1199,6 +1251,20 @@ def _summary(
     """The report's first section: the verdicts, the best tracking on the real Mambo, what was
     left out. ``anchors``: section name -> id of the sections it links to."""
     variants = list(figures)
+    out = _summary_claims(claims, variants, anchors)
+    out += _summary_best(manifest, runs, variants, anchors)
+    left = _left_out_runs(manifest, runs, figures)
+    left += _left_out_rest(manifest, claims, variants, animations, compact, anchors)
+    out.append(
+        "<p><b>Left out</b>:</p><ul class='left-out'>"
+        + "".join(f"<li>{x}</li>" for x in left)
+        + "</ul>"
+    )
+    return "".join(out)
+
+
+def _summary_claims(claims: list[Claim], variants: list[str], anchors: dict[str, str]) -> list[str]:
+    """The summary's verdicts: a line of counts per variant and a table, a claim per row."""
     out = []
     # the paper's claims: one row per claim, one column per variant
     by_claim: dict[str, dict[str, tuple[str, str]]] = {}
@@ -1245,6 +1311,17 @@ def _summary(
             "<p><b>The paper's claims</b>: none measured (a variant's three main runs are "
             "needed to compare them).</p>"
         )
+    return out
+
+
+def _summary_best(
+    manifest: dict[str, Any],
+    runs: list[dict[str, Any]],
+    variants: list[str],
+    anchors: dict[str, str],
+) -> list[str]:
+    """The summary's best tracking on the real Mambo (nothing without its variant)."""
+    out = []
     # the best tracking on the real Mambo
     metric = (
         "position RMSE: the RMS over the whole run of ‖(e<sub>x</sub>, e<sub>y</sub>, "
@@ -1286,6 +1363,16 @@ def _summary(
                 f"<p><b>Best tracking on the real Mambo</b>: none of the {REAL_VARIANT} "
                 "variant's runs completed.</p>"
             )
+    return out
+
+
+def _left_out_runs(
+    manifest: dict[str, Any],
+    runs: list[dict[str, Any]],
+    figures: dict[str, list[dict[str, str]]],
+) -> list[str]:
+    """What was left out: the variants not run, the runs that stopped before the end."""
+    variants = list(figures)
     # what was left out, and why
     left = []
     missing = [v for v in VARIANTS if v not in variants]
@@ -1315,6 +1402,20 @@ def _summary(
             "Runs that stopped before the end (their numbers cover only the time they flew; "
             "left out of the ranking; a link opens the figure of why): " + ", ".join(stopped) + "."
         )
+    return left
+
+
+def _left_out_rest(
+    manifest: dict[str, Any],
+    claims: list[Claim],
+    variants: list[str],
+    animations: list[dict[str, str]],
+    compact: bool,
+    anchors: dict[str, str],
+) -> list[str]:
+    """What was left out: claims not measured or not comparable, animations, every
+    sample's series, the paper's run length."""
+    left = []
     for v in variants:
         if not any(c.variant == v for c in claims):
             left.append(
@@ -1359,12 +1460,7 @@ def _summary(
             f"Runs of {span} s, not the paper's {PAPER_DURATION:g} s: the ratios of "
             f"{_link('table-ii', 'Table II')} compare runs of different lengths."
         )
-    out.append(
-        "<p><b>Left out</b>:</p><ul class='left-out'>"
-        + "".join(f"<li>{x}</li>" for x in left)
-        + "</ul>"
-    )
-    return "".join(out)
+    return left
 
 
 def _html(
@@ -1398,6 +1494,30 @@ def _html(
         anchors["animations"] = "animations"
     summary_head = heading(2, "summary", "Summary")
     parts = [
+        *_html_start(manifest, length),
+        "<section class='summary'>" + summary_head,
+        _summary(manifest, claims, runs, figures, animations or [], compact, anchors),
+        "</section>",
+    ]
+    toc_at = len(parts)  # the contents go after the summary, once every heading is known
+    parts += _html_runs(heading, manifest, rows, runs, figures, constraints, baselines)
+    parts += _html_baselines(heading, anchors, baselines, tuned)
+    parts += _html_claims(heading, claims, extra)
+    parts += _html_animations(heading, anchors, animations)
+    parts += _html_figures(heading, figures)
+    parts += _html_settings(heading, manifest)
+    parts.insert(toc_at, _contents(toc))
+    parts.append("</body></html>")
+    return "\n".join(parts)
+
+
+Heading = Callable[[int, str, str], str]
+"""``heading(level, id, title)``: an ``<h2>``/``<h3>`` of the report, entered in its contents."""
+
+
+def _html_start(manifest: dict[str, Any], length: str) -> list[str]:
+    """The document's head, title and the line on the software and the runs."""
+    return [
         "<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'>",
         "<title>quadblf: reproduction of Khadhraoui, Zouaoui &amp; Saad (2023)</title>",
         f"<style>{CSS}</style></head><body>",
@@ -1407,11 +1527,21 @@ def _html(
         f"Python {html.escape(manifest['python'])}, NumPy {html.escape(manifest['numpy'])}, numba "
         f"{html.escape(manifest['numba'])}. {len(manifest['runs'])} runs ({html.escape(length)}); "
         f"simulation wall time {manifest['wall_time_s']:.1f} s.</p>",
-        "<section class='summary'>" + summary_head,
-        _summary(manifest, claims, runs, figures, animations or [], compact, anchors),
-        "</section>",
     ]
-    toc_at = len(parts)  # the contents go after the summary, once every heading is known
+
+
+def _html_runs(
+    heading: Heading,
+    manifest: dict[str, Any],
+    rows: list[dict[str, Any]],
+    runs: list[dict[str, Any]],
+    figures: dict[str, list[dict[str, str]]],
+    constraints: Constraints,
+    baselines: dict[str, list[dict[str, Any]]] | None,
+) -> list[str]:
+    """The sections Variants, Runs (with the glossary) and Table II."""
+    length, caution = _run_length(manifest)
+    parts: list[str] = []
     parts += [
         heading(2, "variants", "Variants"),
         "<p class='note'>z points down (the paper's frame): z<sub>d</sub> = 1 m is one metre "
@@ -1436,6 +1566,17 @@ def _html(
     ]
     for v in figures:
         parts += [heading(3, _anchor("table-ii", v), f"{v} variant"), _html_table_ii(rows, v)]
+    return parts
+
+
+def _html_baselines(
+    heading: Heading,
+    anchors: dict[str, str],
+    baselines: dict[str, list[dict[str, Any]]] | None,
+    tuned: dict[str, list[dict[str, Any]]] | None,
+) -> list[str]:
+    """The baselines' tables and the tuned presets' (nothing where the study has none)."""
+    parts: list[str] = []
     if baselines:
         parts += [
             heading(2, "baselines", "The paper's controllers beside the baselines"),
@@ -1469,6 +1610,14 @@ def _html(
                 [[v for k, v in r.items() if k != "gains"] for r in trows],
             ),
         ]
+    return parts
+
+
+def _html_claims(
+    heading: Heading, claims: list[Claim], extra: Sequence[tuple[str, str, str]]
+) -> list[str]:
+    """The ``extra`` sections (the certify table), then the claims table."""
+    parts: list[str] = []
     # a row id per claim, the i-th of its variant (the summary links to each)
     order = {v: 0 for v in dict.fromkeys(c.variant for c in claims)}
     claim_ids = []
@@ -1485,6 +1634,14 @@ def _html(
             row_ids=claim_ids,
         ),
     ]
+    return parts
+
+
+def _html_animations(
+    heading: Heading, anchors: dict[str, str], animations: list[dict[str, str]] | None
+) -> list[str]:
+    """The GIFs (nothing without them)."""
+    parts: list[str] = []
     if animations:
         parts += [
             heading(2, anchors["animations"], "The flights in 3-D"),
@@ -1501,6 +1658,12 @@ def _html(
                 f"{html.escape(a['about'])} <span class='file'>{html.escape(a['file'])}</span>"
                 "</figcaption></figure>"
             )
+    return parts
+
+
+def _html_figures(heading: Heading, figures: dict[str, list[dict[str, str]]]) -> list[str]:
+    """Every variant's figures, embedded as SVG."""
+    parts: list[str] = []
     for v, figs in figures.items():
         parts.append(heading(2, _anchor("figures", v), f"Figures: {v} variant"))
         for f in figs:
@@ -1511,6 +1674,12 @@ def _html(
                 f"<figcaption>{html.escape(f['explain'])} <span class='file'>"
                 f"{html.escape(stem)}.svg|png</span></figcaption></figure>"
             )
+    return parts
+
+
+def _html_settings(heading: Heading, manifest: dict[str, Any]) -> list[str]:
+    """Every run's settings, folded."""
+    parts: list[str] = []
     parts.append(heading(2, "settings", "Settings of every run"))
     for e in manifest["runs"]:
         parts.append(
@@ -1518,9 +1687,7 @@ def _html(
             f"{html.escape(note_text(e['note']))}</summary><pre>"
             f"{html.escape(json.dumps(e['settings'], indent=1))}</pre></details>"
         )
-    parts.insert(toc_at, _contents(toc))
-    parts.append("</body></html>")
-    return "\n".join(parts)
+    return parts
 
 
 def _contents(toc: list[tuple[int, str, str]]) -> str:

@@ -107,7 +107,7 @@ from typing import Any, Literal
 import numpy as np
 
 from .. import _layout as L
-from .._compile.jit import kernel
+from .._compile.jit import inline_kernel, kernel
 from ..errors import ConfigError, check_choice
 from ..layout import command, controller, diagnostics, nominal, reference, state
 from ..model.dynamics import body_to_euler_rates, euler_to_body_rates
@@ -284,6 +284,40 @@ def _euler_accelerations(
     return body_to_euler_rates(phi, th, domega[0] - c1, domega[1] - c2, domega[2] - c3)
 
 
+@inline_kernel
+def _direction_guards(a: tuple, amin: float, C: np.ndarray) -> tuple:
+    """``(a_z, scale, guard, limited)``: the desired force's vertical part floored at
+    ``amin`` and the scale of its horizontal part that keeps the tilt within
+    ``C[controller.max_tilt]`` (module docstring), with the 0/1 flags of either guard."""
+    guard = 0.0
+    limited = 0.0
+    az = a[2]
+    if az < amin:
+        az = amin
+        guard = 1.0
+    ah = math.sqrt(a[0] * a[0] + a[1] * a[1])
+    ahmax = az * math.tan(C[controller.max_tilt])
+    scale = 1.0
+    if ah > ahmax:
+        scale = ahmax / ah
+        limited = 1.0
+    return az, scale, guard, limited
+
+
+@inline_kernel
+def _rotorpy_desired_attitude(fa: tuple, psi_d: float, psi_d_dot: float) -> tuple:
+    """RotorPy's SE3Control: b2_d = b3_d x c1 / |.|, c1 = (c psi_d, s psi_d, 0), b1_d =
+    b2_d x b3_d; its "oversimplified" desired rate (0, 0, psi_d'), no Omega_d'.
+    Returns ``(b1_d, b2_d, b3_d, Omega_d, Omega_d')`` as :func:`se3_desired_attitude`."""
+    na = math.sqrt(_dot(fa, fa))
+    b3d = (fa[0] / na, fa[1] / na, fa[2] / na)
+    t2 = _cross(b3d, (math.cos(psi_d), math.sin(psi_d), 0.0))
+    n2 = math.sqrt(_dot(t2, t2))
+    b2d = (t2[0] / n2, t2[1] / n2, t2[2] / n2)
+    b1d = _cross(b2d, b3d)
+    return b1d, b2d, b3d, (0.0, 0.0, psi_d_dot), (0.0, 0.0, 0.0)
+
+
 @kernel
 def se3_law(C: np.ndarray, x: np.ndarray, r: np.ndarray, wr: float) -> tuple:
     """The SE(3) law at one state (module docstring), everything a caller may need.
@@ -335,36 +369,15 @@ def se3_law(C: np.ndarray, x: np.ndarray, r: np.ndarray, wr: float) -> tuple:
     dda = (r[X + 4], r[Y + 4], -r[Z + 4])
 
     # guards on the direction b3_d only (module docstring)
-    guard = 0.0
-    limited = 0.0
-    az = a[2]
-    amin = C[controller.u1_min] / m
-    if az < amin:
-        az = amin
-        guard = 1.0
-    ah = math.sqrt(a[0] * a[0] + a[1] * a[1])
-    ahmax = az * math.tan(C[controller.max_tilt])
-    scale = 1.0
-    if ah > ahmax:
-        scale = ahmax / ah
-        limited = 1.0
+    az, scale, guard, limited = _direction_guards(a, C[controller.u1_min] / m, C)
     if guard != 0.0 or limited != 0.0:
         da = (0.0, 0.0, 0.0)
         dda = (0.0, 0.0, 0.0)
     rotorpy = C[E_VARIANT] == VARIANT_ROTORPY
     if rotorpy:
-        # RotorPy's SE3Control: b2_d = b3_d x c1 / |.|, c1 = (c psi_d, s psi_d, 0), b1_d =
-        # b2_d x b3_d; its "oversimplified" desired rate (0, 0, psi_d'), no Omega_d'
-        fa = (scale * a[0], scale * a[1], az)
-        na = math.sqrt(_dot(fa, fa))
-        b3d = (fa[0] / na, fa[1] / na, fa[2] / na)
-        psi_d = r[reference.psi]
-        t2 = _cross(b3d, (math.cos(psi_d), math.sin(psi_d), 0.0))
-        n2 = math.sqrt(_dot(t2, t2))
-        b2d = (t2[0] / n2, t2[1] / n2, t2[2] / n2)
-        b1d = _cross(b2d, b3d)
-        wd = (0.0, 0.0, r[reference.psi_dot])
-        dwd = (0.0, 0.0, 0.0)
+        b1d, b2d, b3d, wd, dwd = _rotorpy_desired_attitude(
+            (scale * a[0], scale * a[1], az), r[reference.psi], r[reference.psi_dot]
+        )
     else:
         b1d, b2d, b3d, wd, dwd = se3_desired_attitude(
             (scale * a[0], scale * a[1], az),

@@ -84,3 +84,12 @@ def test_every_law_and_its_call_site_take_the_one_law_signature():
     wrong = {k: names(f) for k, f in sites.items() if names(f) != LAW_ARGUMENTS}
     assert not wrong, wrong
     assert set(LAW_SCALARS) <= set(LAW_ARGUMENTS)
+
+
+def test_no_function_is_longer_than_120_lines():
+    long = [
+        f"{rel}:{node.lineno} {node.name} ({node.end_lineno - node.lineno + 1} lines)"
+        for rel, node in _functions()
+        if node.end_lineno - node.lineno + 1 > MAX_LINES
+    ]
+    assert not long, "\n".join(long)

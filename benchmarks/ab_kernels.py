@@ -1,7 +1,18 @@
-"""A/B of the batch kernel and the envs' step kernel: two source trees, fresh processes taking turns.
+"""A/B of the batch kernel and the environments' step kernel: two source trees, taking turns.
 
-python benchmarks/ab_kernels.py SRC_A SRC_B ROUNDS: each side's per-round timings (best of 5 within a process), medians and fastest; SRC_A, SRC_B are `src` folders (e.g. of `git archive REV src`). One thread (NUMBA_NUM_THREADS=1).
+::
+
+    git archive REV src | tar -x -C /tmp/old
+    python benchmarks/ab_kernels.py /tmp/old/src src 8
+
+Each round starts a fresh process per side (A, then B) with ``PYTHONPATH`` set to
+that side's ``src`` and one numba thread; each process warms its kernels, then
+times the best of 5 of: a 64-run batch of 5-s paper runs (backstepping, and BLF
+with the paper's gains) and 200 steps of ``MamboTrackVectorEnv(256)``. Prints
+each kernel's medians and fastest over the rounds, and their ratios B / A.
 """
+
+from __future__ import annotations
 
 import json
 import os
@@ -10,55 +21,64 @@ import subprocess
 import sys
 
 WORKER = r"""
-import json, sys, time
+import json, time
 import numpy as np
-from quadblf import Backstepping, BLF, PaperTrajectory, SimSettings
+from quadblf import BLF, Backstepping, PaperTrajectory, SimSettings
+from quadblf.control import BLFGains
 from quadblf.sim.batch import Run, simulate_batch
 from quadblf.envs import MamboTrackVectorEnv
-s = SimSettings(duration=5.0)
-runs = {"backstepping": [Run(Backstepping(), PaperTrajectory())] * 64,
-        "blf": [Run(BLF(gains="paper") if "gains" in BLF.__init__.__code__.co_varnames else BLF(), PaperTrajectory())] * 64}
-out = {}
-for k, r in runs.items():
-    simulate_batch(r[:2], settings=s, threads=1)
+
+def best_of(fn, n=5):
     best = 1e9
-    for _ in range(5):
-        tic = time.perf_counter(); simulate_batch(r, settings=s, threads=1); best = min(best, time.perf_counter() - tic)
-    out["batch " + k] = best
+    for _ in range(n):
+        tic = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - tic)
+    return best
+
+s = SimSettings(duration=5.0)
+ctrls = {"backstepping": Backstepping(), "blf (paper gains)": BLF(gains=BLFGains())}
+out = {}
+for k, c in ctrls.items():
+    runs = [Run(c, PaperTrajectory())] * 64
+    simulate_batch(runs[:2], settings=s, threads=1)
+    out["batch " + k] = best_of(lambda: simulate_batch(runs, settings=s, threads=1))
 env = MamboTrackVectorEnv(256)
 env.reset(seed=0)
 a = np.zeros((256, 4), dtype=np.float32)
-for _ in range(20): env.step(a)
-best = 1e9
-for _ in range(5):
-    tic = time.perf_counter()
-    for _ in range(200): env.step(a)
-    best = min(best, time.perf_counter() - tic)
-out["env step x200 (256 drones)"] = best
+for _ in range(20):
+    env.step(a)
+out["env step x200 (256 drones)"] = best_of(lambda: [env.step(a) for _ in range(200)])
 print(json.dumps(out))
 """
 
 
-def run(src):
+def run(src: str) -> dict[str, float]:
+    """One worker process on the source tree ``src``; its timings (s)."""
     env = {**os.environ, "PYTHONPATH": src, "NUMBA_NUM_THREADS": "1"}
-    p = subprocess.run(
-        [sys.executable, "-c", WORKER], env=env, capture_output=True, text=True, timeout=1800
-    )
+    cmd = [sys.executable, "-c", WORKER]
+    p = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=1800)
     if p.returncode:
         raise SystemExit(p.stderr[-3000:])
     return json.loads(p.stdout.strip().splitlines()[-1])
 
 
-a_src, b_src, rounds = sys.argv[1], sys.argv[2], int(sys.argv[3])
-res = {"A": [], "B": []}
-for _ in range(rounds):
-    res["A"].append(run(a_src))
-    res["B"].append(run(b_src))
-for k in res["A"][0]:
-    A = [r[k] for r in res["A"]]
-    B = [r[k] for r in res["B"]]
-    print(
-        f"{k}: A median {statistics.median(A) * 1e3:.1f} ms, B median {statistics.median(B) * 1e3:.1f} ms, "
-        f"B/A {statistics.median(B) / statistics.median(A):.3f}; fastest A {min(A) * 1e3:.1f} B {min(B) * 1e3:.1f} B/A {min(B) / min(A):.3f}"
-    )
-print(json.dumps(res))
+def main() -> None:
+    a_src, b_src, rounds = sys.argv[1], sys.argv[2], int(sys.argv[3])
+    res: dict[str, list[dict[str, float]]] = {"A": [], "B": []}
+    for _ in range(rounds):
+        res["A"].append(run(a_src))
+        res["B"].append(run(b_src))
+    for k in res["A"][0]:
+        a = [r[k] for r in res["A"]]
+        b = [r[k] for r in res["B"]]
+        ma, mb = statistics.median(a), statistics.median(b)
+        print(
+            f"{k}: medians A {ma * 1e3:.1f} ms, B {mb * 1e3:.1f} ms, B/A {mb / ma:.3f}; "
+            f"fastest A {min(a) * 1e3:.1f} ms, B {min(b) * 1e3:.1f} ms, B/A {min(b) / min(a):.3f}"
+        )
+    print(json.dumps(res))
+
+
+if __name__ == "__main__":
+    main()

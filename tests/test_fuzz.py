@@ -207,13 +207,18 @@ def test_cli_simulate_exits_0_or_2_with_one_line_and_nothing_written(data, contr
             argv += ["--controller", controller]
         rc, err = _run_cli(argv)
         event(f"exit {rc}")
-        assert rc in (0, 2), err
+        # 3 (EXIT_RUN_FAILED): the run ran, its files are written, and it ended early or
+        # diverged (docs/reliability.md's exit statuses)
+        assert rc in (0, 2, 3), err
         if rc == 2:
             _one_line_error(err)
             assert not out.exists()
         else:
             assert sorted(p.name for p in out.iterdir()) == ["metrics.json", "timeseries.csv"]
             assert load_result(out).t.size >= 1
+            meta = json.loads((out / "metrics.json").read_text())
+            failed = meta["status"] != "completed" or meta["tracking"] == "diverged"
+            assert rc == (3 if failed else 0), (rc, meta["status"], meta["tracking"])
 
 
 SWEEP_KEYS = {

@@ -25,6 +25,7 @@ __all__ = [
     "check_choice",
     "check_name",
     "check_int",
+    "check_array",
     "is_number",
     "escape",
     "safe_repr",
@@ -223,3 +224,59 @@ def check_int(field: str, value: Any, low: int, high: int | None = None) -> int:
         allowed = f"an integer >= {low}" if high is None else f"an integer in [{low}, {high:g}]"
         raise ConfigError(field, value, allowed)
     return int(value)
+
+
+def check_array(
+    field: str, value: Any, shape: tuple[int, ...], *, finite: bool = True, what: str = ""
+) -> Any:
+    """Return ``value`` as a float array of exactly ``shape``, or raise :class:`ConfigError`.
+
+    Only real numbers are accepted, as by :func:`check_finite`: a string, a
+    mapping, ``None``, complex numbers (whose imaginary part would be dropped),
+    bools, dates and ragged nestings are refused, as is an array of another
+    shape (``(4, 1)`` where ``(4,)`` is expected is not reshaped).
+
+    Parameters
+    ----------
+    field : str
+        The name reported (``"x0"``, ``"action"``).
+    value : array_like
+        What the user gave.
+    shape : tuple of int
+        The exact shape expected.
+    finite : bool
+        Also refuse NaN and infinities (default).
+    what : str
+        How the allowed values read in the message (default: from ``shape``).
+
+    Returns
+    -------
+    numpy.ndarray
+        A new float64 array of ``shape``.
+    """
+    import numpy as np
+
+    allowed = what or (
+        f"an array of shape {shape} of " + ("finite real numbers" if finite else "real numbers")
+    )
+    if value is None or isinstance(value, str | bytes | bytearray | dict | set | frozenset):
+        raise ConfigError(field, value, allowed)
+    try:
+        arr = np.asarray(value)
+    except (TypeError, ValueError, OverflowError, RecursionError):  # ragged, broken sequences
+        raise ConfigError(field, value, allowed) from None
+    if arr.dtype.kind == "O":
+        if not all(is_number(v) for v in arr.flat):
+            raise ConfigError(field, value, allowed)
+        try:
+            arr = arr.astype(float)
+        except (TypeError, ValueError, OverflowError):  # an integer too large for a float
+            raise ConfigError(field, value, allowed) from None
+    elif arr.dtype.kind not in "iuf":  # complex, bool, strings, dates, records
+        raise ConfigError(field, value, allowed)
+    if arr.shape != tuple(shape):
+        raise ConfigError(field, arr.shape, allowed)
+    out = np.array(arr, dtype=float)
+    if finite and not np.all(np.isfinite(out)):
+        raise ConfigError(field, out.tolist(), allowed)
+    return out

@@ -247,7 +247,9 @@ class Controller(ABC):
                 names = ", ".join(self.presets) or "none (this controller has no presets)"
                 raise ConfigError("gains", gains, f"a {self.name} preset: {names}")
             object.__setattr__(self, "gains", self.presets[gains])
-        elif gains is not None and not isinstance(gains, self.gains_class()):
+        elif (gains is not None or any(f.name == "gains" for f in fields(self))) and (
+            not isinstance(gains, self.gains_class())
+        ):  # None too, where the class has gains: it would fail later, in pack()
             names = ", ".join(self.presets) or "none"
             raise ConfigError(
                 "gains",

@@ -18,7 +18,7 @@ from ..control import BLF
 from ..control import dispatch as _dispatch
 from ..control.base import Controller
 from ..control.registry import check_registered
-from ..errors import ConfigError, check_choice, check_positive
+from ..errors import ConfigError, check_array, check_choice, check_finite, check_positive
 from ..model.constraints import PAPER_CONSTRAINTS, Constraints
 from ..model.disturbances import WIND_DT
 from ..model.dynamics import PlantSettings, pack_plant
@@ -75,14 +75,11 @@ def _state_vector(name: str, value: Any, *, allow_negative: bool) -> tuple[float
         for key, v in value.items():
             if key not in STATE_NAMES:
                 raise ConfigError(f"{name}.{key}", v, "a state among " + ", ".join(STATE_NAMES))
-            out[STATE_NAMES.index(key)] = float(v)
+            out[STATE_NAMES.index(key)] = check_finite(f"{name}.{key}", v)
     else:
-        try:
-            out = [float(v) for v in value]
-        except (TypeError, ValueError):
-            raise ConfigError(name, value, "12 numbers or a table by state name") from None
-        if len(out) != L.NX:
-            raise ConfigError(name, value, "12 values (paper-state order)")
+        # real numbers only: "0.5", True and complex values are refused, not converted
+        allowed = "12 real numbers (paper-state order) or a table by state name"
+        out = [float(v) for v in check_array(name, value, (L.NX,), finite=False, what=allowed)]
     for i, v in enumerate(out):
         if not math.isfinite(v) or (not allow_negative and v < 0.0):
             allowed = "a finite number" + ("" if allow_negative else " >= 0")

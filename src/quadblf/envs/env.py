@@ -8,7 +8,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from ..errors import ConfigError
+from ..errors import ConfigError, check_array
 from ..results.status import Status
 from . import _kernel as K
 from .core import Engine, EnvSettings
@@ -73,13 +73,11 @@ class MamboTrackEnv(gym.Env[np.ndarray, np.ndarray]):
         e = self._engine
         x0 = None
         if options and "x0" in options:
-            x0 = np.asarray(options["x0"], dtype=float)
             tilt = self.settings.simulation.tilt_limit
-            ok = x0.shape == (12,) and bool(np.all(np.isfinite(x0)))
-            if not ok or max(abs(x0[0]), abs(x0[2])) >= tilt:
-                raise ConfigError(
-                    "options.x0", options["x0"], f"12 finite values, |phi|, |theta| < {tilt:.4g}"
-                )
+            allowed = f"12 finite real values, |phi|, |theta| < {tilt:.4g}"
+            x0 = check_array("options.x0", options["x0"], (12,), what=allowed)
+            if max(abs(x0[0]), abs(x0[2])) >= tilt:
+                raise ConfigError("options.x0", options["x0"], allowed)
         e.reset(self._index, [self.np_random], x0)
         self._done = False
         return e.OBS[0].copy(), e.info(0)
@@ -88,9 +86,9 @@ class MamboTrackEnv(gym.Env[np.ndarray, np.ndarray]):
         """Hold the command the action sets over one controller period."""
         if self._done:
             raise ConfigError("step", "after the episode ended", "reset() first")
-        a = np.asarray(action, dtype=float).reshape(1, -1)
-        if a.shape != (1, 4):
-            raise ConfigError("action", np.shape(action), "shape (4,)")
+        # real numbers of shape (4,) only: a complex action is not cut to its real part,
+        # a (4, 1) one not flattened; NaN or inf is allowed (it ends the episode, non_finite)
+        a = check_array("action", action, (4,), finite=False)[None, :]
         e = self._engine
         e.step(a, self._index)
         status = e.status(0)

@@ -9,7 +9,7 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from ..errors import ConfigError
+from ..errors import ConfigError, check_array
 from . import _kernel as K
 from .core import Engine, EnvSettings
 from .env import action_space, observation_space
@@ -120,9 +120,7 @@ class MamboTrackVectorEnv(VectorEnv):
         """Step every running drone; autoreset as ``autoreset_mode`` says."""
         if not self._started:
             raise ConfigError("step", "before reset", "reset() first")
-        a = np.asarray(actions, dtype=float)
-        if a.shape != (self.num_envs, 4):
-            raise ConfigError("actions", a.shape, f"shape ({self.num_envs}, 4)")
+        a = check_array("actions", actions, (self.num_envs, 4), finite=False)
         e = self._engine
         rewards = np.zeros(self.num_envs)
         ended_before = self._ended.copy()

@@ -79,7 +79,9 @@ class PlantSettings:
     noise_std : mapping of state name to float, or 12 floats
         Standard deviation of the measurement noise added to the state the
         controller sees at each controller sample (paper-state names, e.g.
-        ``{"phi": 0.002, "z": 0.01}``; rad, rad/s, m, m/s). Default none.
+        ``{"phi": 0.002, "z": 0.01}``; rad, rad/s, m, m/s). Default ``()``:
+        none (as an empty table); a sequence of another length than 12, an
+        empty list included, is refused.
         The plant and the metrics use the true state.
     noise_seed : int
         Seed of the noise, an integer in [0, 2^52); the noise depends only
@@ -126,10 +128,14 @@ class PlantSettings:
                 raise ConfigError(
                     "plant.noise_std", std, "12 values (paper-state order) or a table by state name"
                 )
+            given = std
             std = tuple(std)
-            if std and len(std) != L.NX:
+            if len(std) != L.NX and not (isinstance(given, tuple) and not given):
+                # only the default () means none: an empty list ([] in a file) is no 12 values
                 raise ConfigError(
-                    "plant.noise_std", std, "12 values (paper-state order) or a table by state name"
+                    "plant.noise_std",
+                    given,
+                    "12 values (paper-state order) or a table by state name",
                 )
             std = tuple(
                 check_positive(f"plant.noise_std.{STATE_NAMES[i]}", v, allow_zero=True)

@@ -49,7 +49,7 @@ from ..control.base import Controller
 from ..control.blf import BLF
 from ..control.checks import user_law_errors
 from ..control.dispatch import Kernels, controller_start
-from ..errors import ConfigError, check_choice, check_positive
+from ..errors import ConfigError, check_array, check_choice, check_positive
 from ..model.constraints import PAPER_CONSTRAINTS, Constraints
 from ..model.dynamics import PlantSettings, pack_plant, paper_to_plant_state
 from ..model.parameters import MAMBO, VehicleParams
@@ -135,11 +135,7 @@ class Run:
         if x0 is None or isinstance(x0, str):  # the start rule simulate() follows
             assert self.reference is not None
             x0 = references.run_start(self.reference, "auto" if x0 is None else x0)[1]
-        x0 = np.asarray(x0, dtype=float)
-        if x0.shape != (L.NX,):
-            raise ConfigError("x0", x0.shape, "shape (12,)")
-        if not np.all(np.isfinite(x0)):
-            raise ConfigError("x0", x0.tolist(), "finite values")
+        x0 = check_array("x0", x0, (L.NX,))  # strings, mappings, complex, other shapes refused
         object.__setattr__(self, "x0", tuple(float(v) for v in x0))
 
 

@@ -31,7 +31,7 @@ from .. import _layout as L
 from ..control.base import Controller
 from ..control.checks import user_law_errors
 from ..control.registry import check_registered
-from ..errors import ConfigError, check_positive
+from ..errors import ConfigError, check_array, check_positive
 from ..model.disturbances import WIND_DT
 from ..model.dynamics import (
     PlantSettings,
@@ -103,11 +103,7 @@ def _check_x0(x0: Any, settings: SimSettings, reference: Reference) -> np.ndarra
     """The initial paper-form state, checked (None or a rule name: :func:`run_start`'s)."""
     if x0 is None or isinstance(x0, str):
         x0 = run_start(reference, "auto" if x0 is None else x0)[1]
-    x0 = np.asarray(x0, dtype=float)
-    if x0.shape != (L.NX,):
-        raise ConfigError("x0", x0.shape, "shape (12,)")
-    if not np.all(np.isfinite(x0)):
-        raise ConfigError("x0", x0.tolist(), "finite values")
+    x0 = check_array("x0", x0, (L.NX,))  # strings, mappings, complex, other shapes refused
     if max(abs(x0[0]), abs(x0[2])) >= settings.tilt_limit:
         raise ConfigError(
             "x0", x0.tolist(), f"|phi|, |theta| < tilt_limit = {settings.tilt_limit:.4g} rad"

@@ -66,7 +66,7 @@ from .._names import TABLE_AXES
 from ..control import Controller, registry
 from ..errors import ConfigError, check_choice, check_finite, check_int, check_range
 from ..files import to_jsonable
-from ..sweep.spec import SweepSpec, _controller, parse_sweep
+from ..sweep.spec import MAX_TOTAL_STEPS, SweepSpec, _controller, parse_sweep
 
 __all__ = [
     "TuneSpec",
@@ -85,6 +85,16 @@ STATISTICS = ("mean", "quantile")
 MAX_SEED = 2**31 - 1
 """Largest seed (CMA-ES seeds NumPy's legacy generator, which takes 32-bit seeds)."""
 MAX_BUDGET = 10**6
+GAIN_BOUNDS = (1e-12, 1e12)
+"""Where a searched gain's bounds must lie (``controllers.NAME.bounds``, and the bounds a
+``range`` gives): beyond them the optimisers' log-space steps overflow (a bound of 1e300
+gives ``inf`` gains) and no controller of this package has a preset (1e-5 to 3e3)."""
+MAX_GENERATION_RUNS = 10**5
+"""Largest generation, ``tune.population x tune.runs x references`` runs (and the
+validation's 2 x ``validation.runs`` x references): a generation is one batch call that
+holds all its runs, their inputs and metrics, in memory at once."""
+MAX_GENERATION_STEPS = MAX_TOTAL_STEPS
+"""Largest generation's work, its runs x RK4 steps (a sweep's default ``sweep.max_steps``)."""
 
 
 @dataclass(frozen=True)
@@ -305,6 +315,19 @@ def _search(name: str, table: dict[str, Any], prefix: str) -> ControllerSearch:
                     field_name, None, f"explicit bounds (the start value of {n} is 0)"
                 )
             lo, hi = s / rng, s * rng
+        g_lo, g_hi = GAIN_BOUNDS
+        if not ((lo == 0.0 and may_be_zero) or lo >= g_lo) or hi > g_hi:
+            raise ConfigError(
+                field_name,
+                [lo, hi],
+                f"bounds within [{g_lo:g}, {g_hi:g}]"
+                + (" (or a low bound of 0)" if may_be_zero else "")
+                + (
+                    f" (range = {rng:g} around the start value {start_values[n]:g})"
+                    if n not in bounds
+                    else ""
+                ),
+            )
         sv = start_values[n]
         if not lo <= sv <= hi:
             raise ConfigError(field_name, [lo, hi], f"bounds around the start value {sv:g}")
@@ -428,7 +451,9 @@ def parse_tune(
     if "reference" in sc:
         raise ConfigError("scenario.reference", sc["reference"], "references = [...] (a list)")
     refs = _references(sc.pop("references", [{"type": "paper"}]), "scenario.references")
+    _check_generation("tune.runs", runs, population, len(refs), "population x runs x references")
     scenarios = _scenarios(data, sc, refs, runs, n_seed, name)
+    _check_generation_steps("tune.runs", runs, population, scenarios)
 
     validation = _validation(data, sc, _table(data, "validation"), scenarios, n_seed, name)
     return TuneSpec(
@@ -445,6 +470,33 @@ def parse_tune(
         validation=validation,
         source=source,
     )
+
+
+def _check_generation(field_name: str, runs: int, candidates: int, n_refs: int, what: str) -> None:
+    """Refuse, before any scenario is built, a generation over :data:`MAX_GENERATION_RUNS`."""
+    total = candidates * runs * n_refs
+    if total > MAX_GENERATION_RUNS:
+        raise ConfigError(
+            field_name,
+            runs,
+            f"at most {MAX_GENERATION_RUNS:.3g} runs per generation ({what}), but "
+            f"{candidates} x {runs} x {n_refs} = {total:.3g}: fewer runs, candidates or references",
+        )
+
+
+def _check_generation_steps(
+    field_name: str, runs: int, candidates: int, specs: tuple[SweepSpec, ...]
+) -> None:
+    """Refuse a generation over :data:`MAX_GENERATION_STEPS` RK4 steps."""
+    work = float(candidates) * runs * sum(sp.settings.n_steps + 1 for sp in specs)
+    if work > MAX_GENERATION_STEPS:
+        raise ConfigError(
+            field_name,
+            runs,
+            f"at most {MAX_GENERATION_STEPS:.3g} RK4 steps per generation, but {candidates} "
+            f"candidates x {runs} runs x the references' steps = {work:.3g}: fewer runs or "
+            "candidates, or a shorter scenario",
+        )
 
 
 def _objective(ob: dict[str, Any]) -> Objective:
@@ -498,7 +550,9 @@ def _validation(
         raise ConfigError(
             "validation.seed", vseed, f"a seed other than tune.seed = {n_seed} (fresh draws)"
         )
+    _check_generation("validation.runs", vruns, 2, len(vrefs), "2 gain sets x runs x references")
     validation = _scenarios(data, sc, vrefs, vruns, vseed, name)
+    _check_generation_steps("validation.runs", vruns, 2, validation)
     tuned = {s.reference for s in scenarios}
     for i, v in enumerate(validation):
         if v.reference in tuned:

@@ -1,0 +1,213 @@
+"""Bad input, round two (issue 30): the commands and API added since the first round.
+
+Each check of issue 30 is tried as the issue found it (the case that used to pass
+or crash) and, where natural, as a property over many inputs (hypothesis,
+seeded in CI as ``tests/test_fuzz.py`` is; ``QUADBLF_FUZZ_SCALE`` multiplies the
+budgets). Everything here is refused before any simulation is compiled or run,
+so the file takes seconds.
+"""
+
+import math
+import os
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, event, given, settings
+from hypothesis import strategies as st
+
+from quadblf import PlantSettings
+from quadblf.control import registry
+from quadblf.errors import ConfigError, check_array
+from quadblf.references import PaperTrajectory
+from quadblf.sim.batch import Run
+from quadblf.sim.single import simulate
+from quadblf.tune.spec import GAIN_BOUNDS, MAX_GENERATION_RUNS, parse_tune
+
+SCALE = int(os.environ.get("QUADBLF_FUZZ_SCALE", "1"))
+
+
+def budget(n: int) -> settings:
+    return settings(
+        max_examples=n * SCALE,
+        deadline=None,
+        suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
+        derandomize=SCALE == 1,
+    )
+
+
+def one_line(exc: BaseException) -> str:
+    text = str(exc)
+    assert len(text.splitlines()) == 1 and text.isprintable(), repr(text)
+    return text
+
+
+# -- item 5: types at the boundary ----------------------------------------------------
+
+BAD_STATES = [
+    pytest.param({"phi": 0.1}, id="dict"),
+    pytest.param(np.zeros(12) + 0j, id="complex-zero-imag"),
+    pytest.param(np.full(12, 1j), id="complex"),
+    pytest.param(np.zeros((12, 1)), id="shape-12x1"),
+    pytest.param(np.zeros(11), id="eleven"),
+    pytest.param([0.0] * 11 + ["0.5"], id="a-string-inside"),
+    pytest.param([True] * 12, id="bools"),
+    pytest.param([0.0] * 11 + [10**400], id="huge-int"),
+    pytest.param([0.0] * 11 + [[0.0]], id="ragged"),
+    pytest.param(b"000000000000", id="bytes"),
+]
+
+
+@pytest.mark.parametrize("x0", BAD_STATES)
+def test_simulate_and_run_refuse_bad_x0_naming_it(x0) -> None:
+    with pytest.raises(ConfigError, match=r"^x0 = ") as exc:
+        simulate(registry.make("backstepping"), x0=x0)
+    one_line(exc.value)
+    with pytest.raises(ConfigError, match=r"^x0 = "):
+        Run(registry.make("backstepping"), PaperTrajectory(), x0=x0)
+
+
+def test_simulate_refuses_a_string_x0_that_is_no_rule() -> None:
+    with pytest.raises(ConfigError, match=r"^x0 = 'mambo'"):
+        simulate(registry.make("backstepping"), x0="mambo")
+
+
+@pytest.mark.parametrize("name", registry.names())
+def test_controllers_refuse_gains_none_dict_and_nominal_string(name: str) -> None:
+    cls = registry.get(name)
+    for bad in (None, {"k1": 1.0}, 3.0):
+        with pytest.raises(ConfigError, match=r"^gains = "):
+            cls(gains=bad)
+    with pytest.raises(ConfigError, match=r"^nominal = 'mambo'"):
+        cls(nominal="mambo")
+    assert cls().gains is not None  # the default still builds
+
+
+def test_noise_std_has_its_documented_length() -> None:
+    for bad in ([], np.zeros(0), [0.01] * 11, [0.01] * 13):
+        with pytest.raises(ConfigError, match=r"^plant\.noise_std = "):
+            PlantSettings(noise_std=bad)
+    assert PlantSettings(noise_std=()).noise_std == ()  # the default: none
+    assert PlantSettings(noise_std={}).noise_std == ()
+    assert PlantSettings(noise_std=[0.01] * 12).noise_std == (0.01,) * 12
+
+
+hostile_element = st.one_of(
+    st.floats(allow_nan=True, allow_infinity=True),
+    st.integers(-(10**400), 10**400),
+    st.complex_numbers(),
+    st.booleans(),
+    st.text(max_size=3),
+    st.none(),
+)
+hostile_array = st.one_of(
+    st.lists(hostile_element, max_size=14),
+    st.lists(st.floats(-1.0, 1.0), min_size=12, max_size=12),
+    st.lists(st.lists(st.floats(-1.0, 1.0), max_size=2), max_size=13),
+    st.integers(0, 13).map(lambda n: np.zeros(n)),
+    st.sampled_from(
+        [np.zeros((12, 1)), np.zeros(12, dtype=complex), np.zeros(12, dtype=bool), "x", {}]
+    ),
+    st.dictionaries(st.text(max_size=3), hostile_element, max_size=3),
+)
+
+
+@budget(300)
+@given(hostile_array, st.booleans())
+def test_check_array_returns_real_arrays_of_the_shape_or_one_config_error(value, finite) -> None:
+    try:
+        out = check_array("x0", value, (12,), finite=finite)
+    except ConfigError as exc:
+        event("refused")
+        assert exc.field == "x0"
+        one_line(exc)
+        return
+    event("accepted")
+    assert out.shape == (12,) and out.dtype == np.float64
+    assert not finite or np.all(np.isfinite(out))
+    given_array = np.asarray(value)  # what was accepted was 12 real numbers, not converted
+    assert given_array.shape == (12,) and given_array.dtype.kind in "iufO"
+    assert all(
+        isinstance(v, int | float | np.integer | np.floating) and not isinstance(v, bool)
+        for v in given_array.tolist()
+    )
+    np.testing.assert_array_equal(out, np.asarray(value, dtype=float))
+
+
+# -- item 5 and item 1: tune bounds and the size of a generation --------------------
+
+
+def tune_data(bounds=None, population=5, runs=2, n_refs=1, validation_runs=2) -> dict:
+    data: dict = {
+        "tune": {"budget": max(15, population), "population": population, "runs": runs},
+        "scenario": {"references": [{"type": "paper"}] * n_refs, "duration": 1.0},
+        "validation": {"references": [{"type": "helix"}], "runs": validation_runs},
+    }
+    if bounds is not None:
+        data["controllers"] = {"blf": {"tune": ["k1"], "bounds": {"k1": bounds}}}
+    return data
+
+
+def test_tune_refuses_bounds_1e_300_to_1e300_before_anything() -> None:
+    with pytest.raises(ConfigError, match=r"^controllers\.blf\.bounds\.k1 = .*1e-12") as exc:
+        parse_tune(tune_data([1e-300, 1e300]))
+    one_line(exc.value)
+
+
+def test_tune_bounds_of_a_gain_that_may_be_zero_are_bounded_too() -> None:
+    data = tune_data()
+    data["tune"]["controllers"] = ["pid"]
+    data["controllers"] = {"pid": {"tune": ["ki_xy"], "bounds": {"ki_xy": [0.0, 1e13]}}}
+    with pytest.raises(ConfigError, match=r"^controllers\.pid\.bounds\.ki_xy = .*low bound of 0"):
+        parse_tune(data)
+    data["controllers"]["pid"]["bounds"]["ki_xy"] = [0.0, 8.0]
+    assert parse_tune(data).searches[0].low[0] == 0.0
+
+
+@budget(150)
+@given(
+    st.tuples(
+        st.floats(0.0, 1e300) | st.sampled_from([1e-12, 1e12, 5e-13, 2e12, 0.0]),
+        st.floats(0.0, 1e300) | st.sampled_from([1e-12, 1e12, 5e-13, 2e12, 3000.0]),
+    )
+)
+def test_accepted_tune_bounds_lie_in_the_documented_range_and_map_to_finite_gains(b) -> None:
+    try:
+        spec = parse_tune(tune_data(list(b)))
+    except ConfigError as exc:
+        event("refused")
+        one_line(exc)
+        return
+    event("accepted")
+    lo, hi = GAIN_BOUNDS
+    search = spec.searches[0]
+    assert lo <= search.low[0] < search.high[0] <= hi
+    for u in (0.0, 0.5, 1.0, -0.5, 1.5):  # the optimisers may step outside the unit cube
+        k1 = search.from_unit(np.array([u]))["k1"]
+        assert math.isfinite(k1) and k1 > 0.0
+
+
+@budget(60)
+@given(st.integers(5, 10_000), st.integers(1, 100_000), st.integers(1, 4))
+def test_a_tune_generation_is_bounded_before_its_scenarios_are_built(population, runs, n_refs):
+    data = tune_data(population=population, runs=runs, n_refs=n_refs)
+    data["tune"]["budget"] = population
+    n = population * runs * n_refs
+    if n <= MAX_GENERATION_RUNS:
+        spec = parse_tune(data)
+        assert spec.population * spec.runs * len(spec.scenarios) == n
+        event("accepted")
+    else:
+        with pytest.raises(ConfigError, match=r"^tune\.runs = .*runs per generation") as exc:
+            parse_tune(data)
+        one_line(exc.value)
+        event("refused")
+
+
+def test_the_tune_of_issue_30_is_refused_in_one_line() -> None:
+    # 1e9 runs per generation ran 4 minutes with no output before round two
+    data = tune_data(population=10_000, runs=100_000)
+    data["tune"]["budget"] = 10_000
+    with pytest.raises(ConfigError, match=r"10000 x 100000 x 1 = 1e\+09"):
+        parse_tune(data)
+    with pytest.raises(ConfigError, match=r"^validation\.runs = "):
+        parse_tune(tune_data(validation_runs=100_000))

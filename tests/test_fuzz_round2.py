@@ -9,6 +9,7 @@ so the file takes seconds.
 
 import math
 import os
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -211,3 +212,143 @@ def test_the_tune_of_issue_30_is_refused_in_one_line() -> None:
         parse_tune(data)
     with pytest.raises(ConfigError, match=r"^validation\.runs = "):
         parse_tune(tune_data(validation_runs=100_000))
+
+
+# -- item 1: work bounded before it starts ----------------------------------------------
+
+
+def run_cli(argv: list[str]) -> tuple[int, str]:
+    """``main(argv)``'s exit status and stderr."""
+    import contextlib
+    import io
+
+    from quadblf.cli import main
+
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        try:
+            rc = main(argv)
+        except SystemExit as exc:
+            rc = exc.code if isinstance(exc.code, int) else 1
+    return rc, err.getvalue()
+
+
+def one_cli_line(err: str) -> str:
+    lines = err.splitlines()
+    assert len(lines) == 1 and lines[0].startswith("quadblf: error: "), err
+    assert lines[0].isprintable(), repr(lines[0])
+    return lines[0]
+
+
+def test_simulate_counts_the_time_series_it_writes_not_only_the_record(tmp_path) -> None:
+    from quadblf.sim.settings import SimSettings
+    from quadblf.sim.single import check_record_size
+
+    # issue 30: --dt 1e-6 --duration 6.5 passed the guard (a 3.95 GB record), then peaked
+    # at 18.3 GB while writing its CSV and ended in a MemoryError traceback
+    settings = SimSettings(dt=1e-6, duration=6.5)
+    assert check_record_size(registry.make("backstepping"), settings) == 6_500_001
+    with pytest.raises(ConfigError, match=r"^simulation\.duration = 6\.5 .*csv time series"):
+        check_record_size(registry.make("backstepping"), settings, timeseries="csv")
+    out = tmp_path / "out"
+    rc, err = run_cli(["simulate", "--dt", "1e-6", "--duration", "6.5", "--out", str(out)])
+    assert rc == 2 and "record_every >= " in one_cli_line(err)
+    assert not out.exists()
+
+
+def test_the_advised_record_every_fits(tmp_path) -> None:
+    from dataclasses import replace
+
+    from quadblf.sim.settings import SimSettings
+    from quadblf.sim.single import check_record_size
+
+    ctrl = registry.make("blf")
+    settings = SimSettings(duration=30.0)
+    for ts in ("csv", "parquet", "compact"):
+        with pytest.raises(ConfigError) as exc:
+            check_record_size(ctrl, settings, 1e7, timeseries=ts)
+        keep = int(str(exc.value).split("record_every >= ")[1].split()[0])
+        assert check_record_size(ctrl, replace(settings, record_every=keep), 1e7, timeseries=ts)
+
+
+@pytest.mark.parametrize(
+    "fps, speed, field",
+    [(15, 1e-9, "--speed"), (100_000, 1.0, "--fps"), (15, 0.01, "--speed"), (0, 1.0, "--fps")],
+)
+def test_animate_counts_frames_and_gif_memory_before_drawing(fps, speed, field) -> None:
+    from quadblf.animation import check_animation
+
+    with pytest.raises(ConfigError, match=rf"^{field} = ") as exc:
+        check_animation(
+            30.0, fps=fps, speed=speed, gif=True, dpi=100, fields=("--fps", "--speed", "--dpi")
+        )
+    one_line(exc.value)
+    assert check_animation(30.0, fps=15, speed=1.0, gif=True, dpi=100) == 451
+
+
+@budget(200)
+@given(
+    st.floats(0.0, 100.0),
+    st.integers(1, 200) | st.sampled_from([10**5, 10**9]),
+    st.floats(1e-12, 100.0) | st.sampled_from([1e-9, 0.1, 3.0]),
+)
+def test_frame_count_is_the_number_of_frames_and_is_bounded(t_end, fps, speed) -> None:
+    from quadblf.animation import MAX_FRAMES, check_animation, frame_count, frame_times
+
+    n = frame_count(t_end, fps=fps, speed=speed)
+    if n <= MAX_FRAMES:
+        event("drawn")
+        assert len(frame_times(t_end, fps=fps, speed=speed)) == n
+        assert check_animation(t_end, fps=fps, speed=speed, gif=False, dpi=100) == n
+    else:
+        event("refused")
+        with pytest.raises(ConfigError, match="frames"):
+            check_animation(t_end, fps=fps, speed=speed, gif=False, dpi=100)
+        with pytest.raises(ConfigError, match="frames"):
+            frame_times(t_end, fps=fps, speed=speed)
+
+
+def test_a_vector_env_of_10_to_the_12_drones_is_refused_before_allocating() -> None:
+    import tracemalloc
+
+    from quadblf.envs import MamboTrackVectorEnv
+
+    tracemalloc.start()
+    try:
+        with pytest.raises(ConfigError, match=r"^num_envs = 1000000000000 .*drones") as exc:
+            MamboTrackVectorEnv(10**12)
+        _, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    one_line(exc.value)
+    assert peak < 50e6  # refused from the estimate, nothing of the fleet made
+
+
+@pytest.mark.parametrize("command", ["simulate --config", "sweep", "tune"])
+@pytest.mark.parametrize("kind", ["fifo", "folder", "device"])
+def test_a_fifo_device_or_folder_given_as_a_file_is_refused(tmp_path, command, kind) -> None:
+    import subprocess
+    import sys
+
+    if kind == "fifo":
+        path = tmp_path / "f.toml"
+        os.mkfifo(path)
+    elif kind == "folder":
+        path = tmp_path / "d.toml"
+        path.mkdir()
+    else:
+        path = Path("/dev/zero")
+    out = tmp_path / "out"
+    argv = [*command.split(), str(path), "--out", str(out)]
+    # a child process, so that a read that blocks (the FIFO of issue 30) fails the test
+    proc = subprocess.run(
+        [sys.executable, "-m", "quadblf", *argv],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        env={**os.environ, "PYTHONPATH": str(Path(__file__).parents[1] / "src")},
+    )
+    assert proc.returncode == 2, proc.stderr
+    line = one_cli_line(proc.stderr)
+    assert {"fifo": "a FIFO", "folder": "not a folder", "device": "a device"}[kind] in line
+    assert not out.exists()

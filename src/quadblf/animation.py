@@ -33,7 +33,7 @@ from matplotlib.figure import Figure
 from matplotlib.ticker import MaxNLocator, ScalarFormatter
 
 from ._names import AXES
-from .errors import ConfigError
+from .errors import ConfigError, is_number
 from .model.constraints import PAPER_CONSTRAINTS, Constraints
 from .plots import _thin
 from .results.result import SimResult
@@ -41,6 +41,10 @@ from .results.result import SimResult
 __all__ = [
     "body_axes",
     "frame_times",
+    "frame_count",
+    "check_animation",
+    "MAX_FRAMES",
+    "MAX_GIF_BYTES",
     "position_bounds",
     "AnimationFigure",
     "make_figure",
@@ -77,6 +81,95 @@ def body_axes(phi: float, theta: float, psi: float) -> np.ndarray:
     )
 
 
+MAX_FRAMES = 100_000
+"""Most frames an animation may have (about two hours of video at 15 fps, an hour or more
+of rendering): ``--fps 100000`` asked for 200,001, ``--speed 1e-9`` for 4.5e11."""
+MAX_GIF_BYTES = 4e9
+"""Most memory (B) a GIF's frames may take: Pillow writes a GIF from every frame at once
+(RGB and palette, 4 bytes a pixel); an MP4 is encoded frame by frame."""
+
+
+def _check_rates(fps: Any, speed: Any, fields: tuple[str, str]) -> tuple[float, float]:
+    if not is_number(fps) or not (fps > 0 and math.isfinite(fps)):
+        raise ConfigError(fields[0], fps, "> 0 (frames per second)")
+    if not is_number(speed) or not (speed > 0 and math.isfinite(speed)):
+        raise ConfigError(fields[1], speed, "> 0 (simulated seconds per video second)")
+    return float(fps), float(speed)
+
+
+def frame_count(
+    t_end: float, *, fps: float, speed: float = 1.0, fields: tuple[str, str] = ("fps", "speed")
+) -> float:
+    """How many frames :func:`frame_times` gives, computed without making them.
+
+    A float (it may be far beyond any array: ``speed = 1e-9``); ``fields`` name
+    ``fps`` and ``speed`` in an error (the CLI's ``--fps``, ``--speed``).
+    """
+    fps, speed = _check_rates(fps, speed, fields)
+    ratio = t_end * fps / speed  # the frames beyond the first
+    if not math.isfinite(ratio) or ratio > 2.0**52:
+        return math.inf
+    step = speed / fps
+    n = math.floor(t_end / step + 1e-9)
+    return float(n + 1 + (n * step < t_end - 1e-9))
+
+
+def check_animation(
+    t_end: float,
+    *,
+    fps: float,
+    speed: float,
+    gif: bool,
+    dpi: float,
+    width: float = 9.6,
+    height: float = 5.4,
+    fields: tuple[str, str, str] = ("fps", "speed", "dpi"),
+) -> int:
+    """The frame count of an animation, checked before anything is drawn.
+
+    At most :data:`MAX_FRAMES` frames and, for a GIF (``gif``), at most
+    :data:`MAX_GIF_BYTES` (and this machine's memory) of frames held at once;
+    ``dpi`` in 10-1000. ``fields`` name fps, speed and dpi in an error (the CLI's
+    ``--fps``, ``--speed``, ``--dpi``).
+
+    Returns
+    -------
+    int
+        The number of frames.
+
+    Raises
+    ------
+    ConfigError
+        Naming ``fields[1]`` (speed) if it is below 1, else ``fields[0]`` (fps).
+    """
+    from .budget import check_memory
+
+    if not is_number(dpi) or not (10 <= dpi <= 1000):
+        raise ConfigError(fields[2], dpi, "10 to 1000 (pixels per inch)")
+    n = frame_count(t_end, fps=fps, speed=speed, fields=fields[:2])
+    name, value = (fields[1], speed) if speed < 1.0 else (fields[0], fps)
+    fix = f"a lower {fields[0]} or a higher {fields[1]}"
+    if n > MAX_FRAMES:
+        raise ConfigError(
+            name,
+            value,
+            f"at most {MAX_FRAMES} frames, but {t_end:g} s of flight at {fields[0]} {fps:g} "
+            f"and {fields[1]} {speed:g} make {n:.4g}: {fix}",
+        )
+    if gif:
+        pixels = float(round(width * dpi)) * float(round(height * dpi))
+        check_memory(
+            name,
+            value,
+            4.0 * pixels * n,
+            what=f"a GIF of {int(n)} frames of {round(width * dpi)} x {round(height * dpi)}",
+            fix=f"{fix}, a lower {fields[2]}, or an .mp4",
+            limit=MAX_GIF_BYTES,
+            limit_name="MAX_GIF_BYTES",
+        )
+    return int(n)
+
+
 def frame_times(t_end: float, *, fps: float, speed: float = 1.0) -> np.ndarray:
     """The simulated times shown by the frames: ``speed`` seconds of flight per second of video.
 
@@ -94,10 +187,8 @@ def frame_times(t_end: float, *, fps: float, speed: float = 1.0) -> np.ndarray:
     numpy.ndarray
         ``0, speed/fps, ...`` up to ``t_end``, with ``t_end`` itself last.
     """
-    if not (fps > 0 and math.isfinite(fps)):
-        raise ConfigError("fps", fps, "> 0 (frames per second)")
-    if not (speed > 0 and math.isfinite(speed)):
-        raise ConfigError("speed", speed, "> 0 (simulated seconds per video second)")
+    if frame_count(t_end, fps=fps, speed=speed) > MAX_FRAMES:  # before allocating them
+        raise ConfigError("fps", fps, f"at most {MAX_FRAMES} frames (check_animation)")
     step = speed / fps
     n = int(math.floor(t_end / step + 1e-9))
     times = np.arange(n + 1) * step
@@ -500,7 +591,11 @@ def write_animation(
         raise ConfigError("out", str(path), "a file ending in .mp4 or .gif")
     if isinstance(dpi, bool) or not (10 <= dpi <= 1000):
         raise ConfigError("dpi", dpi, "10 to 1000 (pixels per inch)")
-    times = frame_times(result.t_end if result.t.size else 0.0, fps=fps, speed=speed)
+    t_end = result.t_end if result.t.size else 0.0
+    check_animation(
+        t_end, fps=fps, speed=speed, gif=suffix == ".gif", dpi=dpi, width=width, height=height
+    )
+    times = frame_times(t_end, fps=fps, speed=speed)
     if suffix == ".mp4":
         try:
             import imageio_ffmpeg

@@ -108,7 +108,8 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         start=args.start,
     )
     check_output_dir(args.out)
-    check_record_size(cfg.controller, cfg.settings)  # before the compile notice, if any
+    # before the compile notice, if any: the record, and the table and file made of it
+    check_record_size(cfg.controller, cfg.settings, timeseries=args.timeseries)
     kwargs = cfg.simulate_kwargs()
     # a start the controller refuses (an error beyond a barrier) too: one line, not the
     # notice and a compile first (the check compiles only the start of a run, 2-3 s)
@@ -276,7 +277,7 @@ def _cmd_plot(args: argparse.Namespace) -> int:
 def _cmd_animate(args: argparse.Namespace) -> int:
     import time
 
-    from .animation import write_animation
+    from .animation import check_animation, write_animation
     from .results.result import load_result
 
     run_dir = Path(args.run_dir)
@@ -291,6 +292,15 @@ def _cmd_animate(args: argparse.Namespace) -> int:
     if out.suffix.lower() not in (".mp4", ".gif"):
         raise ConfigError("--out", str(out), "a file ending in .mp4 or .gif")
     result = load_result(run_dir)
+    # the frames counted (and a GIF's memory) before any is drawn, naming the flags
+    check_animation(
+        result.t_end if result.t.size else 0.0,
+        fps=args.fps,
+        speed=args.speed,
+        gif=out.suffix.lower() == ".gif",
+        dpi=args.dpi,
+        fields=("--fps", "--speed", "--dpi"),
+    )
     tic = time.perf_counter()
     step = [0]
 
@@ -790,7 +800,9 @@ def _os_error_text(exc: OSError) -> str:
     paths = [p for p in (exc.filename, exc.filename2) if p is not None]
     if not paths:
         return escape(f"{what} ({exc})" if str(exc) and str(exc) != what else what)
-    return escape(what + ": " + " -> ".join(os.fsdecode(p) for p in paths))
+    # a file descriptor (an int) is no path: the message must not end in a traceback
+    names = (os.fsdecode(p) if isinstance(p, str | bytes | os.PathLike) else str(p) for p in paths)
+    return escape(what + ": " + " -> ".join(names))
 
 
 if __name__ == "__main__":  # pragma: no cover

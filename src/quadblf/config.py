@@ -315,16 +315,11 @@ def read_toml(path: str | Path, *, field: str) -> dict[str, Any]:
         A missing, unreadable or oversized file, one not in UTF-8 (TOML's only
         encoding), a syntax error, or nesting too deep for the parser.
     """
+    from .files import read_input_file
+
     p = Path(path)
-    try:
-        if p.is_dir():
-            raise ConfigError(field, str(p), "a TOML file, not a folder")
-        with open(p, "rb") as fh:
-            raw = fh.read(MAX_TOML_BYTES + 1)
-    except OSError as exc:
-        raise ConfigError(field, str(p), f"a readable TOML file ({exc.strerror})") from None
-    if len(raw) > MAX_TOML_BYTES:
-        raise ConfigError(field, str(p), f"a TOML file below {MAX_TOML_BYTES:.3g} bytes")
+    # a FIFO, a device or a folder is refused before it is read (a FIFO hung forever)
+    raw = read_input_file(p, field=field, what="TOML file", max_bytes=MAX_TOML_BYTES)
     try:
         text = raw.decode("utf-8")
     except UnicodeDecodeError as exc:

@@ -7,7 +7,8 @@ interrupted write never leaves a partial file, and a symbolic link planted at
 the destination is replaced, never followed.
 A whole output folder (``quadblf reproduce``) is committed at once by
 :func:`committed_folder`; :func:`ensure_dir` creates folders inside an output
-folder without following a link planted there.
+folder without following a link planted there. :func:`read_input_file` reads a
+file the user names (a config, a sweep, a table), refusing what is no regular file.
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ import json
 import math
 import os
 import shutil
+import stat
 import tempfile
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -36,6 +38,7 @@ __all__ = [
     "check_output_dir",
     "ensure_dir",
     "committed_folder",
+    "read_input_file",
 ]
 
 _UMASK = os.umask(0)
@@ -60,6 +63,64 @@ def to_jsonable(obj: Any) -> Any:
     if hasattr(obj, "value") and obj.__class__.__class__.__name__ == "EnumType":
         return obj.value
     return obj
+
+
+def read_input_file(path: str | Path, *, field: str, what: str, max_bytes: int) -> bytes:
+    """The bytes of a file the user named, read only if it is a regular file.
+
+    A FIFO (which would block until a writer comes, forever), a device
+    (``/dev/zero``: endless), a socket or a folder is refused before anything
+    is read: the file is opened without blocking and checked with ``fstat``
+    (``stat.S_ISREG``), so it cannot be swapped between the check and the read.
+
+    Parameters
+    ----------
+    path : str or Path
+        The file.
+    field : str
+        How the user named it (``"config"``, ``"--gains"``), in the message.
+    what : str
+        What it should be (``"TOML file"``).
+    max_bytes : int
+        A larger file is refused.
+
+    Raises
+    ------
+    ConfigError
+        Naming ``field`` and the path: missing, unreadable, not a regular file or
+        over ``max_bytes``.
+    """
+    from .errors import ConfigError
+
+    p = Path(path)
+    flags = os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_CLOEXEC", 0)
+    try:
+        fd = os.open(p, flags)
+    except OSError as exc:
+        if p.is_dir():
+            raise ConfigError(field, str(p), f"a {what}, not a folder") from None
+        raise ConfigError(field, str(p), f"a readable {what} ({exc.strerror})") from None
+    try:
+        mode = os.fstat(fd).st_mode
+        if stat.S_ISDIR(mode):
+            raise ConfigError(field, str(p), f"a {what}, not a folder")
+        if not stat.S_ISREG(mode):
+            kind = "a FIFO" if stat.S_ISFIFO(mode) else "a device or socket"
+            raise ConfigError(field, str(p), f"a regular {what} (this is {kind})")
+        chunks, size = [], 0
+        while size <= max_bytes:  # the file may grow while it is read
+            chunk = os.read(fd, min(2**20, max_bytes + 1 - size))
+            if not chunk:
+                break
+            chunks.append(chunk)
+            size += len(chunk)
+    except OSError as exc:
+        raise ConfigError(field, str(p), f"a readable {what} ({exc.strerror})") from None
+    finally:
+        os.close(fd)
+    if size > max_bytes:
+        raise ConfigError(field, str(p), f"a {what} below {max_bytes:.3g} bytes")
+    return b"".join(chunks)
 
 
 def check_output_dir(path: str | Path, *, field: str = "--out") -> Path:

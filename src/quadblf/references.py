@@ -1215,15 +1215,23 @@ def _float_array(name: str, value: Any) -> np.ndarray:
         raise ConfigError(name, type(value).__name__, "an array of numbers") from None
 
 
+MAX_TABLE_BYTES = 256 * 2**20
+"""Largest CSV file a :class:`Tabulated` reference reads (10^6 rows of 20 columns is 200 MB)."""
+
+
 def _read_table_file(path: str) -> tuple[np.ndarray, dict[tuple[int, int], np.ndarray]]:
     """A :class:`Tabulated` reference's CSV file: times and columns by (channel, order)."""
     import csv
+    import io
 
+    from .files import read_input_file
+
+    # a FIFO or a device (/dev/zero) is refused before it is read
+    raw = read_input_file(path, field="reference.file", what="CSV file", max_bytes=MAX_TABLE_BYTES)
     try:
-        with open(path, newline="", encoding="utf-8") as fh:
-            rows = list(csv.reader(fh))
-    except (OSError, UnicodeDecodeError) as exc:
-        detail = getattr(exc, "strerror", None) or type(exc).__name__
+        rows = list(csv.reader(io.StringIO(raw.decode("utf-8"), newline="")))
+    except (UnicodeDecodeError, csv.Error) as exc:
+        detail = type(exc).__name__
         raise ConfigError("reference.file", path, f"a readable CSV file ({detail})") from None
     if not rows:
         raise ConfigError("reference.file", path, "a CSV file with a header row t, x, y, z")

@@ -14,6 +14,7 @@ from .. import _layout as L
 from .._compile.cache import compiled
 from .._compile.specialize import instantiate, law_tag
 from .._names import AXES, STATE_NAMES
+from ..budget import check_memory
 from ..control import BLF
 from ..control import dispatch as _dispatch
 from ..control.base import Controller
@@ -326,6 +327,24 @@ def _action_maps(s: EnvSettings) -> tuple[np.ndarray, np.ndarray]:
     return amap, un
 
 
+BYTES_PER_DRONE_OBJECTS = 3000
+"""What a drone holds beside the engine's arrays: its own ``numpy.random.Generator`` (the
+vector env keeps one each) and its rows of Gymnasium's batched spaces and answers."""
+
+
+def fleet_bytes(s: EnvSettings, n: int) -> float:
+    """The bytes :class:`Engine` allocates for ``n`` drones (its arrays, each drone's
+    Python objects and, with a :class:`~quadblf.model.wind.WindModel`, its wind samples)."""
+    per_drone = (
+        L.NP + L.NXP + L.NXC_MAX + K.NS + K.NI + K.NK * K.K_WIDTH + MT.NM + L.NA
+        + 2 * ring_size(0.0, s.simulation.dt) + K.NOBS + 12 + K.NF + K.NO + L.NX + 4 + 1
+    )  # fmt: skip
+    if isinstance(s.wind, WindModel):
+        t_final = s.simulation.n_steps * s.simulation.dt
+        per_drone += 3 * (int(math.ceil(t_final / s.wind_dt)) + 2)
+    return float(n) * (8.0 * per_drone + BYTES_PER_DRONE_OBJECTS)
+
+
 class Engine:
     """N drones of one task, stepped by one compiled call (the state behind both envs).
 
@@ -342,6 +361,14 @@ class Engine:
         if isinstance(n, bool) or not isinstance(n, int | np.integer) or n < 1:
             raise ConfigError("num_envs", n, "an integer >= 1")
         n = int(n)
+        # before any array is allocated or kernel compiled: 10**12 drones was a MemoryError
+        check_memory(
+            "num_envs",
+            n,
+            fleet_bytes(settings, n),
+            what=f"a fleet of {n} drones",
+            fix="fewer drones (or several processes)",
+        )
         self.settings = s = settings
         self.n = n
         self.mode = _MODE_CODE[s.action]

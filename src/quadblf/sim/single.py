@@ -52,27 +52,71 @@ __all__ = ["simulate", "check_record_size"]
 _STILL_AIR = np.zeros((1, 3))
 
 
+TABLE_BYTES_PER_VALUE = {"none": 0.0, "csv": 80.0, "parquet": 24.0, "compact": 24.0}
+"""Bytes held at once, per value of the time series (a row's column), while ``save()``
+writes it in each format: the :class:`pandas.DataFrame` (8), and for CSV the row values
+as Python floats and the text, joined and encoded; for Parquet, pandas' and Arrow's
+copies. Measured on runs of 10^5 rows (docs/reliability.md); the extra columns of the
+table over the record (altitude, rotor flags) are :data:`TABLE_EXTRA_COLUMNS`."""
+TABLE_EXTRA_COLUMNS = 16
+
+
 def check_record_size(
-    controller: Controller, settings: SimSettings, max_record_bytes: float = 4e9
+    controller: Controller,
+    settings: SimSettings,
+    max_record_bytes: float = 4e9,
+    *,
+    timeseries: str = "none",
 ) -> int:
     """The rows a run records, checked to fit ``max_record_bytes`` (see :func:`simulate`).
+
+    Parameters
+    ----------
+    controller : Controller
+    settings : SimSettings
+    max_record_bytes : float
+        The most memory (B) the run may hold at once.
+    timeseries : {"none", "csv", "parquet", "compact"}
+        What will be written of it (``SimResult.save``; the CLI's ``--timeseries``):
+        the table and the file it makes count too, not only the record.
+
+    Returns
+    -------
+    int
+        The rows of the record.
 
     Raises
     ------
     ConfigError
-        With the size the run needs and the ``record_every`` that fits.
+        With the size the run needs and the ``record_every`` that fits, when it is
+        over ``max_record_bytes`` or this machine's memory.
     """
+    from ..budget import check_memory, machine_memory
+
+    limit = check_positive("max_record_bytes", max_record_bytes, "B")
+    if timeseries not in TABLE_BYTES_PER_VALUE:
+        raise ConfigError("timeseries", timeseries, "one of " + ", ".join(TABLE_BYTES_PER_VALUE))
     n_rows = settings.n_steps // settings.record_every + 1
-    rec_bytes = 8.0 * (L.REC_XC + controller.n_states) * n_rows
-    if rec_bytes > check_positive("max_record_bytes", max_record_bytes, "B"):
-        keep = math.ceil(rec_bytes / max_record_bytes * settings.record_every)
-        raise ConfigError(
-            "simulation.duration",
-            settings.duration,
-            f"a record below max_record_bytes = {max_record_bytes:.3g} B (this run needs "
-            f"{rec_bytes:.3g} B for {n_rows} rows): set simulation.record_every >= {keep} "
-            "or raise max_record_bytes",
-        )
+    n_signals = L.REC_XC + controller.n_states
+    per_row = 8.0 * n_signals
+    if timeseries != "none":
+        per_row += TABLE_BYTES_PER_VALUE[timeseries] * (n_signals + TABLE_EXTRA_COLUMNS)
+    need = per_row * n_rows
+    fits = min(limit, machine_memory() or limit)  # what the advice must fit in
+    keep = math.ceil(need / fits * settings.record_every)
+    what = f"a record of {n_rows} rows" + (
+        f" and its {timeseries} time series" if timeseries != "none" else ""
+    )
+    check_memory(
+        "simulation.duration",
+        settings.duration,
+        need,
+        what=what,
+        fix=f"set simulation.record_every >= {keep} or raise max_record_bytes"
+        + (" (or write --timeseries compact or none)" if timeseries == "csv" else ""),
+        limit=limit,
+        limit_name="max_record_bytes",
+    )
     return n_rows
 
 

@@ -240,9 +240,17 @@ def one_cli_line(err: str) -> str:
     return lines[0]
 
 
-def test_simulate_counts_the_time_series_it_writes_not_only_the_record(tmp_path) -> None:
+def test_simulate_counts_the_time_series_it_writes_not_only_the_record(
+    tmp_path, monkeypatch
+) -> None:
+    from quadblf.control.base import Controller
     from quadblf.sim.settings import SimSettings
     from quadblf.sim.single import check_record_size
+
+    def reached(*args, **kwargs):  # past the guard: fail here, not after 18 GB
+        raise AssertionError("the run was started")
+
+    monkeypatch.setattr(Controller, "initial_state", reached)
 
     # issue 30: --dt 1e-6 --duration 6.5 passed the guard (a 3.95 GB record), then peaked
     # at 18.3 GB while writing its CSV and ended in a MemoryError traceback

@@ -360,3 +360,83 @@ def test_a_fifo_device_or_folder_given_as_a_file_is_refused(tmp_path, command, k
     line = one_cli_line(proc.stderr)
     assert {"fifo": "a FIFO", "folder": "not a folder", "device": "a device"}[kind] in line
     assert not out.exists()
+
+
+# -- item 3: nothing written outside --out ---------------------------------------------
+
+
+def tree(path: Path) -> dict[str, bytes | None]:
+    """Every file (its bytes) and folder (None) under ``path``, links not followed."""
+    return {
+        str(p.relative_to(path)): (p.read_bytes() if p.is_file() and not p.is_symlink() else None)
+        for p in sorted(path.rglob("*"))
+    }
+
+
+TUNE_FILE = """
+[tune]
+budget = 5
+population = 5
+runs = 1
+[controllers.blf]
+tune = ["k1"]
+[scenario]
+references = [{ type = "paper" }]
+duration = 0.05
+[validation]
+references = [{ type = "helix" }]
+runs = 1
+"""
+
+
+@pytest.mark.parametrize("planted", ["checkpoints", "checkpoints-dangling"])
+def test_tune_refuses_a_link_planted_at_its_checkpoints(tmp_path, planted) -> None:
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    (elsewhere / "keep.txt").write_text("mine")
+    out = tmp_path / "out"
+    out.mkdir()
+    target = elsewhere if planted == "checkpoints" else tmp_path / "nowhere"
+    (out / "checkpoints").symlink_to(target, target_is_directory=True)
+    spec_file = tmp_path / "t.toml"
+    spec_file.write_text(TUNE_FILE)
+    before_out, before_elsewhere = tree(out), tree(elsewhere)
+    rc, err = run_cli(["tune", str(spec_file), "--out", str(out)])
+    assert rc == 1 and "checkpoints" in one_cli_line(err) and "symbolic link" in err
+    assert tree(out) == before_out and tree(elsewhere) == before_elsewhere
+    assert not (tmp_path / "nowhere").exists()
+
+
+@pytest.mark.parametrize("planted", ["tables", "paper/figures", "paper", "mambo/animations"])
+def test_plot_refuses_links_planted_at_any_level_of_its_output_folders(tmp_path, planted):
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    (elsewhere / "keep.txt").write_text("mine")
+    study = tmp_path / "study"
+    study.mkdir()
+    (study / "manifest.json").write_text("{}")
+    link = study / planted
+    link.parent.mkdir(parents=True, exist_ok=True)
+    link.symlink_to(elsewhere, target_is_directory=True)
+    before_study, before_elsewhere = tree(study), tree(elsewhere)
+    rc, err = run_cli(["plot", str(study)])
+    assert rc == 1 and "symbolic link" in one_cli_line(err) and planted in err
+    assert tree(study) == before_study and tree(elsewhere) == before_elsewhere
+
+
+def test_check_folders_refuses_what_ensure_dir_would_and_creates_nothing(tmp_path) -> None:
+    from quadblf.errors import OutputFolderError
+    from quadblf.files import check_folders, ensure_dir
+
+    root = tmp_path / "out"
+    (root / "a").mkdir(parents=True)
+    (root / "a" / "file").write_text("x")
+    (root / "link").symlink_to(tmp_path)
+    check_folders(root, ["a/b/c", "new/deeper"])  # missing folders are fine
+    assert sorted(p.name for p in root.rglob("*")) == ["a", "file", "link"]
+    for rel in ("link", "link/x", "a/file", "a/file/y"):
+        with pytest.raises(OutputFolderError):
+            check_folders(root, [rel])
+        with pytest.raises(OutputFolderError):
+            ensure_dir(root / rel, root=root)
+    assert ensure_dir(root / "a" / "b" / "c", root=root).is_dir()

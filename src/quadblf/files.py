@@ -37,6 +37,7 @@ __all__ = [
     "to_jsonable",
     "check_output_dir",
     "ensure_dir",
+    "check_folders",
     "committed_folder",
     "read_input_file",
 ]
@@ -162,21 +163,50 @@ def check_output_dir(path: str | Path, *, field: str = "--out") -> Path:
     return p
 
 
+def check_folders(root: str | Path, folders: Any) -> None:
+    """Refuse, creating nothing, a symbolic link or a file at any level of the output
+    ``folders`` (relative paths) inside the output folder ``root``.
+
+    What :func:`ensure_dir` refuses, checked before a command writes anything: a
+    folder that does not exist yet is fine (it will be made by :func:`ensure_dir`).
+    ``root`` itself may be a link (it is the user's argument).
+
+    Raises
+    ------
+    OutputFolderError
+        Naming the first link or file found.
+    """
+    from .errors import OutputFolderError
+
+    for rel in folders:
+        cur = Path(root)
+        for part in Path(rel).parts:
+            cur = cur / part
+            if cur.is_symlink():
+                raise OutputFolderError(
+                    "--out",
+                    str(cur),
+                    "a folder, not a symbolic link (it is never followed: remove it)",
+                )
+            if not cur.exists():
+                break
+            if not cur.is_dir():
+                raise OutputFolderError("--out", str(cur), "a folder (this is a file)")
+
+
 def ensure_dir(path: str | Path, *, root: str | Path) -> Path:
     """Create the folder ``path`` inside the output folder ``root``, never through a link.
 
     ``root`` (the user's ``--out``; it may itself be a link the user gave) is
     created if needed; below it, a component of ``path`` that is a symbolic
     link (planted to send the output elsewhere) or not a folder is refused,
-    never followed.
+    never followed (:func:`check_folders`).
 
     Raises
     ------
     OutputFolderError
         Naming the component.
     """
-    from .errors import OutputFolderError
-
     root, path = Path(root), Path(path)
     rel = Path(os.path.relpath(path.absolute(), root.absolute()))
     if rel.parts[:1] == ("..",):
@@ -185,15 +215,11 @@ def ensure_dir(path: str | Path, *, root: str | Path) -> Path:
     cur = root
     for part in () if rel == Path(".") else rel.parts:
         cur = cur / part
-        if cur.is_symlink():
-            raise OutputFolderError(
-                "--out", str(cur), "a folder, not a symbolic link (it is never followed: remove it)"
-            )
+        check_folders(root, [os.path.relpath(cur, root)])
         try:
             cur.mkdir()
         except FileExistsError:
-            if not cur.is_dir():
-                raise OutputFolderError("--out", str(cur), "a folder (this is a file)") from None
+            check_folders(root, [os.path.relpath(cur, root)])  # made meanwhile: a link?
     return path
 
 

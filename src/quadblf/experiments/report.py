@@ -35,7 +35,7 @@ from .._compile.warmup import _cores
 from ..control import registry
 from ..control.adaptive import PARAMETER_NAMES, true_parameters
 from ..errors import check_int
-from ..files import write_figure, write_text_atomic
+from ..files import check_folders, write_figure, write_text_atomic
 from ..model.constraints import PAPER_CONSTRAINTS, Constraints
 from ..model.parameters import MAMBO, VehicleParams
 from ..results.result import SimResult
@@ -747,6 +747,11 @@ TICK = 3.0
 """Seconds without a progress line after which a finished figure is counted aloud."""
 
 
+def output_folders() -> list[str]:
+    """The folders :func:`build_outputs` writes in, relative to the study folder."""
+    return ["tables", *(f"{v}/{sub}" for v in VARIANTS for sub in ("figures", "animations"))]
+
+
 def build_outputs(
     out: Path,
     *,
@@ -797,6 +802,9 @@ def build_outputs(
     :mod:`multiprocessing` with ``spawn``), or pass ``workers=1``. The
     ``quadblf`` command and ``python -m quadblf`` need nothing.
     """
+    # before anything is read or written: links planted at the folders written here
+    # (tables/, VARIANT/figures/, VARIANT/animations/) sent 42 figures and 9 tables outside
+    check_folders(out, output_folders())
     workers = _workers(workers)
     if pool is not None and (Path(pool.out) != Path(out) or pool.constraints != constraints):
         raise ValueError(

@@ -38,7 +38,7 @@ import pandas as pd
 
 from ..control import Controller
 from ..errors import ConfigError
-from ..files import write_json
+from ..files import check_folders, ensure_dir, write_json
 from ..sweep.run import _write_parquet_atomic
 from .objective import Evaluation, score_runs, simulate_candidates
 from .spec import ControllerSearch, TuneSpec, parse_tune
@@ -215,7 +215,11 @@ def check_resumable(spec: TuneSpec, out: Path, *, resume: bool) -> None:
     ------
     ConfigError
         Checkpoints there without ``resume``, or checkpoints of another tuning.
+    OutputFolderError
+        A symbolic link (or a file) planted at ``out/checkpoints``.
     """
+    # a link planted at OUT/checkpoints sent the checkpoints elsewhere (sweeps refuse it)
+    check_folders(out, ["checkpoints"])
     for s in spec.searches:
         p = _checkpoint_path(out, s.name)
         if not p.exists():
@@ -331,7 +335,7 @@ class _Generations:
             return
         meta = {"fingerprint": self.spec.fingerprint(self.search.name)}
         path = _checkpoint_path(self.out, self.search.name)
-        path.parent.mkdir(parents=True, exist_ok=True)
+        ensure_dir(path.parent, root=self.out)  # never through a link
         _write_parquet_atomic(self.history(), path, meta)
 
     def _line(self, df: pd.DataFrame) -> str:

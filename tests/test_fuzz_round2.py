@@ -440,3 +440,128 @@ def test_check_folders_refuses_what_ensure_dir_would_and_creates_nothing(tmp_pat
         with pytest.raises(OutputFolderError):
             ensure_dir(root / rel, root=root)
     assert ensure_dir(root / "a" / "b" / "c", root=root).is_dir()
+
+
+# -- item 6: messages name what the user wrote -------------------------------------------
+
+SCENARIO_KEYS = ["duration", "dt", "controller_rate", "rotor_saturation", "motor_time_constant"]
+
+
+@budget(150)
+@given(
+    st.dictionaries(
+        st.sampled_from([*SCENARIO_KEYS, "model"]),
+        st.floats(allow_nan=True, allow_infinity=True)
+        | st.sampled_from([-1.0, 0.0, 1e-9, 1e9, "30", True, [1.0], "x"]),
+        min_size=1,
+        max_size=3,
+    )
+)
+def test_scenario_errors_name_the_scenario_keys_as_the_file_writes_them(scenario) -> None:
+    from quadblf.sweep import parse_sweep
+
+    for parse, table in ((parse_sweep, "scenario"), (parse_tune, "scenario")):
+        try:
+            parse({"scenario": dict(scenario)})
+        except ConfigError as exc:
+            event("refused")
+            one_line(exc)
+            # never simulation.* or plant.*, keys a sweep or tune file does not have
+            assert exc.field.split(".")[0] == table, exc.field
+            assert exc.field.split(".")[1].split(" ")[0] in [*SCENARIO_KEYS, "model"]
+        else:
+            event("accepted")
+
+
+def test_reference_errors_name_the_table_and_index_the_file_writes() -> None:
+    from quadblf.sweep import parse_sweep
+
+    bad = {"type": "circle", "radius": -1.0}
+    with pytest.raises(ConfigError, match=r"^scenario\.reference\.radius = -1\.0"):
+        parse_sweep({"scenario": {"reference": bad}})
+    with pytest.raises(ConfigError, match=r"^scenario\.references\[1\]\.radius = "):
+        parse_tune({"scenario": {"references": [{"type": "paper"}, bad]}})
+    with pytest.raises(ConfigError, match=r"^validation\.references\[0\]\.radius = "):
+        parse_tune({"validation": {"references": [bad]}})
+
+
+def test_a_preset_file_is_named_as_the_user_gave_it(tmp_path) -> None:
+    from quadblf.config import build_config
+    from quadblf.sweep import parse_sweep
+
+    missing = str(tmp_path / "gone.toml")
+    with pytest.raises(ConfigError, match=r"^gains\.preset = "):
+        build_config({"controller": {"type": "blf"}, "gains": {"preset": missing}})
+    with pytest.raises(ConfigError, match=r"^--gains = "):
+        build_config({}, gains=missing)
+    with pytest.raises(ConfigError, match=r"^controllers\[0\]\.preset = "):
+        parse_sweep({"controllers": [{"type": "blf", "preset": missing}]})
+    out = tmp_path / "o"
+    rc, err = run_cli(["simulate", "--config", str(_config(tmp_path, missing)), "--out", str(out)])
+    assert rc == 2 and one_cli_line(err).startswith("quadblf: error: gains.preset = ")
+    assert not out.exists()
+
+
+def _config(tmp_path: Path, preset: str) -> Path:
+    p = tmp_path / "c.toml"
+    p.write_text(f'[controller]\ntype = "blf"\n[gains]\npreset = "{preset}"\n')
+    return p
+
+
+def test_a_writer_s_full_disk_error_names_the_destination(tmp_path) -> None:
+    import errno
+
+    from quadblf.files import atomic_file
+
+    dest = tmp_path / "flight.gif"
+    with pytest.raises(OSError) as exc:  # what Pillow raises on a full disk: no file name
+        with atomic_file(dest, suffix=".gif") as tmp:
+            tmp.write_bytes(b"GIF89a")
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+    assert exc.value.errno == errno.ENOSPC and exc.value.filename == str(dest)
+    assert list(tmp_path.iterdir()) == []  # nothing left, the temporary file removed
+
+
+def test_a_library_warning_reaches_the_terminal_as_one_line(monkeypatch) -> None:
+    import warnings
+
+    import quadblf.cli as cli
+
+    def warns(args):
+        warnings.warn("Data has no positive values", UserWarning, stacklevel=1)
+        return 0
+
+    monkeypatch.setattr(cli, "_cmd_gains", warns)
+    rc, err = run_cli(["gains"])
+    assert rc == 0
+    assert err.splitlines() == ["quadblf: warning: Data has no positive values"], err
+    assert warnings.showwarning is not cli._one_line_warning  # put back
+
+
+@pytest.mark.parametrize("rmse_y", [[0.0, 0.0], [np.nan, np.nan], [0.02, 0.03]])
+def test_rmse_panels_of_a_short_sweep_are_drawn_without_warning(rmse_y) -> None:
+    import warnings
+
+    import pandas as pd
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    from quadblf.sweep.summary import plot_rmse_distributions
+
+    done = "completed" if not np.isnan(rmse_y[0]) else "tilt_limit"
+    table = pd.DataFrame(
+        {
+            "controller": ["blf", "pid"],
+            "status": [done, done],
+            "rmse_x": [0.1, 0.2] if done == "completed" else [np.nan] * 2,
+            "rmse_y": rmse_y,
+            "rmse_z": [0.1, 0.2] if done == "completed" else [np.nan] * 2,
+        }
+    )
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # any warning fails the test
+        fig = plot_rmse_distributions(table)
+        FigureCanvasAgg(fig).draw()
+    scales = [ax.get_yscale() for ax in fig.axes]
+    positive = done == "completed" and rmse_y[0] > 0
+    assert scales == ["log" if positive or (done == "completed" and k != 1) else "linear"
+                      for k in range(3)]  # fmt: skip

@@ -20,6 +20,7 @@ from __future__ import annotations
 import argparse
 import os
 import sys
+import warnings
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -766,6 +767,26 @@ def _plugins_first(argv: Sequence[str]) -> list[str]:
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``quadblf`` command. Returns the exit status."""
     argv = list(sys.argv[1:] if argv is None else argv)
+    with warnings.catch_warnings():  # put back as they were when the command returns
+        warnings.showwarning = _one_line_warning
+        return _main(argv)
+
+
+def _one_line_warning(
+    message: Warning | str,
+    category: type[Warning],
+    filename: str,
+    lineno: int,
+    file: Any = None,
+    line: str | None = None,
+) -> None:
+    """A warning as one line of the user's terminal (``quadblf: warning: ...``), without
+    the library's file name and source line that Python's own format shows."""
+    text = str(message).strip().splitlines()[0] if str(message).strip() else category.__name__
+    print(f"quadblf: warning: {escape(text)}", file=sys.stderr if file is None else file)
+
+
+def _main(argv: list[str]) -> int:
     try:
         from .plugins import load_plugin
 

@@ -152,10 +152,12 @@ def build_config(data: dict[str, Any], **overrides: Any) -> RunConfig:
     preset = gains_table.pop("preset", None)
     if overrides.get("gains") is not None:  # --gains NAME|FILE replaces the file's preset
         preset = overrides["gains"]
+    # the preset (file) as the user wrote it: --gains, or the file's [gains] preset
+    preset_field = "--gains" if overrides.get("gains") is not None else "gains.preset"
     field = "controller.type"
     if "type" not in ctrl and _is_preset_file(preset):
         # a preset file names its controller: it is the run's unless one is given
-        named = _preset_file_controller(preset)
+        named = _preset_file_controller(preset, field=preset_field)
         if named is not None:
             ctrl["type"], field = named, f"{preset}: controller"
     ctrl_name = ctrl.pop("type", "backstepping")
@@ -167,7 +169,7 @@ def build_config(data: dict[str, Any], **overrides: Any) -> RunConfig:
     outer = _dataclass_from(OuterLoopSettings, _table(data, "outer_loop"), "outer_loop")
     constraints = Constraints.from_dict(_table(data, "constraints"))
     kwargs: dict[str, Any] = {"outer": outer, "nominal": nominal}
-    gains, gains_source = _gains(cls, preset, gains_table)
+    gains, gains_source = _gains(cls, preset, gains_table, field=preset_field)
     kwargs["gains"] = gains
     kwargs.update(cls.settings_from_dict(ctrl, prefix="controller"))
     if "constraints" in {f.name for f in fields(cls)}:
@@ -220,14 +222,16 @@ def build_config(data: dict[str, Any], **overrides: Any) -> RunConfig:
     )
 
 
-def _gains(cls: type[Controller], preset: Any, overrides: dict[str, Any]) -> tuple[Any, str]:
+def _gains(
+    cls: type[Controller], preset: Any, overrides: dict[str, Any], *, field: str = "--gains"
+) -> tuple[Any, str]:
     """The gains of a run and a description of where they came from.
 
     ``preset``: a preset name of ``cls``, the path of a preset file (TOML, see
     :func:`load_preset_file`), or None (the controller's default preset).
     """
     if _is_preset_file(preset):
-        base = load_preset_file(preset, cls)
+        base = load_preset_file(preset, cls, field=field)
         source = f"file {preset}"
     else:
         base = registry.preset_gains(cls, preset)
@@ -243,16 +247,16 @@ def _is_preset_file(preset: Any) -> bool:
     return isinstance(preset, str) and (preset.endswith(".toml") or "/" in preset)
 
 
-def _preset_file_controller(path: str) -> str | None:
+def _preset_file_controller(path: str, *, field: str = "--gains") -> str | None:
     """The ``controller = "NAME"`` of a preset file (None when it names none); the file
     itself is checked in full by :func:`load_preset_file`."""
-    name = read_toml(Path(path), field="--gains").get("controller")
+    name = read_toml(Path(path), field=field).get("controller")
     if name is not None and not isinstance(name, str):
         raise ConfigError(f"{path}: controller", name, "a controller name")
     return name
 
 
-def load_preset_file(path: str | Path, cls: type[Controller]) -> Any:
+def load_preset_file(path: str | Path, cls: type[Controller], *, field: str = "--gains") -> Any:
     """Gains from a preset file: a ``[gains]`` table, optionally ``controller = "NAME"``
     (checked against ``cls``) and ``preset = "NAME"`` (the preset it starts from)::
 
@@ -261,6 +265,9 @@ def load_preset_file(path: str | Path, cls: type[Controller]) -> Any:
         [gains]
         k1 = 600.0
 
+    ``field``: how the user named the file, in an error about the file itself
+    (``--gains``, a config's ``gains.preset``, a sweep's ``controllers[0].preset``).
+
     Raises
     ------
     ConfigError
@@ -268,7 +275,7 @@ def load_preset_file(path: str | Path, cls: type[Controller]) -> Any:
         file, or an unknown gain.
     """
     p = Path(path)
-    data = read_toml(p, field="--gains")
+    data = read_toml(p, field=field)
     for key in data:
         if key not in ("controller", "preset", "gains"):
             raise ConfigError(f"{p}: {key}", data[key], "one of controller, preset, [gains]")

@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import math
 import numbers
+from collections.abc import Iterator, Mapping
+from contextlib import contextmanager
 from typing import Any
 
 from numpy import bool_ as np_bool
@@ -26,6 +28,7 @@ __all__ = [
     "check_name",
     "check_int",
     "check_array",
+    "fields_as_written",
     "is_number",
     "escape",
     "safe_repr",
@@ -280,3 +283,27 @@ def check_array(
     if finite and not np.all(np.isfinite(out)):
         raise ConfigError(field, out.tolist(), allowed)
     return out
+
+
+@contextmanager
+def fields_as_written(prefixes: Mapping[str, str]) -> Iterator[None]:
+    """Report a :class:`ConfigError` raised inside under the name the user wrote.
+
+    A sweep's ``[scenario] controller_rate`` is checked by
+    :class:`~quadblf.sim.settings.SimSettings`, which names it
+    ``simulation.controller_rate``, a key the sweep file does not have: inside
+    ``fields_as_written({"simulation.": "scenario."})`` it is reported as
+    ``scenario.controller_rate``. The first prefix of ``prefixes`` (in order) that
+    begins the field is replaced; other fields, and the subclasses of
+    :class:`ConfigError` (a bad folder, a controller declared wrongly), pass as
+    they are.
+    """
+    try:
+        yield
+    except ConfigError as exc:
+        if type(exc) is not ConfigError:
+            raise
+        for old, new in prefixes.items():
+            if exc.field.startswith(old):
+                raise ConfigError(new + exc.field[len(old) :], exc.value, exc.allowed) from None
+        raise

@@ -426,6 +426,12 @@ def atomic_file(path: str | Path, *, suffix: str = ".tmp") -> Iterator[Path]:
     try:
         yield tmp
         _publish(tmp, path)
+    except OSError as exc:
+        # a writer's error names no file (Pillow on a full disk) or the temporary one:
+        # name the destination, as replace_atomic does
+        if exc.errno is not None and exc.filename in (None, str(tmp), name):
+            raise OSError(exc.errno, exc.strerror, str(path)) from exc
+        raise
     finally:
         if os.path.lexists(tmp):
             tmp.unlink()

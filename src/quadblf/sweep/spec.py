@@ -75,7 +75,7 @@ import numpy as np
 
 from .._names import STATE_NAMES
 from ..control import Controller, OuterLoopSettings, registry
-from ..errors import ConfigError, check_finite, check_name, check_positive
+from ..errors import ConfigError, check_finite, check_name, check_positive, fields_as_written
 from ..model.constraints import PAPER_CONSTRAINTS, Constraints
 from ..model.dynamics import PlantSettings
 from ..model.parameters import MAMBO, VehicleParams
@@ -274,7 +274,7 @@ def _controller(i: int, table: Any) -> ControllerEntry:
         # a preset file, as simulate --gains FILE reads it (relative to the working folder)
         from ..config import load_preset_file
 
-        base = load_preset_file(gain_set, cls)
+        base = load_preset_file(gain_set, cls, field=f"{prefix}.{key}")
         kwargs["gains"] = (
             cls.gains_class().from_dict(dict(gains_table), prefix=f"{prefix}.gains", base=base)
             if gains_table
@@ -410,6 +410,15 @@ def _controllers(data: dict[str, Any]) -> tuple[ControllerEntry, ...]:
     return controllers
 
 
+SCENARIO_FIELDS = {
+    "reference.": "scenario.reference.",
+    "simulation.": "scenario.",
+    "plant.": "scenario.",
+}
+"""The names :class:`SimSettings`, :class:`PlantSettings` and the references give the
+keys of ``[scenario]``, and the names the sweep file writes them as."""
+
+
 def _scenario(sc: dict[str, Any]) -> tuple[Reference, PlantSettings, SimSettings]:
     """``[scenario]``: the reference, the plant and the integration settings."""
     allowed = (
@@ -427,17 +436,19 @@ def _scenario(sc: dict[str, Any]) -> tuple[Reference, PlantSettings, SimSettings
     ref_table = sc.get("reference", {"type": "paper"})
     if not isinstance(ref_table, Mapping):
         raise ConfigError("scenario.reference", ref_table, "a table with type = ...")
-    reference = reference_from_dict(dict(ref_table))
-    plant = PlantSettings(
-        model=sc.get("model", "paper"),
-        rotor_saturation=sc.get("rotor_saturation", False),
-        motor_time_constant=sc.get("motor_time_constant", 0.0),
-    )
-    settings = SimSettings(
-        duration=sc.get("duration", 30.0),
-        dt=sc.get("dt", 1e-3),
-        controller_rate=sc.get("controller_rate"),
-    )
+    # named as the sweep file writes them: [scenario] controller_rate, not simulation.*
+    with fields_as_written(SCENARIO_FIELDS):
+        reference = reference_from_dict(dict(ref_table))
+        plant = PlantSettings(
+            model=sc.get("model", "paper"),
+            rotor_saturation=sc.get("rotor_saturation", False),
+            motor_time_constant=sc.get("motor_time_constant", 0.0),
+        )
+        settings = SimSettings(
+            duration=sc.get("duration", 30.0),
+            dt=sc.get("dt", 1e-3),
+            controller_rate=sc.get("controller_rate"),
+        )
     return reference, plant, settings
 
 

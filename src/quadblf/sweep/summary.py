@@ -166,7 +166,15 @@ def plot_rmse_distributions(table: pd.DataFrame) -> Figure:
         ]
         ax.boxplot(data, tick_labels=controllers, showfliers=True)
         ax.set_ylabel(f"RMSE {axis} (m)")
-        ax.set_yscale("log")
+        values = np.concatenate([d.to_numpy(dtype=float) for d in data])
+        if values.size and np.all(values > 0.0):
+            ax.set_yscale("log")
+        else:  # no completed run, or an RMSE of exactly 0 (a short sweep): no log axis
+            # (an empty log panel, and a Matplotlib warning with its source line)
+            note = "no completed run" if not values.size else "linear scale (an RMSE of 0)"
+            ax.text(0.5, 0.5 if not values.size else 0.95, note, transform=ax.transAxes,
+                    ha="center", va="center" if not values.size else "top", fontsize=8,
+                    color="0.4")  # fmt: skip
         ax.grid(alpha=0.3)
     fig.suptitle("Position RMSE distributions (completed runs)", fontsize=10)
     return fig

@@ -64,7 +64,14 @@ import numpy as np
 
 from .._names import TABLE_AXES
 from ..control import Controller, registry
-from ..errors import ConfigError, check_choice, check_finite, check_int, check_range
+from ..errors import (
+    ConfigError,
+    check_choice,
+    check_finite,
+    check_int,
+    check_range,
+    fields_as_written,
+)
 from ..files import to_jsonable
 from ..sweep.spec import MAX_TOTAL_STEPS, SweepSpec, _controller, parse_sweep
 
@@ -352,10 +359,15 @@ def _scenarios(
     runs: int,
     seed: int,
     name: str,
+    where: str = "scenario",
 ) -> tuple[SweepSpec, ...]:
-    """One sweep spec per reference: the same scenario, draws and bounds otherwise."""
+    """One sweep spec per reference: the same scenario, draws and bounds otherwise.
+
+    ``where``: the table of the tune file that lists ``references`` (an error in
+    the i-th is reported as ``where.references[i].KEY``, as the file writes it).
+    """
     out = []
-    for ref in references:
+    for i, ref in enumerate(references):
         src: dict[str, Any] = {
             "sweep": {"name": name, "runs": runs, "seed": seed},
             "controllers": ["backstepping"],  # the candidates replace it
@@ -364,7 +376,8 @@ def _scenarios(
         for t in SWEEP_TABLES:
             if t in data:
                 src[t] = data[t]
-        out.append(parse_sweep(src))
+        with fields_as_written({"scenario.reference.": f"{where}.references[{i}]."}):
+            out.append(parse_sweep(src))
     return tuple(out)
 
 
@@ -551,7 +564,7 @@ def _validation(
             "validation.seed", vseed, f"a seed other than tune.seed = {n_seed} (fresh draws)"
         )
     _check_generation("validation.runs", vruns, 2, len(vrefs), "2 gain sets x runs x references")
-    validation = _scenarios(data, sc, vrefs, vruns, vseed, name)
+    validation = _scenarios(data, sc, vrefs, vruns, vseed, name, "validation")
     _check_generation_steps("validation.runs", vruns, 2, validation)
     tuned = {s.reference for s in scenarios}
     for i, v in enumerate(validation):

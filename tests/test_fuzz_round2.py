@@ -565,3 +565,149 @@ def test_rmse_panels_of_a_short_sweep_are_drawn_without_warning(rmse_y) -> None:
     positive = done == "completed" and rmse_y[0] > 0
     assert scales == ["log" if positive or (done == "completed" and k != 1) else "linear"
                       for k in range(3)]  # fmt: skip
+
+
+# -- item 3 of the issue: success only when it is -------------------------------------
+
+
+def _frames(n: int) -> list[np.ndarray]:
+    rng = np.random.default_rng(0)
+    return [rng.integers(0, 255, (48, 64, 3), dtype=np.uint8) for _ in range(n)]
+
+
+def test_an_mp4_is_read_back_and_a_truncated_one_refused(tmp_path) -> None:
+    import errno
+
+    imageio_ffmpeg = pytest.importorskip("imageio_ffmpeg")
+    from quadblf.animation import _write_mp4, check_mp4
+
+    good = tmp_path / "good.mp4"
+    _write_mp4(good, iter(_frames(12)), 10, imageio_ffmpeg)
+    check_mp4(good, 12, imageio_ffmpeg)
+    with pytest.raises(OSError, match="12 of its 13 frames"):
+        check_mp4(good, 13, imageio_ffmpeg)
+    data = good.read_bytes()
+    for cut in (len(data) // 2, len(data) - 8, 100):  # what a full disk leaves
+        bad = tmp_path / f"cut{cut}.mp4"
+        bad.write_bytes(data[:cut])
+        with pytest.raises(OSError) as exc:
+            check_mp4(bad, 12, imageio_ffmpeg)
+        assert exc.value.errno == errno.EIO and exc.value.filename == str(bad)
+        assert "incomplete" in str(exc.value) or "frames" in str(exc.value)
+
+
+def test_a_gif_is_read_back_and_a_truncated_one_refused(tmp_path) -> None:
+    from PIL import Image
+
+    from quadblf.animation import check_gif
+
+    good = tmp_path / "good.gif"
+    images = [Image.fromarray(f).quantize(64) for f in _frames(5)]
+    images[0].save(good, save_all=True, append_images=images[1:], duration=100, loop=0)
+    check_gif(good)
+    data = good.read_bytes()
+    bad = tmp_path / "bad.gif"
+    bad.write_bytes(data[: len(data) // 2])
+    with pytest.raises(OSError, match="incomplete") as exc:
+        check_gif(bad)
+    assert exc.value.filename == str(bad)
+
+
+# -- item 4 of the issue: plot on a damaged folder validates the manifest first ---------
+
+
+def valid_manifest() -> dict:
+    def entry(key: str, variant: str, controller: str, main: bool) -> dict:
+        return {
+            "key": key,
+            "variant": variant,
+            "controller": controller,
+            "main": main,
+            "group": "paper",
+            "note": "",
+            "metrics_sha256": "0" * 64,
+            "settings": {"simulation": {"duration": 30.0}},
+        }
+
+    return {
+        "runs": [
+            entry("paper/blf", "paper", "blf", True),
+            entry("mambo/pid", "mambo", "pid", False),
+        ]
+    }
+
+
+def test_check_manifest_accepts_what_run_study_writes() -> None:
+    from quadblf.experiments.paper import check_manifest
+
+    check_manifest(valid_manifest(), Path("manifest.json"))
+
+
+EDITS = [
+    ("variant", "marsh"),
+    ("variant", None),
+    ("controller", "nosuch"),
+    ("controller", ["blf"]),
+    ("main", "yes"),
+    ("key", "../../etc"),
+    ("key", "/tmp/x"),
+    ("key", 3),
+    ("key", "mambo/pid"),  # twice
+    ("note", 3),
+    ("group", {}),
+    ("metrics_sha256", "xyz"),
+    ("settings", {"simulation": {"duration": "30"}}),
+    ("settings", {"simulation": {"duration": -1.0}}),
+    ("settings", []),
+]
+
+
+@pytest.mark.parametrize("field, value", EDITS)
+def test_check_manifest_refuses_an_edited_manifest_naming_the_field(field, value) -> None:
+    from quadblf.experiments.paper import check_manifest
+
+    m = valid_manifest()
+    m["runs"][0][field] = value
+    # (a key listed twice is named at its second entry)
+    with pytest.raises(ConfigError, match=rf"^manifest\.json: runs\[[01]\]\.{field}") as exc:
+        check_manifest(m, Path("manifest.json"))
+    one_line(exc.value)
+
+
+@budget(200)
+@given(
+    st.integers(0, 1),
+    st.sampled_from(
+        ["key", "variant", "controller", "main", "group", "note", "metrics_sha256", "settings"]
+    ),
+    st.one_of(
+        st.none(),
+        st.booleans(),
+        st.integers(-3, 3),
+        st.floats(allow_nan=True),
+        st.text(max_size=6),
+        st.sampled_from(["paper", "mambo", "blf", "paper/x", "..", "a" * 64]),
+        st.lists(st.integers(), max_size=2),
+        st.fixed_dictionaries({"simulation": st.fixed_dictionaries({"duration": st.floats()})}),
+    ),
+)
+def test_an_edited_manifest_is_accepted_whole_or_refused_in_one_line(i, field, value) -> None:
+    from quadblf.control import registry as reg
+    from quadblf.experiments.paper import VARIANTS, check_manifest
+
+    m = valid_manifest()
+    m["runs"][i][field] = value
+    try:
+        check_manifest(m, Path("manifest.json"))
+    except ConfigError as exc:
+        event("refused")
+        one_line(exc)
+        assert exc.field in (f"manifest.json: runs[{k}].{field}" for k in (0, 1)) or (
+            field == "settings" and exc.field.startswith(f"manifest.json: runs[{i}].settings")
+        )
+        return
+    event("accepted")
+    e = m["runs"][i]  # what the figures and tables read, all of the right type
+    assert e["variant"] in VARIANTS and e["controller"] in reg.names()
+    assert isinstance(e["main"], bool) and ".." not in Path(e["key"]).parts
+    assert float(e["settings"]["simulation"]["duration"]) > 0

@@ -21,6 +21,7 @@ GIF needs only Pillow.
 
 from __future__ import annotations
 
+import errno
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -617,11 +618,81 @@ def write_animation(
 
     # through a temporary file and a rename, with the mode of every other output (0644)
     with atomic_file(path, suffix=suffix) as tmp:
+        # each read back before it is put in place: ffmpeg on a full disk left an
+        # unplayable file ("moov atom not found") and the command said it had written it
         if suffix == ".gif":
             _write_gif(tmp, frames(), fps, _artist_colours(anim.figure))
+            check_gif(tmp)
         else:
             _write_mp4(tmp, frames(), fps, imageio_ffmpeg)
+            check_mp4(tmp, len(times), imageio_ffmpeg)
     return path
+
+
+def _incomplete(path: Path, detail: str) -> OSError:
+    lines = [x.strip() for x in detail.splitlines() if x.strip()]
+    line = next((x for x in lines if "moov" in x), lines[-1] if lines else "unreadable")
+    return OSError(errno.EIO, f"the video written is incomplete ({line[:160]})", str(path))
+
+
+def _check_boxes(path: Path) -> None:
+    """The top-level boxes of an MP4 file (ISO/IEC 14496-12: a 32-bit big-endian size,
+    a type, a 64-bit size after it when the first is 1, to the end when it is 0) cover
+    it exactly and include ``moov`` and ``mdat``: a file cut short by a full disk (ffmpeg
+    reads one that lost a few bytes of its ``moov`` all the same) ends inside a box."""
+    data = path.read_bytes()
+    at, kinds = 0, set()
+    while at + 8 <= len(data):
+        size, kind = int.from_bytes(data[at : at + 4], "big"), data[at + 4 : at + 8]
+        if size == 1:
+            size = int.from_bytes(data[at + 8 : at + 16], "big") if at + 16 <= len(data) else 0
+        elif size == 0:
+            size = len(data) - at
+        if size < 8 or at + size > len(data):
+            raise _incomplete(path, f"its {kind.decode('latin-1')!r} box is cut short")
+        kinds.add(kind)
+        at += size
+    if at != len(data) or not {b"moov", b"mdat"} <= kinds:
+        raise _incomplete(path, "moov atom not found" if b"moov" not in kinds else "trailing bytes")
+
+
+def check_mp4(path: Path, n_frames: int, imageio_ffmpeg: Any) -> None:
+    """Read an MP4 back (its container, and its frames decoded and counted by ffmpeg).
+
+    Raises
+    ------
+    OSError
+        ``EIO`` naming ``path``, for a file ffmpeg cannot read (a container never
+        closed: ``moov atom not found``) or with another number of frames than
+        ``n_frames``.
+    """
+    _check_boxes(path)
+    try:
+        found, _ = imageio_ffmpeg.count_frames_and_secs(str(path))
+    except (RuntimeError, OSError) as exc:
+        raise _incomplete(path, str(exc)) from None
+    if found != n_frames:
+        raise OSError(
+            errno.EIO, f"the video written has {found} of its {n_frames} frames", str(path)
+        )
+
+
+def check_gif(path: Path) -> None:
+    """Read a GIF back to its last frame (Pillow).
+
+    Raises
+    ------
+    OSError
+        ``EIO`` naming ``path``, for a file Pillow cannot read to its end.
+    """
+    from PIL import Image
+
+    try:
+        with Image.open(path) as im:
+            im.seek(getattr(im, "n_frames", 1) - 1)
+            im.load()
+    except (OSError, EOFError, ValueError, SyntaxError) as exc:
+        raise _incomplete(path, f"{type(exc).__name__}: {exc}") from None
 
 
 def _pack_rgb(pixels: np.ndarray) -> np.ndarray:

@@ -74,6 +74,7 @@ __all__ = [
     "mismatch_text",
     "CONTROLLER_ORDER",
     "VARIANTS",
+    "check_manifest",
     "baseline_names",
     "baseline_runs",
     "baselines_table",
@@ -486,6 +487,75 @@ def _save_run(run: StudyRun, result: SimResult, out: Path, timeseries: str) -> s
     return hashlib.sha256((out / run.key / "metrics.json").read_bytes()).hexdigest()
 
 
+def _inside(key: str) -> bool:
+    """Whether a run's key names a folder inside the study (``paper/blf``)."""
+    p = Path(key)
+    return bool(p.parts) and not p.is_absolute() and ".." not in p.parts and "\0" not in key
+
+
+def check_manifest(manifest: Any, path: Path) -> None:
+    """Refuse a manifest that is valid JSON but not what :func:`run_study` writes.
+
+    Every field the figures, tables and report read of it (``plot`` read an edited
+    one and crashed at four places, some after rewriting figures for half a
+    minute): ``runs`` a non-empty list of entries, each with a ``key`` that is a
+    folder name inside the study (no ``..``, not absolute, listed once), a
+    ``variant`` of :data:`VARIANTS`, a registered ``controller``, ``main`` a bool,
+    ``note`` and ``group`` strings, ``metrics_sha256`` a hex digest (or absent),
+    and a finite positive ``settings.simulation.duration``.
+
+    Raises
+    ------
+    ConfigError
+        Naming the file and the entry's field (``manifest.json: runs[3].variant``).
+    """
+    from ..control import registry
+
+    where = str(path)
+
+    def bad(field: str, value: Any, allowed: str) -> ConfigError:
+        return ConfigError(f"{where}: {field}", value, allowed + " (edited? run quadblf reproduce)")
+
+    runs = manifest.get("runs") if isinstance(manifest, dict) else None
+    if not isinstance(runs, list) or not runs:
+        raise bad("runs", runs, "a non-empty list of runs")
+    seen: set[str] = set()
+    for i, e in enumerate(runs):
+        if not isinstance(e, dict):
+            raise bad(f"runs[{i}]", e, "a table of the run")
+        key = e.get("key")
+        if not isinstance(key, str) or key in seen or not _inside(key):
+            raise bad(f"runs[{i}].key", key, "a distinct folder name inside the study")
+        seen.add(key)
+        if e.get("variant") not in VARIANTS:
+            raise bad(f"runs[{i}].variant", e.get("variant"), "one of " + ", ".join(VARIANTS))
+        if not isinstance(e.get("controller"), str) or e["controller"] not in registry.names():
+            names = ", ".join(registry.names())
+            raise bad(f"runs[{i}].controller", e.get("controller"), f"one of {names}")
+        if not isinstance(e.get("main"), bool):
+            raise bad(f"runs[{i}].main", e.get("main"), "true or false")
+        for name in ("note", "group"):
+            if not isinstance(e.get(name, ""), str):
+                raise bad(f"runs[{i}].{name}", e.get(name), "a string")
+        digest = e.get("metrics_sha256")
+        hexdigits = set("0123456789abcdef")
+        if digest is not None and (
+            not isinstance(digest, str) or len(digest) != 64 or not set(digest) <= hexdigits
+        ):
+            raise bad(f"runs[{i}].metrics_sha256", digest, "a SHA-256 in hex")
+        sim = (
+            e.get("settings", {}).get("simulation") if isinstance(e.get("settings"), dict) else None
+        )
+        duration = sim.get("duration") if isinstance(sim, dict) else None
+        if not (
+            isinstance(duration, int | float)
+            and not isinstance(duration, bool)
+            and math.isfinite(duration)
+            and duration > 0
+        ):
+            raise bad(f"runs[{i}].settings.simulation.duration", duration, "a duration > 0 (s)")
+
+
 def load_study(out: Path) -> tuple[dict[str, Any], dict[str, SimResult]]:
     """Read ``manifest.json`` and every run's saved data (no simulation).
 
@@ -511,6 +581,7 @@ def load_study(out: Path) -> tuple[dict[str, Any], dict[str, SimResult]]:
         digests = [e.get("metrics_sha256") for e in entries]
     except (OSError, ValueError, RecursionError, TypeError, KeyError, AttributeError):
         raise ConfigError("directory", str(path), allowed) from None
+    check_manifest(manifest, path)  # what the figures and tables read, before any is drawn
     for key, digest in zip(keys, digests, strict=True):
         if digest is None:  # a manifest written before the digests were recorded
             continue

@@ -711,3 +711,17 @@ def test_an_edited_manifest_is_accepted_whole_or_refused_in_one_line(i, field, v
     assert e["variant"] in VARIANTS and e["controller"] in reg.names()
     assert isinstance(e["main"], bool) and ".." not in Path(e["key"]).parts
     assert float(e["settings"]["simulation"]["duration"]) > 0
+
+
+def test_plot_refuses_an_edited_manifest_before_drawing(tmp_path) -> None:
+    import json
+
+    study = tmp_path / "study"
+    study.mkdir()
+    m = valid_manifest()
+    m["runs"][1]["variant"] = "marsh"  # valid JSON; VARIANTS.index crashed on it
+    (study / "manifest.json").write_text(json.dumps(m))
+    before = tree(study)
+    rc, err = run_cli(["plot", str(study)])
+    assert rc == 2 and "runs[1].variant = 'marsh'" in one_cli_line(err)
+    assert tree(study) == before

@@ -106,6 +106,7 @@ LAYERS: tuple[tuple[str, ...], ...] = (
         "quadblf._compile.cache",
         "quadblf._registry",
         "quadblf.files",
+        "quadblf.budget",
         "quadblf.plugins",
     ),
     ("quadblf.model",),  # 1: parameters, dynamics, wind, disturbances, bounds

@@ -725,3 +725,65 @@ def test_plot_refuses_an_edited_manifest_before_drawing(tmp_path) -> None:
     rc, err = run_cli(["plot", str(study)])
     assert rc == 2 and "runs[1].variant = 'marsh'" in one_cli_line(err)
     assert tree(study) == before
+
+
+# -- item 5: env actions and starts ------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def env():
+    from quadblf.envs import MamboTrackEnv
+
+    e = MamboTrackEnv(action="thrust_torques")
+    e.reset(seed=0)
+    return e
+
+
+BAD_ACTIONS = [
+    pytest.param(np.zeros(4) + 0.5j, id="complex"),
+    pytest.param(np.zeros((4, 1)), id="shape-4x1"),
+    pytest.param(np.zeros((1, 4)), id="shape-1x4"),
+    pytest.param("0000", id="string"),
+    pytest.param({"a": 0.0}, id="dict"),
+    pytest.param([0.0, 0.0, 0.0, "0"], id="a-string-inside"),
+    pytest.param(None, id="none"),
+    pytest.param(np.zeros(3), id="three"),
+]
+
+
+@pytest.mark.parametrize("action", BAD_ACTIONS)
+def test_env_actions_of_the_wrong_type_or_shape_are_refused_naming_the_field(env, action):
+    t_before = env._engine.I[0].copy()
+    with pytest.raises(ConfigError, match=r"^action = ") as exc:
+        env.step(action)
+    one_line(exc.value)
+    np.testing.assert_array_equal(env._engine.I[0], t_before)  # not stepped
+
+
+def test_env_steps_real_actions_and_lets_a_non_finite_one_end_the_episode(env) -> None:
+    env.reset(seed=1)
+    env.step(np.zeros(4, dtype=np.float32))
+    env.step([0, 0, 0, 0])  # integers are real numbers
+    *_, terminated, _, info = env.step(np.array([np.nan, 0.0, 0.0, 0.0]))
+    assert terminated and info["status"] == "non_finite"  # docs/envs.md, unchanged
+
+
+def test_vector_env_actions_and_starts_are_checked() -> None:
+    from quadblf.envs import MamboTrackVectorEnv
+    from quadblf.envs.core import EnvSettings
+
+    venv = MamboTrackVectorEnv(3, action="thrust_torques")
+    venv.reset(seed=0)
+    for bad in (np.zeros((3, 4)) + 1j, np.zeros((3, 4, 1)), np.zeros((12,)), "x"):
+        with pytest.raises(ConfigError, match=r"^actions = "):
+            venv.step(bad)
+    venv.step(np.zeros((3, 4)))
+    for bad in ([0.0] * 11 + ["0.5"], [0.0] * 11 + [1j], [True] * 12, np.zeros((12, 1))):
+        with pytest.raises(ConfigError, match=r"^env\.x0"):
+            EnvSettings(x0=bad)
+    with pytest.raises(ConfigError, match=r"^env\.x0\.z = "):
+        EnvSettings(x0={"z": "0.5"})
+    with pytest.raises(ConfigError, match=r"^options\.x0 = "):
+        from quadblf.envs import MamboTrackEnv
+
+        MamboTrackEnv().reset(seed=0, options={"x0": np.zeros(12) + 0j})

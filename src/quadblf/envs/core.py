@@ -327,9 +327,11 @@ def _action_maps(s: EnvSettings) -> tuple[np.ndarray, np.ndarray]:
     return amap, un
 
 
-BYTES_PER_DRONE_OBJECTS = 3000
+BYTES_PER_DRONE_OBJECTS = 4000
 """What a drone holds beside the engine's arrays: its own ``numpy.random.Generator`` (the
-vector env keeps one each) and its rows of Gymnasium's batched spaces and answers."""
+vector env keeps one each) and its rows of Gymnasium's batched spaces and answers. With
+it :func:`fleet_bytes` gives 12.8 kB a drone; 50,000 drones measured 12.4 kB each (peak
+RSS after a reset and a step)."""
 
 
 def fleet_bytes(s: EnvSettings, n: int) -> float:

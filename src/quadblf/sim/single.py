@@ -52,12 +52,13 @@ __all__ = ["simulate", "check_record_size"]
 _STILL_AIR = np.zeros((1, 3))
 
 
-TABLE_BYTES_PER_VALUE = {"none": 0.0, "csv": 80.0, "parquet": 24.0, "compact": 24.0}
+TABLE_BYTES_PER_VALUE = {"none": 0.0, "csv": 75.0, "parquet": 24.0, "compact": 14.0}
 """Bytes held at once, per value of the time series (a row's column), while ``save()``
 writes it in each format: the :class:`pandas.DataFrame` (8), and for CSV the row values
 as Python floats and the text, joined and encoded; for Parquet, pandas' and Arrow's
-copies. Measured on runs of 10^5 rows (docs/reliability.md); the extra columns of the
-table over the record (altitude, rotor flags) are :data:`TABLE_EXTRA_COLUMNS`."""
+copies. Measured (peak RSS of ``save``) on 200-s runs, 2e5 rows of the BLF's 76 signals:
+60, 18 and 10 B a value; a quarter to a third more here. :data:`TABLE_EXTRA_COLUMNS`
+covers the table's columns beyond the record's signals (altitude, rotor flags)."""
 TABLE_EXTRA_COLUMNS = 16
 
 

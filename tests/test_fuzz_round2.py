@@ -787,3 +787,29 @@ def test_vector_env_actions_and_starts_are_checked() -> None:
         from quadblf.envs import MamboTrackEnv
 
         MamboTrackEnv().reset(seed=0, options={"x0": np.zeros(12) + 0j})
+
+
+@pytest.mark.parametrize("suffix", [".mp4", ".gif"])
+def test_animate_on_a_disk_that_fills_exits_1_naming_the_file_and_leaves_none(
+    tmp_path, monkeypatch, suffix
+) -> None:
+    import quadblf.animation as anim
+
+    if suffix == ".mp4":
+        pytest.importorskip("imageio_ffmpeg")
+    run_dir = tmp_path / "run"
+    rc, err = run_cli(["simulate", "--duration", "0.4", "--out", str(run_dir)])
+    assert rc == 0, err
+    writer = anim._write_mp4 if suffix == ".mp4" else anim._write_gif
+
+    def full_disk(path, *args):  # the writer "succeeds", the file lacks its last bytes
+        writer(path, *args)
+        data = Path(path).read_bytes()
+        Path(path).write_bytes(data[: len(data) - 40])
+
+    monkeypatch.setattr(anim, "_write_mp4" if suffix == ".mp4" else "_write_gif", full_disk)
+    out = tmp_path / f"flight{suffix}"
+    rc, err = run_cli(["animate", str(run_dir), "--out", str(out), "--fps", "5", "--dpi", "30"])
+    line = one_cli_line(err)
+    assert rc == 1 and "incomplete" in line and line.endswith(str(out)), err
+    assert not out.exists() and sorted(p.name for p in tmp_path.iterdir()) == ["run"]

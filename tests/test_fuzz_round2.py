@@ -813,3 +813,14 @@ def test_animate_on_a_disk_that_fills_exits_1_naming_the_file_and_leaves_none(
     line = one_cli_line(err)
     assert rc == 1 and "incomplete" in line and line.endswith(str(out)), err
     assert not out.exists() and sorted(p.name for p in tmp_path.iterdir()) == ["run"]
+
+
+def test_an_os_error_naming_a_descriptor_is_still_one_line() -> None:
+    import errno
+
+    from quadblf.cli import _os_error_text
+
+    # os.fdopen on a folder's descriptor raised IsADirectoryError(..., 3): the CLI's
+    # one-line report of it ended in a TypeError traceback
+    text = _os_error_text(IsADirectoryError(errno.EISDIR, "Is a directory", 3))
+    assert text == "Is a directory: 3"

@@ -164,13 +164,21 @@ def test_tune_bounds_of_a_gain_that_may_be_zero_are_bounded_too() -> None:
     assert parse_tune(data).searches[0].low[0] == 0.0
 
 
-@budget(150)
-@given(
-    st.tuples(
-        st.floats(0.0, 1e300) | st.sampled_from([1e-12, 1e12, 5e-13, 2e12, 0.0]),
-        st.floats(0.0, 1e300) | st.sampled_from([1e-12, 1e12, 5e-13, 2e12, 3000.0]),
-    )
+bound = (
+    st.floats(-16.0, 16.0).map(lambda e: 10.0**e)  # log-uniform: both sides of the limits
+    | st.floats(0.0, 1e300)
+    | st.sampled_from([1e-12, 1e12, 5e-13, 2e12, 0.0, 1e-300, 1e300, 3000.0])
 )
+
+
+K1 = registry.get("blf").default_gains().k1  # bounds must hold the start value
+around_start = st.tuples(st.floats(-1.0, 16.0), st.floats(-1.0, 16.0)).map(
+    lambda ab: (K1 * 10.0 ** -ab[0], K1 * 10.0 ** ab[1])
+)
+
+
+@budget(150)
+@given(st.tuples(bound, bound) | around_start)
 def test_accepted_tune_bounds_lie_in_the_documented_range_and_map_to_finite_gains(b) -> None:
     try:
         spec = parse_tune(tune_data(list(b)))

@@ -259,6 +259,7 @@ def test_simulate_counts_the_time_series_it_writes_not_only_the_record(
         raise AssertionError("the run was started")
 
     monkeypatch.setattr(Controller, "initial_state", reached)
+    monkeypatch.setattr("quadblf.budget.machine_memory", lambda: 16e9)  # the issue's 18.3 GB
 
     # issue 30: --dt 1e-6 --duration 6.5 passed the guard (a 3.95 GB record), then peaked
     # at 18.3 GB while writing its CSV and ended in a MemoryError traceback
@@ -272,19 +273,23 @@ def test_simulate_counts_the_time_series_it_writes_not_only_the_record(
     assert not out.exists()
 
 
-def test_the_advised_record_every_fits(tmp_path) -> None:
+@pytest.mark.parametrize("machine", [5e7, 1e12])
+def test_the_advised_record_every_fits(monkeypatch, machine) -> None:
     from dataclasses import replace
 
     from quadblf.sim.settings import SimSettings
     from quadblf.sim.single import check_record_size
 
+    monkeypatch.setattr("quadblf.budget.machine_memory", lambda: machine)
     ctrl = registry.make("blf")
-    settings = SimSettings(duration=30.0)
+    settings = SimSettings(duration=30.0)  # a record of 18 MB, 200 MB with its CSV
+    limit = 1e9 if machine < 1e9 else 1e7  # the machine, or max_record_bytes, refuses
     for ts in ("csv", "parquet", "compact"):
         with pytest.raises(ConfigError) as exc:
-            check_record_size(ctrl, settings, 1e7, timeseries=ts)
+            check_record_size(ctrl, settings, limit, timeseries=ts)
+        assert ("this machine" in str(exc.value)) == (machine < 1e9)
         keep = int(str(exc.value).split("record_every >= ")[1].split()[0])
-        assert check_record_size(ctrl, replace(settings, record_every=keep), 1e7, timeseries=ts)
+        assert check_record_size(ctrl, replace(settings, record_every=keep), limit, timeseries=ts)
 
 
 @pytest.mark.parametrize(

@@ -76,10 +76,11 @@ def check_record_size(
     controller : Controller
     settings : SimSettings
     max_record_bytes : float
-        The most memory (B) the run may hold at once.
+        The largest record (B) the run may allocate.
     timeseries : {"none", "csv", "parquet", "compact"}
         What will be written of it (``SimResult.save``; the CLI's ``--timeseries``):
-        the table and the file it makes count too, not only the record.
+        the record and the table and file made of it, held at once, must then fit in
+        this machine's memory too.
 
     Returns
     -------
@@ -89,8 +90,9 @@ def check_record_size(
     Raises
     ------
     ConfigError
-        With the size the run needs and the ``record_every`` that fits, when it is
-        over ``max_record_bytes`` or this machine's memory.
+        With the size the run needs and the ``record_every`` that fits, for a
+        record over ``max_record_bytes``, or a record and its time series over
+        this machine's memory.
     """
     from ..budget import check_memory, machine_memory
 
@@ -99,25 +101,29 @@ def check_record_size(
         raise ConfigError("timeseries", timeseries, "one of " + ", ".join(TABLE_BYTES_PER_VALUE))
     n_rows = settings.n_steps // settings.record_every + 1
     n_signals = L.REC_XC + controller.n_states
-    per_row = 8.0 * n_signals
-    if timeseries != "none":
-        per_row += TABLE_BYTES_PER_VALUE[timeseries] * (n_signals + TABLE_EXTRA_COLUMNS)
-    need = per_row * n_rows
-    fits = min(limit, machine_memory() or limit)  # what the advice must fit in
-    keep = math.ceil(need / fits * settings.record_every)
-    what = f"a record of {n_rows} rows" + (
-        f" and its {timeseries} time series" if timeseries != "none" else ""
-    )
+    record = 8.0 * n_signals * n_rows
+    table = TABLE_BYTES_PER_VALUE[timeseries] * (n_signals + TABLE_EXTRA_COLUMNS) * n_rows
+    have = machine_memory() or math.inf
+    # the advice: the record_every at which both fit
+    keep = math.ceil(max(record / limit, (record + table) / have) * settings.record_every)
+    fix = f"set simulation.record_every >= {keep}"
     check_memory(
         "simulation.duration",
         settings.duration,
-        need,
-        what=what,
-        fix=f"set simulation.record_every >= {keep} or raise max_record_bytes"
-        + (" (or write --timeseries compact or none)" if timeseries == "csv" else ""),
+        record,
+        what=f"a record of {n_rows} rows",
+        fix=fix + " or raise max_record_bytes",
         limit=limit,
         limit_name="max_record_bytes",
     )
+    if timeseries != "none":  # what save() builds of it, measured: TABLE_BYTES_PER_VALUE
+        check_memory(
+            "simulation.duration",
+            settings.duration,
+            record + table,
+            what=f"a record of {n_rows} rows and its {timeseries} time series",
+            fix=fix + (" (or write --timeseries compact or none)" if timeseries == "csv" else ""),
+        )
     return n_rows
 
 

@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import math
 import numbers
+from collections.abc import Iterator, Mapping
+from contextlib import contextmanager
 from typing import Any
 
 from numpy import bool_ as np_bool
@@ -25,6 +27,8 @@ __all__ = [
     "check_choice",
     "check_name",
     "check_int",
+    "check_array",
+    "fields_as_written",
     "is_number",
     "escape",
     "safe_repr",
@@ -223,3 +227,83 @@ def check_int(field: str, value: Any, low: int, high: int | None = None) -> int:
         allowed = f"an integer >= {low}" if high is None else f"an integer in [{low}, {high:g}]"
         raise ConfigError(field, value, allowed)
     return int(value)
+
+
+def check_array(
+    field: str, value: Any, shape: tuple[int, ...], *, finite: bool = True, what: str = ""
+) -> Any:
+    """Return ``value`` as a float array of exactly ``shape``, or raise :class:`ConfigError`.
+
+    Only real numbers are accepted, as by :func:`check_finite`: a string, a
+    mapping, ``None``, complex numbers (whose imaginary part would be dropped),
+    bools, dates and ragged nestings are refused, as is an array of another
+    shape (``(4, 1)`` where ``(4,)`` is expected is not reshaped).
+
+    Parameters
+    ----------
+    field : str
+        The name reported (``"x0"``, ``"action"``).
+    value : array_like
+        What the user gave.
+    shape : tuple of int
+        The exact shape expected.
+    finite : bool
+        Also refuse NaN and infinities (default).
+    what : str
+        How the allowed values read in the message (default: from ``shape``).
+
+    Returns
+    -------
+    numpy.ndarray
+        A new float64 array of ``shape``.
+    """
+    import numpy as np
+
+    allowed = what or (
+        f"an array of shape {shape} of " + ("finite real numbers" if finite else "real numbers")
+    )
+    if value is None or isinstance(value, str | bytes | bytearray | dict | set | frozenset):
+        raise ConfigError(field, value, allowed)
+    try:
+        arr = np.asarray(value)
+    except (TypeError, ValueError, OverflowError, RecursionError):  # ragged, broken sequences
+        raise ConfigError(field, value, allowed) from None
+    if arr.dtype.kind == "O":
+        if not all(is_number(v) for v in arr.flat):
+            raise ConfigError(field, value, allowed)
+        try:
+            arr = arr.astype(float)
+        except (TypeError, ValueError, OverflowError):  # an integer too large for a float
+            raise ConfigError(field, value, allowed) from None
+    elif arr.dtype.kind not in "iuf":  # complex, bool, strings, dates, records
+        raise ConfigError(field, value, allowed)
+    if arr.shape != tuple(shape):
+        raise ConfigError(field, arr.shape, allowed)
+    out = np.array(arr, dtype=float)
+    if finite and not np.all(np.isfinite(out)):
+        raise ConfigError(field, out.tolist(), allowed)
+    return out
+
+
+@contextmanager
+def fields_as_written(prefixes: Mapping[str, str]) -> Iterator[None]:
+    """Report a :class:`ConfigError` raised inside under the name the user wrote.
+
+    A sweep's ``[scenario] controller_rate`` is checked by
+    :class:`~quadblf.sim.settings.SimSettings`, which names it
+    ``simulation.controller_rate``, a key the sweep file does not have: inside
+    ``fields_as_written({"simulation.": "scenario."})`` it is reported as
+    ``scenario.controller_rate``. The first prefix of ``prefixes`` (in order) that
+    begins the field is replaced; other fields, and the subclasses of
+    :class:`ConfigError` (a bad folder, a controller declared wrongly), pass as
+    they are.
+    """
+    try:
+        yield
+    except ConfigError as exc:
+        if type(exc) is not ConfigError:
+            raise
+        for old, new in prefixes.items():
+            if exc.field.startswith(old):
+                raise ConfigError(new + exc.field[len(old) :], exc.value, exc.allowed) from None
+        raise

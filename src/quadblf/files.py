@@ -7,7 +7,8 @@ interrupted write never leaves a partial file, and a symbolic link planted at
 the destination is replaced, never followed.
 A whole output folder (``quadblf reproduce``) is committed at once by
 :func:`committed_folder`; :func:`ensure_dir` creates folders inside an output
-folder without following a link planted there.
+folder without following a link planted there. :func:`read_input_file` reads a
+file the user names (a config, a sweep, a table), refusing what is no regular file.
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ import json
 import math
 import os
 import shutil
+import stat
 import tempfile
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -35,7 +37,9 @@ __all__ = [
     "to_jsonable",
     "check_output_dir",
     "ensure_dir",
+    "check_folders",
     "committed_folder",
+    "read_input_file",
 ]
 
 _UMASK = os.umask(0)
@@ -60,6 +64,64 @@ def to_jsonable(obj: Any) -> Any:
     if hasattr(obj, "value") and obj.__class__.__class__.__name__ == "EnumType":
         return obj.value
     return obj
+
+
+def read_input_file(path: str | Path, *, field: str, what: str, max_bytes: int) -> bytes:
+    """The bytes of a file the user named, read only if it is a regular file.
+
+    A FIFO (which would block until a writer comes, forever), a device
+    (``/dev/zero``: endless), a socket or a folder is refused before anything
+    is read: the file is opened without blocking and checked with ``fstat``
+    (``stat.S_ISREG``), so it cannot be swapped between the check and the read.
+
+    Parameters
+    ----------
+    path : str or Path
+        The file.
+    field : str
+        How the user named it (``"config"``, ``"--gains"``), in the message.
+    what : str
+        What it should be (``"TOML file"``).
+    max_bytes : int
+        A larger file is refused.
+
+    Raises
+    ------
+    ConfigError
+        Naming ``field`` and the path: missing, unreadable, not a regular file or
+        over ``max_bytes``.
+    """
+    from .errors import ConfigError
+
+    p = Path(path)
+    flags = os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_CLOEXEC", 0)
+    try:
+        fd = os.open(p, flags)
+    except OSError as exc:
+        if p.is_dir():
+            raise ConfigError(field, str(p), f"a {what}, not a folder") from None
+        raise ConfigError(field, str(p), f"a readable {what} ({exc.strerror})") from None
+    try:
+        mode = os.fstat(fd).st_mode
+        if stat.S_ISDIR(mode):
+            raise ConfigError(field, str(p), f"a {what}, not a folder")
+        if not stat.S_ISREG(mode):
+            kind = "a FIFO" if stat.S_ISFIFO(mode) else "a device or socket"
+            raise ConfigError(field, str(p), f"a regular {what} (this is {kind})")
+        chunks, size = [], 0
+        while size <= max_bytes:  # the file may grow while it is read
+            chunk = os.read(fd, min(2**20, max_bytes + 1 - size))
+            if not chunk:
+                break
+            chunks.append(chunk)
+            size += len(chunk)
+    except OSError as exc:
+        raise ConfigError(field, str(p), f"a readable {what} ({exc.strerror})") from None
+    finally:
+        os.close(fd)
+    if size > max_bytes:
+        raise ConfigError(field, str(p), f"a {what} below {max_bytes:.3g} bytes")
+    return b"".join(chunks)
 
 
 def check_output_dir(path: str | Path, *, field: str = "--out") -> Path:
@@ -101,21 +163,50 @@ def check_output_dir(path: str | Path, *, field: str = "--out") -> Path:
     return p
 
 
+def check_folders(root: str | Path, folders: Any) -> None:
+    """Refuse, creating nothing, a symbolic link or a file at any level of the output
+    ``folders`` (relative paths) inside the output folder ``root``.
+
+    What :func:`ensure_dir` refuses, checked before a command writes anything: a
+    folder that does not exist yet is fine (it will be made by :func:`ensure_dir`).
+    ``root`` itself may be a link (it is the user's argument).
+
+    Raises
+    ------
+    OutputFolderError
+        Naming the first link or file found.
+    """
+    from .errors import OutputFolderError
+
+    for rel in folders:
+        cur = Path(root)
+        for part in Path(rel).parts:
+            cur = cur / part
+            if cur.is_symlink():
+                raise OutputFolderError(
+                    "--out",
+                    str(cur),
+                    "a folder, not a symbolic link (it is never followed: remove it)",
+                )
+            if not cur.exists():
+                break
+            if not cur.is_dir():
+                raise OutputFolderError("--out", str(cur), "a folder (this is a file)")
+
+
 def ensure_dir(path: str | Path, *, root: str | Path) -> Path:
     """Create the folder ``path`` inside the output folder ``root``, never through a link.
 
     ``root`` (the user's ``--out``; it may itself be a link the user gave) is
     created if needed; below it, a component of ``path`` that is a symbolic
     link (planted to send the output elsewhere) or not a folder is refused,
-    never followed.
+    never followed (:func:`check_folders`).
 
     Raises
     ------
     OutputFolderError
         Naming the component.
     """
-    from .errors import OutputFolderError
-
     root, path = Path(root), Path(path)
     rel = Path(os.path.relpath(path.absolute(), root.absolute()))
     if rel.parts[:1] == ("..",):
@@ -124,15 +215,11 @@ def ensure_dir(path: str | Path, *, root: str | Path) -> Path:
     cur = root
     for part in () if rel == Path(".") else rel.parts:
         cur = cur / part
-        if cur.is_symlink():
-            raise OutputFolderError(
-                "--out", str(cur), "a folder, not a symbolic link (it is never followed: remove it)"
-            )
+        check_folders(root, [os.path.relpath(cur, root)])
         try:
             cur.mkdir()
         except FileExistsError:
-            if not cur.is_dir():
-                raise OutputFolderError("--out", str(cur), "a folder (this is a file)") from None
+            check_folders(root, [os.path.relpath(cur, root)])  # made meanwhile: a link?
     return path
 
 
@@ -339,6 +426,12 @@ def atomic_file(path: str | Path, *, suffix: str = ".tmp") -> Iterator[Path]:
     try:
         yield tmp
         _publish(tmp, path)
+    except OSError as exc:
+        # a writer's error names no file (Pillow on a full disk) or the temporary one:
+        # name the destination, as replace_atomic does
+        if exc.errno is not None and exc.filename in (None, str(tmp), name):
+            raise OSError(exc.errno, exc.strerror, str(path)) from exc
+        raise
     finally:
         if os.path.lexists(tmp):
             tmp.unlink()

@@ -14,11 +14,12 @@ from .. import _layout as L
 from .._compile.cache import compiled
 from .._compile.specialize import instantiate, law_tag
 from .._names import AXES, STATE_NAMES
+from ..budget import check_memory
 from ..control import BLF
 from ..control import dispatch as _dispatch
 from ..control.base import Controller
 from ..control.registry import check_registered
-from ..errors import ConfigError, check_choice, check_positive
+from ..errors import ConfigError, check_array, check_choice, check_finite, check_positive
 from ..model.constraints import PAPER_CONSTRAINTS, Constraints
 from ..model.disturbances import WIND_DT
 from ..model.dynamics import PlantSettings, pack_plant
@@ -75,14 +76,11 @@ def _state_vector(name: str, value: Any, *, allow_negative: bool) -> tuple[float
         for key, v in value.items():
             if key not in STATE_NAMES:
                 raise ConfigError(f"{name}.{key}", v, "a state among " + ", ".join(STATE_NAMES))
-            out[STATE_NAMES.index(key)] = float(v)
+            out[STATE_NAMES.index(key)] = check_finite(f"{name}.{key}", v)
     else:
-        try:
-            out = [float(v) for v in value]
-        except (TypeError, ValueError):
-            raise ConfigError(name, value, "12 numbers or a table by state name") from None
-        if len(out) != L.NX:
-            raise ConfigError(name, value, "12 values (paper-state order)")
+        # real numbers only: "0.5", True and complex values are refused, not converted
+        allowed = "12 real numbers (paper-state order) or a table by state name"
+        out = [float(v) for v in check_array(name, value, (L.NX,), finite=False, what=allowed)]
     for i, v in enumerate(out):
         if not math.isfinite(v) or (not allow_negative and v < 0.0):
             allowed = "a finite number" + ("" if allow_negative else " >= 0")
@@ -329,6 +327,26 @@ def _action_maps(s: EnvSettings) -> tuple[np.ndarray, np.ndarray]:
     return amap, un
 
 
+BYTES_PER_DRONE_OBJECTS = 4000
+"""What a drone holds beside the engine's arrays: its own ``numpy.random.Generator`` (the
+vector env keeps one each) and its rows of Gymnasium's batched spaces and answers. With
+it :func:`fleet_bytes` gives 12.8 kB a drone; 50,000 drones measured 12.4 kB each (peak
+RSS after a reset and a step)."""
+
+
+def fleet_bytes(s: EnvSettings, n: int) -> float:
+    """The bytes :class:`Engine` allocates for ``n`` drones (its arrays, each drone's
+    Python objects and, with a :class:`~quadblf.model.wind.WindModel`, its wind samples)."""
+    per_drone = (
+        L.NP + L.NXP + L.NXC_MAX + K.NS + K.NI + K.NK * K.K_WIDTH + MT.NM + L.NA
+        + 2 * ring_size(0.0, s.simulation.dt) + K.NOBS + 12 + K.NF + K.NO + L.NX + 4 + 1
+    )  # fmt: skip
+    if isinstance(s.wind, WindModel):
+        t_final = s.simulation.n_steps * s.simulation.dt
+        per_drone += 3 * (int(math.ceil(t_final / s.wind_dt)) + 2)
+    return float(n) * (8.0 * per_drone + BYTES_PER_DRONE_OBJECTS)
+
+
 class Engine:
     """N drones of one task, stepped by one compiled call (the state behind both envs).
 
@@ -345,6 +363,14 @@ class Engine:
         if isinstance(n, bool) or not isinstance(n, int | np.integer) or n < 1:
             raise ConfigError("num_envs", n, "an integer >= 1")
         n = int(n)
+        # before any array is allocated or kernel compiled: 10**12 drones was a MemoryError
+        check_memory(
+            "num_envs",
+            n,
+            fleet_bytes(settings, n),
+            what=f"a fleet of {n} drones",
+            fix="fewer drones (or several processes)",
+        )
         self.settings = s = settings
         self.n = n
         self.mode = _MODE_CODE[s.action]

@@ -31,7 +31,7 @@ from .. import _layout as L
 from ..control.base import Controller
 from ..control.checks import user_law_errors
 from ..control.registry import check_registered
-from ..errors import ConfigError, check_positive
+from ..errors import ConfigError, check_array, check_positive
 from ..model.disturbances import WIND_DT
 from ..model.dynamics import (
     PlantSettings,
@@ -52,26 +52,77 @@ __all__ = ["simulate", "check_record_size"]
 _STILL_AIR = np.zeros((1, 3))
 
 
+TABLE_BYTES_PER_VALUE = {"none": 0.0, "csv": 75.0, "parquet": 24.0, "compact": 14.0}
+"""Bytes held at once, per value of the time series (a row's column), while ``save()``
+writes it in each format: the :class:`pandas.DataFrame` (8), and for CSV the row values
+as Python floats and the text, joined and encoded; for Parquet, pandas' and Arrow's
+copies. Measured (peak RSS of ``save``) on 200-s runs, 2e5 rows of the BLF's 76 signals:
+60, 18 and 10 B a value; a quarter to a third more here. :data:`TABLE_EXTRA_COLUMNS`
+covers the table's columns beyond the record's signals (altitude, rotor flags)."""
+TABLE_EXTRA_COLUMNS = 16
+
+
 def check_record_size(
-    controller: Controller, settings: SimSettings, max_record_bytes: float = 4e9
+    controller: Controller,
+    settings: SimSettings,
+    max_record_bytes: float = 4e9,
+    *,
+    timeseries: str = "none",
 ) -> int:
     """The rows a run records, checked to fit ``max_record_bytes`` (see :func:`simulate`).
+
+    Parameters
+    ----------
+    controller : Controller
+    settings : SimSettings
+    max_record_bytes : float
+        The largest record (B) the run may allocate.
+    timeseries : {"none", "csv", "parquet", "compact"}
+        What will be written of it (``SimResult.save``; the CLI's ``--timeseries``):
+        the record and the table and file made of it, held at once, must then fit in
+        this machine's memory too.
+
+    Returns
+    -------
+    int
+        The rows of the record.
 
     Raises
     ------
     ConfigError
-        With the size the run needs and the ``record_every`` that fits.
+        With the size the run needs and the ``record_every`` that fits, for a
+        record over ``max_record_bytes``, or a record and its time series over
+        this machine's memory.
     """
+    from ..budget import check_memory, machine_memory
+
+    limit = check_positive("max_record_bytes", max_record_bytes, "B")
+    if timeseries not in TABLE_BYTES_PER_VALUE:
+        raise ConfigError("timeseries", timeseries, "one of " + ", ".join(TABLE_BYTES_PER_VALUE))
     n_rows = settings.n_steps // settings.record_every + 1
-    rec_bytes = 8.0 * (L.REC_XC + controller.n_states) * n_rows
-    if rec_bytes > check_positive("max_record_bytes", max_record_bytes, "B"):
-        keep = math.ceil(rec_bytes / max_record_bytes * settings.record_every)
-        raise ConfigError(
+    n_signals = L.REC_XC + controller.n_states
+    record = 8.0 * n_signals * n_rows
+    table = TABLE_BYTES_PER_VALUE[timeseries] * (n_signals + TABLE_EXTRA_COLUMNS) * n_rows
+    have = machine_memory() or math.inf
+    # the advice: the record_every at which both fit
+    keep = math.ceil(max(record / limit, (record + table) / have) * settings.record_every)
+    fix = f"set simulation.record_every >= {keep}"
+    check_memory(
+        "simulation.duration",
+        settings.duration,
+        record,
+        what=f"a record of {n_rows} rows",
+        fix=fix + " or raise max_record_bytes",
+        limit=limit,
+        limit_name="max_record_bytes",
+    )
+    if timeseries != "none":  # what save() builds of it, measured: TABLE_BYTES_PER_VALUE
+        check_memory(
             "simulation.duration",
             settings.duration,
-            f"a record below max_record_bytes = {max_record_bytes:.3g} B (this run needs "
-            f"{rec_bytes:.3g} B for {n_rows} rows): set simulation.record_every >= {keep} "
-            "or raise max_record_bytes",
+            record + table,
+            what=f"a record of {n_rows} rows and its {timeseries} time series",
+            fix=fix + (" (or write --timeseries compact or none)" if timeseries == "csv" else ""),
         )
     return n_rows
 
@@ -103,11 +154,7 @@ def _check_x0(x0: Any, settings: SimSettings, reference: Reference) -> np.ndarra
     """The initial paper-form state, checked (None or a rule name: :func:`run_start`'s)."""
     if x0 is None or isinstance(x0, str):
         x0 = run_start(reference, "auto" if x0 is None else x0)[1]
-    x0 = np.asarray(x0, dtype=float)
-    if x0.shape != (L.NX,):
-        raise ConfigError("x0", x0.shape, "shape (12,)")
-    if not np.all(np.isfinite(x0)):
-        raise ConfigError("x0", x0.tolist(), "finite values")
+    x0 = check_array("x0", x0, (L.NX,))  # strings, mappings, complex, other shapes refused
     if max(abs(x0[0]), abs(x0[2])) >= settings.tilt_limit:
         raise ConfigError(
             "x0", x0.tolist(), f"|phi|, |theta| < tilt_limit = {settings.tilt_limit:.4g} rad"

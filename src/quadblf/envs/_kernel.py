@@ -222,7 +222,7 @@ def _meter(d: Drone, task: Task, tol: float) -> Meter:
     return Meter(d.met, d.acc, d.ring, task.bounds, tol)
 
 
-@kernel
+@inline_kernel  # inlined into its two callers: a call would pass 22 arrays (drone, task, answer)
 def _observe(
     d: Drone,
     task: Task,

@@ -226,19 +226,10 @@ def test_the_tune_of_issue_30_is_refused_in_one_line() -> None:
 
 
 def run_cli(argv: list[str]) -> tuple[int, str]:
-    """``main(argv)``'s exit status and stderr."""
-    import contextlib
-    import io
+    """``main(argv)``'s exit status and stderr (the first round's helper)."""
+    from tests.test_fuzz import _run_cli
 
-    from quadblf.cli import main
-
-    out, err = io.StringIO(), io.StringIO()
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        try:
-            rc = main(argv)
-        except SystemExit as exc:
-            rc = exc.code if isinstance(exc.code, int) else 1
-    return rc, err.getvalue()
+    return _run_cli(argv)
 
 
 def one_cli_line(err: str) -> str:

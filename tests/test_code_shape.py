@@ -57,7 +57,7 @@ def test_no_hot_path_function_takes_more_than_12_arguments():
 def test_the_hot_path_is_found():
     # the check above sees the kernels it is about (a decorator renamed would empty it)
     hot = {node.name for rel, node in _functions() if _hot(rel, node)}
-    assert {"_run_loop", "_rk4_step", "_stage", "_batch_kernel", "step_kernel"} <= hot
+    assert {"_run_loop", "_rk4_step", "_stage", "_sample", "step_kernel"} <= hot
     assert {"blf_eval", "metrics_row", "_cuda_batch_kernel", "_step_one"} <= hot
 
 

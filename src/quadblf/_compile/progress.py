@@ -10,7 +10,7 @@ from contextlib import contextmanager
 from typing import Any, TextIO
 
 from ..control.base import Controller
-from .specialize import is_cached, single_run_tag
+from .specialize import is_cached
 
 __all__ = ["compiling", "uncached"]
 
@@ -33,7 +33,7 @@ def uncached(
     seen: dict[str, None] = {}
     for cls in controllers:
         tag = cls.kernels(reference).tag
-        if not is_cached(single_run_tag(tag) if kernel == "_run_loop" else tag, kernel):
+        if not is_cached(tag, kernel):
             seen[cls.name] = None
     return list(seen)
 

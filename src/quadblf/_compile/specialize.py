@@ -42,7 +42,7 @@ import numba
 
 from . import jit as _jit
 
-__all__ = ["instantiate", "law_tag", "is_cached", "single_run_tag"]
+__all__ = ["instantiate", "law_tag", "is_cached"]
 
 
 def _py_func(f: Any) -> Callable[..., Any]:
@@ -126,12 +126,6 @@ def instantiate(
         g[name] = copy
         out[name] = copy
     return out
-
-
-def single_run_tag(tag: str) -> str:
-    """The tag of a controller's single-run time loop (:func:`quadblf.simulate`'s copy,
-    without online metrics), from the controller's own tag."""
-    return f"{tag}_single"
 
 
 def _cached(dispatcher: Any) -> bool:

@@ -38,7 +38,7 @@ __all__ = ["warm", "warm_announced", "warm_one", "warm_workers"]
 def warm_one(cls: type[Controller], *, batch: bool = False) -> None:
     """Compile (or load from the cache) ``cls``'s simulator with a run of two steps.
 
-    With ``batch``, the batch simulator too.
+    With ``batch``, a batch of one run too (the same compiled loop: nothing more to compile).
     """
     from ..control import registry
     from ..references import Hover
@@ -161,9 +161,8 @@ def warm_announced(
     if backend == "cuda":
         print(f"compiling the GPU batch kernels of {len(classes)} controller(s) on first use")
         return
-    kernel = "_batch_kernel" if batch else "_run_loop"
-    what = "batch simulator" if batch else "simulator"
-    with compiling(classes, stream=out, what=what, kernel=kernel, workers=warm_workers(classes)):
+    what = "batch simulator" if batch else "simulator"  # the same compiled loop
+    with compiling(classes, stream=out, what=what, workers=warm_workers(classes)):
         warm(
             classes,
             batch=batch,
@@ -187,7 +186,8 @@ def warm(
     controllers : iterable of Controller classes
         Duplicates are compiled once.
     batch : bool
-        Compile the batch simulator (:func:`quadblf.simulate_batch`) too.
+        Also run a batch of one run (:func:`quadblf.simulate_batch`), which calls the
+        loop the single run compiled.
     workers : int, optional
         Processes compiling at once; default: the cores this process may use.
     report : callable, optional
@@ -200,8 +200,7 @@ def warm(
     from ..control import registry
 
     classes = list(dict.fromkeys(controllers))
-    kernel = "_batch_kernel" if batch else "_run_loop"
-    todo = set(uncached(classes, kernel))
+    todo = set(uncached(classes))
     parallel = [c for c in classes if c.name in todo and _importable(c)]
     n = warm_workers(parallel, workers)
     loaded: set[type[Controller]] = set()

@@ -73,17 +73,6 @@ def ring_size(steady_last: float, dt: float) -> int:
 
 
 @kernel
-def measure_nothing(*args: object) -> None:
-    """Stands in for :func:`metrics_start`, :func:`metrics_row` and :func:`metrics_finish`
-    (whatever their arguments) in a time loop that measures nothing online: does nothing.
-
-    :func:`quadblf.simulate` runs such a copy of the loop (it measures the record
-    afterwards, and passes no metric vector): the metrics are then not compiled
-    into it (about 1.5 s of a first run).
-    """
-
-
-@kernel
 def metrics_start(M: Meter) -> None:
     """Initialise the metric vector ``M.met`` (NM,) and its accumulators ``M.acc`` (NA,)."""
     met = M.met

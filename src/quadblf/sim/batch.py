@@ -3,10 +3,11 @@
 Each run has its own controller (gains, nominal model), reference, vehicle,
 plant settings and initial state. All runs of a batch share the integration
 settings (:class:`~quadblf.sim.settings.SimSettings`). The runs are integrated
-by the same compiled kernel as :func:`~quadblf.sim.single.simulate`
-(:func:`~quadblf.sim.kernel.run_kernel`), one run per thread at a time, so a
-batch gives bit for bit the results of the single runs, whatever the number
-of threads or the chunking.
+by the same compiled copy of the time loop as :func:`~quadblf.sim.single.simulate`
+(:func:`~quadblf.sim.kernel.run_loop_for`, one per controller), one run per
+thread at a time, so a batch gives bit for bit the results of the single runs,
+whatever the number of threads or the chunking, and a controller compiled for
+its single runs needs no compile for its batches.
 
 Per-run metrics (those of :func:`quadblf.results.metrics.summary`, for the run
 recorded at every step) are accumulated during the run, so no time series is
@@ -32,6 +33,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass
 from typing import Any
 
@@ -40,15 +42,11 @@ import numpy as np
 
 from .. import _layout as L
 from .. import references
-from .._compile.cache import compiled
-from .._compile.jit import CACHE, kernel
-from .._compile.specialize import instantiate
 from .._names import AXES
 from ..control import registry
 from ..control.base import Controller
 from ..control.blf import BLF
 from ..control.checks import user_law_errors
-from ..control.dispatch import Kernels, controller_start
 from ..errors import ConfigError, check_array, check_choice, check_positive
 from ..model.constraints import PAPER_CONSTRAINTS, Constraints
 from ..model.dynamics import PlantSettings, pack_plant, paper_to_plant_state
@@ -58,7 +56,7 @@ from ..results import table as MT
 from ..results.batch import BatchResult
 from ..results.result import SimResult, from_record
 from .bundles import BatchRows, BatchWrites, Outputs, Steps, Vectors, steps_of
-from .kernel import run_kernel, run_kernel_for
+from .kernel import run_loop_for, work_arrays
 from .settings import SimSettings
 
 __all__ = [
@@ -259,8 +257,8 @@ def pack_runs(
     return BatchInputs(P=P, C=C, R=R, y0=y0, bounds=bounds)
 
 
-@kernel
-def _initial_states_kernel(
+def _initial_states_of(
+    start: Any,
     P: np.ndarray,
     C: np.ndarray,
     R: np.ndarray,
@@ -273,19 +271,19 @@ def _initial_states_kernel(
     work: np.ndarray,
     index: np.ndarray,
 ) -> None:
-    """Initial states of the runs ``index`` (all of one controller)."""
-    for i in index:
+    """Initial states of the runs ``index`` (all of one controller), by its compiled
+    start-up ``start``: the copy :meth:`Controller.initial_state` calls for a single
+    run, called with the same argument types (nothing more to compile)."""
+    xp = np.empty(L.NX)
+    for i in index.tolist():
         nxc = int(C[i, L.C_NXC])
-        xp = y0[i, : L.NX]
         paper_to_plant_state(x0[i], P[i], xp)
-        for j in range(L.NX, L.NXP):
-            y0[i, j] = 0.0
-        xc = y0[i, L.NXP : L.NXP + nxc]
-        for j in range(L.NXC_FILTER, nxc):
-            xc[j] = extra[i, j - L.NXC_FILTER]
-        for j in range(L.NXP + nxc, y0.shape[1]):
-            y0[i, j] = 0.0
-        code, axis, value = controller_start(
+        y0[i, : L.NX] = xp
+        y0[i, L.NX :] = 0.0
+        xc = y0[i, L.NXP : L.NXP + nxc] if nxc else np.zeros(1)  # as initial_state passes
+        if nxc > L.NXC_FILTER:
+            xc[L.NXC_FILTER :] = extra[i, : nxc - L.NXC_FILTER]
+        code, axis, value = start(
             C[i], R[i], x0[i], t0, xc, work[0], work[1, :4], work[2], work[3, : L.ND]
         )
         codes[i, 0] = code
@@ -302,7 +300,7 @@ def initial_states(
     *,
     t0: float = 0.0,
 ) -> np.ndarray:
-    """Augmented initial states ``y0`` (N, NY) for stacked runs (compiled).
+    """Augmented initial states ``y0`` (N, NY) for stacked runs.
 
     The plant part is ``x0`` converted to the plant's form; the controller
     part is the command filter at the first commanded attitude, at rest
@@ -338,9 +336,10 @@ def initial_states(
     work = np.zeros((4, max(L.NREF, L.NXC_MAX, L.ND)))
     for cls, ref, index in _groups(C, R):
         with user_law_errors(cls):  # a user's law compiles here first: say where it fails
-            _batch_kernels(cls.kernels(ref))["_initial_states_kernel"](
-                P, C, R, x0, extra, float(t0), y0, codes, values, work, index
-            )
+            _initial_states_of(
+                cls.kernels(ref).start, P, C, R, x0, extra, float(t0), y0, codes, values,
+                work, index,
+            )  # fmt: skip
     bad = np.nonzero(codes[:, 0] == L.CODE_BARRIER)[0]
     if bad.size:
         i = int(bad[0])
@@ -546,56 +545,33 @@ def _validate(
 
 
 # ---------------------------------------------------------------------------
-# the parallel kernel
+# the runs, on threads
 # ---------------------------------------------------------------------------
 
 
-@numba.njit(cache=CACHE, parallel=True, error_model="numpy")
-def _batch_kernel(
-    rows: BatchRows,
-    steps: Steps,
-    tol: float,
-    steady_last: float,
-    writes: BatchWrites,
-    chunk: int,
+def _run_some(
+    loop: Any, rows: BatchRows, steps: Steps, measured: tuple[float, float], writes: BatchWrites,
     index: np.ndarray,
-) -> None:
-    """Integrate the runs ``index`` (all of one controller), ``chunk`` runs a task."""
-    # the bundles' arrays as locals: inside a prange loop numba drops writes to an array
-    # reached as a named tuple's field (numba issues 7135, 10338; still so in 0.68)
+) -> None:  # fmt: skip
+    """Integrate the runs ``index`` (all of one controller) one after another with its
+    compiled time loop ``loop``, which releases the GIL: threads calling this at once
+    run in parallel. What each run writes is its own (its metric row, its record)."""
     P, C, R, Y0, B, WIND, wind_index = rows
     slot, recs, met, n_rec = writes
-    n = index.shape[0]
-    n_chunks = (n + chunk - 1) // chunk
-    for c in numba.prange(n_chunks):
-        for j in range(c * chunk, min(n, (c + 1) * chunk)):
-            i = index[j]
-            nxc = int(C[i, L.C_NXC])
-            s = slot[i]
-            rec = recs[max(s, 0), : L.REC_XC + nxc, :]
-            if s < 0:
-                rec = rec[:, :0]
-            wind = WIND[max(wind_index[i], 0)]
-            out = run_kernel(
-                Vectors(P[i], C[i], R[i], wind),
-                Y0[i],
-                steps,
-                Outputs(rec, met[i], B[i], tol, steady_last),
-            )
-            n_rec[i] = out[1]
+    tol, steady_last = measured
+    no_record = recs[0, :, :0]  # the same (C-contiguous, 2-D) type as a record
+    for i in index.tolist():
+        nxc = int(C[i, L.C_NXC])
+        s = int(slot[i])
+        rec = recs[s, : L.REC_XC + nxc] if s >= 0 else no_record[: L.REC_XC + nxc]
+        out = Outputs(rec, met[i], B[i], tol, steady_last)
+        work = work_arrays(rec, out.met, steps.dt, steady_last)
+        wind = WIND[max(int(wind_index[i]), 0)]
+        n_rec[i] = loop(Vectors(P[i], C[i], R[i], wind), Y0[i], steps, out, work)[1]
 
 
-def _batch_kernels(kernels: Kernels) -> dict[str, Any]:
-    """The batch kernels compiled for one controller (see :func:`run_kernel_for`)."""
-    return compiled(
-        (__name__, kernels.tag),
-        lambda: instantiate(
-            globals(),
-            ("_batch_kernel", "_initial_states_kernel"),
-            {"run_kernel": run_kernel_for(kernels), "controller_start": kernels.start},
-            kernels.tag,
-        ),
-    )
+def _chunks(index: np.ndarray, size: int) -> list[np.ndarray]:
+    return [index[k : k + size] for k in range(0, index.size, size)]
 
 
 def _groups(C: np.ndarray, R: np.ndarray) -> list[Group]:
@@ -724,8 +700,6 @@ def simulate_arrays(
     tol = check_positive("tol", tol, "m")
     steady_last = check_positive("steady_last", steady_last, "s")
     rec_every, n_threads = _check_counts(settings, record_every, threads, chunk_size)
-    if backend == "cpu":
-        kernels = [_batch_kernels(cls.kernels(ref))["_batch_kernel"] for cls, ref, _ in groups]
     slot = _record_slots(record, n)
     n_recorded = int(slot.max()) + 1
     if n_recorded and runs is None:
@@ -744,7 +718,7 @@ def simulate_arrays(
 
         simulate_groups(groups, rows, steps, *measured, writes, chunk_size=chunk_size)
     else:
-        _run_cpu(groups, kernels, (rows, steps, *measured), writes, n_threads, chunk_size)
+        _run_cpu(groups, (rows, steps, *measured), writes, n_threads, chunk_size)
     wall = time.perf_counter() - tic
     results = _recorded_results(runs, slot, recs, met, n_rec, C, settings, rec_every)
     return BatchResult(
@@ -790,23 +764,40 @@ def _stacked(
 
 def _run_cpu(
     groups: list[Group],
-    kernels: list[Any],
     inputs: tuple[Any, ...],
     writes: BatchWrites,
     n_threads: int,
     chunk_size: int | None,
 ) -> None:
-    """Each controller's runs through its batch kernel, on ``n_threads`` threads."""
-    old_threads = numba.get_num_threads()
+    """Each controller's runs through its compiled time loop, on ``n_threads`` threads.
+
+    The runs are handed out in chunks of ``chunk_size`` (default: about 8 chunks per
+    thread), each to the next free thread. A controller's first run is integrated
+    here, before the others start: the loop compiles (or loads from numba's cache)
+    once, in this thread.
+    """
+    rows, steps, tol, steady_last = inputs
+    measured = (tol, steady_last)
+    pool = ThreadPoolExecutor(max_workers=n_threads) if n_threads > 1 else None
     try:
-        numba.set_num_threads(int(n_threads))
-        with numba.parallel_chunksize(1):  # dynamic scheduling of the chunks
-            for (cls, _ref, index), batch_kernel in zip(groups, kernels, strict=True):
-                chunk = chunk_size or max(1, -(-index.size // (8 * int(n_threads))))
-                with user_law_errors(cls):
-                    batch_kernel(*inputs, writes, int(chunk), index)
+        for cls, ref, index in groups:
+            loop = run_loop_for(cls.kernels(ref))
+            with user_law_errors(cls):
+                _run_some(loop, rows, steps, measured, writes, index[:1])
+                rest = index[1:]
+                if pool is None or rest.size == 0:
+                    _run_some(loop, rows, steps, measured, writes, rest)
+                    continue
+                chunk = chunk_size or max(1, -(-rest.size // (8 * n_threads)))
+                futures = [
+                    pool.submit(_run_some, loop, rows, steps, measured, writes, part)
+                    for part in _chunks(rest, chunk)
+                ]
+                for f in futures:
+                    f.result()
     finally:
-        numba.set_num_threads(old_threads)
+        if pool is not None:  # on an error or Ctrl-C: the chunks not started are dropped
+            pool.shutdown(wait=True, cancel_futures=True)
 
 
 def _record_arrays(

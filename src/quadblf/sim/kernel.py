@@ -10,10 +10,12 @@ input and the held commanded attitude (the filter input), as a sampled
 controller would hold them.
 
 One implementation serves single runs (:func:`quadblf.sim.single.simulate`),
-batches on CPU threads (:func:`run_kernel`) and the GPU (:func:`_run_loop`, which the
-CUDA backend compiles for the device); the Gymnasium environments step the same
-:func:`_rk4_step`. Each controller gets its own copies of the loop with its law
-called directly (:func:`run_kernel_for`, :func:`single_loop_for`).
+batches on CPU threads (:func:`quadblf.sim.batch.simulate_arrays`) and the GPU
+(:mod:`quadblf.sim.gpu` compiles :func:`_run_loop` for the device); the Gymnasium
+environments step the same :func:`_rk4_step`. Each controller gets one copy of the
+loop with its law called directly (:func:`run_loop_for`), and that one compiled copy
+serves its single runs and its CPU batches: a controller is compiled once, whatever
+a process or a command asks of it (``docs/performance.md``, "Cold start").
 """
 
 from __future__ import annotations
@@ -25,8 +27,8 @@ import numpy as np
 
 from .. import _layout as L
 from .._compile.cache import compiled
-from .._compile.jit import engine, inline_kernel, kernel, loop_kernel
-from .._compile.specialize import instantiate, single_run_tag
+from .._compile.jit import inline_kernel, kernel, loop_kernel
+from .._compile.specialize import instantiate
 from ..control.dispatch import Kernels, controller_constrain, controller_eval
 from ..model.disturbances import add_measurement_noise, add_wind_drag, noise_active
 from ..model.dynamics import (
@@ -37,17 +39,10 @@ from ..model.dynamics import (
     plant_to_paper_state,
 )
 from ..references import reference_kernel
-from ..results.online import (
-    Meter,
-    measure_nothing,
-    metrics_finish,
-    metrics_row,
-    metrics_start,
-    ring_size,
-)
+from ..results.online import Meter, metrics_finish, metrics_row, metrics_start, ring_size
 from .bundles import Held, Outputs, Stages, Steps, Vectors, Work
 
-__all__ = ["run_kernel", "run_kernel_for", "single_loop_for", "run_loop_for", "work_arrays"]
+__all__ = ["run_loop_for", "work_arrays"]
 
 
 @kernel
@@ -190,7 +185,7 @@ def _rk4_step(
     controller sample (``sample``) the controller-state derivatives of the
     first stage are ``H.xcdot``, which the law wrote at the sample; otherwise
     the first stage evaluates them. ``S`` is work space. The
-    one step shared by :func:`run_kernel` (single runs and batches) and the
+    one step shared by :func:`_run_loop` (single runs and batches) and the
     Gymnasium environments (:mod:`quadblf.envs`).
 
     Returns
@@ -243,54 +238,6 @@ def _rk4_step(
     return bad
 
 
-@engine
-def run_kernel(V: Vectors, y0: np.ndarray, steps: Steps, out: Outputs) -> tuple:
-    """Integrate one closed-loop run (the one kernel behind single runs and batches).
-
-    Parameters
-    ----------
-    V : Vectors
-        Plant, controller and reference vectors (``quadblf._layout``) and the
-        wind velocity samples (m/s, paper frame) every ``P[P_WDT]`` s, acting
-        through the drag ``P[P_DRAG]``; unused when ``P[P_WDT] = 0``.
-    y0 : (NXP + C[C_NXC],)
-        Augmented initial state: 16 plant states (12 rigid-body, 4 motor)
-        followed by the controller states.
-    steps : Steps
-        Step (s), number of steps, controller period and record period (in
-        steps), tilt limit (rad).
-    out : Outputs
-        The signal-major record (column ``j`` receives the ``j``-th recorded
-        step, every ``rec_every``-th; no columns: nothing recorded), the metric
-        vector of :mod:`quadblf.results.online` (computed at every step,
-        whatever ``rec_every``; size 0: none), the constraint bounds, the
-        convergence tolerance (m) and the final window of the steady U1 (s).
-
-    After each step the controller's state constraints are applied (the
-    discrete part of the adaptive estimates' projection); the number of
-    components moved is returned as ``clips``.
-
-    Returns
-    -------
-    status : int
-        ``ST_*`` code.
-    n_rec : int
-        Rows of ``rec`` written.
-    t_event : float
-        Time at which the run ended (final time if completed).
-    axis : int
-        Index of the offending quantity (augmented-state index,
-        ``EV_CONTROL`` + control channel, tilt axis 0/1, or constrained axis),
-        -1 if none.
-    value : float
-        Offending value (state, control, angle or error).
-    clips : int
-        Total number of controller-state components moved by constraints.
-    """
-    work = _work_arrays(out.rec, out.met, steps.dt, out.steady_last)
-    return _run_loop(V, y0, steps, out, work)
-
-
 # rows of the run's work array (views of one allocation: no reference counting in the loop)
 _W_WIDTH = max(L.NXP, L.NXC_MAX, L.NREF, L.ND)
 (
@@ -324,12 +271,12 @@ _W_ROWS = 25
 
 
 def work_arrays(rec: np.ndarray, met: np.ndarray, dt: float, steady_last: float) -> Work:
-    """The work arrays :func:`_run_loop` takes after the arguments of :func:`run_kernel`.
+    """The work arrays :func:`_run_loop` takes after its run's arguments.
 
     ``W`` (the loop's state, stages and scratch, one row each), ``buf`` (the
     record's chunk buffer), ``acc`` and ``ring`` (the online metrics'
-    accumulators): allocated by :func:`run_kernel` for each run of a batch, and
-    by :func:`simulate`, which calls the loop itself.
+    accumulators): allocated for each run, by :func:`~quadblf.sim.single.simulate`
+    and by the CPU batch (:func:`~quadblf.sim.batch.simulate_arrays`).
     """
     record = rec.shape[1] > 0
     measure = met.shape[0] > 0
@@ -338,11 +285,6 @@ def work_arrays(rec: np.ndarray, met: np.ndarray, dt: float, steady_last: float)
     acc = np.zeros(L.NA)
     ring = np.zeros((2, ring_size(steady_last, dt) if measure else 1))
     return Work(W, buf, acc, ring)
-
-
-_work_arrays = engine(work_arrays)
-""":func:`work_arrays` compiled, for :func:`run_kernel` (:func:`simulate` calls it as
-Python: nothing to compile)."""
 
 
 @inline_kernel
@@ -390,7 +332,7 @@ def _sample(
 
 @loop_kernel
 def _run_loop(V: Vectors, y0: np.ndarray, steps: Steps, out: Outputs, work: Work) -> tuple:
-    """The time loop of :func:`run_kernel`, on preallocated work arrays."""
+    """Integrate one closed-loop run: see :func:`run_loop_for` for the arguments."""
     P = V.P
     C = V.C
     R = V.R
@@ -517,57 +459,63 @@ def reference_override(kernels: Kernels) -> dict[str, Any]:
     return {"reference_kernel": kernels.reference}
 
 
-def _measuring_copies(kernels: Kernels) -> dict[str, Any]:
-    """The loop and :func:`run_kernel` bound to a controller, with the online metrics."""
+def run_loop_for(kernels: Kernels) -> Any:
+    """:func:`_run_loop` compiled for one controller (its law called directly).
+
+    The copy is made on first use and kept for the process; numba caches its
+    machine code on disk (:mod:`quadblf._compile.specialize`). The same copy serves
+    :func:`~quadblf.simulate` (no metric vector: the online metrics are skipped at
+    run time), the CPU batches (one call per run, from threads: the loop releases
+    the GIL) and, compiled for the device, the GPU backend (:mod:`quadblf.sim.gpu`).
+    One copy, not one per use: a controller's loop is about half of its compile
+    (``docs/performance.md``, "Cold start").
+
+    Parameters
+    ----------
+    kernels : Kernels
+        The controller's :class:`~quadblf.control.dispatch.Kernels`
+        (``Controller.kernels()``, or ``Controller.kernels(reference class)`` for a
+        reference from outside the package, whose ``eval`` the copy then calls).
+
+    Returns
+    -------
+    dispatcher
+        ``loop(V, y0, steps, out, work) -> (status, n_rec, t_event, axis, value,
+        clips)``, which integrates one closed-loop run:
+
+        * ``V`` (:class:`Vectors`): plant, controller and reference vectors
+          (``quadblf._layout``) and the wind velocity samples (m/s, paper frame)
+          every ``P[P_WDT]`` s, acting through the drag ``P[P_DRAG]``; unused when
+          ``P[P_WDT] = 0``;
+        * ``y0`` (NXP + C[C_NXC],): the augmented initial state, 16 plant states
+          (12 rigid-body, 4 motor) followed by the controller states;
+        * ``steps`` (:class:`Steps`): step (s), number of steps, controller and
+          record periods (in steps), tilt limit (rad);
+        * ``out`` (:class:`Outputs`): the signal-major record (column ``j``
+          receives the ``j``-th recorded step, every ``rec_every``-th; no columns:
+          nothing recorded), the metric vector of :mod:`quadblf.results.online`
+          (computed at every step, whatever ``rec_every``; size 0: none, as for
+          :func:`~quadblf.simulate`, which measures the record instead), the
+          constraint bounds, the convergence tolerance (m) and the final window of
+          the steady U1 (s);
+        * ``work`` (:class:`Work`): :func:`work_arrays` for ``out`` (the loop
+          allocates nothing, so that it runs without the GIL and without numba's
+          reference counting).
+
+        After each step the controller's state constraints are applied (the
+        discrete part of the adaptive estimates' projection). It returns the
+        ``ST_*`` status; the rows of the record written; the time the run ended
+        (the final time if completed); the index of the offending quantity
+        (augmented-state index, ``EV_CONTROL`` + control channel, tilt axis 0/1,
+        or constrained axis; -1 if none) and its value; and the number of
+        controller-state components the constraints moved.
+    """
     return _copies(
         kernels.tag,
-        ("_stage", "_rk4_step", "_sample", "_run_loop", "run_kernel"),
-        {
-            "controller_eval": kernels.eval,
-            "controller_constrain": kernels.constrain,
-            **reference_override(kernels),
-        },
-    )
-
-
-def run_kernel_for(kernels: Kernels) -> Any:
-    """:func:`run_kernel` compiled for one controller (its law called directly).
-
-    ``kernels``: the controller's :class:`~quadblf.control.dispatch.Kernels`
-    (``Controller.kernels()``, or ``Controller.kernels(reference class)`` for a
-    reference from outside the package, whose ``eval`` the copy then calls). The
-    copy of the loop is made on first use and kept for the process; numba caches
-    its machine code on disk
-    (:mod:`quadblf._compile.specialize`).
-    """
-    return _measuring_copies(kernels)["run_kernel"]
-
-
-def single_loop_for(kernels: Kernels) -> Any:
-    """:func:`_run_loop` compiled for one controller's single runs (:func:`simulate`).
-
-    A copy of its own (tag :func:`~quadblf._compile.specialize.single_run_tag`), whose
-    online metrics are :func:`~quadblf.results.online.measure_nothing`, which does
-    nothing: :func:`simulate` measures the record, and passes no metric
-    vector, so the metrics need not be compiled into it. Batches and the GPU
-    backend, which do measure online, use :func:`run_kernel_for`'s copy.
-    """
-    return _copies(
-        single_run_tag(kernels.tag),
         ("_stage", "_rk4_step", "_sample", "_run_loop"),
         {
             "controller_eval": kernels.eval,
             "controller_constrain": kernels.constrain,
-            "metrics_start": measure_nothing,
-            "metrics_row": measure_nothing,
-            "metrics_finish": measure_nothing,
             **reference_override(kernels),
         },
     )["_run_loop"]
-
-
-def run_loop_for(kernels: Kernels) -> Any:
-    """:func:`_run_loop` compiled for one controller: the allocation-free time loop
-    that :func:`run_kernel_for` wraps (the GPU backend, :mod:`quadblf.sim.gpu`, calls it
-    with work arrays of its own)."""
-    return _measuring_copies(kernels)["_run_loop"]

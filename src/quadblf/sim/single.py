@@ -43,7 +43,7 @@ from ..references import PaperTrajectory, Reference, run_start
 from ..references import check_registered as check_reference
 from ..results.result import SimResult, from_record
 from .bundles import Outputs, Vectors, steps_of
-from .kernel import single_loop_for, work_arrays
+from .kernel import run_loop_for, work_arrays
 from .settings import SimSettings
 
 __all__ = ["simulate", "check_record_size"]
@@ -258,9 +258,9 @@ def simulate(
     n_rec_max = check_record_size(controller, settings, max_record_bytes)
     # signal-major: each recorded signal is one contiguous row, handed out as a view
     rec = np.empty((L.REC_XC + nxc, n_rec_max))
-    # the time loop itself, not run_kernel: one compiled layer (a second of compile per
-    # controller, docs/performance.md) less, for the price of allocating its work here
-    loop = single_loop_for(cls.kernels(type(reference)))
+    # the controller's one compiled loop, which its batches call too (no metric vector:
+    # the online metrics are skipped; from_record measures the record)
+    loop = run_loop_for(cls.kernels(type(reference)))
     work = work_arrays(rec, _NO_METRICS, settings.dt, 0.0)
     tic = time.perf_counter()
     with user_law_errors(cls):

@@ -25,3 +25,48 @@ def test_bench_smoke_writes_report(tmp_path, capsys):
 def test_bench_without_benchmarks_folder_is_a_clear_error(tmp_path, capsys):
     assert main(["bench", "--benchmarks-dir", str(tmp_path)]) == 2
     assert "--benchmarks-dir" in capsys.readouterr().err
+
+
+def _quick():
+    import runpy
+    import sys
+
+    sys.path.insert(0, str(BENCHMARKS))  # quick.py imports suite.py beside it
+    try:
+        return runpy.run_path(str(BENCHMARKS / "quick.py"))
+    finally:
+        sys.path.remove(str(BENCHMARKS))
+
+
+def test_quick_ratios_say_slower_here_above_one():
+    # bench --quick prints here / reference for times and reference / here for rates:
+    # a machine twice as slow reads 2.0 on both (computed by hand, not by quick.py)
+    quick = _quick()
+    machine = {"cpu": "X", "cores": 2, "simd": "avx2", "date": "d", "quadblf": "0"}
+    ref = {
+        "machine": machine,
+        "load_before": [0.1],
+        "load_after": [0.2],
+        "figures": {
+            "warm run": {"wall_s": 0.010},
+            "cold": {"wall_s": 10.0, "cpu_s": 9.0},
+            "batch": {"drone_steps_per_s": 4e6},
+        },
+    }
+    here = {
+        "machine": machine,
+        "load_before": [3.0],
+        "load_after": [3.0],
+        "figures": {
+            "warm run": {"wall_s": 0.020},
+            "cold": {"wall_s": 15.0, "cpu_s": 12.0},
+            "batch": {"drone_steps_per_s": 2e6},
+            "new figure": {"wall_s": 1.0},
+        },
+    }
+    rows = {line.split("  ")[0]: line for line in quick["render"](here, ref).splitlines()}
+    assert rows["warm run"].split()[-1] == "2.00"
+    assert rows["cold"].split()[-1] == "1.50"
+    assert rows["batch"].split()[-1] == "2.00"
+    assert rows["new figure"].split()[-1] == "-"  # no reference: no ratio
+    assert "12.00" in rows["cold"] and "9.00" in rows["cold"]  # CPU seconds beside wall

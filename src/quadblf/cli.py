@@ -179,6 +179,10 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         raise ConfigError(
             "--benchmarks-dir", str(root), "the benchmarks/ folder of a quadblf clone"
         )
+    if args.quick or args.record:  # benchmarks/quick.py: print, beside the reference figures
+        sys.path.insert(0, str(root))
+        quick = runpy.run_path(str(root / "quick.py"))
+        return int(quick["main"](record=args.record, out=args.out))
     argv = ["--out", str(args.out) if args.out else str(root.parent / "docs" / "performance.md")]
     argv += ["--repeats", str(args.repeats), "--sizes", args.sizes]
     argv += ["--rotorpy-repeats", str(args.rotorpy_repeats)]
@@ -727,7 +731,19 @@ def _add_bench_parser(sub: argparse._SubParsersAction[_Parser]) -> None:
         "bench",
         help="run the benchmarks (benchmarks/suite.py): print a table, write docs/performance.md",
     )
-    bench.add_argument("--out", type=Path, default=None, help="default docs/performance.md")
+    bench.add_argument(
+        "--quick",
+        action="store_true",
+        help="a minute: this machine's figures beside the docs' reference figures, as ratios",
+    )
+    bench.add_argument(
+        "--record",
+        action="store_true",
+        help="with --quick: write this machine's figures as the reference (maintainers)",
+    )
+    bench.add_argument(
+        "--out", type=Path, default=None, help="default docs/performance.md (--quick: a JSON file)"
+    )
     bench.add_argument("--repeats", type=int, default=21, help="warm runs per controller (>= 5)")
     bench.add_argument("--sizes", default="1,100,10000", help="batch sizes, comma separated")
     bench.add_argument("--rotorpy-python", default=None, help="a Python that imports rotorpy")

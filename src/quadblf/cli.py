@@ -560,8 +560,9 @@ def _add_simulate_parser(sub: argparse._SubParsersAction[_Parser]) -> None:
         "--timeseries",
         choices=("csv", "parquet", "compact", "none"),
         default="csv",
-        help="how to save the time series: csv (every sample, 9 digits; the default), parquet "
-        "(every sample, float64), compact (at most 3001 float32 samples for plotting, in "
+        help="how to save the time series: csv (every sample, each float64 in the shortest "
+        "text that reads back exactly; the default), parquet (every sample, float64, a third "
+        "of the size), compact (at most 3001 float32 samples for plotting, in "
         "timeseries.parquet; metrics.json from every sample) or none",
     )
     sim.add_argument("--duration", type=float, default=None, help="final time in s (default 30)")

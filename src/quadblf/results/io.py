@@ -16,7 +16,7 @@ import numpy as np
 
 from .._names import REF_NAMES, STATE_NAMES
 from ..errors import ConfigError, escape
-from ..files import write_bytes_atomic, write_json
+from ..files import replace_atomic, write_json
 from .status import Status
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -29,16 +29,17 @@ __all__ = [
     "TIMESERIES_FORMATS",
     "COMPACT_SAMPLES",
     "compact_rows",
-    "csv_bytes",
+    "write_csv",
 ]
 
 
 TIMESERIES_FORMATS = ("csv", "parquet", "compact", "none")
 """Formats of a run's saved time series.
 
-``csv`` (9 significant digits) and ``parquet`` (full float64) keep every
-recorded sample; ``compact`` keeps at most :data:`COMPACT_SAMPLES` of them
-(every k-th and the last), in float32, for plotting: the metrics of such a run
+``csv`` (the default; every float64 in the shortest text that reads back exactly,
+:func:`write_csv`) and ``parquet`` (float64, zstd) keep every recorded sample;
+``compact`` keeps at most :data:`COMPACT_SAMPLES` of them (every k-th and the
+last), in float32, for plotting: the metrics of such a run
 are those of ``metrics.json``, computed from every sample before saving;
 ``none`` keeps the metrics only.
 """
@@ -60,57 +61,171 @@ def compact_rows(n: int, max_samples: int = COMPACT_SAMPLES) -> np.ndarray:
     return np.unique(np.r_[np.arange(0, n, every), n - 1])
 
 
-def _compact_parquet(df: Any) -> tuple[bytes, dict[str, int]]:
-    """The compact series (see :data:`TIMESERIES_FORMATS`) as Parquet bytes, and its layout."""
-    import io
+def _arrow_table(columns: dict[str, np.ndarray]) -> Any:
+    """``columns`` (:meth:`~quadblf.results.result.SimResult.columns`) as a
+    :class:`pyarrow.Table`, column order kept, without importing pandas.
 
+    ``pyarrow.array`` and ``pyarrow.table`` import pandas to check for its types (half a
+    second, a third of a warm ``quadblf simulate``); an array made from the numbers'
+    buffer does not. Booleans (none in a run's columns) go through ``pyarrow.array``.
+    """
     import pyarrow as pa
+
+    arrays = []
+    for v in columns.values():
+        a = np.ascontiguousarray(v)
+        if a.dtype.kind in "fiu" and a.dtype.isnative:
+            arrays.append(
+                pa.Array.from_buffers(pa.from_numpy_dtype(a.dtype), a.size, [None, pa.py_buffer(a)])
+            )
+        else:
+            arrays.append(pa.array(a))
+    return pa.Table.from_arrays(arrays, names=[str(c) for c in columns])
+
+
+def _compact_parquet(columns: dict[str, np.ndarray]) -> tuple[Any, dict[str, int]]:
+    """The compact series (see :data:`TIMESERIES_FORMATS`) as Parquet (a
+    :class:`pyarrow.Buffer`), and its layout."""
     import pyarrow.parquet as pq
 
-    n = len(df)
+    n = len(columns["t"])
     rows = compact_rows(n)
     every = int(rows[1] - rows[0]) if rows.size > 1 else 1
-    part = df.iloc[rows]
-    floats = [c for c in part.columns if c != "t" and part[c].dtype == "float64"]
-    part = part.astype(dict.fromkeys(floats, "float32"))
-    buf = io.BytesIO()
+    part = {
+        name: v[rows].astype(np.float32) if name != "t" and v.dtype == np.float64 else v[rows]
+        for name, v in columns.items()
+    }
+    sink = _pa_sink()
     # byte-stream-split separates the floats' bytes so zstd finds the slowly varying exponents
     pq.write_table(
-        pa.Table.from_pandas(part, preserve_index=False),
-        buf,
+        _arrow_table(part),
+        sink,
         compression="zstd",
         compression_level=9,
         use_byte_stream_split=True,
         use_dictionary=False,
     )
-    return buf.getvalue(), {"every": every, "samples": int(rows.size), "full_samples": n}
+    return sink.getvalue(), {
+        "every": every,
+        "samples": int(rows.size),
+        "full_samples": n,
+    }
 
 
-def csv_bytes(df: Any) -> bytes:
-    """``df.to_csv(index=False, float_format="%.9g")``, byte for byte, about three
-    times faster.
+def _pa_sink() -> Any:
+    import pyarrow as pa
 
-    pandas formats every value in its own call; a run's 30 001 rows x 63
-    columns took 1.6 s, most of a warm ``quadblf simulate``. Here each row is
-    one ``%``-format of the row's values. Frames this fast path does not cover
-    (NaN, which pandas writes as an empty field, or columns other than float,
-    integer and boolean) go through pandas.
+    return pa.BufferOutputStream()
+
+
+def _parquet(columns: dict[str, np.ndarray]) -> tuple[Any, dict[str, int]]:
+    """Every sample in float64, zstd-compressed Parquet (a :class:`pyarrow.Buffer`), and
+    its layout (none)."""
+    import pyarrow.parquet as pq
+
+    sink = _pa_sink()
+    pq.write_table(_arrow_table(columns), sink, compression="zstd")
+    return sink.getvalue(), {}
+
+
+class _HashingWriter:
+    """A binary file that hashes what it passes on (pyarrow streams the CSV through it)."""
+
+    closed = False
+
+    def __init__(self, fh: Any, digest: Any) -> None:
+        self.fh, self.digest = fh, digest
+
+    def write(self, data: Any) -> int:
+        self.digest.update(data)
+        return int(self.fh.write(data))
+
+    def flush(self) -> None:
+        self.fh.flush()
+
+    def close(self) -> None:  # the file is the caller's: flushed, synced and renamed there
+        self.flush()
+
+
+def write_csv(columns: dict[str, np.ndarray], fh: Any) -> None:
+    """Write ``columns`` as CSV text (UTF-8) to the binary file ``fh``: a header row of
+    the names, then one row per sample.
+
+    Floats are written by Arrow's CSV writer in the shortest form that reads back
+    as the same float64 (``0.1``, ``-0``, ``1e-7``, ``nan``, ``inf``), so a reader
+    that rounds correctly (``pyarrow.csv.read_csv``, Python's ``float``, pandas >= 3's
+    ``read_csv``) gets every value back bit for bit. A run's 30 001 rows x 63 columns
+    take about 0.15 s here, where pandas' ``to_csv`` (9 digits) took 1.6 s and its
+    import another 0.5 s. The header is written as :mod:`csv` (and pandas) write it:
+    unquoted unless a name needs it; booleans as ``True``/``False``, integers in
+    decimal; each line ends in ``\\n``.
+
+    Parameters
+    ----------
+    columns : dict of str to numpy.ndarray
+        Equal-length 1-D arrays of float, integer or boolean values, in column order.
+    fh : binary file
+        Written in order, in up to :data:`_CSV_PIECES` pieces formatted in parallel (the
+        text is never held whole).
+
+    Raises
+    ------
+    TypeError
+        For a column of another kind (text, objects) or shape.
     """
-    import numpy as np
+    import csv
+    import io
 
-    kinds = [df[c].dtype.kind for c in df.columns]
-    names = [str(c) for c in df.columns]
-    plain = all(k in "fib" for k in kinds) and all(
-        n.isidentifier() and n.isascii()
-        for n in names  # no quoting needed in the header
-    )
-    floats = [df[c].to_numpy() for c, k in zip(df.columns, kinds, strict=True) if k == "f"]
-    if not plain or any(np.isnan(a).any() for a in floats):
-        return str(df.to_csv(index=False, float_format="%.9g")).encode("utf-8")
-    fmt = ",".join({"f": "%.9g", "i": "%d", "b": "%s"}[k] for k in kinds)
-    columns = [df[c].to_numpy().tolist() for c in df.columns]
-    lines = [",".join(names), *(fmt % row for row in zip(*columns, strict=True))]
-    return ("\n".join(lines) + "\n").encode("utf-8")
+    import pyarrow.csv as pc
+
+    head = io.StringIO()
+    csv.writer(head, lineterminator="\n").writerow([str(c) for c in columns])
+    body: dict[str, np.ndarray] = {}
+    for name, v in columns.items():
+        a = np.asarray(v)
+        if a.ndim != 1 or a.dtype.kind not in "fiub":
+            raise TypeError(f"column {name!r}: 1-D float, integer or boolean values, not {a.dtype}")
+        # Arrow writes booleans as true/false; pandas (and Python) as True/False
+        body[name] = np.where(a, "True", "False") if a.dtype.kind == "b" else a
+    fh.write(head.getvalue().encode("utf-8"))
+    table = _arrow_table(body)
+    n = table.num_rows  # numbers and True/False: no field needs quotes
+    options = pc.WriteOptions(include_header=False, quoting_style="none")
+    pieces = max(1, min(_CSV_PIECES, n // _CSV_PIECE_ROWS))
+
+    def piece(i: int) -> Any:  # Arrow formats without the GIL: pieces in parallel
+        sink = _pa_sink()
+        lo, hi = n * i // pieces, n * (i + 1) // pieces
+        pc.write_csv(table.slice(lo, hi - lo), sink, options)
+        return sink.getvalue()
+
+    threads = min(pieces, _cores())
+    if threads < 2:
+        if n:
+            pc.write_csv(table, fh, options)
+        return
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(threads) as pool:
+        for text in pool.map(piece, range(pieces)):  # in order; a few pieces held at once
+            fh.write(text)
+
+
+_CSV_PIECES = 8
+"""Pieces a long CSV is formatted in, by as many threads as there are cores (at most
+:data:`_CSV_PIECES`): on 2 cores a 30-s run's text takes about half the wall time."""
+_CSV_PIECE_ROWS = 4096
+"""Fewer rows a piece are formatted in one go (a thread would cost more than it saves)."""
+
+
+def _cores() -> int:
+    """Cores this process may use."""
+    import os
+
+    try:
+        return len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):  # not on Linux
+        return os.cpu_count() or 1
 
 
 def save_result(
@@ -139,23 +254,27 @@ def save_result(
     layout: dict[str, int] = {}
     suffix = "parquet" if timeseries == "compact" else timeseries
     if timeseries != "none":
-        df = result.to_dataframe()
-        if timeseries == "csv":
-            data_bytes = csv_bytes(df)
-        elif timeseries == "parquet":
-            data_bytes = df.to_parquet(index=False, compression="zstd")
-        else:
-            data_bytes, layout = _compact_parquet(df)
+        columns = result.columns()  # to_dataframe()'s columns, without pandas
         name = f"timeseries.{suffix}"
-        files[name] = {"sha256": hashlib.sha256(data_bytes).hexdigest(), **layout}
-        write_bytes_atomic(directory / name, data_bytes)
+        digest = hashlib.sha256()
+        if timeseries == "csv":  # streamed into the file, hashed on the way
+            replace_atomic(
+                directory / name, lambda fh: write_csv(columns, _HashingWriter(fh, digest))
+            )
+        else:
+            data, layout = (
+                _parquet(columns) if timeseries == "parquet" else _compact_parquet(columns)
+            )
+            digest.update(data)
+            replace_atomic(directory / name, lambda fh: fh.write(data))
+        files[name] = {"sha256": digest.hexdigest(), **layout}
     for fmt in ("csv", "parquet"):
         if fmt != suffix:
             (directory / f"timeseries.{fmt}").unlink(missing_ok=True)
-    data = dict(metrics if metrics is not None else summary(result))
-    data.setdefault("settings", result.settings)
-    data["files"] = files
-    write_json(directory / "metrics.json", data)
+    meta = dict(metrics if metrics is not None else summary(result))
+    meta.setdefault("settings", result.settings)
+    meta["files"] = files
+    write_json(directory / "metrics.json", meta)
     return directory
 
 
@@ -186,7 +305,7 @@ def read_result_fields(directory: Path) -> dict[str, Any]:
     See :func:`quadblf.results.result.load_result`, which builds the result from them.
     """
 
-    import pandas as pd
+    import pyarrow as pa
 
     from ..control import CONTROLLERS
 
@@ -199,19 +318,25 @@ def read_result_fields(directory: Path) -> dict[str, Any]:
         if not isinstance(meta, dict):
             raise ValueError("metrics.json is not a JSON object")
         check_result_files(d, meta)  # the two files were written together
-        df = pd.read_parquet(series) if series.suffix == ".parquet" else pd.read_csv(series)
-    except (OSError, ValueError, RecursionError) as exc:
+        table = _read_series(series)
+    except (OSError, ValueError, RecursionError, pa.ArrowException) as exc:
         detail = escape(str(exc).splitlines()[0] if str(exc) else type(exc).__name__)
         raise ConfigError(
             "results",
             str(d),
             f"a run folder with timeseries.csv (or .parquet) and metrics.json ({detail})",
         ) from None
-    n = len(df)
+    n = table.num_rows
+    first = {name: i for i, name in reversed(list(enumerate(table.column_names)))}
 
     def col(name: str, default: float | None = None) -> np.ndarray:
-        if name in df.columns:
-            return df[name].to_numpy(dtype=float)
+        if name in first:
+            try:
+                return np.asarray(
+                    table.column(first[name]).to_numpy(zero_copy_only=False), dtype=float
+                )
+            except (ValueError, TypeError):
+                raise ConfigError(str(series), name, "a column of numbers") from None
         if default is None:
             raise ConfigError(str(series), name, "a time series with this column")
         return np.full(n, default)
@@ -226,7 +351,7 @@ def read_result_fields(directory: Path) -> dict[str, Any]:
     name = settings.get("controller", {}).get("controller", "backstepping")
     ctrl_cls = CONTROLLERS.get(name)
     diag_names = ctrl_cls().diagnostic_names() if ctrl_cls else ()
-    diagnostics = {k: col(k) for k in diag_names if k in df.columns}
+    diagnostics = {k: col(k) for k in diag_names if k in first}
     state_names = ctrl_cls().state_names() if ctrl_cls else ()
     xc = np.stack([col(s) for s in state_names], axis=1) if state_names else np.zeros((n, 0))
     return dict(
@@ -249,6 +374,26 @@ def read_result_fields(directory: Path) -> dict[str, Any]:
         projection_clips=int(meta.get("projection_clips", 0)),
         compact_every=_compact_every(meta, series.name),
     )
+
+
+def _read_series(path: Path) -> Any:
+    """A saved time series as a :class:`pyarrow.Table`: Parquet as stored; CSV with every
+    column read as float64 by Arrow's parser, which rounds correctly, so the values
+    :func:`write_csv` wrote come back bit for bit (before pandas 3, pandas' default
+    parser could be an ulp off), whatever Arrow would infer from the text (integers
+    for whole numbers, nulls for NaN; empty fields, pandas' NaN, are NaN too)."""
+    import csv
+
+    import pyarrow as pa
+    import pyarrow.csv as pc
+    import pyarrow.parquet as pq
+
+    if path.suffix == ".parquet":
+        return pq.read_table(path)
+    with open(path, encoding="utf-8", newline="") as fh:
+        names = next(csv.reader(fh), [])
+    convert = pc.ConvertOptions(column_types=dict.fromkeys(names, pa.float64()))
+    return pc.read_csv(path, convert_options=convert)
 
 
 def _compact_every(meta: dict[str, Any], name: str) -> int | None:

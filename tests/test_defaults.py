@@ -237,7 +237,8 @@ def test_parquet_timeseries_round_trips_exactly(tmp_path):
 
 @pytest.mark.slow
 def test_a_cold_compile_is_announced_and_ticks(tmp_path):
-    """With an empty numba cache the CLI says it compiles, ticks every 4 s, then not again."""
+    """With an empty numba cache the CLI says it compiles, ticks every 4 s, then not again;
+    a later cold compile is estimated from the first one's time."""
     import os
     import re
     import subprocess
@@ -254,3 +255,12 @@ def test_a_cold_compile_is_announced_and_ticks(tmp_path):
     assert ticks >= int(took // 4.0) - 1  # no stretch much over 4 s without a line
     second = subprocess.run(argv, env=env, capture_output=True, text=True, timeout=600)
     assert second.returncode == 0 and "compiling" not in second.stderr
+    # the first notice had no number to give; the next cold compile's is the one measured
+    assert "no estimate yet: the first compile of its kind here" in first.stderr
+    for f in [*(tmp_path / "cache").rglob("*.nbi"), *(tmp_path / "cache").rglob("*.nbc")]:
+        f.unlink()
+    third = subprocess.run(argv, env=env, capture_output=True, text=True, timeout=600)
+    assert third.returncode == 0, third.stderr
+    said = re.search(r"about ([0-9]+) s: the last compile here took ([0-9.]+) s", third.stderr)
+    assert said is not None, third.stderr
+    assert float(said.group(2)) == took and abs(int(said.group(1)) - took) <= 0.51

@@ -1,27 +1,173 @@
-"""Saying what happens while numba compiles a controller's simulator (no silent minutes)."""
+"""Saying what happens while numba compiles a controller's simulator (no silent minutes),
+and how long it will take: as long as it took here the last time.
+
+Every announced compile's wall time (and CPU seconds) is recorded, per kernel and
+number of controllers, in a small JSON file beside numba's cache of the simulator
+kernels (:func:`record_file`); the next notice's estimate is that record, not a
+constant measured elsewhere. Before the first compile on a machine there is none,
+and the notice says so. An unreadable or damaged record is ignored (and replaced at
+the next compile).
+"""
 
 from __future__ import annotations
 
+import json
+import os
 import sys
 import threading
 import time
 from collections.abc import Iterable, Iterator
 from contextlib import contextmanager
+from pathlib import Path
 from typing import Any, TextIO
 
 from ..control.base import Controller
 from .specialize import is_cached, single_run_tag
 
-__all__ = ["compiling", "uncached"]
+__all__ = ["compiling", "uncached", "record_file", "last_compile", "estimate_text"]
 
-COMPILE_SECONDS = {"_run_loop": (5, 5), "_batch_kernel": (10, 10)}
-"""About how long the kernels every controller shares take to compile, and then
-each controller's simulator (``_run_loop``, the time loop :func:`~quadblf.simulate`
-runs), or its batch simulator with the single-run one, on one core of this
-project's 2-core machine (``docs/performance.md``, "Cold start"); a single
-run's start check has compiled a part of them before the notice. Workers
-compiling at once share both (:func:`quadblf._compile.warmup.warm`), and take about a
-second to start."""
+RECORD_NAME = "quadblf-compile-times.json"
+"""The record's file name in the cache folder (:func:`record_file`); numba's cache
+refresh (:func:`quadblf._compile.jit.refresh_kernel_cache`) deletes only ``*.nbi`` and
+``*.nbc``, so the record outlives a source change, whose compile it then estimates."""
+
+
+def record_file() -> Path | None:
+    """The file of the compile times measured on this machine, or None where there is
+    no writable cache folder (then nothing is recorded or estimated).
+
+    It lies in the folder where numba caches the simulator kernels of ``quadblf/sim``
+    (:func:`quadblf._compile.jit.kernel_cache_dirs`): under ``NUMBA_CACHE_DIR`` if set,
+    else the first writable of ``quadblf/sim/__pycache__`` and the user-wide cache, so
+    it belongs to this install and this machine, as the cached kernels do.
+    """
+    import numba
+
+    from . import jit
+
+    sim = Path(os.path.abspath(jit.__file__)).parent.parent / "sim"
+    dirs = jit.kernel_cache_dirs(sim)
+    user_dir = getattr(numba.config, "CACHE_DIR", "")
+    if user_dir:
+        dirs = [d for d in dirs if Path(user_dir) in d.parents]
+    for d in dirs:
+        if d.is_dir() and os.access(d, os.W_OK):
+            return d / RECORD_NAME
+    return None
+
+
+def _read_record(path: Path | None) -> dict[str, dict[str, dict[str, Any]]]:
+    """``{kernel: {controllers: entry}}`` from ``path``; {} for a missing, unreadable or
+    damaged file, and entries without a positive finite ``wall_s`` are dropped."""
+    if path is None:
+        return {}
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+        compiles = data["compiles"]
+        out: dict[str, dict[str, dict[str, Any]]] = {}
+        for kernel, by_n in dict(compiles).items():
+            for n, entry in dict(by_n).items():
+                wall, n_int = float(entry["wall_s"]), int(n)
+                if 0 < wall < float("inf") and n_int >= 1:
+                    out.setdefault(str(kernel), {})[str(n_int)] = dict(entry)
+        return out
+    except (OSError, ValueError, TypeError, KeyError, AttributeError, RecursionError):
+        return {}
+
+
+def last_compile(kernel: str, n: int, path: Path | None = None) -> dict[str, Any] | None:
+    """The last recorded compile of ``kernel`` for ``n`` controllers, else the one for the
+    nearest number recorded (fewer on a tie), else None.
+
+    Parameters
+    ----------
+    kernel : str
+        ``"_run_loop"`` (single runs) or ``"_batch_kernel"`` (batches).
+    n : int
+        Controllers compiled.
+    path : Path, optional
+        The record; default :func:`record_file`.
+
+    Returns
+    -------
+    dict or None
+        ``controllers`` (int), ``wall_s``, ``cpu_s`` (this process and its ended
+        workers), ``workers``, ``names``, ``load`` (1-min load average before it) and
+        ``when`` (Unix time).
+    """
+    by_n = _read_record(record_file() if path is None else path).get(kernel, {})
+    if not by_n:
+        return None
+    k = min((int(m) for m in by_n), key=lambda m: (abs(m - n), m))
+    return {**by_n[str(k)], "controllers": k}
+
+
+def estimate_text(kernel: str, n: int, workers: int = 1, path: Path | None = None) -> str:
+    """What the compile notice says of the time ``n`` controllers' ``kernel`` copies take
+    on ``workers`` processes, from :func:`last_compile`.
+
+    The recorded time itself for the same number and workers; otherwise scaled by the
+    controllers per worker (``wall * (n / w) / (n0 / w0)``, the controllers compiling one
+    after another in each worker). With no record: no number.
+    """
+    rec = last_compile(kernel, n, path)
+    if rec is None:
+        return "no estimate yet: the first compile of its kind here"
+    n0, w0, wall = int(rec["controllers"]), max(1, int(rec.get("workers", 1))), rec["wall_s"]
+    w = max(1, min(workers, n))
+    took = f"took {wall:.1f} s"
+    if (n0, w0) == (n, w):
+        return f"about {wall:.0f} s: the last compile here {took}"
+    estimate = wall * (n / w) / (n0 / min(w0, n0))
+    of = f"{n0} controller{'s' if n0 > 1 else ''}" + (f" on {w0} processes" if w0 > 1 else "")
+    return f"about {estimate:.0f} s: the last compile here, of {of}, {took}"
+
+
+def _record_compile(
+    path: Path | None,
+    kernel: str,
+    names: list[str],
+    workers: int,
+    wall: float,
+    cpu: float,
+    load: float,
+) -> None:
+    """Add one compile to the record (atomically); a failure to write it is ignored."""
+    if path is None:
+        return
+    from ..files import write_json
+
+    compiles = _read_record(path)
+    compiles.setdefault(kernel, {})[str(len(names))] = {
+        "wall_s": round(wall, 6),
+        "cpu_s": round(cpu, 3),
+        "workers": workers,
+        "names": names,
+        "load": round(load, 2),
+        "when": round(time.time()),
+    }
+    try:
+        write_json(path, {"version": 1, "compiles": compiles})
+    except OSError:  # a full disk or a folder gone read-only: only the next estimate is lost
+        pass
+
+
+def _cpu_seconds() -> float:
+    """CPU seconds of this process and of its child processes that have ended."""
+    import resource
+
+    me, kids = (
+        resource.getrusage(resource.RUSAGE_SELF),
+        resource.getrusage(resource.RUSAGE_CHILDREN),
+    )
+    return me.ru_utime + me.ru_stime + kids.ru_utime + kids.ru_stime
+
+
+def _load() -> float:
+    try:
+        return os.getloadavg()[0]
+    except OSError:  # pragma: no cover - not on this platform
+        return float("nan")
 
 
 def uncached(
@@ -57,22 +203,22 @@ def compiling(
     :func:`uncached`).
     """
     out = sys.stderr if stream is None else stream
-    names = uncached(controllers, kernel, reference)
+    classes = list(controllers)
+    names = uncached(classes, kernel, reference)
     if not names:
         yield
         return
     n = len(names)
     w = max(1, min(workers, n))
-    shared, each = COMPILE_SECONDS.get(kernel, (8, 8))
-    estimate = round((shared + each * n) / w + (1 if w > 1 else 0))
+    path = record_file()
     print(
         f"compiling the {what} of {', '.join(names)} (once per install and controller "
-        f"version; about {estimate} s on 2 cores) ...",
+        f"version; {estimate_text(kernel, n, w, path)}) ...",
         file=out,
         flush=True,
     )
     done = threading.Event()
-    tic = time.perf_counter()
+    load, cpu0, tic = _load(), _cpu_seconds(), time.perf_counter()
 
     def tick() -> None:
         while not done.wait(every):
@@ -80,9 +226,16 @@ def compiling(
 
     thread = threading.Thread(target=tick, daemon=True)
     thread.start()
+    finished = False
     try:
         yield
+        finished = True
     finally:
         done.set()
         thread.join()
-        print(f"compiled in {time.perf_counter() - tic:.1f} s", file=out, flush=True)
+        wall = time.perf_counter() - tic
+        print(f"compiled in {wall:.1f} s", file=out, flush=True)
+        # an interrupted or failed compile says nothing of the next one, nor a block that
+        # left the kernels uncached (no cache to write to; a stand-in for the simulator)
+        if finished and not uncached(classes, kernel, reference):
+            _record_compile(path, kernel, names, w, wall, _cpu_seconds() - cpu0, load)

@@ -1,5 +1,6 @@
 """The CLI's time estimates come from what was measured here: the compile notice from
-the last recorded compile (quadblf._compile.progress)."""
+the last recorded compile (quadblf._compile.progress), a sweep's and a tune's ETA from
+the runs and generations flown so far."""
 
 from __future__ import annotations
 
@@ -9,6 +10,7 @@ import re
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from quadblf._compile import progress
@@ -171,3 +173,50 @@ def test_the_record_lies_beside_numba_s_cache_of_the_simulators(tmp_path, monkey
 def test_no_constant_estimate_is_left():
     source = Path(progress.__file__).read_text()
     assert "COMPILE_SECONDS" not in source and "on 2 cores" not in source
+
+
+# -- a sweep's and a tune's ETA ------------------------------------------------------
+
+
+def test_a_sweep_s_rate_and_eta_count_only_the_runs_flown_now():
+    from quadblf.sweep.run import _progress_line
+
+    t0 = time.perf_counter() - 10.0
+    line = _progress_line(60, 100, t0, resumed=50)  # 10 flown in 10 s, 40 to go
+    rate = float(re.search(r"([0-9.]+) runs/s", line).group(1))
+    eta = float(re.search(r"eta +([0-9.]+) s", line).group(1))
+    assert rate == pytest.approx(1.0, rel=0.05) and eta == pytest.approx(40.0, rel=0.05)
+    assert "60/100 runs" in line
+
+
+def test_a_tune_s_eta_follows_the_generations_measured():
+    from types import SimpleNamespace
+
+    from quadblf.tune import parse_tune
+    from quadblf.tune.run import _Generations
+
+    from .test_tune import small
+
+    spec = parse_tune(small())  # 3 generations of 5
+    search = spec.searches[0]
+
+    class Slow:  # an evaluator taking 0.25 s a generation
+        def evaluate(self, search, gains):
+            time.sleep(0.25)
+            k = len(gains)
+            z = np.zeros(k)
+            return SimpleNamespace(
+                n_infeasible=z, score=z + 1, value=z + 1, tracking=z, effort=z, saturation=z
+            )
+
+    lines: list[str] = []
+    gens = _Generations(spec, search, Slow(), None, None, lines.append, None)
+    x = np.full((spec.population, search.dim), 0.5)
+    gens(x)
+    gens(x)
+    assert len(lines) == 2 and "generation 1/3" in lines[0]
+    for line, left in zip(lines, (2, 1), strict=True):
+        per = float(re.search(r"([0-9.e+-]+) s a generation", line).group(1))
+        eta = float(re.search(r"at most ([0-9]+) s to go", line).group(1))
+        assert per >= 0.25
+        assert eta == pytest.approx(left * per, abs=0.05 * left + 0.5)

@@ -229,10 +229,12 @@ def _plan(todo: list[int], chunk_size: int) -> list[list[int]]:
     return chunks
 
 
-def _progress_line(done: int, total: int, t0: float) -> str:
+def _progress_line(done: int, total: int, t0: float, resumed: int = 0) -> str:
+    """The progress bar, with the rate and ETA measured on the runs flown since ``t0``
+    (not the ``resumed`` ones, read from an earlier sweep's chunks)."""
     frac = done / total if total else 1.0
     bar = "#" * int(30 * frac)
-    rate = done / max(time.perf_counter() - t0, 1e-9)
+    rate = (done - resumed) / max(time.perf_counter() - t0, 1e-9)
     eta = (total - done) / rate if rate > 0 else float("inf")
     return (
         f"\r[{bar:<30}] {done}/{total} runs ({100 * frac:5.1f} %), "
@@ -314,7 +316,8 @@ def run_sweep(
         n_done += len(indices)
         written += 1
         if progress:
-            print(_progress_line(n_done, spec.runs, t0), end="", file=sys.stderr, flush=True)
+            line = _progress_line(n_done, spec.runs, t0, resumed=len(done))
+            print(line, end="", file=sys.stderr, flush=True)
         if on_chunk is not None:
             on_chunk(written)
         if stop_after is not None and written >= stop_after:

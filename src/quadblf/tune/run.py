@@ -344,11 +344,17 @@ class _Generations:
         tag = "feasible" if best < 1.0 else f"{int(best)} infeasible runs"
         k = int(np.argmin(df["value"].to_numpy()))
         score = float(df["score"].iloc[k])
+        elapsed = time.perf_counter() - self.t0
+        # measured: the generations evaluated here so far (replayed ones cost nothing);
+        # "at most": the optimiser may stop before its budget
+        per_generation = elapsed / (self.new + 1)
+        eta = max(0, n_gen - self.gen) * per_generation
         return (
             f"{self.search.name}: generation {self.gen}/{n_gen}, "
             f"{self.gen * self.spec.population} evaluations; best so far {best:.6f} ({tag}), "
             f"this generation's best score {score:.5g}; "
-            f"{time.perf_counter() - self.t0:.1f} s"
+            f"{elapsed:.1f} s, {per_generation:.2g} s a generation, at most {eta:.0f} s to go"
+            + (f" for {self.search.name}" if len(self.spec.searches) > 1 else "")
         )
 
 

@@ -169,7 +169,8 @@ def caching_available(probe: Any = _cache_probe) -> bool:
     except (RuntimeError, OSError) as exc:
         warnings.warn(
             f"quadblf: numba cannot cache compiled kernels ({exc}); compiling them in every "
-            "process instead (about 15 s each): set NUMBA_CACHE_DIR to a writable folder",
+            "process instead (each command compiles its simulators again): set "
+            "NUMBA_CACHE_DIR to a writable folder",
             RuntimeWarning,
             stacklevel=2,
         )

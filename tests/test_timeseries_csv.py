@@ -106,17 +106,6 @@ def test_every_column_is_read_as_float64(tmp_path):
     )
 
 
-def test_pieces_in_parallel_write_the_text_of_one_piece(monkeypatch):
-    rng = np.random.default_rng(7)
-    cols = {f"c{i}": rng.standard_normal(20_003) * 10.0 ** rng.integers(-9, 9) for i in range(5)}
-    cols["flag"] = (cols["c0"] > 0).astype(np.int64)
-    monkeypatch.setattr(rio, "_cores", lambda: 2)
-    parallel = _text(cols)
-    monkeypatch.setattr(rio, "_CSV_PIECES", 1)
-    assert _text(cols) == parallel
-    assert parallel.count(b"\n") == 20_004
-
-
 @pytest.fixture(scope="module")
 def run():
     from quadblf import SimSettings, simulate

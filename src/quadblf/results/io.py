@@ -155,8 +155,8 @@ def write_csv(columns: dict[str, np.ndarray], fh: Any) -> None:
     as the same float64 (``0.1``, ``-0``, ``1e-7``, ``nan``, ``inf``), so a reader
     that rounds correctly (``pyarrow.csv.read_csv``, Python's ``float``, pandas >= 3's
     ``read_csv``) gets every value back bit for bit. A run's 30 001 rows x 63 columns
-    take about 0.15 s here, where pandas' ``to_csv`` (9 digits) took 1.6 s and its
-    import another 0.5 s. The header is written as :mod:`csv` (and pandas) write it:
+    take 0.15-0.25 CPU-s on the 2-core machine of ``docs/performance.md``, where
+    pandas' ``to_csv`` (9 digits) took 0.8-1.6 s and its import another 0.5 s. The header is written as :mod:`csv` (and pandas) write it:
     unquoted unless a name needs it; booleans as ``True``/``False``, integers in
     decimal; each line ends in ``\\n``.
 
@@ -165,8 +165,9 @@ def write_csv(columns: dict[str, np.ndarray], fh: Any) -> None:
     columns : dict of str to numpy.ndarray
         Equal-length 1-D arrays of float, integer or boolean values, in column order.
     fh : binary file
-        Written in order, in up to :data:`_CSV_PIECES` pieces formatted in parallel (the
-        text is never held whole).
+        Written in pieces of 1024 rows (the text is never held whole). Formatting
+        pieces in two threads saved no wall time on the 2-core machine under load and
+        cost CPU (``docs/performance.md``, "Default outputs").
 
     Raises
     ------
@@ -188,44 +189,9 @@ def write_csv(columns: dict[str, np.ndarray], fh: Any) -> None:
         # Arrow writes booleans as true/false; pandas (and Python) as True/False
         body[name] = np.where(a, "True", "False") if a.dtype.kind == "b" else a
     fh.write(head.getvalue().encode("utf-8"))
-    table = _arrow_table(body)
-    n = table.num_rows  # numbers and True/False: no field needs quotes
-    options = pc.WriteOptions(include_header=False, quoting_style="none")
-    pieces = max(1, min(_CSV_PIECES, n // _CSV_PIECE_ROWS))
-
-    def piece(i: int) -> Any:  # Arrow formats without the GIL: pieces in parallel
-        sink = _pa_sink()
-        lo, hi = n * i // pieces, n * (i + 1) // pieces
-        pc.write_csv(table.slice(lo, hi - lo), sink, options)
-        return sink.getvalue()
-
-    threads = min(pieces, _cores())
-    if threads < 2:
-        if n:
-            pc.write_csv(table, fh, options)
-        return
-    from concurrent.futures import ThreadPoolExecutor
-
-    with ThreadPoolExecutor(threads) as pool:
-        for text in pool.map(piece, range(pieces)):  # in order; a few pieces held at once
-            fh.write(text)
-
-
-_CSV_PIECES = 8
-"""Pieces a long CSV is formatted in, by as many threads as there are cores (at most
-:data:`_CSV_PIECES`): on 2 cores a 30-s run's text takes about half the wall time."""
-_CSV_PIECE_ROWS = 4096
-"""Fewer rows a piece are formatted in one go (a thread would cost more than it saves)."""
-
-
-def _cores() -> int:
-    """Cores this process may use."""
-    import os
-
-    try:
-        return len(os.sched_getaffinity(0))
-    except (AttributeError, OSError):  # not on Linux
-        return os.cpu_count() or 1
+    if body and len(next(iter(body.values()))):  # numbers and True/False: no quotes needed
+        options = pc.WriteOptions(include_header=False, quoting_style="none")
+        pc.write_csv(_arrow_table(body), fh, options)
 
 
 def save_result(

@@ -33,13 +33,18 @@ refresh (:func:`quadblf._compile.jit.refresh_kernel_cache`) deletes only ``*.nbi
 
 
 def record_file() -> Path | None:
-    """The file of the compile times measured on this machine, or None where there is
-    no writable cache folder (then nothing is recorded or estimated).
+    """The file of the compile times measured on this machine.
 
     It lies in the folder where numba caches the simulator kernels of ``quadblf/sim``
     (:func:`quadblf._compile.jit.kernel_cache_dirs`): under ``NUMBA_CACHE_DIR`` if set,
     else the first writable of ``quadblf/sim/__pycache__`` and the user-wide cache, so
     it belongs to this install and this machine, as the cached kernels do.
+
+    Returns
+    -------
+    Path or None
+        :data:`RECORD_NAME` in that folder (the file may not exist yet); None where
+        no such folder exists or can be written (nothing is recorded or estimated).
     """
     import numba
 
@@ -109,6 +114,24 @@ def estimate_text(kernel: str, n: int, workers: int = 1, path: Path | None = Non
     The recorded time itself for the same number and workers; otherwise scaled by the
     controllers per worker (``wall * (n / w) / (n0 / w0)``, the controllers compiling one
     after another in each worker). With no record: no number.
+
+    Parameters
+    ----------
+    kernel : str
+        ``"_run_loop"`` or ``"_batch_kernel"``.
+    n : int
+        Controllers to compile.
+    workers : int
+        Processes compiling them at once (at most ``n`` count).
+    path : Path, optional
+        The record; default :func:`record_file`.
+
+    Returns
+    -------
+    str
+        ``"about 13 s: the last compile here took 12.6 s"``, or with another count
+        ``"about 38 s: the last compile here, of 1 controller, took 12.6 s"``, or
+        ``"no estimate yet: the first compile of its kind here"``.
     """
     rec = last_compile(kernel, n, path)
     if rec is None:

@@ -156,9 +156,10 @@ def write_csv(columns: dict[str, np.ndarray], fh: Any) -> None:
     that rounds correctly (``pyarrow.csv.read_csv``, Python's ``float``, pandas >= 3's
     ``read_csv``) gets every value back bit for bit. A run's 30 001 rows x 63 columns
     take 0.15-0.25 CPU-s on the 2-core machine of ``docs/performance.md``, where
-    pandas' ``to_csv`` (9 digits) took 0.8-1.6 s and its import another 0.5 s. The header is written as :mod:`csv` (and pandas) write it:
-    unquoted unless a name needs it; booleans as ``True``/``False``, integers in
-    decimal; each line ends in ``\\n``.
+    pandas' ``to_csv`` (9 digits) took 0.8-1.6 s and its import another 0.5 s. The
+    header is written as :mod:`csv` (and pandas) write it: unquoted unless a name
+    needs it; booleans as ``True``/``False``, integers in decimal; each line ends in
+    ``\\n``.
 
     Parameters
     ----------

@@ -175,6 +175,16 @@ def test_no_constant_estimate_is_left():
     assert "COMPILE_SECONDS" not in source and "on 2 cores" not in source
 
 
+def test_a_machine_without_a_load_average_still_records(record, monkeypatch):
+    def no_load():
+        raise OSError("no load average here")
+
+    monkeypatch.setattr(progress.os, "getloadavg", no_load)
+    _notice([BLF], seconds=0.05)
+    entry = json.loads(record.read_text())["compiles"]["_run_loop"]["1"]
+    assert entry["load"] is None and entry["wall_s"] >= 0.05
+
+
 # -- a sweep's and a tune's ETA ------------------------------------------------------
 
 

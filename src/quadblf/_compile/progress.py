@@ -171,14 +171,17 @@ def _record_compile(
     }
     try:
         write_json(path, {"version": 1, "compiles": compiles})
-    except OSError:  # a full disk or a folder gone read-only: only the next estimate is lost
-        pass
+    except (OSError, ValueError):  # a full disk, a folder gone read-only: only the next
+        pass  # estimate is lost
 
 
 def _cpu_seconds() -> float:
-    """CPU seconds of this process and of its child processes that have ended."""
-    import resource
-
+    """CPU seconds of this process and of its child processes that have ended (this
+    process's only where there is no ``resource`` module: Windows)."""
+    try:
+        import resource
+    except ImportError:  # pragma: no cover - not on Unix
+        return time.process_time()
     me, kids = (
         resource.getrusage(resource.RUSAGE_SELF),
         resource.getrusage(resource.RUSAGE_CHILDREN),
@@ -187,9 +190,10 @@ def _cpu_seconds() -> float:
 
 
 def _load() -> float:
+    """The 1-minute load average (NaN, recorded as null, where the system has none)."""
     try:
         return os.getloadavg()[0]
-    except OSError:  # pragma: no cover - not on this platform
+    except (OSError, AttributeError):  # pragma: no cover - not on Unix
         return float("nan")
 
 

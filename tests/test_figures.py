@@ -275,3 +275,40 @@ def test_log_panel_zoomed_in_gets_matplotlibs_labelled_minor_ticks():
     assert minor[0] not in ax.get_children()
     labels = [t.get_text() for t in ax.get_yticklabels(minor=True)]
     assert any("×10⁻¹" in t for t in labels)
+
+
+@pytest.mark.parametrize("n_samples, n", [(30001, 4000), (30001, 1000), (12345, 700)])
+def test_thinned_lines_keep_every_buckets_extremes_and_every_spike(n_samples, n):
+    """A line of more than 2 n points is drawn as the min and max of each of about n
+    buckets, in time order: every one-sample spike, up or down, and the envelope of the
+    signal over any stretch of buckets are those of the raw data."""
+    from quadblf.plots import _thin
+
+    rng = np.random.default_rng(7)
+    t = np.linspace(0.0, 30.0, n_samples)
+    y = np.sin(t) + 0.01 * rng.standard_normal(n_samples)
+    spikes = rng.choice(n_samples, 25, replace=False)
+    y[spikes] += rng.choice([-5.0, 5.0], spikes.size) * rng.uniform(0.5, 1.0, spikes.size)
+    tt, yy = _thin(t, y, n)
+    assert tt.size <= 2 * n + 2 * int(np.ceil(n_samples / n)) and tt.size < n_samples
+    assert np.all(np.diff(tt) >= 0)  # in time order: the line does not double back
+    pairs = set(zip(t.tolist(), y.tolist(), strict=True))
+    assert set(zip(tt.tolist(), yy.tolist(), strict=True)) <= pairs  # raw samples only
+    for i in spikes:  # every spike is drawn, at its time
+        assert np.any((tt == t[i]) & (yy == y[i])), i
+    # the envelope over each bucket (here: each stretch of k samples) is the raw one
+    k = int(np.ceil(n_samples / n))
+    for start in range(0, n_samples - k + 1, k):
+        raw = y[start : start + k]
+        inside = (tt >= t[start]) & (tt <= t[start + k - 1])
+        assert yy[inside].max() == raw.max() and yy[inside].min() == raw.min()
+    assert (yy.max(), yy.min(), tt[0], tt[-1]) == (y.max(), y.min(), t[0], t[-1])
+
+
+def test_short_lines_are_drawn_with_every_sample():
+    from quadblf.plots import _thin
+
+    t = np.linspace(0.0, 30.0, 3001)  # a compact study's 10-ms samples
+    y = np.cos(t)
+    tt, yy = _thin(t, y)
+    assert tt is t and yy is y

@@ -68,7 +68,12 @@ MAX_POINTS = 4000
 
 
 def _thin(t: np.ndarray, y: np.ndarray, n: int = MAX_POINTS) -> tuple[np.ndarray, np.ndarray]:
-    """At most about ``2 n`` points per line: the min and max of each bucket, so peaks survive."""
+    """At most about ``2 n`` points per line: the min and max of each bucket, so peaks survive.
+
+    The first and last samples are kept too (the line starts and ends where the run
+    does, not at a bucket's extreme up to a bucket later or earlier); points stay in
+    time order. Lines of at most ``2 n`` points are returned as they are.
+    """
     if t.size <= 2 * n:
         return t, y
     k = int(np.ceil(t.size / n))
@@ -82,7 +87,9 @@ def _thin(t: np.ndarray, y: np.ndarray, n: int = MAX_POINTS) -> tuple[np.ndarray
     second = np.maximum(i_min, i_max)
     tt = np.stack([tb[rows, first], tb[rows, second]], axis=1).ravel()
     yy = np.stack([yb[rows, first], yb[rows, second]], axis=1).ravel()
-    return np.concatenate([tt, t[m:]]), np.concatenate([yy, y[m:]])
+    # the remainder (fewer than k samples) as it is, else the last sample
+    tail = slice(m, None) if m < t.size else slice(-1, None)
+    return np.concatenate([t[:1], tt, t[tail]]), np.concatenate([y[:1], yy, y[tail]])
 
 
 def _plot(ax, t: np.ndarray, y: np.ndarray, *args, **kwargs):

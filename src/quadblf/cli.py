@@ -230,7 +230,9 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
         early: list[DrawingWorkers] = []
         try:
             warm_announced(  # compile first (on every core), then run
-                classes, stream=sys.stdout, on_idle=lambda: early.append(DrawingWorkers(stage))
+                classes,
+                stream=sys.stdout,
+                on_idle=lambda: early.append(DrawingWorkers(stage, previous=out)),
             )
         except BaseException:
             for pool in early:
@@ -240,7 +242,8 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
         def say(line: str) -> None:
             print(line.replace(str(stage), str(out)))
 
-        with early[0] if early else DrawingWorkers(stage) as pool:
+        # figures unchanged since the output replaced are copied from it, not drawn
+        with early[0] if early else DrawingWorkers(stage, previous=out) as pool:
             run_study(runs, stage, progress=say, timeseries=args.timeseries)
             if args.certify_runs:  # issue 29: the table "How often the bounds hold"
                 from .experiments.certify_study import run_certify_study
@@ -248,7 +251,9 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
                 run_certify_study(
                     stage, variants, runs=args.certify_runs, duration=args.duration, progress=say
                 )
-            info = build_outputs(stage, progress=say, animations=args.animations, pool=pool)
+            info = build_outputs(
+                stage, progress=say, animations=args.animations, pool=pool, previous=out
+            )
     _print_study_summary(info)
     print(f"done in {time.perf_counter() - tic:.1f} s; open {out / 'report.html'}")
     if args.open:

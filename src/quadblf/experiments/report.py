@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import base64
 import csv
+import dataclasses
 import glob
 import html
 import io
@@ -35,11 +36,12 @@ from .._compile.warmup import _cores
 from ..control import registry
 from ..control.adaptive import PARAMETER_NAMES, true_parameters
 from ..errors import check_int
-from ..files import check_folders, write_figure, write_text_atomic
+from ..files import check_folders, write_bytes_atomic, write_figure, write_text_atomic
 from ..model.constraints import PAPER_CONSTRAINTS, Constraints
 from ..model.parameters import MAMBO, VehicleParams
 from ..results.result import SimResult
 from ..results.status import Status
+from . import figure_cache
 from .columns import AXIS_SYMBOLS, COLUMNS, Column, column, format_bound, format_number
 from .paper import (
     AXES,
@@ -314,10 +316,11 @@ def remove_report_animations(out: Path) -> list[Path]:
     """
     removed = []
     manifest = json.loads((out / "manifest.json").read_text(encoding="utf-8"))
-    for _key, path in _animation_paths(out, manifest):
-        if path.is_file():
-            path.unlink()
-            removed.append(path)
+    for _key, gif in _animation_paths(out, manifest):
+        for path in (gif, figure_cache.sidecar(gif)):
+            if path.is_file():
+                path.unlink()
+                removed.append(path)
     return removed
 
 
@@ -351,7 +354,9 @@ class _Job:
     ``baselines_thrust``, ...), ``failure`` or ``failure_controls`` (the two
     figures of the run ``key`` that is not a main run), or ``animation`` (the
     GIF of run ``key``). ``path`` has no suffix for a figure (a PNG and an
-    SVG are written) and is the GIF's path for an animation.
+    SVG are written) and is the GIF's path for an animation. ``digest``: what
+    it is drawn from (:mod:`.figure_cache`), stored beside it once written;
+    empty: none stored.
     """
 
     kind: str
@@ -360,6 +365,7 @@ class _Job:
     path: Path
     title: str = ""
     explain: str = ""
+    digest: str = ""
 
 
 BASELINE_FIGURES = ("baselines_errors", "baselines_thrust")
@@ -433,27 +439,41 @@ def _figure_jobs(out: Path, manifest: dict[str, Any], variants: list[str]) -> li
     return jobs
 
 
+def _sources(job: _Job, manifest: dict[str, Any]) -> list[dict[str, Any]]:
+    """The manifest entries of the runs ``job`` is drawn from, in the order drawn: all that
+    :func:`_draw` is given (so that the figure's digest covers all it draws)."""
+    if job.kind in KINDS or job.kind in ("failure", "failure_controls", "animation"):
+        return [e for e in manifest["runs"] if e["key"] == job.key]
+    runs = [e for e in manifest["runs"] if e["variant"] == job.variant]
+    main = {e["controller"]: e for e in runs if e["main"]}
+    ordered = [main[c] for c in CONTROLLER_ORDER if c in main]
+    if job.kind == "adaptive_estimates":
+        return [main["adaptive"]]
+    if job.kind in BASELINE_FIGURES:
+        return ordered + [e for e in runs if e.get("group") == "baselines"]
+    return ordered
+
+
 def _draw(
-    job: _Job, manifest: dict[str, Any], results: dict[str, SimResult], constraints: Constraints
+    job: _Job,
+    sources: list[dict[str, Any]],
+    results: dict[str, SimResult],
+    constraints: Constraints,
 ) -> Figure:
-    """The figure of ``job``, from the loaded study."""
+    """The figure of ``job``, from the runs of ``sources`` (:func:`_sources`) in ``results``."""
     if job.kind in KINDS:
         return _figure(job.kind, results[job.key], job.title, constraints)
     if job.kind == "failure":
         return plots.plot_run_failure(results[job.key], constraints=constraints, title=job.title)
     if job.kind == "failure_controls":
         return plots.plot_controls(results[job.key], title=job.title)
-    runs = [e for e in manifest["runs"] if e["variant"] == job.variant]
-    main = {e["controller"]: results[e["key"]] for e in runs if e["main"]}
-    ordered = {c: main[c] for c in CONTROLLER_ORDER if c in main}
     if job.kind == "adaptive_estimates":
-        e_ad = next(e for e in runs if e["main"] and e["controller"] == "adaptive")
+        (e_ad,) = sources
         true = VehicleParams.from_dict(e_ad["settings"]["vehicle"])
         tv = dict(zip(PARAMETER_NAMES, true_parameters(true), strict=True))
-        return plots.plot_estimates(main["adaptive"], true_values=tv, title=job.title)
-    if job.kind in BASELINE_FIGURES:
-        others = {e["controller"]: results[e["key"]] for e in runs if e.get("group") == "baselines"}
-        ordered = {**ordered, **others}
+        return plots.plot_estimates(results[e_ad["key"]], true_values=tv, title=job.title)
+    # the paper's controllers in their order, then (baselines figures) the baselines
+    ordered = {e["controller"]: results[e["key"]] for e in sources}
     if job.kind in ("compare_errors", "baselines_errors"):
         return plots.plot_compare_errors(ordered, constraints=constraints, title=job.title)
     if job.kind in ("compare_thrust", "baselines_thrust"):
@@ -468,18 +488,31 @@ Study = tuple[dict[str, Any], dict[str, SimResult], Constraints]
 
 
 def _render(job: _Job, study: Study) -> dict[str, str]:
-    """Draw and write ``job``; its entry of the report (a figure) or its GIF's size."""
+    """Draw and write ``job``; its entry of the report (a figure) or its GIF's size.
+
+    The digest stored beside an earlier drawing is removed first and the new one
+    written last: a drawing interrupted between leaves none, and is drawn again.
+    """
     manifest, results, constraints = study
+    figure_cache.sidecar(job.path).unlink(missing_ok=True)
+    sources = _sources(job, manifest)
+    drawn_from = {e["key"]: results[e["key"]] for e in sources}
     if job.kind == "animation":
         from ..animation import write_animation
 
-        write_animation(results[job.key], job.path, **ANIMATION_SETTINGS)  # type: ignore[arg-type]
-        return {"gif": str(job.path), "size": str(job.path.stat().st_size)}
-    fig = _draw(job, manifest, results, constraints)
-    saved = _save(fig, job.path)
-    # the main runs' figures are listed by the title given; the others by the one drawn
-    title = job.title if job.kind in KINDS else fig.get_suptitle() or job.path.name
-    return {"title": title, "explain": job.explain, **saved}
+        write_animation(drawn_from[job.key], job.path, **ANIMATION_SETTINGS)  # type: ignore[arg-type]
+        rec = {"gif": str(job.path), "size": str(job.path.stat().st_size)}
+        stored: dict[str, str] = {}
+    else:
+        fig = _draw(job, sources, drawn_from, constraints)
+        saved = _save(fig, job.path)
+        # the main runs' figures are listed by the title given; the others by the one drawn
+        title = job.title if job.kind in KINDS else fig.get_suptitle() or job.path.name
+        rec = {"title": title, "explain": job.explain, **saved}
+        stored = {"title": title, "width": saved["width"]}
+    if job.digest:
+        figure_cache.write_sidecar(job.path, job.digest, _files(job), stored)
+    return rec
 
 
 _WORKER_STUDY: list[Study] = []
@@ -520,12 +553,18 @@ def _worker_render(job: _Job) -> dict[str, str]:
     return _render(job, _WORKER_STUDY[0])
 
 
-def _outputs(job: _Job) -> list[Path]:
+def _files(job: _Job) -> list[Path]:
+    """The files ``job`` draws: its GIF, or its PNG and SVG."""
     return (
         [job.path]
         if job.kind == "animation"
         else [job.path.with_suffix(x) for x in (".png", ".svg")]
     )
+
+
+def _outputs(job: _Job) -> list[Path]:
+    """Every file ``job`` writes: :func:`_files` and the digest beside them."""
+    return [*_files(job), figure_cache.sidecar(job.path)]
 
 
 def _remove_temporaries(job: _Job) -> None:
@@ -598,6 +637,10 @@ class DrawingWorkers:
         The bounds it will be called with.
     workers : int, optional
         As :func:`build_outputs`' ``workers`` (this process included).
+    previous : Path, optional
+        As :func:`build_outputs`' ``previous``: where its figures were drawn by
+        this very code (:func:`.figure_cache.likely_kept`), they will likely be
+        kept, and the workers are started only if some must be drawn after all.
     """
 
     def __init__(
@@ -606,11 +649,22 @@ class DrawingWorkers:
         *,
         constraints: Constraints = PAPER_CONSTRAINTS,
         workers: int | None = None,
+        previous: Path | None = None,
     ) -> None:
         self.out = Path(out)
         self.constraints = constraints
         self.workers = _workers(workers)
-        self.executor = _start_pool(self.workers - 1, self.out, constraints)
+        self.executor: ProcessPoolExecutor | None = None
+        self.deferred = previous is not None and figure_cache.likely_kept(Path(previous))
+        if not self.deferred:
+            self.start()
+
+    def start(self) -> None:
+        """Start the workers, if they were deferred (``previous``); nothing otherwise."""
+        if self.executor is not None or self.workers < 2:
+            return
+        self.deferred = False
+        self.executor = _start_pool(self.workers - 1, self.out, self.constraints)
         if self.executor is not None:
             try:
                 for _ in range(self.workers - 1):  # the pool starts a process per job queued
@@ -620,6 +674,7 @@ class DrawingWorkers:
 
     def close(self) -> None:
         """Stop the workers (after the figures they are drawing)."""
+        self.deferred = False
         if self.executor is not None:
             self.executor.shutdown(wait=True, cancel_futures=True)
             self.executor = None
@@ -650,6 +705,8 @@ def _render_all(
     number replaces ``workers``); they are left running for their owner to close.
     """
     records: list[dict[str, str] | None] = [None] * len(jobs)
+    if not jobs:
+        return []
     todo = deque(range(len(jobs)))
     if started is not None:
         pool, n_pool, own = started.executor, started.workers - 1, False
@@ -760,6 +817,7 @@ def build_outputs(
     animations: bool | None = None,
     workers: int | None = None,
     pool: DrawingWorkers | None = None,
+    previous: Path | None = None,
 ) -> dict[str, Any]:
     """Write figures (PNG and SVG), tables (CSV, Markdown, LaTeX) and ``report.html``.
 
@@ -768,6 +826,12 @@ def build_outputs(
     each reading the study from ``out`` itself; every file is the same, and
     ``report.html`` the same, whatever their number. If a worker cannot be
     started or dies, this process draws what it left.
+
+    Only what changed is drawn: each figure and GIF has a digest of what it
+    is drawn from (its runs' data and manifest entries, the bounds, its title,
+    and the code that draws it: :mod:`.figure_cache`), stored beside it as
+    ``NAME.digest``. A figure whose digest and files are unchanged, in ``out``
+    or in ``previous``, is kept (copied from ``previous``), not drawn again.
 
     Parameters
     ----------
@@ -788,6 +852,10 @@ def build_outputs(
     pool : DrawingWorkers, optional
         Workers started ahead for this folder and these bounds (their number
         replaces ``workers``); they are left running.
+    previous : Path, optional
+        An earlier output of the same study (``quadblf reproduce`` passes the
+        folder its new output replaces), whose unchanged figures are copied
+        instead of drawn.
 
     Returns
     -------
@@ -814,14 +882,13 @@ def build_outputs(
     variants = sorted({e["variant"] for e in manifest["runs"]}, key=VARIANTS.index)
     figures = _draw_figures(
         out,
-        manifest,
-        results,
-        constraints,
+        (manifest, results, constraints),
         variants,
         progress=progress,
         animations=animations,
         workers=workers,
         pool=pool,
+        previous=previous,
     )
     n_fig = sum(len(f) for f in figures.values())
     rows = table_ii(manifest, results)
@@ -859,41 +926,120 @@ def build_outputs(
     }
 
 
+def _with_digests(jobs: list[_Job], study: Study) -> list[_Job]:
+    """``jobs``, each with the digest of what it is drawn from (:mod:`.figure_cache`)."""
+    manifest, results, constraints = study
+    runs: dict[str, str] = {}
+    code = figure_cache.code_fingerprint()
+    out = []
+    for job in jobs:
+        sources = _sources(job, manifest)
+        for e in sources:
+            if e["key"] not in runs:
+                runs[e["key"]] = figure_cache.result_digest(results[e["key"]])
+        what: tuple[Any, ...] = (job.kind, job.variant, job.key, job.path.name, job.title)
+        what += (job.explain,)
+        if job.kind == "animation":
+            what += (tuple(sorted(ANIMATION_SETTINGS.items())),)
+        else:
+            what += (constraints, PNG_DPI)
+        value = figure_cache.digest(code, what, sources, [runs[e["key"]] for e in sources])
+        out.append(dataclasses.replace(job, digest=value))
+    return out
+
+
+def _no_link_below(root: Path, folder: Path) -> bool:
+    """Whether no folder from ``root`` (excluded) down to ``folder`` is a symbolic link."""
+    return not any(p.is_symlink() for p in [folder, *folder.parents] if root in p.parents)
+
+
+def _kept(job: _Job, out: Path, previous: Path | None) -> dict[str, str] | None:
+    """The report's record of ``job`` if it is kept: its files in ``out``, or in ``previous``
+    (copied into ``out``), unchanged since they were drawn from what it is drawn from now."""
+    files = _files(job)
+    found = figure_cache.kept(job.path, job.digest, files)
+    if found is None and previous is not None:
+        old = Path(previous) / job.path.relative_to(out)
+        if not _no_link_below(Path(previous), old.parent):
+            return None
+        found = figure_cache.kept(old, job.digest, [old.with_name(f.name) for f in files])
+        if found is None:
+            return None
+        for f in files:  # the files first, then the digest: as _render writes them
+            write_bytes_atomic(f, found[1][old.with_name(f.name)])
+        figure_cache.write_sidecar(job.path, job.digest, files, found[0])
+        found = found[0], {f: found[1][old.with_name(f.name)] for f in files}
+    if found is None:
+        return None
+    stored, data = found
+    if job.kind == "animation":
+        return {"gif": str(job.path), "size": str(len(data[job.path]))}
+    png, svg = files
+    if set(stored) != {"title", "width"}:
+        return None
+    return {
+        "title": stored["title"],
+        "explain": job.explain,
+        "width": stored["width"],
+        "png": str(png),
+        "svg": str(svg),
+        "data": base64.b64encode(data[svg]).decode("ascii"),
+    }
+
+
 def _draw_figures(
     out: Path,
-    manifest: dict[str, Any],
-    results: dict[str, SimResult],
-    constraints: Constraints,
+    study: Study,
     variants: list[str],
     *,
     progress: Callable[[str], None] | None,
     animations: bool | None,
     workers: int,
     pool: DrawingWorkers | None,
+    previous: Path | None,
 ) -> dict[str, list[dict[str, str]]]:
     """Draw every figure (and, if ``animations``, the GIFs first) as :func:`build_outputs`
-    says; each variant's figure records in the report's order."""
+    says, but those kept (:func:`_kept`); each variant's figure records in the report's order."""
+    manifest = study[0]
     if animations is not None and not animations:
         remove_report_animations(out)
     jobs = _animation_jobs(out, manifest) if animations else []
-    jobs += _figure_jobs(out, manifest, variants)
+    jobs = _with_digests(jobs + _figure_jobs(out, manifest, variants), study)
+    records: dict[int, dict[str, str]] = {}
+    for i, job in enumerate(jobs):
+        rec = _kept(job, out, previous)
+        if rec is not None:
+            records[i] = rec
+    todo = [i for i in range(len(jobs)) if i not in records]
+    if pool is not None and len(todo) > 1:
+        pool.start()  # deferred where the figures were likely to be kept
+    done = None if progress is None else _ordered_progress(jobs, progress)
     if progress is not None:
-        n_gif = sum(job.kind == "animation" for job in jobs)
+        n_gif = sum(jobs[i].kind == "animation" for i in todo)
         gifs = f" and {n_gif} animations" if n_gif else ""
-        procs = pool.workers if pool is not None else min(workers, len(jobs))
-        progress(f"drawing {len(jobs) - n_gif} figures{gifs} on {procs} process(es)")
-    records = _render_all(
-        jobs,
+        n_proc = pool.workers if pool is not None and pool.executor else min(workers, len(todo))
+        kept = f"{len(records)} unchanged since they were drawn, kept"
+        if todo:
+            kept = f"; {kept}" if records else ""
+            progress(f"drawing {len(todo) - n_gif} figures{gifs} on {n_proc} process(es){kept}")
+        else:
+            progress(f"figures and animations: all {kept}")
+    if done is not None:
+        for i, rec in records.items():
+            done(i, rec)
+    drawn = _render_all(
+        [jobs[i] for i in todo],
         out,
-        (manifest, results, constraints),
+        study,
         workers=workers,
-        done=None if progress is None else _ordered_progress(jobs, progress),
+        done=None if done is None else lambda k, rec: done(todo[k], rec),
         started=pool,
     )
+    records.update(zip(todo, drawn, strict=True))
     figures: dict[str, list[dict[str, str]]] = {v: [] for v in variants}
-    for job, rec in zip(jobs, records, strict=True):
+    for i, job in enumerate(jobs):
         if job.kind != "animation":
-            figures[job.variant].append(rec)
+            figures[job.variant].append(records[i])
     return figures
 
 

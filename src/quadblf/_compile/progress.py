@@ -87,7 +87,8 @@ def last_compile(kernel: str, n: int, path: Path | None = None) -> dict[str, Any
     Parameters
     ----------
     kernel : str
-        ``"_run_loop"`` (single runs) or ``"_batch_kernel"`` (batches).
+        The compiled kernel's name: ``"_run_loop"``, the one copy per controller that
+        serves its single runs and its batches.
     n : int
         Controllers compiled.
     path : Path, optional
@@ -118,7 +119,7 @@ def estimate_text(kernel: str, n: int, workers: int = 1, path: Path | None = Non
     Parameters
     ----------
     kernel : str
-        ``"_run_loop"`` or ``"_batch_kernel"``.
+        The compiled kernel's name (``"_run_loop"``).
     n : int
         Controllers to compile.
     workers : int

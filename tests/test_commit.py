@@ -205,6 +205,17 @@ def _restore(out: Path, tree: dict[str, bytes]) -> None:
         (out / name).write_bytes(data)
 
 
+def _one_saver(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Save the study's runs in one thread. A kill stops every thread at once, but the
+    test's stand-in for it copies the disk (``Faults.kill_copy``) while the other saving
+    threads go on writing (pyarrow writes without the GIL): the copy then meets files
+    renamed under it and fails with an OSError of its own, which is not what a kill
+    does. The commit protocol under test is the same with one saving thread."""
+    import quadblf.experiments.paper
+
+    monkeypatch.setattr(quadblf.experiments.paper, "_cores", lambda: 1)
+
+
 @pytest.mark.parametrize("exchange", [True, False], ids=["renameat2", "two-renames"])
 def test_a_kill_at_any_write_leaves_the_old_output_or_the_new_after_recovery(
     old_output, tmp_path, monkeypatch, exchange
@@ -213,11 +224,13 @@ def test_a_kill_at_any_write_leaves_the_old_output_or_the_new_after_recovery(
     scratch = tmp_path / "count" / "study"
     shutil.copytree(out, scratch)
     _light(monkeypatch, exchange=exchange)
+    _one_saver(monkeypatch)
     total = _count_points(scratch, monkeypatch)
     seen = {"old": 0, "new": 0}
     for k in _sample(total, seed=61 + exchange):
         disk = tmp_path / f"killed{k}"
         _light(monkeypatch, exchange=exchange)
+        _one_saver(monkeypatch)
         faults = Faults(k, kill_copy=(out.parent, disk))
         _install(monkeypatch, faults)
         with pytest.raises(Killed):

@@ -70,3 +70,15 @@ def test_quick_ratios_say_slower_here_above_one():
     assert rows["batch"].split()[-1] == "2.00"
     assert rows["new figure"].split()[-1] == "-"  # no reference: no ratio
     assert "12.00" in rows["cold"] and "9.00" in rows["cold"]  # CPU seconds beside wall
+
+
+def test_quick_reference_names_its_machine_and_load():
+    import json
+
+    ref = json.loads((BENCHMARKS / "quick_reference.json").read_text())
+    for key in ("cpu", "cores", "simd", "date", "quadblf"):
+        assert ref["machine"][key] not in ("", None)
+    assert ref["load_before"] and ref["load_after"]
+    names = set(ref["figures"])
+    assert any(n.startswith("fresh process, first result, no cache") for n in names)
+    assert any(n.startswith("warm quadblf simulate") for n in names)

@@ -607,10 +607,11 @@ _GPU_START = "<!-- gpu:start -->"
 _GPU_END = "<!-- gpu:end -->"
 
 
-_KEPT_SECTIONS = ("gpu", "cold", "figures", "certify")
-"""Marked sections of docs/performance.md written by other scripts or by hand (the GPU
-benchmark's; the cold-compile measurements; the figures' (issue 27); quadblf certify's
-timing), carried over when the suite rewrites the file."""
+_KEPT_SECTIONS = ("user", "gpu", "cold", "figures", "certify")
+"""Marked sections of docs/performance.md written by other scripts or by hand (issue 27's
+timings a user can check and the machine of every section; the GPU benchmark's; the
+cold-compile measurements; the figures' (issue 27); quadblf certify's timing), carried
+over when the suite rewrites the file."""
 
 
 def _keep_gpu_section(md: str, out: Path) -> str:

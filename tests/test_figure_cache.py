@@ -152,11 +152,9 @@ def test_the_code_fingerprint_follows_every_source_file_and_the_rc_settings(tmp_
 
     # the fingerprint holds the digest of the package's sources ...
     code = figure_cache.code_fingerprint()
-    monkeypatch.setattr(jit, "source_digest", lambda: "1" * 64)
-    figure_cache._package_sources.cache_clear()
+    monkeypatch.setattr(jit, "SOURCE_DIGEST", "1" * 64)
     assert figure_cache.code_fingerprint() != code
     monkeypatch.undo()
-    figure_cache._package_sources.cache_clear()
     assert figure_cache.code_fingerprint() == code
     # ... which an edit of the plotting code changes
     pkg = Path(figure_cache.__file__).resolve().parents[1]

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, event, given, settings
+from hypothesis import event, given
 from hypothesis import strategies as st
 
 from quadblf import PlantSettings
@@ -23,17 +23,7 @@ from quadblf.references import PaperTrajectory
 from quadblf.sim.batch import Run
 from quadblf.sim.single import simulate
 from quadblf.tune.spec import GAIN_BOUNDS, MAX_GENERATION_RUNS, parse_tune
-
-SCALE = int(os.environ.get("QUADBLF_FUZZ_SCALE", "1"))
-
-
-def budget(n: int) -> settings:
-    return settings(
-        max_examples=n * SCALE,
-        deadline=None,
-        suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
-        derandomize=SCALE == 1,
-    )
+from tests.test_fuzz import budget  # one fuzz budget for both rounds
 
 
 def one_line(exc: BaseException) -> str:

@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import dataclasses
 import enum
-import functools
 import hashlib
 import json
 import os
@@ -104,13 +103,13 @@ def result_digest(result: SimResult) -> str:
     return h.hexdigest()
 
 
-@functools.cache
 def _package_sources() -> str:
-    """:func:`quadblf._compile.jit.source_digest` of the package, once per process (the
-    digest numba's cached kernels are checked against: every ``*.py`` file)."""
-    from .._compile.jit import source_digest
+    """The digest of the package's sources taken at import
+    (:data:`quadblf._compile.jit.SOURCE_DIGEST`, which numba's cached kernels are checked
+    against: every ``*.py`` file), not hashed again."""
+    from .._compile import jit
 
-    return source_digest()
+    return jit.SOURCE_DIGEST
 
 
 def code_fingerprint() -> str:

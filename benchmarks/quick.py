@@ -202,9 +202,9 @@ def main(record: bool = False, out: Path | None = None) -> int:
     print(f"\n(measured in {res['seconds']:.0f} s)")
     targets = [REFERENCE] if record else []
     targets += [out] if out is not None else []
+    from quadblf.files import write_json
+
     for path in targets:
-        tmp = path.with_name(path.name + ".tmp")
-        tmp.write_text(json.dumps(res, indent=1) + "\n")
-        tmp.replace(path)  # atomic
+        write_json(path, res)  # atomic, as every output of quadblf
         print(f"wrote {path}")
     return 0

@@ -82,3 +82,12 @@ def test_quick_reference_names_its_machine_and_load():
     names = set(ref["figures"])
     assert any(n.startswith("fresh process, first result, no cache") for n in names)
     assert any(n.startswith("warm quadblf simulate") for n in names)
+
+
+def test_quick_refuses_an_out_file_in_a_missing_folder_before_measuring(tmp_path, capsys):
+    out = tmp_path / "missing" / "quick.json"
+    argv = ["bench", "--quick", "--benchmarks-dir", str(BENCHMARKS), "--out", str(out)]
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--out" in err[0] and "existing folder" in err[0]
+    assert not (tmp_path / "missing").exists()

@@ -180,6 +180,8 @@ def _cmd_bench(args: argparse.Namespace) -> int:
             "--benchmarks-dir", str(root), "the benchmarks/ folder of a quadblf clone"
         )
     if args.quick or args.record:  # benchmarks/quick.py: print, beside the reference figures
+        if args.out is not None and not Path(args.out).parent.is_dir():  # before measuring
+            raise ConfigError("--out", str(args.out), "a file in an existing folder")
         sys.path.insert(0, str(root))
         quick = runpy.run_path(str(root / "quick.py"))
         return int(quick["main"](record=args.record, out=args.out))

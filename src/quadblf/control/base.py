@@ -230,6 +230,10 @@ class Controller(ABC):
     colour: ClassVar[str | None] = None
     """Matplotlib colour of its series; None: the next free palette colour."""
     paper_section: ClassVar[int | None] = None
+    runs_on: ClassVar[str] = "compiled"
+    """Where its law runs: ``"compiled"`` (a numba law in the compiled loop: single runs,
+    CPU and GPU batches, environments) or ``"host"`` (a Python policy called between
+    compiled segments, :mod:`quadblf.control.host`: single runs and process batches)."""
     """Section of the paper that gives the law (4, 5, 6); None for a baseline."""
     positive_slots: ClassVar[slice | None] = None
     """Slots of ``C`` that must be positive (its gains), checked in stacked batch inputs."""

@@ -73,6 +73,11 @@ class SimResult:
         How many times an integration step carried a projected controller
         state (adaptive estimate) outside its interval and it was put back on
         the bound; 0 when the smooth projection sufficed.
+    host : dict
+        For a controller that runs on the host (:mod:`quadblf.control.host`): ``call_s``,
+        the time each call of its policy took (s, an array), ``period_s``, the control
+        period it had, and ``stats``, the policy's counters (solver fallbacks, filter
+        interventions). Empty for a compiled controller.
     compact_every : int or None
         None for every sample of the run; k for a run read back from a
         ``compact`` save (:data:`quadblf.results.io.TIMESERIES_FORMATS`), which keeps
@@ -99,6 +104,7 @@ class SimResult:
     wall_time: float = 0.0
     projection_clips: int = 0
     compact_every: int | None = None
+    host: dict[str, Any] = field(default_factory=dict)
 
     def __repr__(self) -> str:
         ctrl = self.settings.get("controller", {}).get("controller", "?")

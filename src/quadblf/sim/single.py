@@ -30,8 +30,10 @@ import numpy as np
 from .. import _layout as L
 from ..control.base import Controller
 from ..control.checks import user_law_errors
+from ..control.host import HostContext, HostController
 from ..control.registry import check_registered
 from ..errors import ConfigError, check_array, check_positive
+from ..model.constraints import PAPER_CONSTRAINTS
 from ..model.disturbances import WIND_DT
 from ..model.dynamics import (
     PlantSettings,
@@ -42,7 +44,8 @@ from ..model.parameters import MAMBO, VehicleParams
 from ..references import PaperTrajectory, Reference, run_start
 from ..references import check_registered as check_reference
 from ..results.result import SimResult, from_record
-from .bundles import Outputs, Vectors, steps_of
+from .bundles import Outputs, Steps, Vectors, steps_of
+from .host import run_host
 from .kernel import run_loop_for, work_arrays
 from .settings import SimSettings
 
@@ -245,7 +248,8 @@ def simulate(
     _check_type("vehicle", vehicle, VehicleParams, "a VehicleParams (e.g. MAMBO)")
     _check_type("plant", plant, PlantSettings, "a PlantSettings")
     _check_type("settings", settings, SimSettings, "a SimSettings")
-    cls = check_registered(controller)
+    host = isinstance(controller, HostController)
+    cls = type(controller) if host else check_registered(controller)
     x0 = _check_x0(x0, settings, reference)
     P = pack_plant(vehicle, plant)
     W = _check_wind(wind, wind_dt, plant)
@@ -260,19 +264,35 @@ def simulate(
     rec = np.empty((L.REC_XC + nxc, n_rec_max))
     # the controller's one compiled loop, which its batches call too (no metric vector:
     # the online metrics are skipped; from_record measures the record)
-    loop = run_loop_for(cls.kernels(type(reference)))
     work = work_arrays(rec, _NO_METRICS, settings.dt, 0.0)
+    vectors = Vectors(P, C, R, W)
+    outputs = Outputs(rec, _NO_METRICS, _NO_BOUNDS, 0.0, 0.0)
+    host_info: dict[str, Any] = {}
     tic = time.perf_counter()
-    with user_law_errors(cls):
-        code, n_rec, t_event, axis, value, clips = loop(
-            Vectors(P, C, R, W),
-            y0,
-            steps_of(settings),
-            Outputs(rec, _NO_METRICS, _NO_BOUNDS, 0.0, 0.0),
-            work,
-        )
+    if host:
+        assert isinstance(controller, HostController)
+        steps, context = host_steps(controller, vehicle, plant, reference, settings)
+        with user_law_errors(type(controller.inner) if controller.inner is not None else cls):
+            code, n_rec, t_event, axis, value, clips, host_info = run_host(
+                controller,
+                context,
+                vectors,
+                y0,
+                steps,
+                outputs,
+                work,
+                controller.run_kernels(type(reference)),
+            )
+    else:
+        # the controller's one compiled loop, which its batches call too (no metric vector:
+        # the online metrics are skipped; from_record measures the record)
+        loop = run_loop_for(cls.kernels(type(reference)))
+        with user_law_errors(cls):
+            code, n_rec, t_event, axis, value, clips = loop(
+                vectors, y0, steps_of(settings), outputs, work
+            )
     wall = time.perf_counter() - tic
-    return from_record(
+    result = from_record(
         rec[:, :n_rec],
         code,
         t_event,
@@ -286,6 +306,31 @@ def simulate(
         reference,
         settings,
     )
+    result.host = host_info
+    return result
+
+
+def host_steps(
+    controller: HostController,
+    vehicle: VehicleParams,
+    plant: PlantSettings,
+    reference: Reference,
+    settings: SimSettings,
+) -> tuple[Steps, HostContext]:
+    """The time grid of a host controller's run (its own control period) and its policy's
+    :class:`~quadblf.control.host.HostContext`."""
+    period, every = controller.period(settings.dt)
+    s = steps_of(settings)
+    steps = Steps(s.dt, s.n_steps, int(every), s.rec_every, s.tilt_limit)
+    context = HostContext(
+        vehicle=controller.model(vehicle),
+        plant=plant,
+        reference=reference,
+        constraints=getattr(controller, "constraints", PAPER_CONSTRAINTS),
+        period=period,
+        dt=settings.dt,
+    )
+    return steps, context
 
 
 _NO_METRICS = np.zeros(0)

@@ -131,3 +131,38 @@ def test_a_policy_returning_the_wrong_shape_is_a_clear_error() -> None:
             HostController(policy=lambda inp: [1.0, 2.0], rate=50.0),
             settings=SimSettings(duration=0.1),
         )
+
+
+def test_a_batch_with_host_runs_gives_the_compiled_batch_rows() -> None:
+    """Metric rows of host runs (in 2 worker processes) equal the compiled batch's, and a
+    mixed batch keeps the runs' order."""
+    from dataclasses import replace
+
+    from quadblf.control.host import passthrough
+    from quadblf.model.parameters import MAMBO
+    from quadblf.sim.batch import Run, simulate_batch
+
+    settings = SimSettings(duration=3.0)
+    vehicles = [MAMBO, replace(MAMBO, m=0.07)]
+    compiled = simulate_batch([Run(Backstepping(), vehicle=v) for v in vehicles], settings=settings)
+    wrapped = HostController(policy=passthrough, inner=Backstepping(), rate=1000.0)
+    runs = [Run(wrapped, vehicle=vehicles[0]), Run(PID(), vehicle=vehicles[0])]
+    runs += [Run(wrapped, vehicle=vehicles[1])]
+    mixed = simulate_batch(runs, settings=settings, threads=2, record=[2])
+    assert np.array_equal(mixed.values[0], compiled.values[0], equal_nan=True)
+    assert np.array_equal(mixed.values[2], compiled.values[1], equal_nan=True)
+    alone = simulate_batch([Run(PID(), vehicle=vehicles[0])], settings=settings)
+    assert np.array_equal(mixed.values[1], alone.values[0], equal_nan=True)
+    single = simulate(wrapped, vehicle=vehicles[1], settings=settings)
+    _same(single, mixed.results[2])
+    assert mixed.results[2].host["call_s"].size == 3001
+
+
+def test_a_batch_refuses_a_host_run_on_the_gpu_and_an_unpicklable_policy() -> None:
+    from quadblf.sim.batch import Run, simulate_batch
+
+    ctrl = HostController(policy=lambda inp: inp.u_nominal, inner=Backstepping(), rate=100.0)
+    with pytest.raises(ConfigError, match="backend"):
+        simulate_batch([Run(ctrl)], backend="cuda", settings=SimSettings(duration=0.1))
+    with pytest.raises(ConfigError, match=r"runs\[0\]\.controller\.policy"):
+        simulate_batch([Run(ctrl), Run(ctrl)], threads=2, settings=SimSettings(duration=0.1))

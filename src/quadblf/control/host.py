@@ -36,7 +36,14 @@ if TYPE_CHECKING:  # pragma: no cover
     from ..model.dynamics import PlantSettings
     from ..references import Reference
 
-__all__ = ["HostContext", "HostInput", "HostPolicy", "HostController", "host_null_law"]
+__all__ = [
+    "HostContext",
+    "HostInput",
+    "HostPolicy",
+    "HostController",
+    "host_null_law",
+    "passthrough",
+]
 
 
 @dataclass(frozen=True)
@@ -139,6 +146,12 @@ def host_null_law(
     for i in range(4):
         u_out[i] = 0.0
     return L.CODE_OK, -1, 0.0
+
+
+def passthrough(inp: HostInput) -> np.ndarray:
+    """The policy that applies the inner controller's command unchanged (a compiled law
+    run through the host path; picklable, so batches may run it in worker processes)."""
+    return inp.u_nominal
 
 
 def _policy_name(policy: Any) -> str:

@@ -45,8 +45,8 @@ from .. import references
 from .._names import AXES
 from ..control import registry
 from ..control.base import Controller
-from ..control.blf import BLF
 from ..control.checks import user_law_errors
+from ..control.host import HostController
 from ..errors import ConfigError, check_array, check_choice, check_positive
 from ..model.constraints import PAPER_CONSTRAINTS, Constraints
 from ..model.dynamics import PlantSettings, pack_plant, paper_to_plant_state
@@ -116,7 +116,8 @@ class Run:
     x0: Any = None
 
     def __post_init__(self) -> None:
-        registry.check_registered(self.controller, field="controller")
+        if not isinstance(self.controller, HostController):  # a host one may be unregistered
+            registry.check_registered(self.controller, field="controller")
         if self.reference is None:
             object.__setattr__(self, "reference", PaperTrajectory())
         elif not isinstance(self.reference, Reference):
@@ -183,7 +184,8 @@ class BatchInputs:
 def _default_constraints(controller: Controller, constraints: Constraints | None) -> Constraints:
     if constraints is not None:
         return constraints
-    return controller.constraints if isinstance(controller, BLF) else PAPER_CONSTRAINTS
+    own = getattr(controller, "constraints", None)  # the BLF's barriers, the MPC's and CBF's bounds
+    return own if isinstance(own, Constraints) else PAPER_CONSTRAINTS
 
 
 def pack_runs(
@@ -945,6 +947,13 @@ def simulate_batch(
         from .gpu import require_cuda
 
         require_cuda()  # before the runs are packed
+    host = [i for i, r in enumerate(runs) if isinstance(r.controller, HostController)]
+    if host:
+        return _batch_with_host(
+            runs, host, settings=settings, record=record, record_every=record_every,
+            threads=threads, chunk_size=chunk_size, tol=tol, steady_last=steady_last,
+            constraints=constraints, max_record_bytes=max_record_bytes, backend=backend,
+        )  # fmt: skip
     inputs = pack_runs(runs, constraints=constraints)
     return simulate_arrays(
         inputs,
@@ -958,4 +967,75 @@ def simulate_batch(
         max_record_bytes=max_record_bytes,
         runs=runs,
         backend=backend,
+    )
+
+
+def _batch_with_host(
+    runs: list[Run],
+    host: list[int],
+    *,
+    settings: SimSettings | None,
+    record: Any,
+    record_every: int | None,
+    threads: int | None,
+    chunk_size: int | None,
+    tol: float,
+    steady_last: float,
+    constraints: Constraints | None,
+    max_record_bytes: float,
+    backend: str,
+) -> BatchResult:
+    """:func:`simulate_batch` of runs some of whose controllers run on the host: those in
+    worker processes (``threads`` of them, :func:`quadblf.sim.host.host_batch`), the
+    compiled ones as always; one result, in the runs' order."""
+    from .host import host_batch
+
+    if backend != "cpu":
+        name = runs[host[0]].controller.name
+        raise ConfigError(
+            "backend", backend, f"cpu: the {name} controller runs on the host, not on a GPU"
+        )
+    settings = settings or SimSettings()
+    if not isinstance(settings, SimSettings):
+        raise ConfigError("settings", settings, "a quadblf.SimSettings")
+    tol = check_positive("tol", tol, "m")
+    steady_last = check_positive("steady_last", steady_last, "s")
+    rec_every, n_workers = _check_counts(settings, record_every, threads, chunk_size)
+    n = len(runs)
+    slot = _record_slots(record, n)
+    for i in host:  # the rate against the step, before anything runs
+        runs[i].controller.period(settings.dt)  # type: ignore[attr-defined]
+    bounds = np.stack([_default_constraints(r.controller, constraints).bounds() for r in runs])
+    met = np.empty((n, MT.NM))
+    results: dict[int, SimResult] = {}
+    tic = time.perf_counter()
+    compiled_runs = [i for i in range(n) if i not in set(host)]
+    if compiled_runs:
+        sub = [runs[i] for i in compiled_runs]
+        keep = [j for j, i in enumerate(compiled_runs) if slot[i] >= 0]
+        part = simulate_arrays(
+            pack_runs(sub, constraints=constraints), settings=settings, record=keep or None,
+            record_every=rec_every, threads=threads, chunk_size=chunk_size, tol=tol,
+            steady_last=steady_last, max_record_bytes=max_record_bytes, runs=sub,
+        )  # fmt: skip
+        met[compiled_runs] = part.values
+        results.update({compiled_runs[j]: r for j, r in part.results.items()})
+    rows, recorded = host_batch(
+        runs, host, settings, bounds, (float(tol), float(steady_last)), rec_every, slot, n_workers
+    )
+    met[host] = rows
+    results.update(recorded)
+    wall = time.perf_counter() - tic
+    return BatchResult(
+        values=met,
+        results=dict(sorted(results.items())),
+        runs=runs,
+        bounds=bounds,
+        settings={
+            "simulation": asdict(settings),
+            **dict(record_every=rec_every, tol=tol, steady_last=steady_last, backend=backend),
+            "threads": int(n_workers),
+            "chunk_size": None if chunk_size is None else int(chunk_size),
+        },
+        wall_time=wall,
     )

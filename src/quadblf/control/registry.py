@@ -35,6 +35,7 @@ __all__ = [
     "unregister",
     "get",
     "names",
+    "require_compiled",
     "by_kind",
     "check_registered",
     "preset_gains",
@@ -143,9 +144,34 @@ def unregister(name: str) -> None:
     remove(_BY_NAME, _BY_KIND, name)
 
 
-def names() -> tuple[str, ...]:
-    """Registered names: the built-in controllers by kind, then the others by name."""
-    return ordered_names(_BY_NAME)
+def names(runs_on: str | None = None) -> tuple[str, ...]:
+    """Registered names: the built-in controllers by kind, then the others by name.
+
+    ``runs_on``: only the controllers whose law runs there, ``"compiled"`` (numba laws:
+    every simulator, the GPU and the environments) or ``"host"`` (Python policies,
+    :mod:`quadblf.control.host`: single runs and process batches); None: all.
+    """
+    if runs_on not in (None, "compiled", "host"):
+        raise ConfigError("runs_on", runs_on, "None, 'compiled' or 'host'")
+    every = ordered_names(_BY_NAME)
+    return every if runs_on is None else tuple(n for n in every if _BY_NAME[n].runs_on == runs_on)
+
+
+def require_compiled(controller: Any, what: str, *, field: str = "controller") -> None:
+    """Refuse a controller that runs on the host where ``what`` needs a compiled law.
+
+    Raises
+    ------
+    ConfigError
+        Naming ``field``, the controller and the compiled ones.
+    """
+    if getattr(controller, "runs_on", "compiled") != "compiled":
+        raise ConfigError(
+            field,
+            controller.name,
+            f"a compiled controller for {what} ({', '.join(names('compiled'))}): "
+            f"{controller.name} runs on the host",
+        )
 
 
 def get(name: Any, *, field: str = "controller") -> type[Controller]:

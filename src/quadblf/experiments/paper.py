@@ -213,10 +213,11 @@ class StudyRun:
 
 
 def baseline_names() -> tuple[str, ...]:
-    """The registered built-in controllers that are not the paper's: the baselines."""
+    """The registered built-in compiled controllers that are not the paper's: the baselines
+    (the host ones, MPC and the CBF filters, have their own section)."""
     return tuple(
         n
-        for n in registry.names()
+        for n in registry.names("compiled")
         if n not in CONTROLLER_ORDER and registry.get(n).kind < registry.USER_KIND_BASE
     )
 

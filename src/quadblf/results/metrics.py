@@ -308,7 +308,37 @@ def summary(
         out["constraint_violations"][a]["min_margin"] = cv[a]["min_margin"]
     if "V2" in result.diagnostics:
         out["prop1_bound"] = prop1_bound(result, constraints)
+    if result.host:
+        out["compute"] = compute_summary(result.host)
     return out
+
+
+def compute_summary(host: dict[str, Any]) -> dict[str, Any]:
+    """The compute of a host controller's run (``SimResult.host``) as plain data.
+
+    ``calls``; ``median_s``, ``p99_s`` and ``max_s`` of the time per call (s);
+    ``period_s``, the control period each call had; ``over_period``, the calls
+    that took longer than it; and the policy's own counters under ``stats``.
+    """
+    calls = np.asarray(host.get("call_s", ()), dtype=float)
+    period = float(host.get("period_s", math.nan))
+    med: float | None
+    p99: float | None
+    mx: float | None
+    if calls.size == 0:  # a run that ended before its first call
+        med = p99 = mx = None
+    else:
+        med, p99 = (float(v) for v in np.percentile(calls, [50, 99]))
+        mx = float(calls.max())
+    return {
+        "calls": int(calls.size),
+        "median_s": med,
+        "p99_s": p99,
+        "max_s": mx,
+        "period_s": period,
+        "over_period": int(np.count_nonzero(calls > period)),
+        "stats": {k: float(v) for k, v in dict(host.get("stats", {})).items()},
+    }
 
 
 def rmse_window(

@@ -20,7 +20,7 @@ each run, ``__call__(inp) -> u`` at each sample, and ``stats()`` after the run
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field, is_dataclass
 from typing import TYPE_CHECKING, Any, ClassVar, Protocol, runtime_checkable
 
 import numpy as np
@@ -280,7 +280,11 @@ class HostController(Controller):
             if f.name in ("policy", "inner", "nominal", "rate", "outer"):
                 continue
             v = getattr(self, f.name)
-            d[f.name] = v.to_dict() if hasattr(v, "to_dict") else v
+            if hasattr(v, "to_dict"):
+                v = v.to_dict()
+            elif is_dataclass(v) and not isinstance(v, type):
+                v = asdict(v)
+            d[f.name] = v
         return d
 
 

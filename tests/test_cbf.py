@@ -170,6 +170,36 @@ def test_one_active_x_row_degree_4_is_the_closed_form():
     assert f.stats()["slack_active"] == 0
 
 
+@pytest.mark.parametrize("mode", ["refined", "nominal"])
+def test_x_row_holds_at_the_thrust_sent(mode):
+    """The altitude barrier raises U1; "refined" rebuilds the x row at the U1 sent,
+    so the sympy row (eq. 2, U1 held) binds there; "nominal" builds it at the nominal
+    U1 only, a row of another thrust than the one sent."""
+    lam, upper = 2.0, 0.3
+    f = CBFFilter(CBFGains(lam_horizontal=lam), CBFSettings(horizontal_thrust=mode))
+    f.reset(context(Constraints(x=upper, z=0.4)))
+    x = np.array([0.08, 0.3, 0.1, -0.2, 0.4, 0.1, 1.3, 0.6, 0.2, 0.35, 0.0, 0.0])
+    r = np.zeros(24)
+    r[0:5] = [0.0, 0.05, 0.1, -0.2, 0.5]
+    r[10] = 1.0
+    r[15], r[16] = 0.4, 0.1
+    diag = np.zeros(22)
+    diag[2:8] = [0.08, 0.3, 0.0, 0.1, -0.2, 0.0]
+    u_nom = np.array([HOVER, 1e-5, -1e-5, 3e-6])
+    w = np.sqrt(squared_speeds(u_nom))
+    wr = w[3] + w[1] - w[0] - w[2]
+    u = f(sample(x, u_nom, r, diag))
+    assert u[0] > 1.2 * HOVER  # the altitude barrier acted
+    fa, fb = sympy_x_upper_row()
+    args = (*x[:6], x[8], x[9], *r[0:5], u[0], V.m, V.Ix, V.Iy, V.Iz, V.Jr, wr, lam, upper)
+    a = np.array([0.0, *fa(*args)])
+    margin = (a @ u - fb(*args)) / math.sqrt(a @ (a * SCALE**2))
+    if mode == "refined":  # the x row binds, at the thrust sent
+        assert -1e-9 < margin < 1e-7 and f.stats()["refinements"] == 1
+    else:  # it bound at the nominal thrust, which is not the one sent
+        assert abs(margin) > 1e-4 and f.stats()["refinements"] == 0
+
+
 def test_no_active_row_returns_the_nominal_command():
     """Near the reference nothing binds: u = u_nom to 1e-10 of each input's scale
     (OSQP's polished solution of an inactive set)."""
@@ -238,20 +268,33 @@ def test_error_derivatives_match_finite_differences(gyro):
         x0[[7, 9, 11]] = rng.uniform(-1, 1, 3)
         u = np.array([HOVER * rng.uniform(0.6, 1.4), *(rng.uniform(-0.2, 0.2, 3) * SCALE[1:])])
         wr = rng.uniform(-300, 300)
-        jets = error_jets(
-            x0, np.zeros(24), np.zeros(22), u[0], wr, V, physical_gyro=gyro != "paper"
-        )
+        # desired signals: the reference's (x, y, z with 4 derivatives, psi with 2) and
+        # the cascade's attitude (phi_d, theta_d with 2), each axis' own slots
+        r = rng.uniform(-1, 1, 24)
+        diag = rng.uniform(-1, 1, 22)
+        desired = {  # axis -> the desired value and its derivatives
+            0: diag[[2, 3, 4]],
+            1: diag[[5, 6, 7]],
+            2: r[[15, 16, 17]],
+            3: r[10:15],
+            4: r[0:5],
+            5: r[5:10],
+        }
+        jets = error_jets(x0, r, diag, u[0], wr, V, physical_gyro=gyro != "paper")
         fd = trajectory_derivatives(x0, u, wr, P, 4)
         e_m = jets.drift + jets.G @ u
-        # phi, theta, psi, z: e'' (relative degree 2) against the trajectory's
+        # phi, theta, psi, z: e, e' and e'' (relative degree 2) against the trajectory's
         for axis, slot in ((0, 0), (1, 2), (2, 4), (3, 6)):
-            np.testing.assert_allclose(jets.e[axis, 1], x0[slot + 1])
-            np.testing.assert_allclose(e_m[axis], fd[2][slot], rtol=1e-6, atol=1e-5)
-        # x, y: e'', e''' and e'''' (relative degree 4, U1 held: exact with u held)
+            d = desired[axis]
+            np.testing.assert_allclose(jets.e[axis, :2], x0[slot : slot + 2] - d[:2])
+            np.testing.assert_allclose(e_m[axis], fd[2][slot] - d[2], rtol=1e-6, atol=1e-5)
+        # x, y: e to e'''' (relative degree 4, U1 held: exact with u held)
         for axis, slot in ((4, 8), (5, 10)):
-            np.testing.assert_allclose(jets.e[axis, 2], fd[2][slot], rtol=1e-6, atol=1e-6)
-            np.testing.assert_allclose(jets.e[axis, 3], fd[3][slot], rtol=1e-4, atol=1e-3)
-            np.testing.assert_allclose(e_m[axis], fd[4][slot], rtol=2e-3, atol=2e-2)
+            d = desired[axis]
+            np.testing.assert_allclose(jets.e[axis, :2], x0[slot : slot + 2] - d[:2])
+            np.testing.assert_allclose(jets.e[axis, 2], fd[2][slot] - d[2], rtol=1e-6, atol=1e-6)
+            np.testing.assert_allclose(jets.e[axis, 3], fd[3][slot] - d[3], rtol=1e-4, atol=1e-3)
+            np.testing.assert_allclose(e_m[axis], fd[4][slot] - d[4], rtol=2e-3, atol=2e-2)
 
 
 # ---------------------------------------------------------------- limits and slack

@@ -16,6 +16,8 @@ from .adaptive import MAMBO_LIMITS_GAINS, Adaptive, AdaptiveGains
 from .backstepping import Backstepping, BacksteppingGains
 from .base import CascadeGains, Controller, ControlOutput, Gains, law
 from .blf import BLF, BLF_MAMBO_GAINS, BLFGains
+from .constrained import CBF, MPC
+from .host import HostContext, HostController, HostInput, HostPolicy
 from .lqr import LQR, LQRGains
 from .outer import OuterLoopSettings
 from .pid import PID, PIDGains
@@ -32,6 +34,12 @@ __all__ = [
     "BLF",
     "BLFGains",
     "BLF_MAMBO_GAINS",
+    "CBF",
+    "HostContext",
+    "HostController",
+    "HostInput",
+    "HostPolicy",
+    "MPC",
     "Backstepping",
     "BacksteppingGains",
     "CONTROLLERS",

@@ -146,7 +146,9 @@ class CBF(HostController):
     kind: ClassVar[int] = 7
     label: ClassVar[str] = "CBF filter"
     colour: ClassVar[str | None] = "tab:brown"
-    reference: ClassVar[str] = "HOCBF safety filter (OSQP) over a compiled controller, docs/constraints.md"
+    reference: ClassVar[str] = (
+        "HOCBF safety filter (OSQP) over a compiled controller, docs/constraints.md"
+    )
     presets: ClassVar[dict[str, Any]] = CBF_PRESETS
     default_preset: ClassVar[str | None] = "default"
 
@@ -163,7 +165,9 @@ class CBF(HostController):
         if not isinstance(self.constraints, Constraints):
             raise ConfigError("constraints", self.constraints, "a Constraints")
         if self.inner is None:
-            raise ConfigError("inner", None, "a compiled controller to filter (e.g. Backstepping())")
+            raise ConfigError(
+                "inner", None, "a compiled controller to filter (e.g. Backstepping())"
+            )
 
     def policy_for_run(self) -> CBFFilter:
         """A fresh filter for one run (its QP is set up by ``reset``)."""
@@ -183,7 +187,9 @@ class CBF(HostController):
         name = rest.get("inner", "backstepping")
         compiled = registry.names("compiled")
         if name not in compiled:
-            raise ConfigError(f"{prefix}.inner", name, "a compiled controller: " + ", ".join(compiled))
+            raise ConfigError(
+                f"{prefix}.inner", name, "a compiled controller: " + ", ".join(compiled)
+            )
         inner_cls = registry.get(name)
         gains = registry.preset_gains(
             inner_cls, rest.get("inner_preset"), preset_field=f"{prefix}.inner_preset"

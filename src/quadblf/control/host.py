@@ -20,7 +20,7 @@ each run, ``__call__(inp) -> u`` at each sample, and ``stats()`` after the run
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field, is_dataclass
+from dataclasses import asdict, dataclass, field, fields, is_dataclass
 from typing import TYPE_CHECKING, Any, ClassVar, Protocol, runtime_checkable
 
 import numpy as np
@@ -276,7 +276,7 @@ class HostController(Controller):
             d["policy"] = _policy_name(self.policy)
         d["inner"] = None if self.inner is None else self.inner.to_dict()
         d["nominal"] = None if self.nominal is None else self.nominal.to_dict()
-        for f in self.__dataclass_fields__.values():
+        for f in fields(self):
             if f.name in ("policy", "inner", "nominal", "rate", "outer"):
                 continue
             v = getattr(self, f.name)

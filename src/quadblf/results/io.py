@@ -317,6 +317,11 @@ def read_result_fields(directory: Path) -> dict[str, Any]:
     settings = meta.get("settings", {})
     name = settings.get("controller", {}).get("controller", "backstepping")
     ctrl_cls = CONTROLLERS.get(name)
+    inner = settings.get("controller", {}).get("inner")
+    if ctrl_cls is not None and ctrl_cls.runs_on == "host":  # the states of what it wraps
+        ctrl_cls = CONTROLLERS.get(inner.get("controller")) if isinstance(inner, dict) else None
+        if ctrl_cls is None:  # no inner controller: the policy's desired attitude only
+            ctrl_cls = CONTROLLERS["mpc"]
     diag_names = ctrl_cls().diagnostic_names() if ctrl_cls else ()
     diagnostics = {k: col(k) for k in diag_names if k in first}
     state_names = ctrl_cls().state_names() if ctrl_cls else ()

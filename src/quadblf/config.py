@@ -209,6 +209,12 @@ def build_config(data: dict[str, Any], **overrides: Any) -> RunConfig:
         x0[STATE_NAMES.index(key)] = check_finite(f"initial_state.{key}", value)
     if max(abs(x0[0]), abs(x0[2])) >= min(settings.tilt_limit, math.pi / 2):
         raise ConfigError("initial_state.phi", x0[0], "|phi|, |theta| below simulation.tilt_limit")
+    period = getattr(controller, "period", None)
+    if period is not None:  # a host controller's rate against the step, named as written
+        try:
+            period(settings.dt)
+        except ConfigError as exc:
+            raise ConfigError("controller.rate", exc.value, exc.allowed) from None
     return RunConfig(
         controller,
         reference,

@@ -19,7 +19,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field, fields
 from typing import Any, ClassVar
 
-from ..errors import ConfigError
+from ..errors import ConfigError, check_positive
 from ..model.constraints import PAPER_CONSTRAINTS, Constraints
 from . import registry
 from .backstepping import Backstepping
@@ -117,7 +117,7 @@ class MPC(HostController):
         settings, rest = _settings(MPCSettings, table, prefix, "mpc", ("rate",))
         out: dict[str, Any] = {"settings": settings}
         if "rate" in rest:
-            out["rate"] = rest["rate"]
+            out["rate"] = check_positive(f"{prefix}.rate", rest["rate"], "Hz")
         return out
 
 
@@ -183,7 +183,7 @@ class CBF(HostController):
         )
         out: dict[str, Any] = {"settings": settings}
         if "rate" in rest:
-            out["rate"] = rest["rate"]
+            out["rate"] = check_positive(f"{prefix}.rate", rest["rate"], "Hz")
         name = rest.get("inner", "backstepping")
         compiled = registry.names("compiled")
         if name not in compiled:

@@ -250,6 +250,9 @@ def simulate(
     _check_type("settings", settings, SimSettings, "a SimSettings")
     host = isinstance(controller, HostController)
     cls = type(controller) if host else check_registered(controller)
+    if host:
+        assert isinstance(controller, HostController)
+        controller.period(settings.dt)  # its rate against the step, before anything compiles
     x0 = _check_x0(x0, settings, reference)
     P = pack_plant(vehicle, plant)
     W = _check_wind(wind, wind_dt, plant)

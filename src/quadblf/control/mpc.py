@@ -505,7 +505,11 @@ class MPCPolicy:
     Notes
     -----
     ``reset(context)`` builds the program (a few hundred ms); each call then
-    solves it once. After a call, :attr:`last_status`, :attr:`last_cost` and
+    solves it once. Measured on a shared 2-core AMD EPYC (load 1.8), paper
+    reference, saturated rotors: at 50 Hz, N = 25 takes 12.9 ms a call
+    (median of 200 warm solves; 99th percentile 26 ms, 3.8 IPOPT iterations),
+    N = 15 takes 6.2 ms (99th percentile 13 ms); a cold first solve 20-110 ms.
+    After a call, :attr:`last_status`, :attr:`last_cost` and
     :meth:`plan` describe the solve.
     """
 

@@ -221,6 +221,11 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
     args.certify_runs = check_int(
         "--certify-runs", CERTIFY_RUNS if args.certify_runs is None else args.certify_runs, 0
     )
+    from .experiments.bounds_study import BOUNDS_DRAWS
+
+    args.bounds_draws = check_int(
+        "--bounds-draws", BOUNDS_DRAWS if args.bounds_draws is None else args.bounds_draws, 0
+    )
     out = check_output_dir(args.out)
     tic = time.perf_counter()
     print(f"quadblf reproduce: {len(runs)} runs ({', '.join(variants)}) -> {out}")
@@ -251,6 +256,11 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
         # figures unchanged since the output replaced are copied from it, not drawn
         with early[0] if early else DrawingWorkers(stage, previous=out) as pool:
             run_study(runs, stage, progress=say, timeseries=args.timeseries)
+            from .experiments.bounds_study import run_bounds_study  # issue 28
+
+            run_bounds_study(
+                stage, variants, draws=args.bounds_draws, duration=args.duration, progress=say
+            )
             if args.certify_runs:  # issue 29: the table "How often the bounds hold"
                 from .experiments.certify_study import run_certify_study
 
@@ -638,6 +648,15 @@ def _add_reproduce_parser(sub: argparse._SubParsersAction[_Parser]) -> None:
         metavar="N",
         help="starts per variant of the table 'How often the bounds hold' (quadblf certify on "
         "the study's variants; default 100, 0 to leave it out; docs/certify.md)",
+    )
+    rep.add_argument(
+        "--bounds-draws",
+        type=int,
+        default=None,
+        metavar="N",
+        help="perturbed Mambo scenarios of the section 'Keeping inside the bounds' (BLF, MPC, "
+        "CBF filters on the same draws; default 4, 0 for the nominal runs only; "
+        "docs/constraints.md)",
     )
     rep.set_defaults(func=_cmd_reproduce)
 

@@ -905,10 +905,13 @@ def build_outputs(
     )
     embedded = _animations(out, variants)
     compact = any(r.compact_every is not None for r in results.values())
+    from .bounds_study import bounds_section  # issue 28: "Keeping inside the bounds"
     from .certify_study import certify_section  # issue 29: "How often the bounds hold"
 
     section = certify_section(out, tables)
     extra = [("certify", *section)] if section is not None else []
+    bounds = bounds_section(out, tables)
+    extra = ([("bounds", *bounds)] if bounds is not None else []) + extra
     report = _html(
         manifest, rows, claims, runs, figures, constraints, baselines, embedded, tuned, compact,
         extra=extra,

@@ -1,0 +1,501 @@
+"""The study's section "Keeping inside the bounds" (issue 28): BLF, MPC and CBF filters.
+
+The standard ways to track while keeping inside stated bounds, on the same bounds
+(the paper's, section 7.3) and the same scenarios as the paper's study:
+
+* the BLF (its paper gains on the model as printed, its ``mambo`` gains with the
+  rotor limits);
+* nonlinear MPC (:class:`~quadblf.control.MPC`: the bounds as state constraints,
+  the rotor limits as input bounds);
+* a CBF safety filter (:class:`~quadblf.control.CBF`) over backstepping and over PID;
+* backstepping and PID alone, which promise nothing, for reference.
+
+Each flies the paper scenario (no rotor limits) and the real Mambo with rotor limits
+(``nominal`` runs), and, on the Mambo, ``draws`` perturbed scenarios with the same draws
+for every method: a mass error of up to +-30 % (the controllers keep Table I's mass),
+Dryden wind with a gust, and measurement noise. :func:`run_bounds_study` writes the rows
+into ``OUT/bounds/<variant>/runs.csv`` (and each nominal run's margin over time into
+``margins.csv``); :func:`bounds_section` reads them back (so ``quadblf plot`` rebuilds
+it), writes ``tables/bounds.{md,csv}`` and gives the report its section.
+"""
+
+from __future__ import annotations
+
+import html
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+__all__ = [
+    "TITLE",
+    "BOUNDS_DRAWS",
+    "METHODS",
+    "bounds_tasks",
+    "run_bounds_study",
+    "bounds_rows",
+    "bounds_section",
+]
+
+TITLE = "Keeping inside the bounds"
+"""The section's title (report.html, tables/bounds.md)."""
+
+BOUNDS_DRAWS = 4
+"""Perturbed Mambo scenarios in ``quadblf reproduce`` (``--bounds-draws``): each draw is
+one 30-s run of every method (the MPC's about 15 s of one core), so 4 draws add about a
+minute on two cores; ``--bounds-draws 50`` for a comparison worth its statistics."""
+
+METHODS = ("blf", "mpc", "cbf (backstepping)", "cbf (pid)", "backstepping", "pid")
+"""The methods of the section, in its order."""
+
+DRAW_SEED = 28
+"""Seed of the perturbed scenarios (draw ``i`` uses ``DRAW_SEED + i``)."""
+
+NOISE = {
+    "phi": 0.002, "theta": 0.002, "psi": 0.002, "phi_dot": 0.01, "theta_dot": 0.01,
+    "psi_dot": 0.01, "x": 0.005, "y": 0.005, "z": 0.005, "x_dot": 0.01, "y_dot": 0.01,
+    "z_dot": 0.01,
+}  # fmt: skip
+"""Standard deviations of the measurement noise of a draw (rad, rad/s, m, m/s): those of
+``examples/sweep_robustness.toml``."""
+
+DRAG_AREA = 0.008
+"""C_D A of the Mambo (m^2), an assumption (as in ``examples/sweep_robustness.toml``)."""
+
+
+def _controller(method: str, variant: str, designed_on_table_i: bool) -> Any:
+    from ..control import BLF, BLF_MAMBO_GAINS, CBF, MPC, PID, Backstepping
+    from ..model.parameters import MAMBO
+
+    nominal = MAMBO if designed_on_table_i else None
+    if method == "blf":
+        gains: Any = "paper" if variant == "paper" else BLF_MAMBO_GAINS
+        return BLF(gains=gains, nominal=nominal)
+    if method == "mpc":
+        return MPC(nominal=nominal)
+    if method == "cbf (backstepping)":
+        return CBF(inner=Backstepping(nominal=nominal), nominal=nominal)
+    if method == "cbf (pid)":
+        return CBF(inner=PID(nominal=nominal), nominal=nominal)
+    if method == "backstepping":
+        return Backstepping(nominal=nominal)
+    if method == "pid":
+        return PID(nominal=nominal)
+    raise ValueError(method)  # pragma: no cover - METHODS only
+
+
+def _draw(i: int, duration: float) -> dict[str, Any]:
+    """The perturbation of draw ``i``: the same for every method."""
+    rng = np.random.default_rng(DRAW_SEED + i)
+    return {
+        "mass_error": float(rng.uniform(-0.3, 0.3)),
+        "wind_speed": float(rng.uniform(0.0, 3.0)),
+        "wind_direction": float(rng.uniform(0.0, 2.0 * math.pi)),
+        "gust": float(rng.uniform(0.0, 2.0)),
+        "wind_seed": int(rng.integers(2**31)),
+        "noise_seed": int(rng.integers(2**31)),
+        "duration": duration,
+    }
+
+
+def bounds_tasks(
+    variants: Sequence[str], draws: int, duration: float
+) -> list[tuple[str, str, str, dict[str, Any] | None]]:
+    """The runs of the section: ``(variant, case, method, draw)``, the MPC's first (the
+    longest, so that two workers finish together); ``draw`` None for a nominal run."""
+    tasks: list[tuple[str, str, str, dict[str, Any] | None]] = []
+    for v in variants:
+        for m in METHODS:
+            tasks.append((v, "nominal", m, None))
+    if "mambo" in variants:
+        for i in range(draws):
+            d = _draw(i, duration)
+            for m in METHODS:
+                tasks.append(("mambo", f"draw {i + 1}", m, d))
+    return sorted(tasks, key=lambda t: t[2] != "mpc")
+
+
+def _fly(task: tuple[str, str, str, dict[str, Any] | None], duration: float) -> dict[str, Any]:
+    """One run of the section and its row (top-level: worker processes call it)."""
+    from ..model.constraints import PAPER_CONSTRAINTS
+    from ..model.disturbances import wind_series
+    from ..model.dynamics import PlantSettings
+    from ..model.parameters import MAMBO
+    from ..results.metrics import summary
+    from ..sim.settings import SimSettings
+    from ..sim.single import simulate
+
+    variant, case, method, draw = task
+    plant = PlantSettings(rotor_saturation=variant == "mambo")
+    vehicle = MAMBO
+    wind = None
+    if draw is not None:
+        vehicle = MAMBO.with_errors(m=draw["mass_error"])
+        plant = replace(plant, drag_area=DRAG_AREA, noise_std=NOISE, noise_seed=draw["noise_seed"])
+        wind = wind_series(
+            duration,
+            mean_speed=draw["wind_speed"],
+            direction=draw["wind_direction"],
+            turbulence=True,
+            gust_amplitude=draw["gust"],
+            gust_start=15.0,
+            seed=draw["wind_seed"],
+        )
+    controller = _controller(method, variant, designed_on_table_i=draw is not None)
+    result = simulate(
+        controller, vehicle=vehicle, plant=plant, settings=SimSettings(duration=duration), wind=wind
+    )
+    s = summary(result, constraints=PAPER_CONSTRAINTS)
+    cv = s["constraint_violations"]
+    ratios = {a: float(v["peak_ratio"]) for a, v in cv.items()}
+    worst = max(ratios, key=lambda a: ratios[a])
+    row: dict[str, Any] = {
+        "variant": variant,
+        "case": case,
+        "method": method,
+        "status": s["status"],
+        "t_end": float(s["t_end"]),
+        "violations": int(sum(int(v["count"]) for v in cv.values())),
+        "axes_left": " ".join(a for a, v in cv.items() if int(v["count"]) > 0),
+        "margin": ratios[worst],
+        "margin_axis": worst,
+        **{f"rmse_{a}": float(s["rmse"][a]) for a in ("x", "y", "z")},
+        "effort": float(s["control_effort"]),
+        "saturation": float(s["saturation_fraction"]),
+    }
+    compute = s.get("compute")
+    if compute is not None:
+        row.update(
+            period_ms=1e3 * compute["period_s"],
+            median_ms=1e3 * compute["median_s"],
+            p99_ms=1e3 * compute["p99_s"],
+            over_period=compute["over_period"],
+            fallbacks=compute["stats"].get("fallbacks", 0.0),
+            interventions=compute["stats"].get("interventions", math.nan),
+            slack_active=compute["stats"].get("slack_active", math.nan),
+        )
+    else:
+        dt, every = result.settings["simulation"]["dt"], 1
+        rate = result.settings["simulation"].get("controller_rate")
+        row.update(period_ms=1e3 * (1.0 / rate if rate else dt * every))
+    if draw is not None:
+        row.update({k: v for k, v in draw.items() if k != "duration"})
+    if case == "nominal":  # the largest |e|/bound over time, for the figure
+        from .._names import AXES
+        from ..model.constraints import bound_fraction
+
+        frac = np.max([bound_fraction(result, a, PAPER_CONSTRAINTS) for a in AXES], axis=0)
+        keep = slice(None, None, 20)
+        row["_series"] = (result.t[keep], frac[keep])
+    return row
+
+
+def _fly_all(
+    tasks: list[Any], duration: float, workers: int, progress: Callable[[str], None] | None
+) -> list[dict[str, Any]]:
+    from concurrent.futures import ProcessPoolExecutor
+    from multiprocessing import get_context
+
+    rows: list[dict[str, Any]] = []
+    if workers <= 1:
+        for t in tasks:
+            rows.append(_fly(t, duration))
+        return rows
+    with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn")) as pool:
+        futures = [pool.submit(_fly, t, duration) for t in tasks]
+        try:
+            for f in futures:
+                rows.append(f.result())
+        except BaseException:
+            for f in futures:
+                f.cancel()
+            raise
+    return rows
+
+
+def run_bounds_study(
+    out: Path,
+    variants: Sequence[str],
+    *,
+    draws: int = BOUNDS_DRAWS,
+    duration: float = 30.0,
+    workers: int | None = None,
+    progress: Callable[[str], None] | None = None,
+) -> pd.DataFrame:
+    """Fly every method of the section into ``out/bounds/<variant>/``; the table's rows.
+
+    Parameters
+    ----------
+    out : Path
+        The study folder.
+    variants : sequence of str
+        Of :data:`quadblf.experiments.paper.VARIANTS`.
+    draws : int
+        Perturbed Mambo scenarios (>= 0), flown by every method with the same draws.
+    duration : float
+        Simulated time per run (s).
+    workers : int, optional
+        Worker processes (default: the cores this process may use).
+    progress : callable, optional
+        Called with a line when done.
+
+    Returns
+    -------
+    DataFrame
+        :func:`bounds_rows` of ``out``.
+    """
+    import time
+
+    from .._compile.warmup import _cores
+    from ..files import write_text_atomic
+
+    tic = time.perf_counter()
+    tasks = bounds_tasks(variants, draws, duration)
+    rows = _fly_all(tasks, duration, _cores() if workers is None else workers, progress)
+    for v in variants:
+        mine = [r for r in rows if r["variant"] == v]
+        folder = Path(out) / "bounds" / v
+        folder.mkdir(parents=True, exist_ok=True)
+        series = {r["method"]: r.pop("_series") for r in mine if "_series" in r}
+        df = pd.DataFrame(mine)
+        df["order"] = df["method"].map(METHODS.index)
+        df = df.sort_values(["case", "order"], key=_case_key).drop(columns="order")
+        write_text_atomic(folder / "runs.csv", df.to_csv(index=False))
+        margins = {"method": [], "t": [], "ratio": []}  # type: dict[str, list[Any]]
+        for m, (t, frac) in series.items():
+            margins["method"] += [m] * t.size
+            margins["t"] += t.tolist()
+            margins["ratio"] += frac.tolist()
+        write_text_atomic(folder / "margins.csv", pd.DataFrame(margins).to_csv(index=False))
+    if progress is not None:
+        progress(
+            f"{TITLE.lower()}: {len(tasks)} runs ({len(METHODS)} methods, {draws} draws) in "
+            f"{time.perf_counter() - tic:.1f} s"
+        )
+    return bounds_rows(out)
+
+
+def _case_key(col: pd.Series) -> pd.Series:
+    if col.name == "case":  # nominal first, then draw 1, 2, ... in number order
+        return col.map(lambda c: -1 if c == "nominal" else int(str(c).split()[-1]))
+    return col
+
+
+def bounds_rows(out: Path) -> pd.DataFrame:
+    """The rows found in ``out/bounds/<variant>/runs.csv``, one table."""
+    from .paper import VARIANTS
+
+    frames = [
+        pd.read_csv(p)
+        for v in VARIANTS
+        for p in [Path(out) / "bounds" / v / "runs.csv"]
+        if p.is_file()
+    ]
+    return pd.concat(frames, ignore_index=True) if frames else pd.DataFrame()
+
+
+def _num(v: Any, fmt: str) -> str:
+    try:
+        f = float(v)
+    except (TypeError, ValueError):
+        return ""
+    return "" if not math.isfinite(f) else format(f, fmt)
+
+
+NOMINAL_HEADERS = [
+    "variant", "method", "status", "violations (axes)", "margin: largest |e|/bound",
+    "RMSE x, y, z (m)", "effort", "saturation", "control period (ms)",
+    "compute median / p99 (ms)", "calls over the period", "solver fallbacks / filter slack",
+]  # fmt: skip
+
+
+def _nominal_cells(r: dict[str, Any]) -> list[str]:
+    left = f"{int(r['violations'])}" + (f" ({r['axes_left']})" if r["violations"] else "")
+    compute = ""
+    if _num(r.get("median_ms"), ".3g"):
+        compute = f"{_num(r['median_ms'], '.3g')} / {_num(r['p99_ms'], '.3g')}"
+    extra = ""
+    if r["method"] == "mpc":
+        extra = f"{_num(r.get('fallbacks'), '.0f')} fallbacks"
+    elif str(r["method"]).startswith("cbf"):
+        extra = f"slack at {_num(r.get('slack_active'), '.0f')} steps"
+    return [
+        str(r["variant"]),
+        str(r["method"]),
+        str(r["status"]),
+        left,
+        f"{_num(r['margin'], '.3f')} ({r['margin_axis']})",
+        ", ".join(_num(r[f"rmse_{a}"], ".3g") for a in ("x", "y", "z")),
+        _num(r["effort"], ".3g"),
+        _num(r["saturation"], ".3f"),
+        _num(r["period_ms"], ".3g"),
+        compute,
+        _num(r.get("over_period"), ".0f"),
+        extra,
+    ]
+
+
+DRAW_HEADERS = [
+    "method", "draws", "draws that left a bound", "worst margin", "median RMSE x, y, z (m)",
+    "median effort", "compute median / p99 (ms)",
+]  # fmt: skip
+
+
+def _draw_cells(df: pd.DataFrame) -> list[list[str]]:
+    rows = []
+    for m in METHODS:
+        d = df[df["method"] == m]
+        if d.empty:
+            continue
+        compute = ""
+        if "median_ms" in d and d["median_ms"].notna().any():
+            compute = f"{_num(d['median_ms'].median(), '.3g')} / {_num(d['p99_ms'].max(), '.3g')}"
+        rows.append(
+            [
+                m,
+                str(len(d)),
+                str(int((d["violations"] > 0).sum())),
+                _num(d["margin"].max(), ".3f"),
+                ", ".join(_num(d[f"rmse_{a}"].median(), ".3g") for a in ("x", "y", "z")),
+                _num(d["effort"].median(), ".3g"),
+                compute,
+            ]
+        )
+    return rows
+
+
+NOTE = (
+    "Every method measured against the paper's bounds (section 7.3: |e_phi|, |e_theta| < "
+    "pi/10 against each method's desired attitude, |e_psi| < pi, |e_z| < 3 m, |e_x|, |e_y| "
+    "< 5 m) on the paper trajectory. margin: the largest |e|/bound of the run (1 or more: a "
+    "bound left). The MPC's desired attitude is the reference's flat attitude; a CBF filter's "
+    "is that of the controller it filters. Compute: the time of each call of a host "
+    "controller (MPC, CBF filter) on this machine, beside its control period; the compiled "
+    "controllers run at every 1-ms step. docs/constraints.md gives each formulation."
+)
+
+
+def _table_md(headers: list[str], rows: list[list[str]]) -> str:
+    esc = [h.replace("|", "\\|") for h in headers]
+    md = "| " + " | ".join(esc) + " |\n" + "|" + "---|" * len(headers) + "\n"
+    return md + "".join("| " + " | ".join(c.replace("|", "\\|") for c in r) + " |\n" for r in rows)
+
+
+def _table_html(headers: list[str], rows: list[list[str]]) -> str:
+    head = "".join(f"<th>{html.escape(h)}</th>" for h in headers)
+    body = "".join(
+        "<tr>" + "".join(f"<td>{html.escape(c)}</td>" for c in row) + "</tr>" for row in rows
+    )
+    return (
+        f"<div class='tablewrap'><table><thead><tr>{head}</tr></thead><tbody>{body}</tbody>"
+        "</table></div>"
+    )
+
+
+def bounds_section(out: Path, tables: Path) -> tuple[str, str] | None:
+    """Write ``tables/bounds.{md,csv}`` and give the report's section: its title and body.
+
+    None where ``out`` holds no results of the section (a study saved by an older
+    quadblf).
+    """
+    from ..files import write_text_atomic
+
+    rows = bounds_rows(out)
+    if rows.empty:
+        return None
+    nominal = rows[rows["case"] == "nominal"]
+    draws = rows[rows["case"] != "nominal"]
+    n_cells = [
+        _nominal_cells({str(k): v for k, v in r.items()}) for r in nominal.to_dict("records")
+    ]
+    d_cells = _draw_cells(draws) if not draws.empty else []
+    write_text_atomic(tables / "bounds.csv", rows.to_csv(index=False))
+    md = f"# {TITLE}\n\n{NOTE}\n\n" + _table_md(NOMINAL_HEADERS, n_cells)
+    body = f"<p class='note'>{html.escape(NOTE)}</p>" + _table_html(NOMINAL_HEADERS, n_cells)
+    if d_cells:
+        first = draws.iloc[0]
+        words = (
+            f"The real Mambo with rotor limits under {len(draws) // len(METHODS)} perturbed "
+            "scenarios, the same draws for every method: mass error uniform in +-30 % (the "
+            "controllers keep Table I's mass), Dryden wind of mean speed up to 3 m/s with a "
+            "gust of up to 2 m/s at 15 s (drag C_D A = 0.008 m^2), measurement noise as in "
+            f"examples/sweep_robustness.toml (first draw: mass {100 * first['mass_error']:+.1f} %, "
+            f"wind {first['wind_speed']:.2f} m/s). Each draw's row is in tables/bounds.csv."
+        )
+        md += f"\n## Under perturbations\n\n{words}\n\n" + _table_md(DRAW_HEADERS, d_cells)
+        body += f"<p class='note'>{html.escape(words)}</p>" + _table_html(DRAW_HEADERS, d_cells)
+    write_text_atomic(tables / "bounds.md", md)
+    figure = _margin_figure(out, tables.parent / "figures")
+    if figure is not None:
+        body += figure
+    return TITLE, body
+
+
+FIGURE_STEM = "bounds_margins"
+
+
+def _margin_figure(out: Path, figures: Path) -> str | None:
+    """Draw ``figures/bounds_margins.{svg,png}`` (each nominal run's largest |e|/bound over
+    time, one panel per variant) and give its ``<figure>`` for the report."""
+    import base64
+    import io
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from ..control import registry
+    from ..files import write_bytes_atomic
+    from .paper import VARIANTS
+
+    data = {
+        v: pd.read_csv(p)
+        for v in VARIANTS
+        for p in [Path(out) / "bounds" / v / "margins.csv"]
+        if p.is_file()
+    }
+    if not data:
+        return None
+    fig, axes = plt.subplots(1, len(data), figsize=(5.2 * len(data), 3.4), squeeze=False)
+    for ax, (v, df) in zip(axes[0], data.items(), strict=True):
+        for m in METHODS:
+            d = df[df["method"] == m]
+            if d.empty:
+                continue
+            base = m.split(" ")[0]
+            dashed = m.endswith("(pid)") or m == "pid"
+            ax.plot(
+                d["t"], d["ratio"], label=m, lw=1.1, ls="--" if dashed else "-",
+                color=registry.colour(base) if registry.colour(base) else None,
+            )  # fmt: skip
+        ax.axhline(1.0, color="k", lw=0.8)
+        ax.set_yscale("symlog", linthresh=0.1)
+        ax.set_xlabel("t (s)")
+        ax.set_ylabel("largest |e| / bound")
+        ax.set_title("paper model" if v == "paper" else "real Mambo, rotor limits")
+        ax.grid(alpha=0.3)
+    axes[0][-1].legend(fontsize=7, loc="upper right")
+    fig.tight_layout()
+    figures.mkdir(parents=True, exist_ok=True)
+    svg = io.BytesIO()
+    fig.savefig(svg, format="svg")
+    png = io.BytesIO()
+    fig.savefig(png, format="png", dpi=110)
+    plt.close(fig)
+    write_bytes_atomic(figures / f"{FIGURE_STEM}.svg", svg.getvalue())
+    write_bytes_atomic(figures / f"{FIGURE_STEM}.png", png.getvalue())
+    data64 = base64.b64encode(svg.getvalue()).decode()
+    caption = (
+        "The largest tracking error over its bound, of every axis, over time (nominal runs; "
+        "1: a bound reached). The paper trajectory steps at t = 3 s."
+    )
+    return (
+        f"<figure id='fig-{FIGURE_STEM}'><img alt='largest error over its bound' "
+        f"src='data:image/svg+xml;base64,{data64}'><figcaption>{html.escape(caption)} "
+        f"<span class='file'>{FIGURE_STEM}.svg|png</span></figcaption></figure>"
+    )

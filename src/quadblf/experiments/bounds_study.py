@@ -205,16 +205,35 @@ def _fly_all(
         for t in tasks:
             rows.append(_fly(t, duration))
         return rows
-    with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn")) as pool:
+    pool = ProcessPoolExecutor(
+        max_workers=workers, mp_context=get_context("spawn"), initializer=_worker_start
+    )
+    try:
         futures = [pool.submit(_fly, t, duration) for t in tasks]
-        try:
-            for f in futures:
-                rows.append(f.result())
-        except BaseException:
-            for f in futures:
-                f.cancel()
-            raise
+        for f in futures:
+            rows.append(f.result())
+    except BaseException:  # Ctrl-C or a failed run: the workers end now, not after their run
+        for proc in list((getattr(pool, "_processes", None) or {}).values()):
+            proc.terminate()
+        raise
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
     return rows
+
+
+def _worker_start() -> None:
+    """A worker of the section: Ctrl-C is the main process's to handle (it ends the
+    workers), and a main process killed outright takes its workers with it."""
+    import multiprocessing
+    import signal
+    import threading
+
+    from .report import _exit_with
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    parent = multiprocessing.parent_process()
+    if parent is not None:
+        threading.Thread(target=_exit_with, args=(parent.sentinel,), daemon=True).start()
 
 
 def run_bounds_study(

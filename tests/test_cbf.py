@@ -73,11 +73,12 @@ def closed_form(u_nom, a, b, W) -> np.ndarray:
 # ---------------------------------------------------------------- one active row
 
 
-def test_one_active_z_row_is_the_closed_form():
+@pytest.mark.parametrize("solver", ["osqp", "exact"])
+def test_one_active_z_row_is_the_closed_form(solver):
     lam = 2.5
     gains = CBFGains(lam_altitude=lam, w_thrust=2.0, w_roll=3.0)
     upper = 0.4
-    f = CBFFilter(gains, CBFSettings())
+    f = CBFFilter(gains, CBFSettings(solver=solver))
     f.reset(context(Constraints(z=(-0.2, upper))))
     x = np.zeros(12)
     x[0], x[2] = 0.05, -0.03  # tilted, so c(phi) c(theta) != 1
@@ -139,11 +140,12 @@ def sympy_x_upper_row():
     return sp.lambdify(args, a, "math"), sp.lambdify(args, b, "math")
 
 
-def test_one_active_x_row_degree_4_is_the_closed_form():
+@pytest.mark.parametrize("solver", ["osqp", "exact"])
+def test_one_active_x_row_degree_4_is_the_closed_form(solver):
     """x's row (relative degree 4, in U2..U4 with U1 held) from sympy, W non-uniform."""
     lam, upper = 2.0, 0.3
     gains = CBFGains(lam_horizontal=lam, w_roll=3.0, w_pitch=0.5, w_yaw=2.0)
-    f = CBFFilter(gains, CBFSettings())
+    f = CBFFilter(gains, CBFSettings(solver=solver))
     f.reset(context(Constraints(x=upper)))
     x = np.array([0.08, 0.3, 0.1, -0.2, 0.4, 0.1, 1.0, 0.0, 0.2, 0.35, 0.0, 0.0])
     r = np.zeros(24)
@@ -200,11 +202,12 @@ def test_x_row_holds_at_the_thrust_sent(mode):
         assert abs(margin) > 1e-4 and f.stats()["refinements"] == 0
 
 
-def test_no_active_row_returns_the_nominal_command():
+@pytest.mark.parametrize("solver", ["osqp", "exact"])
+def test_no_active_row_returns_the_nominal_command(solver):
     """Near the reference nothing binds: u = u_nom to 1e-10 of each input's scale
     (OSQP's polished solution of an inactive set)."""
     rng = np.random.default_rng(3)
-    f = CBFFilter()
+    f = CBFFilter(settings=CBFSettings(solver=solver))
     f.reset(context())
     for _ in range(50):
         x = np.zeros(12)
@@ -300,12 +303,9 @@ def test_error_derivatives_match_finite_differences(gyro):
 # ---------------------------------------------------------------- limits and slack
 
 
-def test_rotor_limits_hold_and_slack_is_counted():
-    rng = np.random.default_rng(5)
-    cons = Constraints(phi=0.2, theta=0.2, psi=0.5, z=0.3, x=0.5, y=0.5)
-    f = CBFFilter()
-    f.reset(context(cons))
-    n = 300
+def extreme_samples(n, seed=5):
+    """Large errors, rates and commands: rows that conflict with each other and the rotors."""
+    rng = np.random.default_rng(seed)
     for _ in range(n):
         x = np.zeros(12)
         x[[0, 2]] = rng.uniform(-0.18, 0.18, 2)
@@ -314,15 +314,26 @@ def test_rotor_limits_hold_and_slack_is_counted():
         x[6], x[8], x[10] = rng.uniform(-0.28, 0.28, 3)
         x[[7, 9, 11]] = rng.uniform(-2, 2, 3)
         u_nom = np.array([HOVER * rng.uniform(0.3, 2.5), *(rng.uniform(-1, 1, 3) * SCALE[1:])])
-        u = f(sample(x, u_nom))
+        yield sample(x, u_nom)
+
+
+EXTREME = Constraints(phi=0.2, theta=0.2, psi=0.5, z=0.3, x=0.5, y=0.5)
+
+
+@pytest.mark.parametrize("solver", ["osqp", "exact"])
+def test_rotor_limits_hold_and_slack_is_counted(solver):
+    f = CBFFilter(settings=CBFSettings(solver=solver))
+    f.reset(context(EXTREME))
+    n = 300
+    for inp in extreme_samples(n):
+        u = f(inp)
         assert np.all(np.isfinite(u))
         q = squared_speeds(u)
         tol = 1e-6 * V.omega_max**2
         assert np.all(q >= V.omega_min**2 - tol) and np.all(q <= V.omega_max**2 + tol)
     st = f.stats()
-    # these states are extreme (large errors, rates and commands, conflicting rows): OSQP
-    # reaches its iteration limit on a few, each counted and sent clipped to the limits
-    assert st["fallbacks"] <= 0.02 * n and st["solves"] >= n - st["fallbacks"]
+    # OSQP reaches its iteration limit on a few of these (retries), the exact solver not
+    assert st["fallbacks"] == 0 and st["retries"] <= 0.03 * n
     assert st["interventions"] > 0 and st["slack_active"] > 0  # these states cannot all be held
 
 
@@ -339,8 +350,36 @@ def test_slack_reports_a_barrier_the_rotors_cannot_hold():
     assert f.stats()["slack_active"] == 1
 
 
+def test_osqp_and_the_exact_solver_agree():
+    """Two algorithms (ADMM with polishing; Lawson-Hanson's active set) on one QP."""
+    fo = CBFFilter(settings=CBFSettings(retry_exact=False))
+    fe = CBFFilter(settings=CBFSettings(solver="exact"))
+    fo.reset(context(EXTREME))
+    fe.reset(context(EXTREME))
+    for inp in extreme_samples(100, seed=8):
+        uo = fo(inp)
+        ue = fe(inp)
+        if fo.last_status == "solved":
+            np.testing.assert_allclose(uo / SCALE, ue / SCALE, rtol=0, atol=1e-7)
+    assert fo.stats()["solves"] > 90
+
+
+def test_an_osqp_failure_is_retried_exactly():
+    settings = CBFSettings(max_iter=10, eps_abs=1e-12, eps_rel=1e-12)
+    f = CBFFilter(settings=settings)
+    fe = CBFFilter(settings=CBFSettings(solver="exact"))
+    f.reset(context(Constraints(z=0.3)))
+    fe.reset(context(Constraints(z=0.3)))
+    x = np.zeros(12)
+    x[6], x[7] = 0.2, 1.0
+    inp = sample(x, [HOVER, 1e-3, 0.0, 0.0])
+    np.testing.assert_allclose(f(inp), fe(inp), rtol=1e-12)
+    assert f.stats()["retries"] >= 1 and f.stats()["fallbacks"] == 0
+
+
 def test_fallback_is_the_clipped_nominal_command_and_counted():
-    f = CBFFilter(settings=CBFSettings(max_iter=10, eps_abs=1e-12, eps_rel=1e-12))
+    settings = CBFSettings(max_iter=10, eps_abs=1e-12, eps_rel=1e-12, retry_exact=False)
+    f = CBFFilter(settings=settings)
     f.reset(context(Constraints(z=0.3)))
     x = np.zeros(12)
     x[6], x[7] = 0.2, 1.0
@@ -392,6 +431,7 @@ def test_closed_loop_holds_a_bound_the_nominal_command_breaks():
         ({"slack_tol": 0.0}, "cbf.slack_tol"),
         ({"intervention_tol": 2.0}, "cbf.intervention_tol"),
         ({"solver": "qpoases"}, "cbf.solver"),
+        ({"retry_exact": 1}, "cbf.retry_exact"),
         ({"horizontal_thrust": "held"}, "cbf.horizontal_thrust"),
         ({"eps_abs": -1e-6}, "cbf.eps_abs"),
         ({"eps_rel": 1.0}, "cbf.eps_rel"),

@@ -18,8 +18,9 @@ quadratic programme
     \\omega_{min}^2 \\le M^{-1} u \\le \\omega_{max}^2 \\quad
     \\text{(rotor limits, when the plant saturates)}
 
-with OSQP. The weight is ``W = diag(w_thrust / (m g)^2, w_roll / U2max^2,
-w_pitch / U3max^2, w_yaw / U4max^2)``: hover thrust scales ``U1`` and the
+with OSQP (or an exact solver, ``CBFSettings.solver``). The weight is
+``W = diag(w_thrust / (m g)^2, w_roll / U2max^2, w_pitch / U3max^2,
+w_yaw / U4max^2)``: hover thrust scales ``U1`` and the
 largest torques the rotor limits allow (``U2max = U3max = 2 b l (w_max^2 -
 w_min^2)``, ``U4max = 2 d (w_max^2 - w_min^2)``) scale the torques, so a unit
 of each is an equally large change.
@@ -88,11 +89,27 @@ rows have no slack. Rows are normalised (``||a_i||`` in the scaled command
 units is 1), so a slack is in units of relative command change. A sample with
 a slack above ``CBFSettings.slack_tol`` is counted (``slack_active``).
 
+Solvers
+-------
+The QP is posed in the scaled change ``v = (u - u_nom) / scale`` (its cost is
+``1/2 v^T diag(w) v``), so the nominal command is ``v = 0`` and every entry is
+of order one. OSQP (default) is set up once in ``reset`` with the fixed
+sparsity pattern (the barrier rows dense in ``v``, explicit zeros kept), then
+at each sample updated (``Ax``, ``l``, ``u``) and solved warm-started from the
+previous sample, polished, to ``eps_abs = eps_rel = 1e-7``; only the status
+``solved`` is accepted. On nearly incompatible rows (large errors and rates
+against the rotor limits) ADMM can reach its iteration limit: the sample is
+then solved again by the exact solver (``retry_exact``, counted in
+``retries``). The exact solver writes the QP as a least-distance programme and
+solves it by SciPy's NNLS (Lawson-Hanson), exact to rounding; it agrees with
+polished OSQP to about ``1e-11`` of each input's scale.
+
 Counters (:meth:`CBFFilter.stats`)
 ----------------------------------
-``calls``; ``solves`` (OSQP solves that reached ``solved``, refinements
-included); ``fallbacks`` (samples where OSQP did not solve, or the inputs were
-not finite: the nominal command clipped to the rotor limits was sent);
+``calls``; ``solves`` (QP solves that succeeded, refinements included);
+``retries`` (OSQP failures solved again exactly); ``fallbacks`` (samples
+where no solver solved, or the inputs were not finite: the nominal command
+clipped to the rotor limits was sent);
 ``refinements`` (second solves of the x, y rows); ``interventions`` (samples
 where the relative change ``max_i |u_i - u_nom,i| / scale_i`` exceeded
 ``CBFSettings.intervention_tol``); ``intervention_mean`` (mean of that change
@@ -203,8 +220,15 @@ class CBFSettings:
     intervention_tol : float
         A relative command change above this counts the sample in
         ``interventions``, in ``(0, 1)``. Default ``1e-4``.
-    solver : {"osqp"}
-        The QP solver (OSQP 1.x, set up once per run and warm-started).
+    solver : {"osqp", "exact"}
+        The QP solver: OSQP 1.x (default; set up once per run, warm-started,
+        polished), or ``"exact"``: the same QP as a least-distance programme
+        solved by SciPy's non-negative least squares (Lawson-Hanson active set,
+        finite and exact to rounding; slower).
+    retry_exact : bool
+        Where OSQP does not reach ``solved`` (its iteration or time limit, on
+        nearly incompatible rows), solve the sample again with the exact
+        solver (counted in ``retries``) before falling back. Default True.
     horizontal_thrust : {"refined", "nominal"}
         The held ``U1`` of the x, y rows: the nominal one, or (``"refined"``)
         rebuilt at the solved ``U1`` and solved once more when they differ.
@@ -221,7 +245,8 @@ class CBFSettings:
     slack_penalty: float = 1.0e3
     slack_tol: float = 1.0e-5
     intervention_tol: float = 1.0e-4
-    solver: Literal["osqp"] = "osqp"
+    solver: Literal["osqp", "exact"] = "osqp"
+    retry_exact: bool = True
     horizontal_thrust: Literal["refined", "nominal"] = "refined"
     eps_abs: float = 1.0e-7
     eps_rel: float = 1.0e-7
@@ -247,7 +272,9 @@ class CBFSettings:
                 f"cbf.{name}", getattr(self, name), 0.0, 1.0, low_open=True, high_open=True
             )
             object.__setattr__(self, name, v)
-        check_choice("cbf.solver", self.solver, ("osqp",))
+        check_choice("cbf.solver", self.solver, ("osqp", "exact"))
+        if not isinstance(self.retry_exact, bool):
+            raise ConfigError("cbf.retry_exact", self.retry_exact, "true or false")
         check_choice("cbf.horizontal_thrust", self.horizontal_thrust, ("refined", "nominal"))
         for name in ("eps_abs", "eps_rel"):
             v = check_range(f"cbf.{name}", getattr(self, name), 0.0, 1e-2, low_open=True)
@@ -473,6 +500,7 @@ class CBFFilter:
         self.settings = settings
         self._axis_idx = np.array([AXES.index(a) for a in settings.axes])
         self._solver: Any = None
+        self._ready = False
         self._reset_counters()
 
     # ------------------------------------------------------------------ setup
@@ -482,6 +510,7 @@ class CBFFilter:
         self._solves = 0
         self._fallbacks = 0
         self._refinements = 0
+        self._retries = 0
         self._interventions = 0
         self._change_sum = 0.0
         self._change_max = 0.0
@@ -563,6 +592,20 @@ class CBFFilter:
             self._lb[2 * nr :] = -1.0
             self._ub[2 * nr :] = 1.0
         s = self.settings
+        self._h_isqrt = 1.0 / np.sqrt(P.diagonal())
+        self._c = self._q.copy()
+        self._exact_rows = np.concatenate([np.arange(m_rows), np.arange(2 * nr, m_rows)])
+        self._exact_sign = np.concatenate([np.ones(m_rows), -np.ones(m_rows - 2 * nr)])
+        self._ready = True
+        self._solver = None
+        if s.solver == "exact":
+            self._jet_e = np.zeros((6, 4))
+            self._jet_drift = np.zeros(6)
+            self._jet_G = np.zeros((6, 4))
+            self.last_slack = np.zeros(nr)
+            self.last_status = ""
+            self._reset_counters()
+            return
         self._solver = osqp.OSQP()
         self._solver.setup(
             P=P,
@@ -655,16 +698,58 @@ class CBFFilter:
             q = self._minv @ u_nom
             self._lb[2 * nr :] = (self._w2min - q) / self._w2max
             self._ub[2 * nr :] = (self._w2max - q) / self._w2max
-        self._solver.update(Ax=self._Adense[self._nz_rows, self._nz_cols], l=self._lb, u=self._ub)
-        res = self._solver.solve(raise_error=False)
-        self.last_status = str(res.info.status)
-        if res.info.status_val != osqp.SolverStatus.OSQP_SOLVED:
-            return None
-        z = res.x
+        z = None
+        if self._solver is not None:
+            self._solver.update(
+                Ax=self._Adense[self._nz_rows, self._nz_cols], l=self._lb, u=self._ub
+            )
+            res = self._solver.solve(raise_error=False)
+            self.last_status = str(res.info.status)
+            if res.info.status_val == osqp.SolverStatus.OSQP_SOLVED and res.x is not None:
+                z = res.x
+            elif self.settings.retry_exact:
+                self._retries += 1
+                z = self._solve_exact()
+        else:
+            z = self._solve_exact()
         if z is None or not np.all(np.isfinite(z)):
             return None
         self._solves += 1
         return u_nom + self._scale * z[:4], np.maximum(z[4:], 0.0)
+
+    def _solve_exact(self) -> np.ndarray | None:
+        """The same QP, exactly: as a least-distance programme solved by NNLS.
+
+        ``min 1/2 z^T H z + c^T z`` s.t. ``C z >= d`` (H diagonal) is, with
+        ``w = H^(1/2) z + H^(-1/2) c``, ``min 1/2 |w|^2`` s.t. ``M w <= f``
+        (``M = -C H^(-1/2)``, ``f = -d - C H^(-1) c``), whose solution is
+        ``w = -r[:n] / r[n]`` for the residual ``r = [M^T; f^T] y + e_n`` of
+        the non-negative least squares ``min_{y >= 0} |r|`` (Lawson & Hanson,
+        *Solving Least Squares Problems*, ch. 23; Bemporad, IEEE TAC 2016).
+        Lawson-Hanson's active set ends in finitely many steps.
+        """
+        from scipy.optimize import nnls
+
+        C = self._Adense[self._exact_rows] * self._exact_sign[:, None]
+        d = np.where(self._exact_sign > 0, self._lb[self._exact_rows], -self._ub[self._exact_rows])
+        M = -C * self._h_isqrt[None, :]
+        f = -d - C @ (self._c * self._h_isqrt**2)
+        n = M.shape[1]
+        E = np.vstack([M.T, f[None, :]])
+        target = np.zeros(n + 1)
+        target[n] = -1.0
+        try:
+            y, _ = nnls(E, target, maxiter=50 * E.shape[1])
+        except RuntimeError:  # iteration limit
+            self.last_status = "exact: iteration limit"
+            return None
+        res = E @ y - target
+        if not abs(res[n]) > 1e-12:
+            self.last_status = "exact: infeasible"
+            return None
+        w = -res[:n] / res[n]
+        self.last_status = "exact: solved"
+        return (w - self._c * self._h_isqrt) * self._h_isqrt
 
     def __call__(self, inp: Any) -> np.ndarray:
         """The filtered command ``[U1, U2, U3, U4]`` at this sample.
@@ -678,9 +763,9 @@ class CBFFilter:
         -------
         (4,) array
             Finite: the QP's solution, or the nominal command clipped to the
-            rotor limits where OSQP did not solve (counted in ``fallbacks``).
+            rotor limits where no solver solved (counted in ``fallbacks``).
         """
-        if self._solver is None:
+        if not self._ready:
             raise RuntimeError("CBFFilter.reset(context) must be called before the first sample")
         self._calls += 1
         u_nom = np.asarray(inp.u_nominal, dtype=float)
@@ -730,6 +815,7 @@ class CBFFilter:
             "solves": float(self._solves),
             "fallbacks": float(self._fallbacks),
             "refinements": float(self._refinements),
+            "retries": float(self._retries),
             "interventions": float(self._interventions),
             "intervention_mean": self._change_sum / calls,
             "intervention_max": self._change_max,

@@ -15,7 +15,7 @@ import pytest
 import sympy as sp
 
 from quadblf.control.cbf import CBFFilter, CBFGains, CBFSettings, error_jets
-from quadblf.control.host import HostContext, HostInput
+from quadblf.control.host import HostContext, HostInput, HostPolicy
 from quadblf.errors import ConfigError
 from quadblf.model.constraints import Constraints
 from quadblf.model.dynamics import PlantSettings, pack_plant, paper_rhs
@@ -464,3 +464,14 @@ def test_only_the_chosen_axes_are_filtered():
     x[6], x[7] = 0.29, 4.0  # far through the z barrier, not filtered
     u_nom = np.array([HOVER, 0, 0, 0])
     np.testing.assert_allclose(f(sample(x, u_nom)), u_nom, rtol=0, atol=1e-12)
+
+
+def test_the_filter_is_a_host_policy_and_needs_a_reset():
+    f = CBFFilter()
+    assert isinstance(f, HostPolicy)
+    with pytest.raises(RuntimeError, match="reset"):
+        f(sample(np.zeros(12), [HOVER, 0, 0, 0]))
+    f.reset(context())
+    f(sample(np.zeros(12), [HOVER, 0, 0, 0]))
+    f.reset(context())  # a new run starts its counters again
+    assert f.stats()["calls"] == 0

@@ -120,7 +120,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any, ClassVar, Literal, NamedTuple
+from typing import TYPE_CHECKING, Any, ClassVar, Literal, NamedTuple
 
 import numpy as np
 
@@ -130,6 +130,10 @@ from ..layout import diagnostics as D
 from ..layout import reference as R
 from ..layout import state as S
 from .base import Gains
+from .host import HostContext, HostInput
+
+if TYPE_CHECKING:  # pragma: no cover
+    from ..model.parameters import VehicleParams
 
 __all__ = [
     "CBFGains",
@@ -306,7 +310,7 @@ class ErrorJets(NamedTuple):
     G: np.ndarray
 
 
-def _model(vehicle: Any, physical_gyro: bool) -> tuple[float, ...]:
+def _model(vehicle: VehicleParams, physical_gyro: bool) -> tuple[float, ...]:
     jr = -vehicle.Jr if physical_gyro else vehicle.Jr
     return (vehicle.m, vehicle.Ix, vehicle.Iy, vehicle.Iz, vehicle.g, jr)
 
@@ -408,7 +412,7 @@ def error_jets(
     diag: np.ndarray,
     u1_held: float,
     wr: float = 0.0,
-    vehicle: Any = None,
+    vehicle: VehicleParams | None = None,
     *,
     physical_gyro: bool = False,
 ) -> ErrorJets:
@@ -517,7 +521,7 @@ class CBFFilter:
         self._slack_active = 0
         self._slack_max = 0.0
 
-    def reset(self, context: Any) -> None:
+    def reset(self, context: HostContext) -> None:
         """Set the QP up for a run: the model, bounds, weights and OSQP's pattern.
 
         Parameters
@@ -681,7 +685,7 @@ class CBFFilter:
         return a, b
 
     def _solve(
-        self, inp: Any, u_nom: np.ndarray, u1_bar: float, wr: float
+        self, inp: HostInput, u_nom: np.ndarray, u1_bar: float, wr: float
     ) -> tuple[np.ndarray, np.ndarray] | None:
         import osqp
 
@@ -751,7 +755,7 @@ class CBFFilter:
         self.last_status = "exact: solved"
         return (w - self._c * self._h_isqrt) * self._h_isqrt
 
-    def __call__(self, inp: Any) -> np.ndarray:
+    def __call__(self, inp: HostInput) -> np.ndarray:
         """The filtered command ``[U1, U2, U3, U4]`` at this sample.
 
         Parameters

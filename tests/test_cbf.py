@@ -475,3 +475,76 @@ def test_the_filter_is_a_host_policy_and_needs_a_reset():
     f(sample(np.zeros(12), [HOVER, 0, 0, 0]))
     f.reset(context())  # a new run starts its counters again
     assert f.stats()["calls"] == 0
+
+
+def fly_circle(filt: CBFFilter | None, cons: Constraints, T: float = 3.0) -> np.ndarray:
+    """Backstepping with weak position gains on a 1 m, 2 rad/s circle, started on it, the
+    plant (eq. 2, rotor limits) stepped by Euler at 1 ms, the command held for 10 ms
+    (the filter's period). Returns the worst error of each axis as a fraction of its bound."""
+    from dataclasses import replace
+
+    from quadblf import _layout as L
+    from quadblf.control.backstepping import Backstepping
+    from quadblf.references import Circle, reference_sampler
+
+    ref = Circle(radius=1.0, omega=2.0)
+    base = Backstepping()
+    g0 = base.default_gains()
+    ctrl = Backstepping(gains=replace(g0, k9=0.3 * g0.k9, k11=0.3 * g0.k11))
+    plant = PlantSettings(rotor_saturation=True)
+    P = pack_plant(V, plant)
+    rp = ref.pack()
+    samp = reference_sampler(ref)
+    r = np.empty(L.NREF)
+    samp(rp, 0.0, r)
+    x = np.zeros(12)
+    x[6], x[7], x[8], x[9], x[10], x[11] = r[10], r[11], r[0], r[1], r[5], r[6]
+    xc = np.zeros(ctrl.n_states)
+    if filt is not None:
+        filt.reset(HostContext(V, plant, ref, cons, 0.01, 0.001))
+    lo, hi = cons.bounds().T
+    worst = np.zeros(6)
+    dx = np.empty(12)
+    for k in range(int(round(T / 0.001))):
+        t = k * 0.001
+        out = ctrl.evaluate(t, x, ref, xc=xc, vehicle=V)
+        if k % 10 == 0:
+            samp(rp, t, r)
+            diag = np.array([out.diagnostics.get(n, 0.0) for n in L.DIAG_NAMES])
+            u = out.u if filt is None else filt(sample(x.copy(), out.u, r.copy(), diag))
+            q = np.clip(squared_speeds(u), V.omega_min**2, V.omega_max**2)
+            w = np.sqrt(q)
+            wr = w[3] + w[1] - w[0] - w[2]
+            b, l, d = V.b, V.l, V.d
+            ua = (
+                b * q.sum(),
+                b * l * (q[0] - q[1] - q[2] + q[3]),
+                b * l * (q[0] + q[1] - q[2] - q[3]),
+                d * (-q[0] + q[1] - q[2] + q[3]),
+            )
+            e = np.array(
+                [
+                    x[0] - diag[2],
+                    x[2] - diag[5],
+                    x[4] - r[15],
+                    x[6] - r[10],
+                    x[8] - r[0],
+                    x[10] - r[5],
+                ]
+            )
+            worst = np.maximum(worst, np.where(e >= 0, e / hi, e / lo))
+        xc = xc + 0.001 * out.state_derivative
+        paper_rhs(x, *ua, wr, P, dx)
+        x = x + 0.001 * dx
+    return worst
+
+
+def test_closed_loop_with_backstepping_holds_x_and_y_bounds():
+    """The degree-4 rows in a loop with the cascade: unfiltered, the weak position loop
+    leaves the 0.15 m x bound; filtered, every axis stays inside its bound."""
+    cons = Constraints(phi=0.5, theta=0.5, psi=0.5, z=0.2, x=0.15, y=0.15)
+    assert fly_circle(None, cons)[4] > 1.2
+    f = CBFFilter()
+    worst = fly_circle(f, cons)
+    assert np.all(worst < 1.0), worst
+    assert f.stats()["interventions"] > 0 and f.stats()["fallbacks"] == 0

@@ -146,8 +146,10 @@ __all__ = [
     "AXIS_GROUP",
 ]
 
-
 SLACK_QUADRATIC = 1.0
+"""Weight of the quadratic slack term, relative to the linear penalty (keeps the QP
+strictly convex; the penalty stays exact, its slope at zero slack being the linear one)."""
+
 RELATIVE_DEGREE: dict[str, int] = {"phi": 2, "theta": 2, "psi": 2, "z": 2, "x": 4, "y": 4}
 """Relative degree of each axis' error in the command, as the filter's rows use it."""
 
@@ -173,6 +175,21 @@ class CBFGains(Gains):
         and pitch, yaw, altitude, and x, y barriers: the barrier polynomial is
         ``(s + lambda)^m`` (``m`` the axis' relative degree). A larger rate lets
         the error approach its bound faster before the filter acts.
+
+        Two things size them. (i) The two rows of an axis leave ``e^(m)`` an
+        interval of width ``lambda^m (upper - lower)`` at every state: it must be
+        wider than what the inner controller and the reference ask (for x, y the
+        reference's own snap, e.g. ``R w^4`` on a circle, and the snap the
+        attitude loop's angular accelerations make, ``~ g theta''``), or the
+        filter intervenes at every sample and fights the cascade. With x, y
+        bounds of 0.15 m and ``lambda = 3`` the window is 24 m/s^4 (about
+        2.5 rad/s^2 of pitch acceleration): backstepping on a 1 m, 2 rad/s
+        circle then left the bound *more* than unfiltered; with ``lambda = 6``
+        (389 m/s^4) it stayed inside where unfiltered it did not. (ii) A
+        high-order CBF holds ``h >= 0`` only from states where every
+        ``psi_k = (d/dt + lambda)^k h >= 0``: a start with a reference
+        acceleration the vehicle does not have (``psi_2 = h'' + 2 lambda h' +
+        lambda^2 h``) needs ``lambda^2 h`` to cover it.
     w_thrust, w_roll, w_pitch, w_yaw : float
         Multipliers of the QP weights of ``U1 .. U4`` on top of the scaling by
         hover thrust and the largest torques (1: a relative change costs the
@@ -182,7 +199,7 @@ class CBFGains(Gains):
     lam_attitude: float = 12.0
     lam_yaw: float = 4.0
     lam_altitude: float = 3.0
-    lam_horizontal: float = 3.0
+    lam_horizontal: float = 6.0
     w_thrust: float = 1.0
     w_roll: float = 1.0
     w_pitch: float = 1.0
@@ -199,10 +216,11 @@ class CBFGains(Gains):
 
 CBF_PRESETS: dict[str, CBFGains] = {
     "default": CBFGains(),
-    "conservative": CBFGains(lam_attitude=6.0, lam_yaw=2.0, lam_altitude=1.5, lam_horizontal=1.5),
+    "fast": CBFGains(lam_attitude=24.0, lam_yaw=8.0, lam_altitude=6.0, lam_horizontal=12.0),
 }
-"""Named gain sets: ``default``, and ``conservative`` (half the rates: the filter
-acts earlier and more gently)."""
+"""Named gain sets: ``default``, and ``fast`` (twice the rates: the errors may come
+closer to their bounds before the filter acts, and the window each axis leaves is
+``2^m`` times wider; for tight bounds)."""
 
 
 @dataclass(frozen=True)

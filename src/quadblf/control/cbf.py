@@ -258,7 +258,10 @@ class CBFSettings:
         OSQP's tolerances, in ``(0, 1e-2]``. Default ``1e-7`` each (with
         polishing, the active set's solution is exact to rounding).
     max_iter : int
-        OSQP's iteration limit, in ``[10, 1000000]``. Default 10000.
+        OSQP's iteration limit, in ``[10, 1000000]``. Default 2000: where ADMM
+        has not converged by then, the exact retry is faster than more
+        iterations (p99 per call 1.6 ms instead of 4.9 ms with 10000, on
+        samples with conflicting rows).
     time_limit : float
         OSQP's time limit per solve (s), ``>= 0``; ``0`` (default): none.
     """
@@ -272,7 +275,7 @@ class CBFSettings:
     horizontal_thrust: Literal["refined", "nominal"] = "refined"
     eps_abs: float = 1.0e-7
     eps_rel: float = 1.0e-7
-    max_iter: int = 10000
+    max_iter: int = 2000
     time_limit: float = 0.0
 
     def __post_init__(self) -> None:

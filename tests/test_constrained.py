@@ -135,3 +135,26 @@ def test_the_pid_desired_roll_jumps_past_the_bound_at_the_step() -> None:
     assert abs(pid.state("phi")[i] - pid.state("phi")[i - 1]) < 1e-3
     bs = simulate(CBF(inner=Backstepping()), settings=s)
     assert abs(np.diff(bs.diagnostics["phi_d"][i - 5 : i + 5])).max() < 0.05
+
+
+@pytest.mark.parametrize("name", ["mpc", "cbf"])
+def test_python_and_the_cli_fly_the_same_host_run(name, tmp_path: Path, capsys) -> None:
+    """The class with no arguments and ``quadblf simulate --controller NAME`` with no
+    options give the same run (every metric but the machine's compute times)."""
+    import json
+
+    from quadblf.cli import main
+
+    settings = SimSettings(duration=2.0)
+    py = simulate(registry.get(name)(), settings=settings).metrics()
+    out = tmp_path / name
+    argv = ["simulate", "--controller", name, "--duration", "2", "--timeseries", "none"]
+    assert main([*argv, "--out", str(out)]) == 0
+    cli = json.loads((out / "metrics.json").read_text())
+    for key in ("rmse", "max_abs_error", "control_effort", "constraint_violations", "t_end"):
+        assert json.loads(json.dumps(py[key])) == cli[key], key
+    for key in ("calls", "period_s", "over_period"):
+        if key != "over_period":  # machine-dependent
+            assert py["compute"][key] == cli["compute"][key]
+    counters = {k: v for k, v in py["compute"]["stats"].items() if "time" not in k}
+    assert counters == {k: cli["compute"]["stats"][k] for k in counters}

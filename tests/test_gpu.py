@@ -113,7 +113,7 @@ def simulated(tmp_path_factory):
     path = tmp_path_factory.mktemp("cudasim") / "runs.npz"
     env = {**os.environ, "NUMBA_ENABLE_CUDASIM": "1", "NUMBA_DISABLE_JIT": "1"}
     proc = subprocess.run(
-        [sys.executable, "-c", SIM_SCRIPT, str(path), json.dumps(registry.names())],
+        [sys.executable, "-c", SIM_SCRIPT, str(path), json.dumps(registry.names("compiled"))],
         env=env,
         capture_output=True,
         text=True,
@@ -124,7 +124,7 @@ def simulated(tmp_path_factory):
 
 
 @needs_numba_cuda
-@pytest.mark.parametrize("name", registry.names())
+@pytest.mark.parametrize("name", registry.names("compiled"))
 def test_simulated_gpu_kernel_equals_cpu_backend(simulated, name):
     arrays, statuses = simulated
     namespace: dict = {}
@@ -140,7 +140,7 @@ def test_simulated_gpu_kernel_equals_cpu_backend(simulated, name):
     # what is missing, by name: a GPU machine that lacks numba-cuda or a driver says so
     reason=f"needs a usable CUDA GPU: {gpu.missing()}",
 )
-@pytest.mark.parametrize("name", registry.names())
+@pytest.mark.parametrize("name", registry.names("compiled"))
 def test_gpu_hardware_agrees_with_cpu_backend(name):
     """On a real GPU: the same statuses; metrics and records within a relative 1e-9.
 
@@ -180,7 +180,7 @@ START_SIG = (
 
 
 @needs_numba_cuda
-@pytest.mark.parametrize("name", registry.names())
+@pytest.mark.parametrize("name", registry.names("compiled"))
 def test_controller_law_compiles_to_ptx(name):
     from numba import cuda
 

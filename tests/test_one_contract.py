@@ -33,7 +33,7 @@ SCENARIOS = {"paper": PaperTrajectory, "circle": Circle}
 
 @pytest.mark.slow
 @pytest.mark.parametrize("trajectory", SCENARIOS)
-@pytest.mark.parametrize("name", registry.names())
+@pytest.mark.parametrize("name", registry.names("compiled"))  # the envs run compiled laws
 def test_python_cli_and_env_fly_the_same_run(name, trajectory, tmp_path, capsys):
     cls = registry.get(name)
     settings = SimSettings(duration=DURATION)

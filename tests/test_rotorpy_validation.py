@@ -192,7 +192,7 @@ def test_closed_loop_paper_trajectory_agrees(name: str, exact_reference: bool, t
     assert att <= 10 * tol, att
 
 
-@pytest.mark.parametrize("name", list(registry.names()))
+@pytest.mark.parametrize("name", list(registry.names("compiled")))
 def test_closed_loop_circle_agrees_for_every_controller(name: str) -> None:
     """Every registered controller on a circle (radius 0.5 m, 1 rad/s) for 2 s, from
     the reference's position and velocity, level (so the run starts with a transient

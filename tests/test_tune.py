@@ -280,7 +280,7 @@ def test_tuned_presets_are_the_shipped_equal_budget_files() -> None:
     from quadblf.control.tuned_presets import tuned_file
 
     headers = set()
-    for name in registry.names():
+    for name in registry.names("compiled"):  # quadblf tune takes compiled controllers
         cls = registry.get(name)
         if cls.kind >= registry.USER_KIND_BASE:
             continue

@@ -87,7 +87,7 @@ class MPC(HostController):
     name: ClassVar[str] = "mpc"
     kind: ClassVar[int] = 6
     label: ClassVar[str] = "MPC"
-    colour: ClassVar[str | None] = "tab:purple"
+    colour: ClassVar[str | None] = "tab:pink"
     reference: ClassVar[str] = "nonlinear MPC (CasADi + IPOPT), docs/constraints.md"
     presets: ClassVar[dict[str, Any]] = MPC_PRESETS
     default_preset: ClassVar[str | None] = "default"
@@ -145,7 +145,7 @@ class CBF(HostController):
     name: ClassVar[str] = "cbf"
     kind: ClassVar[int] = 7
     label: ClassVar[str] = "CBF filter"
-    colour: ClassVar[str | None] = "tab:brown"
+    colour: ClassVar[str | None] = "tab:olive"
     reference: ClassVar[str] = (
         "HOCBF safety filter (OSQP) over a compiled controller, docs/constraints.md"
     )

@@ -60,6 +60,7 @@ the rate terms of the cost weigh them.
 from __future__ import annotations
 
 import math
+import re
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -227,11 +228,33 @@ class MPCSettings:
                 or isinstance(v, bool)
             ):
                 raise ConfigError(f"mpc.ipopt_options.{k}", v, "a string or a number")
+        if pairs:
+            _probe_ipopt_options(pairs)
         object.__setattr__(self, "ipopt_options", pairs)
         object.__setattr__(self, "horizon", int(self.horizon))
         object.__setattr__(self, "max_iter", int(self.max_iter))
         object.__setattr__(self, "slack_bound", float(sb))
         object.__setattr__(self, "tol", float(self.tol))
+
+
+def _probe_ipopt_options(pairs: tuple[tuple[str, Any], ...]) -> None:
+    """Refuse IPOPT options that IPOPT refuses (an unknown name, a value of the wrong
+    type, or one it cannot use, such as a linear solver not built in), by building and
+    solving a one-variable program with them: before any run, not at its first sample."""
+    import casadi as ca
+
+    x = ca.SX.sym("x")
+    opts = {"ipopt": {**dict(pairs), "print_level": 0, "sb": "yes"}, "print_time": False}
+    field = "mpc.ipopt_options"
+    try:
+        solver = ca.nlpsol("ipopt_options_probe", "ipopt", {"x": x, "f": (x - 1) ** 2}, opts)
+        solver(x0=0.0)
+    except RuntimeError as exc:
+        why = re.sub(r"^.*?\.cpp:\d+: ", "", str(exc).strip().splitlines()[-1])
+        raise ConfigError(field, dict(pairs), f"options IPOPT accepts ({why})") from None
+    status = solver.stats().get("return_status", "")
+    if status in ("Invalid_Option", "Invalid_Problem_Definition", "Internal_Error"):
+        raise ConfigError(field, dict(pairs), f"options IPOPT can use (it answered {status})")
 
 
 def flat_attitude(acc: Any, yaw: Any, g: float) -> tuple[Any, Any]:

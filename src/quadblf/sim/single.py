@@ -265,35 +265,13 @@ def simulate(
     n_rec_max = check_record_size(controller, settings, max_record_bytes)
     # signal-major: each recorded signal is one contiguous row, handed out as a view
     rec = np.empty((L.REC_XC + nxc, n_rec_max))
-    # the controller's one compiled loop, which its batches call too (no metric vector:
-    # the online metrics are skipped; from_record measures the record)
     work = work_arrays(rec, _NO_METRICS, settings.dt, 0.0)
     vectors = Vectors(P, C, R, W)
     outputs = Outputs(rec, _NO_METRICS, _NO_BOUNDS, 0.0, 0.0)
-    host_info: dict[str, Any] = {}
     tic = time.perf_counter()
-    if host:
-        assert isinstance(controller, HostController)
-        steps, context = host_steps(controller, vehicle, plant, reference, settings)
-        with user_law_errors(type(controller.inner) if controller.inner is not None else cls):
-            code, n_rec, t_event, axis, value, clips, host_info = run_host(
-                controller,
-                context,
-                vectors,
-                y0,
-                steps,
-                outputs,
-                work,
-                controller.run_kernels(type(reference)),
-            )
-    else:
-        # the controller's one compiled loop, which its batches call too (no metric vector:
-        # the online metrics are skipped; from_record measures the record)
-        loop = run_loop_for(cls.kernels(type(reference)))
-        with user_law_errors(cls):
-            code, n_rec, t_event, axis, value, clips = loop(
-                vectors, y0, steps_of(settings), outputs, work
-            )
+    code, n_rec, t_event, axis, value, clips, host_info = _integrate(
+        controller, cls, vectors, y0, settings, outputs, work, (vehicle, plant, reference)
+    )
     wall = time.perf_counter() - tic
     result = from_record(
         rec[:, :n_rec],
@@ -311,6 +289,41 @@ def simulate(
     )
     result.host = host_info
     return result
+
+
+def _integrate(
+    controller: Controller,
+    cls: type[Controller],
+    vectors: Vectors,
+    y0: np.ndarray,
+    settings: SimSettings,
+    outputs: Outputs,
+    work: Any,
+    run: tuple[VehicleParams, PlantSettings, Reference],
+) -> tuple[int, int, float, int, float, int, dict[str, Any]]:
+    """One run's loop: the controller's compiled one, or the host run's (its policy called
+    at its samples); the loop's returns and, for a host controller, its calls' times."""
+    vehicle, plant, reference = run
+    if isinstance(controller, HostController):
+        steps, context = host_steps(controller, vehicle, plant, reference, settings)
+        inner = type(controller.inner) if controller.inner is not None else cls
+        with user_law_errors(inner):
+            return run_host(
+                controller,
+                context,
+                vectors,
+                y0,
+                steps,
+                outputs,
+                work,
+                controller.run_kernels(type(reference)),
+            )
+    # the controller's one compiled loop, which its batches call too (no metric vector:
+    # the online metrics are skipped; from_record measures the record)
+    loop = run_loop_for(cls.kernels(type(reference)))
+    with user_law_errors(cls):
+        out = loop(vectors, y0, steps_of(settings), outputs, work)
+    return (*out, {})
 
 
 def host_steps(

@@ -75,6 +75,7 @@ nav:
           - PID: baselines/pid.md
           - SE(3): baselines/se3.md
           - LQR: baselines/lqr.md
+      - "Keeping inside the bounds: MPC, CBF": constraints.md
       - Robustness sweeps: sweeps.md
       - How often the bounds hold: certify.md
       - Sweep summary (example): sweep_robustness_summary.md

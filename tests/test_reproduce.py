@@ -20,7 +20,8 @@ from quadblf.results.result import load_result
 def study(tmp_path_factory):
     """The study with every sample saved (float64 Parquet), so the tests can recompute."""
     out = tmp_path_factory.mktemp("repro") / "out"
-    assert main(["reproduce", "--timeseries", "parquet", "--out", str(out)]) == 0
+    argv = ["reproduce", "--timeseries", "parquet", "--bounds-draws", "0", "--out", str(out)]
+    assert main(argv) == 0
     return out
 
 
@@ -617,3 +618,30 @@ def test_every_link_of_the_report_has_its_target_and_every_section_is_in_the_con
     assert {s for _, s in sections} == in_contents
     # the summary comes first, then the contents, then the sections
     assert page.index("id='summary'") < page.index("id='contents'") < page.index("id='variants'")
+
+
+def test_the_bounds_section_measures_mpc_and_the_cbf_filter_on_the_mambo(compact_study):
+    """Issue 28's must-show, as the study measures it: MPC and the CBF filter over
+    backstepping keep every paper bound on the real Mambo with rotor limits; the filter
+    over PID does not (its desired roll jumps at t = 3 s, docs/constraints.md); every
+    method flew the same perturbed draws."""
+    with open(compact_study / "tables" / "bounds.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    nominal = {(r["variant"], r["method"]): r for r in rows if r["case"] == "nominal"}
+    assert len(nominal) == 12
+    for method in ("mpc", "cbf (backstepping)", "blf"):
+        r = nominal[("mambo", method)]
+        assert r["status"] == "completed" and r["violations"] == "0", r
+        assert float(r["margin"]) < 1.0
+    assert nominal[("mambo", "cbf (pid)")]["axes_left"] == "phi"
+    assert float(nominal[("mambo", "mpc")]["period_ms"]) == 20.0
+    assert float(nominal[("mambo", "mpc")]["median_ms"]) > 0.0
+    draws = [r for r in rows if r["case"] != "nominal"]
+    assert len(draws) == 4 * 6
+    for case in {r["case"] for r in draws}:  # the same draw for every method
+        masses = {r["mass_error"] for r in draws if r["case"] == case}
+        assert len(masses) == 1, case
+    page = (compact_study / "report.html").read_text(encoding="utf-8")
+    assert "<h2 id='bounds'>Keeping inside the bounds</h2>" in page
+    assert "fig-bounds_margins" in page
+    assert (compact_study / "figures" / "bounds_margins.png").stat().st_size > 5000

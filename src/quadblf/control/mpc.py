@@ -244,7 +244,10 @@ def _probe_ipopt_options(pairs: tuple[tuple[str, Any], ...]) -> None:
     import casadi as ca
 
     x = ca.SX.sym("x")
-    opts = {"ipopt": {**dict(pairs), "print_level": 0, "sb": "yes"}, "print_time": False}
+    opts: dict[str, Any] = {
+        "ipopt": {**dict(pairs), "print_level": 0, "sb": "yes"},
+        "print_time": False,
+    }
     field = "mpc.ipopt_options"
     try:
         solver = ca.nlpsol("ipopt_options_probe", "ipopt", {"x": x, "f": (x - 1) ** 2}, opts)

@@ -319,7 +319,8 @@ def read_result_fields(directory: Path) -> dict[str, Any]:
     ctrl_cls = CONTROLLERS.get(name)
     inner = settings.get("controller", {}).get("inner")
     if ctrl_cls is not None and ctrl_cls.runs_on == "host":  # the states of what it wraps
-        ctrl_cls = CONTROLLERS.get(inner.get("controller")) if isinstance(inner, dict) else None
+        inner_name = inner.get("controller") if isinstance(inner, dict) else None
+        ctrl_cls = CONTROLLERS.get(inner_name) if isinstance(inner_name, str) else None
         if ctrl_cls is None:  # no inner controller: the policy's desired attitude only
             ctrl_cls = CONTROLLERS["mpc"]
     diag_names = ctrl_cls().diagnostic_names() if ctrl_cls else ()

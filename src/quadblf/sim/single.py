@@ -322,8 +322,10 @@ def _integrate(
     # the online metrics are skipped; from_record measures the record)
     loop = run_loop_for(cls.kernels(type(reference)))
     with user_law_errors(cls):
-        out = loop(vectors, y0, steps_of(settings), outputs, work)
-    return (*out, {})
+        code, n_rec, t_event, axis, value, clips = loop(
+            vectors, y0, steps_of(settings), outputs, work
+        )
+    return int(code), int(n_rec), float(t_event), int(axis), float(value), int(clips), {}
 
 
 def host_steps(

@@ -18,7 +18,7 @@ from ..budget import check_memory
 from ..control import BLF
 from ..control import dispatch as _dispatch
 from ..control.base import Controller
-from ..control.registry import check_registered
+from ..control.registry import check_registered, require_compiled
 from ..errors import ConfigError, check_array, check_choice, check_finite, check_positive
 from ..model.constraints import PAPER_CONSTRAINTS, Constraints
 from ..model.disturbances import WIND_DT
@@ -179,6 +179,7 @@ class EnvSettings:
             if not isinstance(self.controller, Controller):
                 raise ConfigError("env.controller", self.controller, "a registered Controller")
             check_registered(self.controller)
+            require_compiled(self.controller, "the environments", field="env.controller")
         check_positive("env.residual_scale", self.residual_scale)
         if self.constraints is not None and not isinstance(self.constraints, Constraints):
             raise ConfigError("env.constraints", self.constraints, "a Constraints or None")

@@ -166,6 +166,10 @@ def _fly(task: tuple[str, str, str, dict[str, Any] | None], duration: float) -> 
         **{f"rmse_{a}": float(s["rmse"][a]) for a in ("x", "y", "z")},
         "effort": float(s["control_effort"]),
         "saturation": float(s["saturation_fraction"]),
+        # the whole loop's time per plant step (the plant, the law, the host calls)
+        "step_us": 1e6
+        * result.wall_time
+        / max(1, round(result.t_end / result.settings["simulation"]["dt"])),
     }
     compute = s.get("compute")
     if compute is not None:
@@ -337,6 +341,8 @@ def _nominal_cells(r: dict[str, Any]) -> list[str]:
     compute = ""
     if _num(r.get("median_ms"), ".3g"):
         compute = f"{_num(r['median_ms'], '.3g')} / {_num(r['p99_ms'], '.3g')}"
+    elif _num(r.get("step_us"), ".2g"):  # a compiled law: its loop's mean time per step
+        compute = f"{_num(1e-3 * float(r['step_us']), '.2g')} a step (mean, plant included)"
     extra = ""
     if r["method"] == "mpc":
         extra = f"{_num(r.get('fallbacks'), '.0f')} fallbacks"

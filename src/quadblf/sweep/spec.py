@@ -254,6 +254,7 @@ def _controller(i: int, table: Any) -> ControllerEntry:
     t = dict(table)
     kind = t.pop("type", None)
     cls = registry.get(kind, field=f"{prefix}.type")
+    registry.require_compiled(cls, "sweeps and certify", field=f"{prefix}.type")
     name = t.pop("name", kind)
     if not isinstance(name, str) or not name or not name.isprintable() or len(name) > 64:
         raise ConfigError(

@@ -426,7 +426,8 @@ def parse_tune(
     if not isinstance(names, list) or not names:
         raise ConfigError("tune.controllers", names, "a non-empty list of controller names")
     for i, n in enumerate(names):
-        registry.get(n, field=f"tune.controllers[{i}]" if controller is None else "--controller")
+        where = f"tune.controllers[{i}]" if controller is None else "--controller"
+        registry.require_compiled(registry.get(n, field=where), "quadblf tune", field=where)
     if len(set(names)) != len(names):
         raise ConfigError("tune.controllers", names, "distinct controller names")
     optimizer = check_choice("tune.optimizer", tn.get("optimizer", "cma"), OPTIMIZERS)

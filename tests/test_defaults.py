@@ -30,13 +30,19 @@ def limits_config(tmp_path_factory):
 
 
 @pytest.mark.slow
+# the host controllers (an MPC solve at each of 1500 samples) fly 10 s, enough to converge
+HOST_DURATION = ["--duration", "10"]
+
+
 @pytest.mark.parametrize("controller", registry.names())
 def test_every_controller_flies_every_reference_with_its_defaults_through_the_cli(
     controller, limits_config, tmp_path, capsys
 ):
+    host = registry.get(controller).runs_on == "host"
     for ref in BUILT_IN:
         out = tmp_path / ref
         argv = ["simulate", "--controller", controller, "--trajectory", ref]
+        argv += HOST_DURATION if host else []
         argv += ["--config", str(limits_config), "--timeseries", "none", "--out", str(out)]
         assert main(argv) == 0
         m = json.loads((out / "metrics.json").read_text())
@@ -54,10 +60,12 @@ def test_every_controller_flies_every_reference_with_its_defaults_through_the_cl
 @pytest.mark.slow
 @pytest.mark.parametrize("controller", registry.names())
 def test_every_controller_tracks_without_rotor_limits_too(controller):
+    host = registry.get(controller).runs_on == "host"
+    settings = SimSettings(duration=10.0) if host else None
     for ref in BUILT_IN:
         reference = REFERENCES[ref]()
         x0 = None if ref == "paper" else reference.start_state()
-        r = simulate(registry.make(controller), reference, x0=x0)
+        r = simulate(registry.make(controller), reference, x0=x0, settings=settings)
         assert r.metrics()["tracking"] == "converged", (controller, ref)
 
 

@@ -490,6 +490,9 @@ def test_compact_tables_equal_those_recomputed_from_every_sample(compact_study, 
     very tables the full-sample study recomputes from its float64 series."""
     names = sorted(p.name for p in (study / "tables").glob("*.csv"))
     assert {"table2.csv", "claims.csv", "runs.csv", "baselines_mambo.csv"} <= set(names)
+    # but the section "Keeping inside the bounds", whose runs are flown apart from the
+    # study's (not read from its series) and whose compute times are this machine's
+    names.remove("bounds.csv")
     for name in names:
         assert (compact_study / "tables" / name).read_bytes() == (
             study / "tables" / name
@@ -643,5 +646,4 @@ def test_the_bounds_section_measures_mpc_and_the_cbf_filter_on_the_mambo(compact
         assert len(masses) == 1, case
     page = (compact_study / "report.html").read_text(encoding="utf-8")
     assert "<h2 id='bounds'>Keeping inside the bounds</h2>" in page
-    assert "fig-bounds_margins" in page
-    assert (compact_study / "figures" / "bounds_margins.png").stat().st_size > 5000
+    assert "measured 20" in page  # when and where its compute times were measured

@@ -259,7 +259,12 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
             from .experiments.bounds_study import run_bounds_study  # issue 28
 
             run_bounds_study(
-                stage, variants, draws=args.bounds_draws, duration=args.duration, progress=say
+                stage,
+                variants,
+                draws=args.bounds_draws,
+                duration=args.duration,
+                progress=say,
+                previous=out,
             )
             if args.certify_runs:  # issue 29: the table "How often the bounds hold"
                 from .experiments.certify_study import run_certify_study

@@ -14,9 +14,9 @@ Each flies the paper scenario (no rotor limits) and the real Mambo with rotor li
 (``nominal`` runs), and, on the Mambo, ``draws`` perturbed scenarios with the same draws
 for every method: a mass error of up to +-30 % (the controllers keep Table I's mass),
 Dryden wind with a gust, and measurement noise. :func:`run_bounds_study` writes the rows
-into ``OUT/bounds/<variant>/runs.csv`` (and each nominal run's margin over time into
-``margins.csv``); :func:`bounds_section` reads them back (so ``quadblf plot`` rebuilds
-it), writes ``tables/bounds.{md,csv}`` and gives the report its section.
+into ``OUT/bounds/<variant>/runs.csv`` (and each nominal run's largest |e|/bound over
+time, every 20 ms, into ``margins.csv``); :func:`bounds_section` reads them back (so
+``quadblf plot`` rebuilds it), writes ``tables/bounds.{md,csv}`` and gives the report its section.
 """
 
 from __future__ import annotations
@@ -232,12 +232,12 @@ def _worker_start() -> None:
     import signal
     import threading
 
-    from .report import _exit_with
+    from ._processes import exit_with
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     parent = multiprocessing.parent_process()
     if parent is not None:
-        threading.Thread(target=_exit_with, args=(parent.sentinel,), daemon=True).start()
+        threading.Thread(target=exit_with, args=(parent.sentinel,), daemon=True).start()
 
 
 def run_bounds_study(
@@ -248,8 +248,15 @@ def run_bounds_study(
     duration: float = 30.0,
     workers: int | None = None,
     progress: Callable[[str], None] | None = None,
+    previous: Path | None = None,
 ) -> pd.DataFrame:
     """Fly every method of the section into ``out/bounds/<variant>/``; the table's rows.
+
+    Where ``previous`` (the output this study replaces) holds the section flown by the
+    same code with the same settings on the same machine, its rows are kept instead, as
+    unchanged figures are: every number but the compute times is a deterministic
+    function of those, and the compute times are this machine's, measured then (the
+    table says when).
 
     Parameters
     ----------
@@ -265,6 +272,8 @@ def run_bounds_study(
         Worker processes (default: the cores this process may use).
     progress : callable, optional
         Called with a line when done.
+    previous : Path, optional
+        The output folder this study replaces (``quadblf reproduce``'s ``--out``).
 
     Returns
     -------
@@ -274,10 +283,18 @@ def run_bounds_study(
     import time
 
     from .._compile.warmup import _cores
-    from ..files import write_text_atomic
+    from ..files import write_json, write_text_atomic
 
     tic = time.perf_counter()
     tasks = bounds_tasks(variants, draws, duration)
+    key = _study_key(variants, draws, duration)
+    if previous is not None and _keep(Path(previous), Path(out), key, variants):
+        if progress is not None:
+            progress(
+                f"{TITLE.lower()}: {len(tasks)} runs kept from {previous} (the same code, "
+                "settings and machine; their compute times are those measured then)"
+            )
+        return bounds_rows(out)
     rows = _fly_all(tasks, duration, _cores() if workers is None else workers, progress)
     for v in variants:
         mine = [r for r in rows if r["variant"] == v]
@@ -294,12 +311,97 @@ def run_bounds_study(
             margins["t"] += t.tolist()
             margins["ratio"] += frac.tolist()
         write_text_atomic(folder / "margins.csv", pd.DataFrame(margins).to_csv(index=False))
+    write_json(Path(out) / "bounds" / KEY_FILE, {**key, "measured": _now()})
     if progress is not None:
         progress(
             f"{TITLE.lower()}: {len(tasks)} runs ({len(METHODS)} methods, {draws} draws) in "
             f"{time.perf_counter() - tic:.1f} s"
         )
     return bounds_rows(out)
+
+
+KEY_FILE = "key.json"
+"""What the section's runs were flown with (code, settings, machine) and when."""
+
+
+def _now() -> str:
+    import time
+
+    return time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
+
+
+def _machine() -> str:
+    import os
+    import platform
+
+    cpu = platform.machine()
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8") as fh:
+            cpu = next(ln.split(":", 1)[1].strip() for ln in fh if ln.startswith("model name"))
+    except (OSError, StopIteration):
+        pass
+    return f"{cpu}, {os.cpu_count()} cores ({platform.node()})"
+
+
+def _study_key(variants: Sequence[str], draws: int, duration: float) -> dict[str, Any]:
+    from .figure_cache import code_fingerprint
+
+    return {
+        "code": code_fingerprint(),
+        "variants": list(variants),
+        "draws": int(draws),
+        "duration": float(duration),
+        "methods": list(METHODS),
+        "machine": _machine(),
+    }
+
+
+def _keep(previous: Path, out: Path, key: dict[str, Any], variants: Sequence[str]) -> bool:
+    """Copy the section's files from ``previous`` into ``out`` if they were flown with
+    ``key``; False (nothing copied) otherwise, or where a file is missing or no regular
+    file (a planted link is never followed)."""
+    import json
+
+    from ..files import write_bytes_atomic
+    from .figure_cache import _regular_bytes
+
+    if any((previous / "bounds" / v).is_symlink() for v in ("", *variants)):
+        return False  # a planted link: never followed
+    raw = _regular_bytes(previous / "bounds" / KEY_FILE)
+    try:
+        found = json.loads(raw) if raw is not None else None
+    except (ValueError, RecursionError):
+        return False
+    if not isinstance(found, dict) or {k: found.get(k) for k in key} != key:
+        return False
+    files = {}
+    for v in variants:
+        for name in ("runs.csv", "margins.csv"):
+            data = _regular_bytes(previous / "bounds" / v / name)
+            if data is None:
+                return False
+            files[Path(v) / name] = data
+    for rel, data in files.items():
+        (out / "bounds" / rel).parent.mkdir(parents=True, exist_ok=True)
+        write_bytes_atomic(out / "bounds" / rel, data)
+    write_bytes_atomic(out / "bounds" / KEY_FILE, raw)  # type: ignore[arg-type]
+    return True
+
+
+def measured_when(out: Path) -> str:
+    """``"measured 2026-12-25 02:00 UTC on <machine>"`` from the section's key file, or ""."""
+    import json
+
+    from .figure_cache import _regular_bytes
+
+    raw = _regular_bytes(Path(out) / "bounds" / KEY_FILE)
+    try:
+        found = json.loads(raw) if raw is not None else {}
+    except (ValueError, RecursionError):
+        return ""
+    if not isinstance(found, dict) or "measured" not in found:
+        return ""
+    return f"measured {found['measured']} on {found.get('machine', 'this machine')}"
 
 
 def _case_key(col: pd.Series) -> pd.Series:
@@ -439,8 +541,10 @@ def bounds_section(out: Path, tables: Path) -> tuple[str, str] | None:
     ]
     d_cells = _draw_cells(draws) if not draws.empty else []
     write_text_atomic(tables / "bounds.csv", rows.to_csv(index=False))
-    md = f"# {TITLE}\n\n{NOTE}\n\n" + _table_md(NOMINAL_HEADERS, n_cells)
-    body = f"<p class='note'>{html.escape(NOTE)}</p>" + _table_html(NOMINAL_HEADERS, n_cells)
+    when = measured_when(out)
+    note = NOTE + (f" Compute {when}." if when else "")
+    md = f"# {TITLE}\n\n{note}\n\n" + _table_md(NOMINAL_HEADERS, n_cells)
+    body = f"<p class='note'>{html.escape(note)}</p>" + _table_html(NOMINAL_HEADERS, n_cells)
     if d_cells:
         first = draws.iloc[0]
         words = (
@@ -454,73 +558,4 @@ def bounds_section(out: Path, tables: Path) -> tuple[str, str] | None:
         md += f"\n## Under perturbations\n\n{words}\n\n" + _table_md(DRAW_HEADERS, d_cells)
         body += f"<p class='note'>{html.escape(words)}</p>" + _table_html(DRAW_HEADERS, d_cells)
     write_text_atomic(tables / "bounds.md", md)
-    figure = _margin_figure(out, tables.parent / "figures")
-    if figure is not None:
-        body += figure
     return TITLE, body
-
-
-FIGURE_STEM = "bounds_margins"
-
-
-def _margin_figure(out: Path, figures: Path) -> str | None:
-    """Draw ``figures/bounds_margins.{svg,png}`` (each nominal run's largest |e|/bound over
-    time, one panel per variant) and give its ``<figure>`` for the report."""
-    import base64
-    import io
-
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from ..control import registry
-    from ..files import write_bytes_atomic
-    from .paper import VARIANTS
-
-    data = {
-        v: pd.read_csv(p)
-        for v in VARIANTS
-        for p in [Path(out) / "bounds" / v / "margins.csv"]
-        if p.is_file()
-    }
-    if not data:
-        return None
-    fig, axes = plt.subplots(1, len(data), figsize=(5.2 * len(data), 3.4), squeeze=False)
-    for ax, (v, df) in zip(axes[0], data.items(), strict=True):
-        for m in METHODS:
-            d = df[df["method"] == m]
-            if d.empty:
-                continue
-            base = m.split(" ")[0]
-            dashed = m.endswith("(pid)") or m == "pid"
-            ax.plot(
-                d["t"], d["ratio"], label=m, lw=1.1, ls="--" if dashed else "-",
-                color=registry.colour(base) if registry.colour(base) else None,
-            )  # fmt: skip
-        ax.axhline(1.0, color="k", lw=0.8)
-        ax.set_yscale("symlog", linthresh=0.1)
-        ax.set_xlabel("t (s)")
-        ax.set_ylabel("largest |e| / bound")
-        ax.set_title("paper model" if v == "paper" else "real Mambo, rotor limits")
-        ax.grid(alpha=0.3)
-    axes[0][-1].legend(fontsize=7, loc="upper right")
-    fig.tight_layout()
-    figures.mkdir(parents=True, exist_ok=True)
-    svg = io.BytesIO()
-    fig.savefig(svg, format="svg")
-    png = io.BytesIO()
-    fig.savefig(png, format="png", dpi=110)
-    plt.close(fig)
-    write_bytes_atomic(figures / f"{FIGURE_STEM}.svg", svg.getvalue())
-    write_bytes_atomic(figures / f"{FIGURE_STEM}.png", png.getvalue())
-    data64 = base64.b64encode(svg.getvalue()).decode()
-    caption = (
-        "The largest tracking error over its bound, of every axis, over time (nominal runs; "
-        "1: a bound reached). The paper trajectory steps at t = 3 s."
-    )
-    return (
-        f"<figure id='fig-{FIGURE_STEM}'><img alt='largest error over its bound' "
-        f"src='data:image/svg+xml;base64,{data64}'><figcaption>{html.escape(caption)} "
-        f"<span class='file'>{FIGURE_STEM}.svg|png</span></figcaption></figure>"
-    )

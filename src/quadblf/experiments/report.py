@@ -42,6 +42,7 @@ from ..model.parameters import MAMBO, VehicleParams
 from ..results.result import SimResult
 from ..results.status import Status
 from . import figure_cache
+from ._processes import exit_with
 from .columns import AXIS_SYMBOLS, COLUMNS, Column, column, format_bound, format_number
 from .paper import (
     AXES,
@@ -529,7 +530,7 @@ def _worker_start(out: str, constraints: Constraints) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     parent = multiprocessing.parent_process()
     if parent is not None:  # a main process killed outright takes its workers with it
-        threading.Thread(target=_exit_with, args=(parent.sentinel,), daemon=True).start()
+        threading.Thread(target=exit_with, args=(parent.sentinel,), daemon=True).start()
     # the study is read at the first job: a pool started early (DrawingWorkers) starts
     # before it is written
     _WORKER_SOURCE.append((out, constraints))
@@ -538,11 +539,6 @@ def _worker_start(out: str, constraints: Constraints) -> None:
 def _worker_ready() -> int:
     """A first job that makes a pool start its process (the pool starts them on demand)."""
     return os.getpid()
-
-
-def _exit_with(sentinel: int) -> None:
-    multiprocessing.connection.wait([sentinel])
-    os._exit(1)
 
 
 def _worker_render(job: _Job) -> dict[str, str]:

@@ -588,7 +588,18 @@ def _groups(C: np.ndarray, R: np.ndarray) -> list[Group]:
     out: list[Group] = []
     for k in np.unique(kinds):
         mine = kinds == k
-        cls = registry.by_kind(int(k), field=f"C[{int(np.argmax(mine))}, kind]")
+        field = f"C[{int(np.argmax(mine))}, kind]"
+        cls = registry.by_kind(int(k), field=field)
+        if cls.runs_on != "compiled":  # stacked arrays run compiled laws only
+            compiled = ", ".join(
+                f"{registry.get(n).kind} ({n})" for n in registry.names("compiled")
+            )
+            raise ConfigError(
+                field,
+                float(k),
+                f"a compiled controller's kind: {compiled} ({cls.name} runs on the host: "
+                "simulate_batch runs it)",
+            )
         for b in np.unique(bound[mine]):
             index = np.nonzero(mine & (bound == b))[0].astype(np.int64)
             ref = None if b < 0 else references.by_kind(b)
@@ -947,7 +958,9 @@ def simulate_batch(
         from .gpu import require_cuda
 
         require_cuda()  # before the runs are packed
-    host = [i for i, r in enumerate(runs) if isinstance(r.controller, HostController)]
+    host = [
+        i for i, r in enumerate(runs) if isinstance(getattr(r, "controller", None), HostController)
+    ]
     if host:
         return _batch_with_host(
             runs, host, settings=settings, record=record, record_every=record_every,
@@ -988,7 +1001,7 @@ def _batch_with_host(
     """:func:`simulate_batch` of runs some of whose controllers run on the host: those in
     worker processes (``threads`` of them, :func:`quadblf.sim.host.host_batch`), the
     compiled ones as always; one result, in the runs' order."""
-    from .host import host_batch
+    from .host_batch import host_batch
 
     if backend != "cpu":
         name = runs[host[0]].controller.name

@@ -1,0 +1,126 @@
+"""Batches of host-controller runs (:func:`quadblf.sim.batch.simulate_batch` calls these).
+
+Each run is integrated by :func:`quadblf.sim.host.run_host` with the compiled batch's
+online metrics; the runs go to worker processes, whose results do not depend on where
+they ran.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import numpy as np
+
+from .. import _layout as L
+from .bundles import Outputs, Vectors
+from .host import run_host
+
+__all__ = ["host_batch_row", "host_batch"]
+
+
+def host_batch_row(
+    run: Any,
+    settings: Any,
+    bounds: np.ndarray,
+    tol: float,
+    steady_last: float,
+    rec_every: int,
+    record: bool,
+) -> tuple[np.ndarray, Any]:
+    """One run of a batch with a host controller: its metric row and, if ``record``, its
+    :class:`~quadblf.results.result.SimResult` (``rec_every``: its decimation).
+
+    The metrics are the compiled batch's own (the online metrics of
+    :mod:`quadblf.results.online`, at every step), so a host run and a compiled run
+    of one law give the same row. Top-level, so that worker processes can call it.
+    """
+    from dataclasses import replace
+
+    from ..model.dynamics import pack_plant
+    from ..results import table as MT
+    from ..results.result import from_record
+    from .kernel import work_arrays
+    from .single import _STILL_AIR, _initial_vector, host_steps
+
+    controller = run.controller
+    P = pack_plant(run.vehicle, run.plant)
+    x0 = np.asarray(run.x0, dtype=float)
+    y0 = _initial_vector(controller, run.reference, run.vehicle, P, x0)
+    nxc = y0.size - L.NXP
+    s = replace(settings, record_every=rec_every)
+    n_rows = s.n_steps // rec_every + 1 if record else 0
+    rec = np.empty((L.REC_XC + nxc, n_rows))
+    met = np.empty(MT.NM)
+    B = np.ascontiguousarray(np.concatenate([bounds[:, 0], bounds[:, 1]]))
+    out = Outputs(rec, met, B, float(tol), float(steady_last))
+    work = work_arrays(rec, met, s.dt, float(steady_last))
+    steps, context = host_steps(controller, run.vehicle, run.plant, run.reference, s)
+    V = Vectors(P, controller.pack(run.vehicle), run.reference.pack(), _STILL_AIR)
+    tic = time.perf_counter()
+    code, n_rec, t_event, axis, value, clips, info = run_host(
+        controller, context, V, y0, steps, out, work, controller.run_kernels(type(run.reference))
+    )
+    wall = time.perf_counter() - tic
+    result = None
+    if record:
+        result = from_record(
+            rec[:, :n_rec], code, t_event, axis, value, clips, wall, controller,
+            run.vehicle, run.plant, run.reference, s,
+        )  # fmt: skip
+        result.host = info
+    return met, result
+
+
+def host_batch(
+    runs: list[Any],
+    index: list[int],
+    settings: Any,
+    bounds: np.ndarray,
+    measured: tuple[float, float],
+    rec_every: int,
+    slot: np.ndarray,
+    workers: int,
+) -> tuple[np.ndarray, dict[int, Any]]:
+    """The metric rows (and the recorded results) of the host-controller runs ``index``
+    of a batch, in ``workers`` processes (one: in this one).
+
+    A run's row does not depend on where it ran. Worker processes start with
+    ``spawn`` (each loads the compiled kernels from numba's cache) and receive the
+    runs pickled, so a policy must be picklable to run in them.
+    """
+    import pickle
+    from concurrent.futures import ProcessPoolExecutor
+    from multiprocessing import get_context
+
+    from ..errors import ConfigError
+    from ..results import table as MT
+
+    tol, steady_last = measured
+    met = np.empty((len(index), MT.NM))
+    results: dict[int, Any] = {}
+    args = [
+        (runs[i], settings, bounds[i], tol, steady_last, rec_every, bool(slot[i] >= 0))
+        for i in index
+    ]
+    n = min(workers, len(index))
+    if n > 1:
+        for i in index:
+            try:
+                pickle.dumps(runs[i].controller)
+            except Exception as exc:  # noqa: BLE001 - named in the message
+                raise ConfigError(
+                    f"runs[{i}].controller.policy",
+                    type(exc).__name__,
+                    "a picklable policy (a module-level function or class) to run in worker "
+                    "processes, or threads=1",
+                ) from None
+        with ProcessPoolExecutor(max_workers=n, mp_context=get_context("spawn")) as pool:
+            outs = list(pool.map(host_batch_row, *zip(*args, strict=True)))
+    else:
+        outs = [host_batch_row(*a) for a in args]
+    for j, (i, (row, result)) in enumerate(zip(index, outs, strict=True)):
+        met[j] = row
+        if result is not None:
+            results[i] = result
+    return met, results

@@ -29,11 +29,11 @@ def limits_config(tmp_path_factory):
     return f
 
 
-@pytest.mark.slow
 # the host controllers (an MPC solve at each of 1500 samples) fly 10 s, enough to converge
 HOST_DURATION = ["--duration", "10"]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("controller", registry.names())
 def test_every_controller_flies_every_reference_with_its_defaults_through_the_cli(
     controller, limits_config, tmp_path, capsys

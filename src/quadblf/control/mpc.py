@@ -153,6 +153,9 @@ class MPCSettings:
     ----------
     horizon : int
         Steps ``N`` of the prediction, each one control period long; 5 to 200.
+        Default 15 (0.3 s at the default 50 Hz): its solves fit the 20-ms period
+        on the 2-core development machine at the 99th percentile, N = 25's did not
+        (``docs/constraints.md``).
     model : {"paper", "rigid_body"}
         The prediction model: eq. (2) or the full rigid body.
     gyroscopic : {"paper", "physical", "none"}
@@ -186,7 +189,7 @@ class MPCSettings:
         Naming the field and its allowed values, for any bad setting.
     """
 
-    horizon: int = 25
+    horizon: int = 15
     model: str = "paper"
     gyroscopic: str = "paper"
     max_iter: int = 100

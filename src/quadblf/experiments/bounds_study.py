@@ -434,7 +434,7 @@ def _num(v: Any, fmt: str) -> str:
 NOMINAL_HEADERS = [
     "variant", "method", "status", "violations (axes)", "margin: largest |e|/bound",
     "RMSE x, y, z (m)", "effort", "saturation", "control period (ms)",
-    "compute median / p99 (ms)", "calls over the period", "solver fallbacks / filter slack",
+    "compute median / p99 (ms)", "calls over the period", "MPC fallbacks / filter actions",
 ]  # fmt: skip
 
 
@@ -444,12 +444,15 @@ def _nominal_cells(r: dict[str, Any]) -> list[str]:
     if _num(r.get("median_ms"), ".3g"):
         compute = f"{_num(r['median_ms'], '.3g')} / {_num(r['p99_ms'], '.3g')}"
     elif _num(r.get("step_us"), ".2g"):  # a compiled law: its loop's mean time per step
-        compute = f"{_num(1e-3 * float(r['step_us']), '.2g')} a step (mean, plant included)"
+        compute = f"{_num(r['step_us'], '.2g')} µs a step (mean, plant included)"
     extra = ""
     if r["method"] == "mpc":
         extra = f"{_num(r.get('fallbacks'), '.0f')} fallbacks"
     elif str(r["method"]).startswith("cbf"):
-        extra = f"slack at {_num(r.get('slack_active'), '.0f')} steps"
+        extra = (
+            f"{_num(r.get('interventions'), '.0f')} interventions, slack at "
+            f"{_num(r.get('slack_active'), '.0f')} steps"
+        )
     return [
         str(r["variant"]),
         str(r["method"]),

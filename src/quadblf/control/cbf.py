@@ -623,13 +623,13 @@ class CBFFilter:
         self._exact_sign = np.concatenate([np.ones(m_rows), -np.ones(m_rows - 2 * nr)])
         self._ready = True
         self._solver = None
+        self._jet_e = np.zeros((6, 4))
+        self._jet_drift = np.zeros(6)
+        self._jet_G = np.zeros((6, 4))
+        self.last_slack = np.zeros(nr)
+        self.last_status = ""
+        self._reset_counters()
         if s.solver == "exact":
-            self._jet_e = np.zeros((6, 4))
-            self._jet_drift = np.zeros(6)
-            self._jet_G = np.zeros((6, 4))
-            self.last_slack = np.zeros(nr)
-            self.last_status = ""
-            self._reset_counters()
             return
         self._solver = osqp.OSQP()
         self._solver.setup(
@@ -646,12 +646,6 @@ class CBFFilter:
             max_iter=s.max_iter,
             **({"time_limit": s.time_limit} if s.time_limit > 0 else {}),
         )
-        self._jet_e = np.zeros((6, 4))
-        self._jet_drift = np.zeros(6)
-        self._jet_G = np.zeros((6, 4))
-        self.last_slack = np.zeros(nr)
-        self.last_status = ""
-        self._reset_counters()
 
     # --------------------------------------------------------------- per call
 

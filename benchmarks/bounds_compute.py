@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import json
 import os
-import platform
 import sys
 import time
 
@@ -62,19 +61,14 @@ def main(argv: list[str]) -> int:
                 over_period=int(np.count_nonzero(c > r.host["period_s"])),
             )
         rows.append(row)
+    from suite import machine_info  # benchmarks/ is on sys.path (run as a script)
+
     machine = {
-        "cpu": platform.processor() or platform.machine(),
-        "cores": os.cpu_count(),
-        "python": platform.python_version(),
+        **machine_info(),
         "load_before": load0,
         "load_after": os.getloadavg()[0],
         "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
     }
-    try:
-        with open("/proc/cpuinfo") as fh:
-            machine["cpu"] = next(ln.split(":", 1)[1].strip() for ln in fh if "model name" in ln)
-    except (OSError, StopIteration):
-        pass
     print(
         f"# {machine['cpu']}, {machine['cores']} cores, load {load0:.2f} -> "
         f"{machine['load_after']:.2f}, {machine['date']}, {duration:g}-s runs"

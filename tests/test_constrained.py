@@ -153,9 +153,8 @@ def test_python_and_the_cli_fly_the_same_host_run(name, tmp_path: Path, capsys) 
     cli = json.loads((out / "metrics.json").read_text())
     for key in ("rmse", "max_abs_error", "control_effort", "constraint_violations", "t_end"):
         assert json.loads(json.dumps(py[key])) == cli[key], key
-    for key in ("calls", "period_s", "over_period"):
-        if key != "over_period":  # machine-dependent
-            assert py["compute"][key] == cli["compute"][key]
+    for key in ("calls", "period_s"):  # not the times, nor the calls over the period
+        assert py["compute"][key] == cli["compute"][key]
     counters = {k: v for k, v in py["compute"]["stats"].items() if "time" not in k}
     assert counters == {k: cli["compute"]["stats"][k] for k in counters}
 

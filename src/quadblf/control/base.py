@@ -321,6 +321,13 @@ class Controller(ABC):
         return {}
 
     @classmethod
+    def saved_names(cls, saved: dict[str, Any]) -> tuple[tuple[str, ...], tuple[str, ...]]:
+        """The diagnostics and controller states a saved run of this class records, from its
+        saved settings (``to_dict()``): those of the class's defaults."""
+        made = cls()
+        return made.diagnostic_names(), made.state_names()
+
+    @classmethod
     def state_names_of(cls) -> tuple[str, ...]:
         """Names of all controller states of the class (command filter first, if any)."""
         return (FILTER_STATE_NAMES if cls.uses_command_filter else ()) + tuple(cls.extra_states)

@@ -261,6 +261,17 @@ class HostController(Controller):
             return self.inner.diagnostic_names()
         return ("phi_d", "theta_d")
 
+    @classmethod
+    def saved_names(cls, saved: dict[str, Any]) -> tuple[tuple[str, ...], tuple[str, ...]]:
+        """Those of the inner controller the saved run wrapped; the desired attitude and no
+        states without one."""
+        from . import registry
+
+        inner = saved.get("inner")
+        if isinstance(inner, dict) and inner.get("controller") in registry.names("compiled"):
+            return registry.get(inner["controller"]).saved_names(inner)
+        return ("phi_d", "theta_d"), ()
+
     def initial_state(
         self, x0: np.ndarray, reference: Any, vehicle: VehicleParams = MAMBO, t0: float = 0.0
     ) -> np.ndarray:

@@ -31,6 +31,8 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from .columns import html_table, markdown_table, number_cell
+
 __all__ = [
     "TITLE",
     "BOUNDS_DRAWS",
@@ -182,10 +184,10 @@ def _fly(task: tuple[str, str, str, dict[str, Any] | None], duration: float) -> 
             interventions=compute["stats"].get("interventions", math.nan),
             slack_active=compute["stats"].get("slack_active", math.nan),
         )
-    else:
-        dt, every = result.settings["simulation"]["dt"], 1
-        rate = result.settings["simulation"].get("controller_rate")
-        row.update(period_ms=1e3 * (1.0 / rate if rate else dt * every))
+    else:  # a compiled law: every step, or simulation.controller_rate
+        sim = result.settings["simulation"]
+        rate = sim.get("controller_rate")
+        row.update(period_ms=1e3 * (1.0 / rate if rate else sim["dt"]))
     if draw is not None:
         row.update({k: v for k, v in draw.items() if k != "duration"})
     if case == "nominal":  # the largest |e|/bound over time, for the figure
@@ -198,11 +200,12 @@ def _fly(task: tuple[str, str, str, dict[str, Any] | None], duration: float) -> 
     return row
 
 
-def _fly_all(
-    tasks: list[Any], duration: float, workers: int, progress: Callable[[str], None] | None
-) -> list[dict[str, Any]]:
+def _fly_all(tasks: list[Any], duration: float, workers: int) -> list[dict[str, Any]]:
+    """The rows of ``tasks``, in their order, flown in ``workers`` spawned processes."""
     from concurrent.futures import ProcessPoolExecutor
     from multiprocessing import get_context
+
+    from ._processes import follow_parent, terminate
 
     rows: list[dict[str, Any]] = []
     if workers <= 1:
@@ -210,34 +213,18 @@ def _fly_all(
             rows.append(_fly(t, duration))
         return rows
     pool = ProcessPoolExecutor(
-        max_workers=workers, mp_context=get_context("spawn"), initializer=_worker_start
+        max_workers=workers, mp_context=get_context("spawn"), initializer=follow_parent
     )
     try:
         futures = [pool.submit(_fly, t, duration) for t in tasks]
         for f in futures:
             rows.append(f.result())
     except BaseException:  # Ctrl-C or a failed run: the workers end now, not after their run
-        for proc in list((getattr(pool, "_processes", None) or {}).values()):
-            proc.terminate()
+        terminate(pool)
         raise
     finally:
         pool.shutdown(wait=True, cancel_futures=True)
     return rows
-
-
-def _worker_start() -> None:
-    """A worker of the section: Ctrl-C is the main process's to handle (it ends the
-    workers), and a main process killed outright takes its workers with it."""
-    import multiprocessing
-    import signal
-    import threading
-
-    from ._processes import exit_with
-
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    parent = multiprocessing.parent_process()
-    if parent is not None:
-        threading.Thread(target=exit_with, args=(parent.sentinel,), daemon=True).start()
 
 
 def run_bounds_study(
@@ -295,7 +282,7 @@ def run_bounds_study(
                 "settings and machine; their compute times are those measured then)"
             )
         return bounds_rows(out)
-    rows = _fly_all(tasks, duration, _cores() if workers is None else workers, progress)
+    rows = _fly_all(tasks, duration, _cores() if workers is None else workers)
     for v in variants:
         mine = [r for r in rows if r["variant"] == v]
         folder = Path(out) / "bounds" / v
@@ -423,12 +410,7 @@ def bounds_rows(out: Path) -> pd.DataFrame:
     return pd.concat(frames, ignore_index=True) if frames else pd.DataFrame()
 
 
-def _num(v: Any, fmt: str) -> str:
-    try:
-        f = float(v)
-    except (TypeError, ValueError):
-        return ""
-    return "" if not math.isfinite(f) else format(f, fmt)
+_num = number_cell
 
 
 NOMINAL_HEADERS = [
@@ -509,23 +491,6 @@ NOTE = (
 )
 
 
-def _table_md(headers: list[str], rows: list[list[str]]) -> str:
-    esc = [h.replace("|", "\\|") for h in headers]
-    md = "| " + " | ".join(esc) + " |\n" + "|" + "---|" * len(headers) + "\n"
-    return md + "".join("| " + " | ".join(c.replace("|", "\\|") for c in r) + " |\n" for r in rows)
-
-
-def _table_html(headers: list[str], rows: list[list[str]]) -> str:
-    head = "".join(f"<th>{html.escape(h)}</th>" for h in headers)
-    body = "".join(
-        "<tr>" + "".join(f"<td>{html.escape(c)}</td>" for c in row) + "</tr>" for row in rows
-    )
-    return (
-        f"<div class='tablewrap'><table><thead><tr>{head}</tr></thead><tbody>{body}</tbody>"
-        "</table></div>"
-    )
-
-
 def bounds_section(out: Path, tables: Path) -> tuple[str, str] | None:
     """Write ``tables/bounds.{md,csv}`` and give the report's section: its title and body.
 
@@ -546,8 +511,8 @@ def bounds_section(out: Path, tables: Path) -> tuple[str, str] | None:
     write_text_atomic(tables / "bounds.csv", rows.to_csv(index=False))
     when = measured_when(out)
     note = NOTE + (f" Compute {when}." if when else "")
-    md = f"# {TITLE}\n\n{note}\n\n" + _table_md(NOMINAL_HEADERS, n_cells)
-    body = f"<p class='note'>{html.escape(note)}</p>" + _table_html(NOMINAL_HEADERS, n_cells)
+    md = f"# {TITLE}\n\n{note}\n\n" + markdown_table(NOMINAL_HEADERS, n_cells)
+    body = f"<p class='note'>{html.escape(note)}</p>" + html_table(NOMINAL_HEADERS, n_cells)
     if d_cells:
         first = draws.iloc[0]
         words = (
@@ -558,7 +523,7 @@ def bounds_section(out: Path, tables: Path) -> tuple[str, str] | None:
             f"examples/sweep_robustness.toml (first draw: mass {100 * first['mass_error']:+.1f} %, "
             f"wind {first['wind_speed']:.2f} m/s). Each draw's row is in tables/bounds.csv."
         )
-        md += f"\n## Under perturbations\n\n{words}\n\n" + _table_md(DRAW_HEADERS, d_cells)
-        body += f"<p class='note'>{html.escape(words)}</p>" + _table_html(DRAW_HEADERS, d_cells)
+        md += f"\n## Under perturbations\n\n{words}\n\n" + markdown_table(DRAW_HEADERS, d_cells)
+        body += f"<p class='note'>{html.escape(words)}</p>" + html_table(DRAW_HEADERS, d_cells)
     write_text_atomic(tables / "bounds.md", md)
     return TITLE, body

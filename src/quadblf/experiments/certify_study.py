@@ -12,12 +12,13 @@ and puts the table into ``report.html``.
 from __future__ import annotations
 
 import html
-import math
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
 import pandas as pd
+
+from .columns import html_table, markdown_table, number_cell
 
 __all__ = ["CERTIFY_RUNS", "certify_file", "run_certify_study", "certify_rows", "certify_section"]
 
@@ -144,10 +145,7 @@ def certify_rows(out: Path) -> pd.DataFrame:
 
 
 def _cells(r: dict[str, Any]) -> list[str]:
-    def num(v: Any, fmt: str) -> str:
-        v = float(v)
-        return "" if not math.isfinite(v) else format(v, fmt)
-
+    num = number_cell
     worst = num(r["worst_ratio"], ".3f")
     return [
         str(r["variant"]),
@@ -189,16 +187,6 @@ def certify_section(out: Path, tables: Path) -> tuple[str, str] | None:
         return None
     cells = [_cells({str(k): v for k, v in r.items()}) for r in rows.to_dict("records")]
     write_text_atomic(tables / "certify.csv", rows.to_csv(index=False))
-    md = "| " + " | ".join(h.replace("|", "\\|") for h in HEADERS) + " |\n"
-    md += "|" + "---|" * len(HEADERS) + "\n"
-    md += "".join("| " + " | ".join(c.replace("|", "\\|") for c in row) + " |\n" for row in cells)
+    md = markdown_table(HEADERS, cells)
     write_text_atomic(tables / "certify.md", f"# {TITLE}\n\n{NOTE}\n\n{md}")
-    head = "".join(f"<th>{html.escape(h)}</th>" for h in HEADERS)
-    body = "".join(
-        "<tr>" + "".join(f"<td>{html.escape(c)}</td>" for c in row) + "</tr>" for row in cells
-    )
-    return TITLE, (
-        f"<p class='note'>{html.escape(NOTE)}</p>"
-        f"<div class='tablewrap'><table><thead><tr>{head}</tr></thead><tbody>{body}</tbody>"
-        "</table></div>"
-    )
+    return TITLE, f"<p class='note'>{html.escape(NOTE)}</p>" + html_table(HEADERS, cells)

@@ -31,6 +31,9 @@ __all__ = [
     "format_number",
     "format_angle",
     "format_bound",
+    "number_cell",
+    "markdown_table",
+    "html_table",
 ]
 
 AXIS_SYMBOLS = {"x": "x", "y": "y", "z": "z", "phi": "φ", "theta": "θ", "psi": "ψ"}
@@ -230,3 +233,32 @@ def format_bound(
         lo, hi = bound
         return f"{esc(one(lo))} {lt} {sym} {lt} {esc(one(hi))}"
     return f"|{sym}| {lt} {esc(one(bound))}"
+
+
+def number_cell(value: Any, fmt: str) -> str:
+    """``format(value, fmt)`` for a number read back from a CSV table; "" for a missing,
+    non-numeric or non-finite one (the study's section tables)."""
+    try:
+        f = float(value)
+    except (TypeError, ValueError):
+        return ""
+    return "" if not math.isfinite(f) else format(f, fmt)
+
+
+def markdown_table(headers: list[str], rows: list[list[str]]) -> str:
+    """A Markdown table of text cells (``|`` escaped), one line per row."""
+    esc = [h.replace("|", "\\|") for h in headers]
+    md = "| " + " | ".join(esc) + " |\n" + "|" + "---|" * len(headers) + "\n"
+    return md + "".join("| " + " | ".join(c.replace("|", "\\|") for c in r) + " |\n" for r in rows)
+
+
+def html_table(headers: list[str], rows: list[list[str]]) -> str:
+    """The report's HTML table of text cells (escaped), in its scrolling container."""
+    head = "".join(f"<th>{html.escape(h)}</th>" for h in headers)
+    body = "".join(
+        "<tr>" + "".join(f"<td>{html.escape(c)}</td>" for c in row) + "</tr>" for row in rows
+    )
+    return (
+        f"<div class='tablewrap'><table><thead><tr>{head}</tr></thead><tbody>{body}</tbody>"
+        "</table></div>"
+    )

@@ -18,8 +18,6 @@ import math
 import multiprocessing
 import multiprocessing.connection
 import os
-import signal
-import threading
 from collections import deque
 from collections.abc import Callable, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
@@ -42,7 +40,7 @@ from ..model.parameters import MAMBO, VehicleParams
 from ..results.result import SimResult
 from ..results.status import Status
 from . import figure_cache
-from ._processes import exit_with
+from ._processes import follow_parent, terminate
 from .columns import AXIS_SYMBOLS, COLUMNS, Column, column, format_bound, format_number
 from .paper import (
     AXES,
@@ -525,12 +523,9 @@ _WORKER_SOURCE: list[tuple[str, Constraints]] = []
 
 
 def _worker_start(out: str, constraints: Constraints) -> None:
-    # Ctrl-C reaches the whole process group: the main process stops the workers itself
-    # (before the staging folder they write into is removed)
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    parent = multiprocessing.parent_process()
-    if parent is not None:  # a main process killed outright takes its workers with it
-        threading.Thread(target=exit_with, args=(parent.sentinel,), daemon=True).start()
+    # the main process stops the workers itself (before the staging folder they write
+    # into is removed)
+    follow_parent()
     # the study is read at the first job: a pool started early (DrawingWorkers) starts
     # before it is written
     _WORKER_SOURCE.append((out, constraints))
@@ -579,13 +574,7 @@ def _remove_temporaries(job: _Job) -> None:
 def _stop_workers(pool: ProcessPoolExecutor, jobs: list[_Job]) -> None:
     """End the workers at once (not after their current figure), wait until they have, and
     remove what the ``jobs`` they were drawing left half written."""
-    terminate = getattr(pool, "terminate_workers", None)  # Python >= 3.14
-    if terminate is not None:
-        terminate()
-    else:
-        for proc in list((getattr(pool, "_processes", None) or {}).values()):
-            proc.terminate()
-    pool.shutdown(wait=True, cancel_futures=True)
+    terminate(pool)
     for job in jobs:
         _remove_temporaries(job)
 

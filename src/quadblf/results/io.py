@@ -317,15 +317,9 @@ def read_result_fields(directory: Path) -> dict[str, Any]:
     settings = meta.get("settings", {})
     name = settings.get("controller", {}).get("controller", "backstepping")
     ctrl_cls = CONTROLLERS.get(name)
-    inner = settings.get("controller", {}).get("inner")
-    if ctrl_cls is not None and ctrl_cls.runs_on == "host":  # the states of what it wraps
-        inner_name = inner.get("controller") if isinstance(inner, dict) else None
-        ctrl_cls = CONTROLLERS.get(inner_name) if isinstance(inner_name, str) else None
-        if ctrl_cls is None:  # no inner controller: the policy's desired attitude only
-            ctrl_cls = CONTROLLERS["mpc"]
-    diag_names = ctrl_cls().diagnostic_names() if ctrl_cls else ()
+    saved = settings.get("controller", {})
+    diag_names, state_names = ctrl_cls.saved_names(saved) if ctrl_cls else ((), ())
     diagnostics = {k: col(k) for k in diag_names if k in first}
-    state_names = ctrl_cls().state_names() if ctrl_cls else ()
     xc = np.stack([col(s) for s in state_names], axis=1) if state_names else np.zeros((n, 0))
     return dict(
         t=col("t"),

@@ -1022,7 +1022,8 @@ def _batch_with_host(
     met = np.empty((n, MT.NM))
     results: dict[int, SimResult] = {}
     tic = time.perf_counter()
-    compiled_runs = [i for i in range(n) if i not in set(host)]
+    on_host = set(host)
+    compiled_runs = [i for i in range(n) if i not in on_host]
     if compiled_runs:
         sub = [runs[i] for i in compiled_runs]
         keep = [j for j, i in enumerate(compiled_runs) if slot[i] >= 0]

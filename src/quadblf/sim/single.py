@@ -338,8 +338,7 @@ def host_steps(
     """The time grid of a host controller's run (its own control period) and its policy's
     :class:`~quadblf.control.host.HostContext`."""
     period, every = controller.period(settings.dt)
-    s = steps_of(settings)
-    steps = Steps(s.dt, s.n_steps, int(every), s.rec_every, s.tilt_limit)
+    steps = steps_of(settings)._replace(ctrl_every=int(every))
     context = HostContext(
         vehicle=controller.model(vehicle),
         plant=plant,

@@ -107,6 +107,7 @@ LAYERS: tuple[tuple[str, ...], ...] = (
         "quadblf._registry",
         "quadblf.files",
         "quadblf.budget",
+        "quadblf.interrupts",
         "quadblf.plugins",
     ),
     ("quadblf.model",),  # 1: parameters, dynamics, wind, disturbances, bounds

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import signal
 import sys
 import warnings
 from collections.abc import Sequence
@@ -296,7 +297,12 @@ def _cmd_plot(args: argparse.Namespace) -> int:
         raise ConfigError(
             "directory", str(out), "a folder written by quadblf reproduce (with manifest.json)"
         )
-    info = build_outputs(out, progress=print)
+    from .files import rewritten_folder
+
+    # drawn into a copy of the folder (its files hard-linked) that replaces it at once when
+    # complete: an interruption at any point leaves the folder as it was
+    with rewritten_folder(out, field="directory") as stage:
+        info = build_outputs(stage, progress=lambda line: print(line.replace(str(stage), str(out))))
     _print_study_summary(info)
     return 0
 
@@ -814,10 +820,21 @@ def _plugins_first(argv: Sequence[str]) -> list[str]:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``quadblf`` command. Returns the exit status."""
+    from . import interrupts
+
+    console = argv is None
     argv = list(sys.argv[1:] if argv is None else argv)
     with warnings.catch_warnings():  # put back as they were when the command returns
         warnings.showwarning = _one_line_warning
-        return _main(argv)
+        with interrupts.counted():
+            rc = _main(argv)
+            if console:  # the work is over: a Ctrl-C from here on has nothing to interrupt
+                signal.signal(signal.SIGINT, signal.SIG_IGN)
+            if rc == 0 and interrupts.received():
+                # a Ctrl-C a library swallowed (a finaliser, a callback): never a success
+                print("quadblf: interrupted", file=sys.stderr)
+                rc = 130
+        return rc
 
 
 def _one_line_warning(

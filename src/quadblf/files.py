@@ -38,7 +38,9 @@ __all__ = [
     "check_output_dir",
     "ensure_dir",
     "check_folders",
+    "check_replaceable",
     "committed_folder",
+    "rewritten_folder",
     "read_input_file",
 ]
 
@@ -265,8 +267,51 @@ def _recover(target: Path) -> None:
             shutil.rmtree(stale)
 
 
+def check_replaceable(
+    out: str | Path, *, owned: str = "manifest.json", field: str = "--out"
+) -> Path:
+    """Refuse an ``out`` that :func:`committed_folder` would refuse; return its real path.
+
+    For a command that works long before it commits (``quadblf tune``): the
+    refusal comes before the work. Repairs a commit a killed process left
+    half done, as :func:`committed_folder` does.
+
+    Raises
+    ------
+    OutputFolderError
+        For an ``out`` that is a file, holds other files (no ``owned`` at its
+        top), or is the working directory or one of its parents.
+    """
+    from .errors import OutputFolderError
+
+    given = Path(out)
+    target = Path(os.path.realpath(given))
+    _recover(target)
+    if target.exists():
+        if not target.is_dir():
+            raise OutputFolderError(field, str(given), "a folder (this is a file)")
+        cwd = Path.cwd().resolve()
+        if target == cwd or target in cwd.parents:
+            raise OutputFolderError(
+                field,
+                str(given),
+                "a folder other than the working directory and its parents (it is replaced "
+                "as a whole)",
+            )
+        if any(target.iterdir()) and not (target / owned).is_file():
+            raise OutputFolderError(
+                field,
+                str(given),
+                f"a new or empty folder, or the output of an earlier run (with {owned}): it "
+                "holds other files, and is replaced as a whole",
+            )
+    return target
+
+
 @contextmanager
-def committed_folder(out: str | Path, *, owned: str = "manifest.json") -> Iterator[Path]:
+def committed_folder(
+    out: str | Path, *, owned: str = "manifest.json", field: str = "--out"
+) -> Iterator[Path]:
     """Write a whole output folder and commit it at once: the previous one or the new one.
 
     Yields a fresh, empty staging folder beside ``out`` (``.NAME.quadblf-new-*``).
@@ -281,6 +326,9 @@ def committed_folder(out: str | Path, *, owned: str = "manifest.json") -> Iterat
     ``owned`` at its top (the output of an earlier run), and it is replaced as a
     whole. A link given as ``out`` is followed (it is the user's argument); a
     link inside is never followed (the new output is written into a fresh folder).
+    ``field`` names ``out`` in the errors (the command's argument). A Ctrl-C
+    that a library swallowed while the block ran (:func:`quadblf.interrupts.check`)
+    is raised before the commit.
 
     Raises
     ------
@@ -292,26 +340,7 @@ def committed_folder(out: str | Path, *, owned: str = "manifest.json") -> Iterat
     from .errors import OutputFolderError
 
     given = Path(out)
-    target = Path(os.path.realpath(given))
-    _recover(target)
-    if target.exists():
-        if not target.is_dir():
-            raise OutputFolderError("--out", str(given), "a folder (this is a file)")
-        cwd = Path.cwd().resolve()
-        if target == cwd or target in cwd.parents:
-            raise OutputFolderError(
-                "--out",
-                str(given),
-                "a folder other than the working directory and its parents (it is replaced "
-                "as a whole)",
-            )
-        if any(target.iterdir()) and not (target / owned).is_file():
-            raise OutputFolderError(
-                "--out",
-                str(given),
-                f"a new or empty folder, or the output of an earlier run (with {owned}): it "
-                "holds other files, and is replaced as a whole",
-            )
+    target = check_replaceable(given, owned=owned, field=field)
     created = [p for p in reversed(target.parents) if not os.path.lexists(p)]
     for p in created:  # removed again if nothing is committed
         p.mkdir()
@@ -319,11 +348,14 @@ def committed_folder(out: str | Path, *, owned: str = "manifest.json") -> Iterat
     try:
         if not os.access(target.parent, os.W_OK | os.X_OK):
             raise OutputFolderError(
-                "--out", str(given), f"a folder in a writable folder ({target.parent} is not)"
+                field, str(given), f"a folder in a writable folder ({target.parent} is not)"
             )
         stage = Path(tempfile.mkdtemp(dir=target.parent, prefix=f".{target.name}{_STAGE}"))
         os.chmod(stage, 0o777 & ~_UMASK)
         yield stage
+        from .interrupts import check
+
+        check()  # a Ctrl-C a library swallowed while the output was written: not committed
         _commit(stage, target)
     except BaseException:
         if stage is not None and os.path.lexists(stage):
@@ -335,6 +367,51 @@ def committed_folder(out: str | Path, *, owned: str = "manifest.json") -> Iterat
                 except OSError:
                     break
         raise
+
+
+@contextmanager
+def rewritten_folder(
+    out: str | Path, *, owned: str = "manifest.json", field: str = "--out"
+) -> Iterator[Path]:
+    """Rewrite part of an existing output folder and commit the whole at once.
+
+    As :func:`committed_folder`, but the staging folder starts as a copy of
+    ``out``: every file hard-linked (copied where the file system cannot link),
+    so that what the block does not rewrite is kept. Every writer of this
+    module replaces a file by a rename, never in place, so a file rewritten in
+    the staging folder leaves the old output's copy as it was. An interruption
+    leaves ``out`` exactly as it was; success replaces it with the staging folder.
+
+    Raises
+    ------
+    OutputFolderError
+        As :func:`committed_folder`; and for a symbolic link, FIFO, device or
+        socket anywhere inside ``out`` (found before anything is rewritten).
+    """
+    from .errors import OutputFolderError
+
+    with committed_folder(out, owned=owned, field=field) as stage:
+        source = Path(os.path.realpath(out))
+        for root, dirs, files in os.walk(source):
+            here = Path(root)
+            dest = stage / here.relative_to(source)
+            for name in dirs + files:
+                mode = os.lstat(here / name).st_mode
+                if not (stat.S_ISDIR(mode) or stat.S_ISREG(mode)):
+                    what = "a symbolic link" if stat.S_ISLNK(mode) else "no regular file"
+                    raise OutputFolderError(
+                        field,
+                        str(out),
+                        f"a folder of plain files and folders ({here / name} is {what})",
+                    )
+            for name in dirs:
+                (dest / name).mkdir()
+            for name in files:
+                try:
+                    os.link(here / name, dest / name, follow_symlinks=False)
+                except OSError:  # another file system's rules (no links, too many)
+                    shutil.copy2(here / name, dest / name, follow_symlinks=False)
+        yield stage
 
 
 def _commit(stage: Path, target: Path) -> None:

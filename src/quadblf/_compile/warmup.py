@@ -205,14 +205,19 @@ def warm(
     n = warm_workers(parallel, workers)
     loaded: set[type[Controller]] = set()
     if n >= 2:
-        pool = ProcessPoolExecutor(max_workers=n, mp_context=get_context("spawn"))
+        from ..interrupts import follow_parent, processes_starting, terminate
+
+        pool = ProcessPoolExecutor(
+            max_workers=n, mp_context=get_context("spawn"), initializer=follow_parent
+        )
         try:
             # first what every controller shares, in one worker, while another compiles the
             # first half of the laws (about as long); the other laws compile in their own
             # controllers' jobs, each in one worker
             first = [c.name for c in parallel[: (len(parallel) + 1) // 2]]
-            groups = {g: pool.submit(_compile_group, g, first) for g in ("shared", "laws")}
-            futures = {pool.submit(_warm_named, c.name, batch): c for c in parallel}
+            with processes_starting():  # the workers start deaf to a Ctrl-C meant for this one
+                groups = {g: pool.submit(_compile_group, g, first) for g in ("shared", "laws")}
+                futures = {pool.submit(_warm_named, c.name, batch): c for c in parallel}
             pending = set(futures)
             idle = False
             for f in as_completed(futures):
@@ -238,8 +243,8 @@ def warm(
                 failure = g.exception()
                 if failure is not None and report:
                     report(f"  a worker compiling the {group} kernels failed ({failure!r})")
-        except BaseException:
-            pool.shutdown(wait=True, cancel_futures=True)
+        except BaseException:  # Ctrl-C: the workers end now, not after their compile
+            terminate(pool)
             raise
         # the workers end on their own (a second, tearing down numba), not waited for
         pool.shutdown(wait=False)

@@ -205,7 +205,7 @@ def _fly_all(tasks: list[Any], duration: float, workers: int) -> list[dict[str, 
     from concurrent.futures import ProcessPoolExecutor
     from multiprocessing import get_context
 
-    from ._processes import follow_parent, terminate
+    from ..interrupts import follow_parent, processes_starting, terminate
 
     rows: list[dict[str, Any]] = []
     if workers <= 1:
@@ -216,7 +216,8 @@ def _fly_all(tasks: list[Any], duration: float, workers: int) -> list[dict[str, 
         max_workers=workers, mp_context=get_context("spawn"), initializer=follow_parent
     )
     try:
-        futures = [pool.submit(_fly, t, duration) for t in tasks]
+        with processes_starting():  # the workers start deaf to a Ctrl-C meant for this one
+            futures = [pool.submit(_fly, t, duration) for t in tasks]
         for f in futures:
             rows.append(f.result())
     except BaseException:  # Ctrl-C or a failed run: the workers end now, not after their run

@@ -35,12 +35,12 @@ from ..control import registry
 from ..control.adaptive import PARAMETER_NAMES, true_parameters
 from ..errors import check_int
 from ..files import check_folders, write_bytes_atomic, write_figure, write_text_atomic
+from ..interrupts import follow_parent, processes_starting, terminate
 from ..model.constraints import PAPER_CONSTRAINTS, Constraints
 from ..model.parameters import MAMBO, VehicleParams
 from ..results.result import SimResult
 from ..results.status import Status
 from . import figure_cache
-from ._processes import follow_parent, terminate
 from .columns import AXIS_SYMBOLS, COLUMNS, Column, column, format_bound, format_number
 from .paper import (
     AXES,
@@ -652,8 +652,9 @@ class DrawingWorkers:
         self.executor = _start_pool(self.workers - 1, self.out, self.constraints)
         if self.executor is not None:
             try:
-                for _ in range(self.workers - 1):  # the pool starts a process per job queued
-                    self.executor.submit(_worker_ready)
+                with processes_starting():  # deaf to a Ctrl-C meant for this process
+                    for _ in range(self.workers - 1):  # the pool starts a process per job
+                        self.executor.submit(_worker_ready)
             except (OSError, BrokenProcessPool):  # none could be started: build_outputs draws
                 self.close()
 
@@ -713,9 +714,10 @@ def _render_all(
                 # second job when the list is done
                 depth = 2 if len(todo) > 2 * n_pool else 1
                 try:
-                    while todo and len(running) < depth * n_pool:
-                        running[pool.submit(_worker_render, jobs[todo[0]])] = todo[0]
-                        todo.popleft()
+                    with processes_starting():  # a worker started here starts deaf to Ctrl-C
+                        while todo and len(running) < depth * n_pool:
+                            running[pool.submit(_worker_render, jobs[todo[0]])] = todo[0]
+                            todo.popleft()
                 except (OSError, BrokenProcessPool):  # no worker could be started
                     pool.shutdown(wait=True, cancel_futures=True)
                     pool = None

@@ -38,7 +38,7 @@ import pandas as pd
 
 from ..control import Controller
 from ..errors import ConfigError
-from ..files import check_folders, ensure_dir, write_json
+from ..files import check_folders, check_replaceable, ensure_dir, rewritten_folder, write_json
 from ..sweep.run import _write_parquet_atomic
 from .objective import Evaluation, score_runs, simulate_candidates
 from .spec import ControllerSearch, TuneSpec, parse_tune
@@ -216,10 +216,13 @@ def check_resumable(spec: TuneSpec, out: Path, *, resume: bool) -> None:
     ConfigError
         Checkpoints there without ``resume``, or checkpoints of another tuning.
     OutputFolderError
-        A symbolic link (or a file) planted at ``out/checkpoints``.
+        A symbolic link (or a file) planted at ``out/checkpoints``; an ``out`` that
+        holds other files than a tune's (no ``tune.json``), or is the working directory.
     """
     # a link planted at OUT/checkpoints sent the checkpoints elsewhere (sweeps refuse it)
     check_folders(out, ["checkpoints"])
+    # the outputs replace the folder as a whole at the end: refused now, not after the work
+    check_replaceable(out, owned="tune.json")
     for s in spec.searches:
         p = _checkpoint_path(out, s.name)
         if not p.exists():
@@ -504,7 +507,8 @@ def run_tune(
     out = Path(out)
     check_resumable(spec, out, resume=resume)
     out.mkdir(parents=True, exist_ok=True)
-    write_json(out / "tune.json", {"name": spec.name, "source": spec.source, "done": False})
+    if not (out / "tune.json").exists():  # a finished tune's is replaced with its outputs
+        write_json(out / "tune.json", {"name": spec.name, "source": spec.source, "done": False})
 
     def line(s: str) -> None:
         print(s, file=sys.stderr, flush=True)
@@ -525,7 +529,10 @@ def run_tune(
                     stop_after=stop_after,
                 )
             )
-        write_outputs(spec, results, out, evaluator=ev, progress=line if progress else None)
+        # written into a copy of the folder (checkpoints hard-linked) that replaces it at
+        # once: an interruption leaves the previous outputs (or none) and the checkpoints
+        with rewritten_folder(out, owned="tune.json") as stage:
+            write_outputs(spec, results, stage, evaluator=ev, progress=line if progress else None)
     return results
 
 

@@ -326,7 +326,7 @@ def test_a_vector_env_of_10_to_the_12_drones_is_refused_before_allocating() -> N
     assert peak < 50e6  # refused from the estimate, nothing of the fleet made
 
 
-@pytest.mark.parametrize("command", ["simulate --config", "sweep", "tune"])
+@pytest.mark.parametrize("command", ["simulate --config", "sweep", "tune", "certify", "--plugin"])
 @pytest.mark.parametrize("kind", ["fifo", "folder", "device"])
 def test_a_fifo_device_or_folder_given_as_a_file_is_refused(tmp_path, command, kind) -> None:
     import subprocess
@@ -342,6 +342,13 @@ def test_a_fifo_device_or_folder_given_as_a_file_is_refused(tmp_path, command, k
         path = Path("/dev/zero")
     out = tmp_path / "out"
     argv = [*command.split(), str(path), "--out", str(out)]
+    if command == "--plugin":  # imported before the command (gains) parses its arguments
+        argv = ["--plugin", str(path.with_suffix(".py")) if kind != "device" else str(path)]
+        argv += ["gains"]
+        if kind == "fifo":
+            os.mkfifo(path.with_suffix(".py"))
+        elif kind == "folder":
+            path.with_suffix(".py").mkdir()
     # a child process, so that a read that blocks (the FIFO of issue 30) fails the test
     proc = subprocess.run(
         [sys.executable, "-m", "quadblf", *argv],
@@ -493,6 +500,20 @@ def test_a_preset_file_is_named_as_the_user_gave_it(tmp_path) -> None:
     out = tmp_path / "o"
     rc, err = run_cli(["simulate", "--config", str(_config(tmp_path, missing)), "--out", str(out)])
     assert rc == 2 and one_cli_line(err).startswith("quadblf: error: gains.preset = ")
+    assert not out.exists()
+
+
+def test_an_unknown_preset_name_is_named_as_the_user_gave_it(tmp_path) -> None:
+    # the registry's default name is "gains.preset"; --gains NAME is what the user wrote
+    from quadblf.config import build_config
+
+    with pytest.raises(ConfigError, match=r"^--gains = 'nope'"):
+        build_config({}, gains="nope")
+    with pytest.raises(ConfigError, match=r"^gains\.preset = 'nope'"):
+        build_config({"gains": {"preset": "nope"}})
+    out = tmp_path / "o"
+    rc, err = run_cli(["simulate", "--gains", "nope", "--out", str(out)])
+    assert rc == 2 and one_cli_line(err).startswith("quadblf: error: --gains = 'nope'")
     assert not out.exists()
 
 
@@ -818,3 +839,167 @@ def test_an_os_error_naming_a_descriptor_is_still_one_line() -> None:
     # one-line report of it ended in a TypeError traceback
     text = _os_error_text(IsADirectoryError(errno.EISDIR, "Is a directory", 3))
     assert text == "Is a directory: 3"
+
+
+# -- sweeps and certify on the work budget (issue 30, item 1) ------------------------
+
+
+def _sweep_data(runs: int, **sweep) -> dict:
+    return {
+        "sweep": {"runs": runs, **sweep},
+        "controllers": [{"type": "backstepping"}, {"type": "blf"}],
+        "scenario": {"duration": 1.0},
+    }
+
+
+def test_a_sweep_table_over_this_machines_memory_is_refused_before_it_runs(monkeypatch):
+    from quadblf.sweep import parse_sweep
+
+    monkeypatch.setattr("quadblf.budget.machine_memory", lambda: 1e9)
+    # 2 controllers: 1e6 runs make 2e6 rows; at the measured 600 B a row, held twice while
+    # the chunks are joined, 2.4e9 B: more than 1e9
+    with pytest.raises(ConfigError, match=r"^sweep\.runs = 1000000 .*memory.*2e\+06 rows"):
+        parse_sweep(_sweep_data(10**6))
+    assert parse_sweep(_sweep_data(10**5)).runs == 10**5  # 2.4e8 B
+
+
+def test_the_row_estimate_is_no_less_than_a_real_sweep_tables_peak(tmp_path) -> None:
+    # the estimate against the memory of a real results table, measured here by pandas
+    import pandas as pd
+
+    from quadblf.sweep import parse_sweep, run_sweep
+    from quadblf.sweep.spec import RESULT_ROW_BYTES
+
+    data = _sweep_data(4)
+    data["scenario"]["duration"] = 0.05
+    table = run_sweep(parse_sweep(data), tmp_path / "s", progress=False)
+    per_row = pd.DataFrame(table).memory_usage(deep=True).sum() / len(table)
+    assert 2 * per_row <= RESULT_ROW_BYTES <= 4 * per_row, per_row
+
+
+def test_certify_counts_both_bands_against_the_sweep_budget() -> None:
+    from quadblf.certify import parse_certify
+
+    # 1001 steps a run, 2 controllers: 100 runs are 2.0e5 steps a band
+    data = _sweep_data(100, max_steps=300_000)
+    with pytest.raises(ConfigError, match=r"^sweep\.runs = 100 .*x 2 bands x 1001 steps"):
+        parse_certify(data)
+    assert parse_certify({**data, "certify": {"outside": False}}).sweep.runs == 100
+
+
+# -- the commands of round two on the command line: any arguments (issue 30, item 7) ---
+
+ROUND_TWO_TUNE = """
+[tune]
+controllers = ["blf"]
+budget = 10
+population = 5
+runs = 1
+[controllers.blf]
+tune = ["k1"]
+[scenario]
+references = [{ type = "paper" }]
+duration = 0.05
+[validation]
+references = [{ type = "paper" }]
+runs = 1
+"""
+ROUND_TWO_CERTIFY = """
+[sweep]
+runs = 2
+[[controllers]]
+type = "blf"
+[scenario]
+duration = 0.05
+"""
+
+
+@pytest.fixture(scope="module")
+def run_folder(tmp_path_factory) -> Path:
+    """A real run folder for ``animate`` (0.2 s of flight)."""
+    out = tmp_path_factory.mktemp("run") / "run"
+    rc, err = run_cli(["simulate", "--duration", "0.2", "--out", str(out)])
+    assert rc == 0, err
+    return out
+
+
+round_two_value = st.sampled_from(
+    ["0.01", "-1", "nan", "inf", "1e300", "5e-324", "0", "1", "10", "x", "cuda", "cpu", ""]
+    + ["blf", "pid", "mpc", "paper", "gif", "--out", "a\nb", "é", "1e-9", "100000"]
+) | st.text(max_size=8)
+round_two_argv = st.tuples(
+    st.sampled_from(["tune", "certify", "animate", "gains", "plot", "reproduce"]),
+    st.lists(
+        st.tuples(
+            st.sampled_from(
+                ["--controller", "--budget", "--seed", "--resume", "--backend", "--workers"]
+                + ["--scheduler", "--runs", "--fps", "--speed", "--dpi", "--out", "--gains"]
+                + ["--certify-runs", "--bounds-draws", "--animations", "--timeseries"]
+                + ["--variant", "--duration", "--open"]
+            )
+            | st.text(max_size=6),
+            round_two_value,
+        ),
+        max_size=4,
+    ),
+)
+
+
+class _Reached(Exception):
+    """The command got past its checks to its computation."""
+
+
+def _reached(*args, **kwargs):
+    raise _Reached
+
+
+@budget(150)
+@given(round_two_argv)
+def test_round_two_commands_exit_2_or_1_with_one_line_or_reach_the_work(run_folder, argv_parts):
+    import contextlib
+    import tempfile
+    from unittest import mock
+
+    import quadblf._compile.warmup
+    import quadblf.animation
+    import quadblf.certify
+    import quadblf.experiments
+    import quadblf.tune.run  # noqa: F401 - imported before the patches (see test_fuzz)
+
+    command, pairs = argv_parts
+    if any(flag in ("-h", "--help") for flag, _ in pairs):
+        return  # help prints many lines and exits 0, as argparse does
+    with tempfile.TemporaryDirectory() as tmp, contextlib.chdir(tmp):
+        argv = [command] + [x for pair in pairs for x in pair]
+        if command == "tune":
+            Path("t.toml").write_text(ROUND_TWO_TUNE)
+            argv.insert(1, "t.toml")
+        elif command == "certify":
+            Path("c.toml").write_text(ROUND_TWO_CERTIFY)
+            argv.insert(1, "c.toml")
+        elif command in ("animate",):
+            argv.insert(1, str(run_folder))
+        before = sorted(os.listdir("."))
+        before_run = tree(run_folder)
+        with (
+            mock.patch("quadblf._compile.warmup.warm_announced", _reached),
+            mock.patch("quadblf.tune.run.run_tune", _reached),
+            mock.patch("quadblf.certify.certify", _reached),
+            mock.patch("quadblf.animation.write_animation", _reached),
+            mock.patch("quadblf.experiments.build_outputs", _reached),
+            mock.patch("quadblf.experiments.run_study", _reached),
+        ):
+            try:
+                rc, err = run_cli(argv)
+            except _Reached:
+                event(f"{command}: reached the work")
+                return
+        event(f"{command}: exit {rc}")
+        if command == "gains" and rc == 0:
+            return  # gains prints the presets
+        assert rc == 2 or (rc == 1 and ("--out" in err or "directory" in err)), (argv, err)
+        from tests.test_fuzz import _one_line_error
+
+        _one_line_error(err)  # argparse's own: "quadblf plot: error: ..."
+        assert sorted(os.listdir(".")) == before
+        assert tree(run_folder) == before_run

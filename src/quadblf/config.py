@@ -240,7 +240,7 @@ def _gains(
         base = load_preset_file(preset, cls, field=field)
         source = f"file {preset}"
     else:
-        base = registry.preset_gains(cls, preset)
+        base = registry.preset_gains(cls, preset, preset_field=field)  # as the user wrote it
         source = f"preset {preset if preset is not None else cls.default_preset}"
     if overrides:
         source += " with " + ", ".join(f"{k} = {v}" for k, v in overrides.items())

@@ -49,6 +49,10 @@ def _imported_from(path: Path) -> ModuleType | None:
     return None
 
 
+PLUGIN_MAX_BYTES = 10**7
+"""Largest ``--plugin`` file read (a source file of 10 MB is no plugin)."""
+
+
 def load_plugin(spec: str, *, field: str = "plugin") -> ModuleType:
     """Import a plugin: a module name (``my_pkg.controllers``) or a ``.py`` file path.
 
@@ -66,9 +70,11 @@ def load_plugin(spec: str, *, field: str = "plugin") -> ModuleType:
     if not isinstance(spec, str) or not spec:
         raise ConfigError(field, spec, "a module name or the path of a .py file")
     if spec.endswith(".py") or "/" in spec or "\\" in spec:
+        from .files import read_input_file
+
         path = Path(spec).expanduser()
-        if not path.is_file():
-            raise ConfigError(field, spec, "an existing .py file")
+        # a FIFO (which blocks), a device or a folder: refused before Python reads it
+        read_input_file(path, field=field, what=".py file", max_bytes=PLUGIN_MAX_BYTES)
         name = plugin_module_name(path)
         if name in sys.modules:
             return sys.modules[name]

@@ -335,7 +335,7 @@ def parse_sweep(
     name, n_runs, n_seed, chunk, max_steps = _sweep_table(_table(data, "sweep"), runs, seed)
     controllers = _controllers(data)
     reference, plant, settings = _scenario(_table(data, "scenario"))
-    _check_work(n_runs, len(controllers), settings, max_steps)
+    check_work(n_runs, len(controllers), settings, max_steps)
     uncertainty = _uncertainty(_table(data, "uncertainty"))
     initial = _initial_state(_table(data, "initial_state"), settings)
     wind = _wind(_table(data, "wind"))
@@ -453,8 +453,26 @@ def _scenario(sc: dict[str, Any]) -> tuple[Reference, PlantSettings, SimSettings
     return reference, plant, settings
 
 
-def _check_work(n_runs: int, n_controllers: int, settings: SimSettings, max_steps: int) -> None:
-    """Refuse a sweep over :data:`MAX_ROWS` rows or ``max_steps`` RK4 steps in all."""
+RESULT_ROW_BYTES = 1200
+"""Bytes a results row holds in memory at the peak: measured 600 B a row (73 columns,
+pandas, ``memory_usage(deep=True)``), held twice while the chunks are concatenated."""
+
+
+def check_work(
+    n_runs: int, n_controllers: int, settings: SimSettings, max_steps: int, *, bands: int = 1
+) -> None:
+    """Refuse a sweep over :data:`MAX_ROWS` rows, ``max_steps`` RK4 steps in all, or a
+    results table this machine's memory cannot hold (:func:`quadblf.budget.check_memory`).
+
+    ``bands``: how many sweeps of these runs are made (certify's inside and outside).
+
+    Raises
+    ------
+    ConfigError
+        Naming ``sweep.runs``, before anything is run.
+    """
+    from ..budget import check_memory
+
     rows = n_runs * n_controllers
     if rows > MAX_ROWS:
         raise ConfigError(
@@ -463,15 +481,23 @@ def _check_work(n_runs: int, n_controllers: int, settings: SimSettings, max_step
             f"at most {MAX_ROWS:.3g} rows of results (runs x {n_controllers} controllers): "
             "split the sweep into several with different seeds",
         )
-    work = float(rows) * (settings.n_steps + 1)
+    work = float(rows) * bands * (settings.n_steps + 1)
     if work > max_steps:
+        times = f" x {bands} bands" if bands > 1 else ""
         raise ConfigError(
             "sweep.runs",
             n_runs,
             f"at most sweep.max_steps = {max_steps:.3g} RK4 steps in all, but runs x "
-            f"{n_controllers} controllers x {settings.n_steps + 1} steps = {work:.3g}: "
+            f"{n_controllers} controllers{times} x {settings.n_steps + 1} steps = {work:.3g}: "
             "fewer runs, a shorter scenario, or raise sweep.max_steps",
         )
+    check_memory(
+        "sweep.runs",
+        n_runs,
+        float(rows) * bands * RESULT_ROW_BYTES,
+        what=f"a results table of {rows * bands:.3g} rows",
+        fix="fewer runs, or split the sweep into several with different seeds",
+    )
 
 
 def _uncertainty(unc: dict[str, Any]) -> tuple[tuple[str, Distribution], ...]:

@@ -237,3 +237,34 @@ def test_an_interrupted_tune_leaves_its_previous_results_not_a_mix(tmp_path, mon
                 (out / name).write_bytes(b"stale\n")
             old = _tree(out)
     assert seen["old"] > 0, seen
+
+
+# -- a Ctrl-C before the command line has started ---------------------------------------
+
+
+def test_a_ctrl_c_while_quadblf_is_imported_is_one_line(monkeypatch, capsys) -> None:
+    import builtins
+
+    import _quadblf_launcher  # the console script's entry point (pyproject.toml)
+
+    real = builtins.__import__
+
+    def importing(name: str, *args: Any, **kwargs: Any) -> Any:
+        if name == "quadblf.cli":  # the Ctrl-C lands while quadblf imports NumPy, numba ...
+            raise KeyboardInterrupt
+        return real(name, *args, **kwargs)
+
+    before = signal.getsignal(signal.SIGINT)
+    monkeypatch.setattr(builtins, "__import__", importing)
+    try:
+        assert _quadblf_launcher.main() == 130
+    finally:
+        signal.signal(signal.SIGINT, before)
+    assert capsys.readouterr().err == "quadblf: interrupted\n"
+
+
+def test_the_console_script_is_the_launcher() -> None:
+    import tomllib
+
+    project = tomllib.loads((Path(__file__).parents[1] / "pyproject.toml").read_text())
+    assert project["project"]["scripts"]["quadblf"] == "_quadblf_launcher:main"

@@ -88,6 +88,32 @@ def test_counted_counts_and_restores_and_is_idle_outside_the_main_thread() -> No
     interrupts.check()  # nothing counted outside a block
 
 
+def test_a_ctrl_c_raised_in_a_callback_is_not_printed_and_comes_again(capsys) -> None:
+    # what tools/interrupt_campaign.py met (1 in 30 reproduce runs): SIGINT's handler ran
+    # inside a WeakSet's weakref callback; Python printed "Exception ignored in ..." with
+    # a traceback and dropped the KeyboardInterrupt
+    import weakref
+
+    class Thing:
+        pass
+
+    def callback(ref: Any) -> None:
+        _on_sigint = signal.getsignal(signal.SIGINT)
+        assert callable(_on_sigint)
+        _on_sigint(signal.SIGINT, None)  # the handler, run where the signal landed
+
+    with interrupts.counted():
+        thing = Thing()
+        ref = weakref.ref(thing, callback)
+        tic = time.perf_counter()
+        with pytest.raises(KeyboardInterrupt):
+            del thing  # the callback runs, its KeyboardInterrupt is unraisable
+            time.sleep(5)  # raised again here, in the main thread
+        assert time.perf_counter() - tic < 2
+        assert ref() is None and interrupts.received() >= 1
+    assert "Exception ignored" not in capsys.readouterr().err
+
+
 # -- workers started deaf to Ctrl-C ---------------------------------------------------
 
 
@@ -175,6 +201,21 @@ def test_ctrl_c_at_any_write_of_plot_leaves_the_folder_as_it_was_or_the_new(
             shutil.copytree(scratch, out)
             old = _stale(out)
     assert seen["old"] > 0, seen
+
+
+def test_plot_names_the_folder_given_not_its_staging_copy(old_study, capsys) -> None:
+    import json
+
+    out, _ = old_study
+    manifest = json.loads((out / "manifest.json").read_text())
+    manifest["runs"][0]["controller"] = "nope"  # edited, still valid JSON
+    (out / "manifest.json").write_text(json.dumps(manifest))
+    before = _tree(out)
+    assert _plot(out) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith(f"quadblf: error: {out.resolve() / 'manifest.json'}: runs[0].controller")
+    assert "quadblf-new" not in err
+    assert _tree(out) == before and sorted(p.name for p in out.parent.iterdir()) == ["study"]
 
 
 def test_plot_keeps_files_it_does_not_draw_and_the_old_inodes_untouched(old_study, monkeypatch):

@@ -20,7 +20,7 @@ An interrupted ``tune`` is resumed (``--resume``) and must give the outputs of
 the uninterrupted tune. Usage::
 
     python tools/interrupt_campaign.py --reproduce 40 --plot 35 --tune 30 --seed 1 \\
-        --work /tmp/campaign
+        --work /tmp/campaign [--reproduce-redraw 6]
 
 It prints a line per trial and a summary table (Markdown) at the end; exit 1
 if any trial failed. A quadblf source checkout is assumed (``quadblf`` on PATH
@@ -203,18 +203,31 @@ class Campaign:
         print(f"{mark} {command:9s} at {d:>6s} s: rc {rc}, {outcome} {why}", flush=True)
 
     # -- reproduce -------------------------------------------------------------------
-    def reproduce(self, n: int) -> None:
+    def reproduce(self, n: int, redraw: int) -> None:
+        """``redraw``: figure digests removed before each trial (0: every figure is kept,
+        and the drawing workers are not started)."""
         out = self.work / "reproduce" / "study"
         out.parent.mkdir(parents=True, exist_ok=True)
         base = Trial(self._reproduce_argv(out), None, self.work)
         rc, err = base.run()
         assert rc == 0, err
+        digests = sorted(str(p.relative_to(out)) for p in out.glob("*/figures/*.digest"))
+
+        def forget() -> None:
+            for d in self.rng.sample(digests, min(redraw, len(digests))):
+                (out / d).unlink(missing_ok=True)
+
+        forget()
         full = Trial(self._reproduce_argv(out), None, self.work)  # warm, over its own output
         rc, err = full.run()
         assert rc == 0, err
         t_full = full.wall
-        print(f"reproduce: uninterrupted {t_full:.1f} s (warm, over its own output)")
+        print(
+            f"reproduce: uninterrupted {t_full:.1f} s (warm, over its own output, "
+            f"{redraw} figures drawn again)"
+        )
         for _ in range(n):
+            forget()
             old = tree(out)
             created = json.loads((out / "manifest.json").read_text())["created"]
             trial = Trial(self._reproduce_argv(out), self.rng.uniform(0, 1.1 * t_full), self.work)
@@ -463,6 +476,9 @@ def main() -> int:
     parser.add_argument("--plot", type=int, default=0)
     parser.add_argument("--tune", type=int, default=0)
     parser.add_argument("--redraw", type=int, default=6, help="figures plot draws again")
+    parser.add_argument(
+        "--reproduce-redraw", type=int, default=0, help="figures reproduce draws again"
+    )
     parser.add_argument("--seed", type=int, default=1)
     parser.add_argument("--work", type=Path, default=Path("/tmp/quadblf-campaign"))
     parser.add_argument("--quadblf", default=shutil.which("quadblf") or "quadblf")
@@ -475,7 +491,7 @@ def main() -> int:
     if args.plot:
         c.plot(args.plot, args.redraw)
     if args.reproduce:
-        c.reproduce(args.reproduce)
+        c.reproduce(args.reproduce, args.reproduce_redraw)
     print()
     print(c.summary())
     print(f"\n{len(c.rows)} trials in {time.perf_counter() - tic:.0f} s; seed {args.seed}")

@@ -357,9 +357,10 @@ def committed_folder(
 
         check()  # a Ctrl-C a library swallowed while the output was written: not committed
         _commit(stage, target)
-    except BaseException:
+    except BaseException as exc:
         if stage is not None and os.path.lexists(stage):
             shutil.rmtree(stage, ignore_errors=True)
+            _name_as_target(exc, stage, target)
         for p in reversed(created):
             if not os.path.lexists(target):
                 try:
@@ -367,6 +368,21 @@ def committed_folder(
                 except OSError:
                     break
         raise
+
+
+def _name_as_target(exc: BaseException, stage: Path, target: Path) -> None:
+    """Name ``target`` where ``exc`` names the staging folder (which is gone by now): the
+    user gave ``target`` (a damaged file of the folder, a full disk while writing it)."""
+    from .errors import ConfigError
+
+    def renamed(text: Any) -> Any:
+        return text.replace(str(stage), str(target)) if isinstance(text, str) else text
+
+    if isinstance(exc, ConfigError):
+        exc.field, exc.value, exc.allowed = map(renamed, (exc.field, exc.value, exc.allowed))
+        exc.args = tuple(renamed(a) for a in exc.args)
+    elif isinstance(exc, OSError):
+        exc.filename, exc.filename2 = renamed(exc.filename), renamed(exc.filename2)
 
 
 @contextmanager

@@ -22,15 +22,18 @@ initializer, and :func:`terminate` ends a pool of them at once.
 
 from __future__ import annotations
 
+import _thread
 import multiprocessing
 import multiprocessing.connection
 import os
 import signal
+import sys
 import threading
 from collections.abc import Iterator
 from concurrent.futures import ProcessPoolExecutor
 from contextlib import contextmanager
 from types import FrameType
+from typing import Any
 
 __all__ = [
     "counted",
@@ -51,6 +54,20 @@ def _on_sigint(signum: int, frame: FrameType | None) -> None:
     raise KeyboardInterrupt
 
 
+REDELIVER_S = 0.05
+"""How long after a swallowed Ctrl-C it is raised again in the main thread (seconds)."""
+
+
+def _redeliver() -> None:
+    if signal.getsignal(signal.SIGINT) is not _on_sigint:  # the command has ended since
+        return
+    main = threading.main_thread().ident
+    if hasattr(signal, "pthread_kill") and main is not None:
+        signal.pthread_kill(main, signal.SIGINT)  # a real signal: it cuts a sleep or wait short
+    else:
+        _thread.interrupt_main()
+
+
 def _main_thread() -> bool:
     return threading.current_thread() is threading.main_thread()
 
@@ -59,6 +76,10 @@ def _main_thread() -> bool:
 def counted() -> Iterator[None]:
     """Count every SIGINT within the block (each still raises ``KeyboardInterrupt``).
 
+    A ``KeyboardInterrupt`` that Python could not raise (it came inside a
+    finaliser or a weak-reference callback, and Python's ``sys.unraisablehook``
+    would print "Exception ignored in ..." and drop it) is not printed, and is
+    raised again :data:`REDELIVER_S` later in the main thread.
     Does nothing outside the main thread, or where SIGINT has a handler other
     than Python's default (a caller's own, or ignored). The count starts at 0.
     """
@@ -68,11 +89,24 @@ def counted() -> Iterator[None]:
         yield
         return
     _received = 0
+    hook = sys.unraisablehook
+
+    def swallowed(unraisable: Any) -> None:
+        # a Ctrl-C raised inside a finaliser or callback, which Python prints as
+        # "Exception ignored in ..." and drops: not printed, and raised again shortly
+        # in the main thread, where it is not eaten
+        if isinstance(unraisable.exc_value, KeyboardInterrupt):
+            threading.Timer(REDELIVER_S, _redeliver).start()
+            return
+        hook(unraisable)
+
     signal.signal(signal.SIGINT, _on_sigint)
+    sys.unraisablehook = swallowed
     try:
         yield
     finally:
         _received = 0
+        sys.unraisablehook = hook
         if signal.getsignal(signal.SIGINT) is _on_sigint:  # not if the block ignored it since
             signal.signal(signal.SIGINT, previous)
 

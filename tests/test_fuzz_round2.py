@@ -889,21 +889,6 @@ def test_certify_counts_both_bands_against_the_sweep_budget() -> None:
 
 # -- the commands of round two on the command line: any arguments (issue 30, item 7) ---
 
-ROUND_TWO_TUNE = """
-[tune]
-controllers = ["blf"]
-budget = 10
-population = 5
-runs = 1
-[controllers.blf]
-tune = ["k1"]
-[scenario]
-references = [{ type = "paper" }]
-duration = 0.05
-[validation]
-references = [{ type = "paper" }]
-runs = 1
-"""
 ROUND_TWO_CERTIFY = """
 [sweep]
 runs = 2
@@ -972,7 +957,7 @@ def test_round_two_commands_exit_2_or_1_with_one_line_or_reach_the_work(run_fold
     with tempfile.TemporaryDirectory() as tmp, contextlib.chdir(tmp):
         argv = [command] + [x for pair in pairs for x in pair]
         if command == "tune":
-            Path("t.toml").write_text(ROUND_TWO_TUNE)
+            Path("t.toml").write_text(TUNE_FILE)
             argv.insert(1, "t.toml")
         elif command == "certify":
             Path("c.toml").write_text(ROUND_TWO_CERTIFY)

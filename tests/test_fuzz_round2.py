@@ -988,3 +988,28 @@ def test_round_two_commands_exit_2_or_1_with_one_line_or_reach_the_work(run_fold
         _one_line_error(err)  # argparse's own: "quadblf plot: error: ..."
         assert sorted(os.listdir(".")) == before
         assert tree(run_folder) == before_run
+
+
+@pytest.mark.parametrize("planted", ["inside", "outside", "figures", "series"])
+@pytest.mark.parametrize("api", [False, True], ids=["cli", "python"])
+def test_certify_refuses_a_link_planted_at_its_folders(tmp_path, planted, api) -> None:
+    # a link at OUT/inside took the band's chunks, sweep.json and table outside --out
+    from quadblf.certify import certify
+    from quadblf.errors import OutputFolderError
+
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    (elsewhere / "keep.txt").write_text("mine")
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / planted).symlink_to(elsewhere, target_is_directory=True)
+    f = tmp_path / "c.toml"
+    f.write_text(ROUND_TWO_CERTIFY)
+    before_out, before_elsewhere = tree(out), tree(elsewhere)
+    if api:
+        with pytest.raises(OutputFolderError, match="symbolic link"):
+            certify(f, out)
+    else:
+        rc, err = run_cli(["certify", str(f), "--out", str(out)])
+        assert rc == 1 and "symbolic link" in one_cli_line(err) and planted in err
+    assert tree(out) == before_out and tree(elsewhere) == before_elsewhere

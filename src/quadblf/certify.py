@@ -67,6 +67,7 @@ __all__ = [
     "CertifySpec",
     "CertifyResult",
     "certify",
+    "check_certify_folders",
     "clopper_pearson_upper",
     "sample_errors",
     "start_states",
@@ -930,6 +931,21 @@ class CertifyResult:
         return summary_markdown(self.summary, confidence=self.spec.confidence, title=title)
 
 
+def check_certify_folders(spec: CertifySpec, out: Path) -> None:
+    """Refuse, before anything is written, a symbolic link (or a file) planted at a
+    folder certify writes into: a band's (``inside``, ``outside``), ``figures``, ``series``.
+
+    Raises
+    ------
+    OutputFolderError
+        Naming the link (issue 30: a link at ``OUT/inside`` took the band's chunks
+        and table outside ``--out``).
+    """
+    from .files import check_folders
+
+    check_folders(out, [*spec.bands, "figures", "series"])
+
+
 def certify(
     spec: CertifySpec | Mapping[str, Any] | str | Path,
     out: str | Path | None = None,
@@ -978,7 +994,7 @@ def certify(
     """
     import tempfile
 
-    from .files import write_json, write_text_atomic
+    from .files import ensure_dir, write_json, write_text_atomic
     from .sweep.run import _write_parquet_atomic, check_resumable, run_sweep
 
     if isinstance(spec, str | Path):
@@ -992,11 +1008,13 @@ def certify(
         temp = tempfile.TemporaryDirectory(prefix="quadblf-certify-")
         out = temp.name
     out = Path(out)
+    check_certify_folders(spec, out)
     for band in spec.bands:  # refuse a folder that cannot be resumed before anything runs
         check_resumable(spec.band_spec(band), out / band, resume=resume, backend=backend)
     try:
         tables = []
         for band in spec.bands:
+            ensure_dir(out / band, root=out)  # never through a link planted there
             tables.append(
                 run_sweep(
                     spec.band_spec(band),

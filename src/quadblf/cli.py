@@ -456,7 +456,10 @@ def _cmd_certify(args: argparse.Namespace) -> int:
         if scheduler is not None:
             raise ConfigError("--scheduler", scheduler, "none with --backend cuda")
         require_cuda()
-    for band in spec.bands:  # before anything is written
+    from .certify import check_certify_folders
+
+    check_certify_folders(spec, out)  # before anything is written
+    for band in spec.bands:
         check_resumable(spec.band_spec(band), out / band, resume=args.resume, backend=args.backend)
     names = ", ".join(c.name for c in spec.sweep.controllers)
     print(

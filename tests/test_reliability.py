@@ -274,7 +274,8 @@ def test_ctrl_c_is_exit_130_and_one_line(tmp_path, capsys, monkeypatch):
     monkeypatch.setattr(quadblf.sim.single, "simulate", interrupted)
     out = tmp_path / "o"
     assert main(["simulate", "--duration", "0.01", "--out", str(out)]) == 130
-    assert _one_line(capsys.readouterr().err) == "quadblf: interrupted"
+    # the compile notices, where this test is the first to need the kernels, are progress
+    assert _one_line(_errors(capsys.readouterr().err)) == "quadblf: interrupted"
     assert not out.exists()
 
 

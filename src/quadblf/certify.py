@@ -412,7 +412,7 @@ def parse_certify(
     ConfigError
         One line naming the field and what it allows.
     """
-    from .sweep.spec import MAX_TOTAL_STEPS, check_work, parse_sweep
+    from .sweep.spec import parse_sweep
 
     if not isinstance(data, Mapping):
         raise ConfigError("certify file", data, "a TOML table")
@@ -433,19 +433,11 @@ def parse_certify(
                     "a velocity or rate (positions and angles are the sampled start errors): "
                     + ", ".join(s for s in STATE_NAMES if s not in STATE_OF_AXIS),
                 )
-    sweep = parse_sweep(rest, runs=runs, seed=seed)
     outside = table.get("outside", True)
     if not isinstance(outside, bool):
         raise ConfigError("certify.outside", outside, "true or false")
-    # both bands' runs, and their table, bounded as a sweep's (issue 30)
-    limits = rest.get("sweep", {})
-    check_work(
-        sweep.runs,
-        len(sweep.controllers),
-        sweep.settings,
-        int(limits.get("max_steps", MAX_TOTAL_STEPS)) if isinstance(limits, Mapping) else 0,
-        bands=2 if outside else 1,
-    )
+    # both bands' runs, and their table, bounded as a sweep's work is (issue 30)
+    sweep = parse_sweep(rest, runs=runs, seed=seed, bands=2 if outside else 1)
     band = check_range("certify.band", table.get("band", 0.1), 0.0, 1.0, low_open=True)
     confidence = check_range(
         "certify.confidence",

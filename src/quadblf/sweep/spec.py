@@ -315,9 +315,13 @@ def _controller(i: int, table: Any) -> ControllerEntry:
 
 
 def parse_sweep(
-    data: dict[str, Any], *, runs: int | None = None, seed: int | None = None
+    data: dict[str, Any], *, runs: int | None = None, seed: int | None = None, bands: int = 1
 ) -> SweepSpec:
-    """Validate parsed TOML data (see the module docstring); CLI overrides win."""
+    """Validate parsed TOML data (see the module docstring); CLI overrides win.
+
+    ``bands``: how many sweeps of these runs will be made, counted against the work
+    and memory bounds (certify makes two: inside and outside the barriers).
+    """
     known = (
         "sweep",
         "controllers",
@@ -335,7 +339,7 @@ def parse_sweep(
     name, n_runs, n_seed, chunk, max_steps = _sweep_table(_table(data, "sweep"), runs, seed)
     controllers = _controllers(data)
     reference, plant, settings = _scenario(_table(data, "scenario"))
-    check_work(n_runs, len(controllers), settings, max_steps)
+    _check_work(n_runs, len(controllers), settings, max_steps, bands=bands)
     uncertainty = _uncertainty(_table(data, "uncertainty"))
     initial = _initial_state(_table(data, "initial_state"), settings)
     wind = _wind(_table(data, "wind"))
@@ -458,7 +462,7 @@ RESULT_ROW_BYTES = 1200
 pandas, ``memory_usage(deep=True)``), held twice while the chunks are concatenated."""
 
 
-def check_work(
+def _check_work(
     n_runs: int, n_controllers: int, settings: SimSettings, max_steps: int, *, bands: int = 1
 ) -> None:
     """Refuse a sweep over :data:`MAX_ROWS` rows, ``max_steps`` RK4 steps in all, or a

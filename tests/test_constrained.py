@@ -159,17 +159,11 @@ def test_python_and_the_cli_fly_the_same_host_run(name, tmp_path: Path, capsys) 
     assert counters == {k: cli["compute"]["stats"][k] for k in counters}
 
 
-def test_what_runs_compiled_laws_only_refuses_a_host_controller_naming_the_field() -> None:
+def test_the_environments_refuse_a_host_controller_naming_the_field() -> None:
+    """The environments step compiled laws only (sweeps, certify and tune take host
+    controllers: tests/test_host_sweeps.py)."""
     from quadblf.envs.core import EnvSettings
-    from quadblf.sweep.spec import parse_sweep
-    from quadblf.tune.spec import parse_tune
 
-    with pytest.raises(ConfigError) as info:
-        parse_sweep({"sweep": {"runs": 1}, "controllers": [{"type": "mpc"}]})
-    assert info.value.field == "controllers[0].type" and "host" in info.value.allowed
-    with pytest.raises(ConfigError) as info:
-        parse_tune({"tune": {"controllers": ["blf", "cbf"]}})
-    assert info.value.field == "tune.controllers[1]"
     with pytest.raises(ConfigError) as info:
         EnvSettings(controller=MPC(), action="residual")
     assert info.value.field == "env.controller"

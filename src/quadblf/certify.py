@@ -50,6 +50,7 @@ import pandas as pd
 from . import _layout as L
 from ._names import AXES, AXIS_UNITS, STATE_NAMES
 from .control.blf import BLF
+from .control.host import HostController
 from .errors import ConfigError, check_int, check_range
 from .model.constraints import Constraints
 from .model.parameters import MAMBO
@@ -255,6 +256,12 @@ def start_states(
         False where the iteration did not settle (the start is then run as
         it stands, and its actual errors differ from ``errors``).
     """
+    if isinstance(controller, HostController):
+        if controller.inner is not None:  # a filter's desired attitude is its inner's
+            return start_states(
+                controller.inner, reference, errors, base=base, vehicle=vehicle, t0=t0
+            )
+        return _host_start_states(controller, reference, errors, base, vehicle, t0)
     errors = np.atleast_2d(np.asarray(errors, dtype=float))
     n = errors.shape[0]
     x0 = np.zeros((n, L.NX))
@@ -294,6 +301,33 @@ def start_states(
 
         converged[i] = _fixed_point(at, x0[i], errors[i])
     return x0, converged
+
+
+def _host_start_states(
+    controller: HostController,
+    reference: Reference,
+    errors: np.ndarray,
+    base: np.ndarray | None,
+    vehicle: Any,
+    t0: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`start_states` of a host controller without an inner one: roll and pitch
+    about its :meth:`~quadblf.control.host.HostController.start_attitude`, which does
+    not depend on the tilt (no fixed point to solve)."""
+    from .references import reference_kernel
+
+    errors = np.atleast_2d(np.asarray(errors, dtype=float))
+    x0 = np.zeros((errors.shape[0], L.NX))
+    if base is not None:
+        x0[:] = np.asarray(base, dtype=float)
+    r = np.empty(L.NREF)
+    reference_kernel(reference.pack(), float(t0), r)
+    for a, ref_slot in (("psi", L.REF_PSI), ("z", L.REF_Z), ("x", L.REF_X), ("y", L.REF_Y)):
+        x0[:, STATE_OF_AXIS[a]] = r[ref_slot] + errors[:, AXES.index(a)]
+    phi_d, theta_d = controller.start_attitude(reference, vehicle, t0)
+    x0[:, STATE_OF_AXIS["phi"]] = phi_d + errors[:, AXES.index("phi")]
+    x0[:, STATE_OF_AXIS["theta"]] = theta_d + errors[:, AXES.index("theta")]
+    return x0, np.ones(errors.shape[0], dtype=bool)
 
 
 def _fixed_point(
@@ -841,8 +875,8 @@ def kept_runs(spec: CertifySpec, table: pd.DataFrame) -> dict[tuple[str, int], S
         ``(controller, run) -> SimResult``.
     """
     from .model.disturbances import WIND_DT
-    from .sim.batch import BatchInputs, Run, pack_runs, simulate_arrays
-    from .sweep.batch_runs import _plant, chunk_winds
+    from .sim.batch import BatchInputs, Run, pack_runs, simulate_arrays, simulate_host_runs
+    from .sweep.batch_runs import _plant, _run_wind, chunk_winds
 
     out: dict[tuple[str, int], SimResult] = {}
     if spec.keep == 0:
@@ -864,9 +898,22 @@ def kept_runs(spec: CertifySpec, table: pd.DataFrame) -> dict[tuple[str, int], S
             )
             for d in draws
         ]
+        wind = chunk_winds(sweep, draws)
+        if isinstance(entry.controller, HostController):
+            batch = simulate_host_runs(
+                runs,
+                winds=[_run_wind(wind, k, r.plant) for k, r in enumerate(runs)],
+                settings=sweep.settings,
+                tol=sweep.convergence_tol,
+                record="all",
+                record_every=10,
+                constraints=sweep.constraints,
+            )
+            for k, d in enumerate(draws):
+                out[(entry.name, int(d["run"]))] = batch.result(k)
+            continue
         packed = pack_runs(runs, constraints=sweep.constraints)
         P = packed.P.copy()
-        wind = chunk_winds(sweep, draws)
         if wind is not None:
             P[:, L.P_WDT] = WIND_DT
         inputs = BatchInputs(

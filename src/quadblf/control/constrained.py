@@ -19,14 +19,17 @@ from __future__ import annotations
 from dataclasses import dataclass, field, fields
 from typing import Any, ClassVar
 
+import numpy as np
+
 from ..errors import ConfigError, check_positive
 from ..model.constraints import PAPER_CONSTRAINTS, Constraints
+from ..model.parameters import MAMBO, VehicleParams
 from . import registry
 from .backstepping import Backstepping
 from .base import Controller
 from .cbf import CBF_PRESETS, CBFFilter, CBFGains, CBFSettings
 from .host import HostController
-from .mpc import MPC_PRESETS, MPCPolicy, MPCSettings, MPCWeights
+from .mpc import MPC_PRESETS, MPCPolicy, MPCSettings, MPCWeights, flat_attitude
 
 __all__ = ["MPC", "CBF"]
 
@@ -105,6 +108,16 @@ class MPC(HostController):
             raise ConfigError("constraints", self.constraints, "a Constraints")
         if self.inner is not None:
             raise ConfigError("inner", self.inner, "None (the MPC gives the whole command)")
+
+    def start_attitude(
+        self, reference: Any, vehicle: VehicleParams = MAMBO, t0: float = 0.0
+    ) -> tuple[float, float]:
+        """The reference's flat attitude at ``t0`` (what the MPC reports as ``phi_d``,
+        ``theta_d``), for the prediction model's gravity."""
+        ref = reference.evaluate(np.array([float(t0)]))
+        g = (self.nominal or vehicle).g
+        phi, theta = flat_attitude(ref.acceleration[0], float(ref.yaw[0]), g)
+        return float(phi), float(theta)
 
     def policy_for_run(self) -> MPCPolicy:
         """A fresh MPC for one run (its program is built by ``reset``)."""

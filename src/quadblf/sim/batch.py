@@ -64,6 +64,7 @@ __all__ = [
     "BatchInputs",
     "simulate_batch",
     "simulate_arrays",
+    "simulate_host_runs",
     "pack_runs",
     "initial_states",
 ]
@@ -983,6 +984,58 @@ def simulate_batch(
     )
 
 
+def simulate_host_runs(
+    runs: Sequence[Run],
+    *,
+    winds: Sequence[np.ndarray | None] | None = None,
+    settings: SimSettings | None = None,
+    record: Any = None,
+    record_every: int | None = None,
+    threads: int | None = None,
+    tol: float = 0.05,
+    steady_last: float = 1.0,
+    constraints: Constraints | None = None,
+) -> BatchResult:
+    """A batch of host-controller runs, each in its own wind: what sweeps, ``certify``
+    and ``quadblf tune`` fly for a controller that runs on the host.
+
+    As :func:`simulate_batch` (the runs in ``threads`` worker processes; in this one
+    where it may not start processes, as in a Dask worker), with ``winds[i]``
+    run ``i``'s wind series, ``(n, 3)`` m/s in the paper frame sampled every
+    :data:`~quadblf.model.disturbances.WIND_DT` (:func:`~quadblf.model.disturbances.wind_series`),
+    or None for still air. The wind acts through the run's ``plant.drag_area``.
+
+    Raises
+    ------
+    ConfigError
+        If a run's controller is compiled (:func:`simulate_arrays` flies those), or
+        ``winds`` does not give one entry per run.
+    """
+    runs = list(runs)
+    for i, r in enumerate(runs):
+        if not isinstance(getattr(r, "controller", None), HostController):
+            raise ConfigError(f"runs[{i}].controller", r.controller, "a host controller")
+    if winds is not None:
+        winds = list(winds)
+        if len(winds) != len(runs):
+            raise ConfigError("winds", len(winds), f"one series (or None) per run ({len(runs)})")
+        from ..model.disturbances import WIND_DT
+        from .single import _check_wind
+
+        winds = [
+            None
+            if w is None
+            else _check_wind(w, WIND_DT, runs[i].plant or PlantSettings(), field=f"winds[{i}]")
+            for i, w in enumerate(winds)
+        ]
+    return _batch_with_host(
+        runs, list(range(len(runs))), settings=settings, record=record,
+        record_every=record_every, threads=threads, chunk_size=None, tol=tol,
+        steady_last=steady_last, constraints=constraints, max_record_bytes=4e9,
+        backend="cpu", winds=winds,
+    )  # fmt: skip
+
+
 def _batch_with_host(
     runs: list[Run],
     host: list[int],
@@ -997,10 +1050,12 @@ def _batch_with_host(
     constraints: Constraints | None,
     max_record_bytes: float,
     backend: str,
+    winds: Sequence[np.ndarray | None] | None = None,
 ) -> BatchResult:
     """:func:`simulate_batch` of runs some of whose controllers run on the host: those in
     worker processes (``threads`` of them, :func:`quadblf.sim.host.host_batch`), the
-    compiled ones as always; one result, in the runs' order."""
+    compiled ones as always; one result, in the runs' order. ``winds``: each host run's
+    wind series (see :func:`simulate_host_runs`); only host runs may have one."""
     from .host_batch import host_batch
 
     if backend != "cpu":
@@ -1035,8 +1090,9 @@ def _batch_with_host(
         met[compiled_runs] = part.values
         results.update({compiled_runs[j]: r for j, r in part.results.items()})
     rows, recorded = host_batch(
-        runs, host, settings, bounds, (float(tol), float(steady_last)), rec_every, slot, n_workers
-    )
+        runs, host, settings, bounds, (float(tol), float(steady_last)), rec_every, slot,
+        n_workers, winds,
+    )  # fmt: skip
     met[host] = rows
     results.update(recorded)
     wall = time.perf_counter() - tic

@@ -27,9 +27,13 @@ def host_batch_row(
     steady_last: float,
     rec_every: int,
     record: bool,
+    wind: np.ndarray | None = None,
 ) -> tuple[np.ndarray, Any]:
     """One run of a batch with a host controller: its metric row and, if ``record``, its
     :class:`~quadblf.results.result.SimResult` (``rec_every``: its decimation).
+
+    ``wind``: the run's wind series ``(n, 3)`` (m/s, paper frame) sampled every
+    :data:`~quadblf.model.disturbances.WIND_DT`, as a sweep draws it; None: still air.
 
     The metrics are the compiled batch's own (the online metrics of
     :mod:`quadblf.results.online`, at every step), so a host run and a compiled run
@@ -37,6 +41,7 @@ def host_batch_row(
     """
     from dataclasses import replace
 
+    from ..model.disturbances import WIND_DT
     from ..model.dynamics import pack_plant
     from ..results import table as MT
     from ..results.result import from_record
@@ -45,6 +50,8 @@ def host_batch_row(
 
     controller = run.controller
     P = pack_plant(run.vehicle, run.plant)
+    if wind is not None:
+        P[L.P_WDT] = WIND_DT
     x0 = np.asarray(run.x0, dtype=float)
     y0 = _initial_vector(controller, run.reference, run.vehicle, P, x0)
     nxc = y0.size - L.NXP
@@ -56,7 +63,12 @@ def host_batch_row(
     out = Outputs(rec, met, B, float(tol), float(steady_last))
     work = work_arrays(rec, met, s.dt, float(steady_last))
     steps, context = host_steps(controller, run.vehicle, run.plant, run.reference, s)
-    V = Vectors(P, controller.pack(run.vehicle), run.reference.pack(), _STILL_AIR)
+    V = Vectors(
+        P,
+        controller.pack(run.vehicle),
+        run.reference.pack(),
+        _STILL_AIR if wind is None else np.ascontiguousarray(wind, dtype=float),
+    )
     tic = time.perf_counter()
     code, n_rec, t_event, axis, value, clips, info = run_host(
         controller, context, V, y0, steps, out, work, controller.run_kernels(type(run.reference))
@@ -81,17 +93,24 @@ def host_batch(
     rec_every: int,
     slot: np.ndarray,
     workers: int,
+    winds: Any = None,
 ) -> tuple[np.ndarray, dict[int, Any]]:
     """The metric rows (and the recorded results) of the host-controller runs ``index``
     of a batch, in ``workers`` processes (one: in this one).
+
+    ``winds``: None (still air), or each run's wind series (``winds[i]`` for run ``i``,
+    an ``(n, 3)`` array or None), as :func:`host_batch_row` takes it.
+
+    A process that may not start processes (a Dask worker, which is a daemon) runs
+    them in itself, whatever ``workers`` says.
 
     A run's row does not depend on where it ran. Worker processes start with
     ``spawn`` (each loads the compiled kernels from numba's cache) and receive the
     runs pickled, so a policy must be picklable to run in them.
     """
+    import multiprocessing
     import pickle
     from concurrent.futures import ProcessPoolExecutor
-    from multiprocessing import get_context
 
     from ..errors import ConfigError
     from ..results import table as MT
@@ -100,10 +119,15 @@ def host_batch(
     met = np.empty((len(index), MT.NM))
     results: dict[int, Any] = {}
     args = [
-        (runs[i], settings, bounds[i], tol, steady_last, rec_every, bool(slot[i] >= 0))
+        (
+            runs[i], settings, bounds[i], tol, steady_last, rec_every, bool(slot[i] >= 0),
+            None if winds is None else winds[i],
+        )
         for i in index
-    ]
+    ]  # fmt: skip
     n = min(workers, len(index))
+    if multiprocessing.current_process().daemon:  # a daemon may not have children
+        n = 1
     if n > 1:
         for i in index:
             try:
@@ -115,7 +139,8 @@ def host_batch(
                     "a picklable policy (a module-level function or class) to run in worker "
                     "processes, or threads=1",
                 ) from None
-        with ProcessPoolExecutor(max_workers=n, mp_context=get_context("spawn")) as pool:
+        spawn = multiprocessing.get_context("spawn")
+        with ProcessPoolExecutor(max_workers=n, mp_context=spawn) as pool:
             outs = list(pool.map(host_batch_row, *zip(*args, strict=True)))
     else:
         outs = [host_batch_row(*a) for a in args]

@@ -136,15 +136,17 @@ def _check_type(name: str, value: Any, cls: type, allowed: str) -> None:
         raise ConfigError(name, value, allowed)
 
 
-def _check_wind(wind: Any, wind_dt: float, plant: PlantSettings) -> np.ndarray:
+def _check_wind(
+    wind: Any, wind_dt: float, plant: PlantSettings, *, field: str = "wind"
+) -> np.ndarray:
     """The wind samples as a C-contiguous (n, 3) array, checked; still air for None."""
     if wind is None:
         return _STILL_AIR
     W = np.ascontiguousarray(np.asarray(wind, dtype=float))
     if W.ndim != 2 or W.shape[1] != 3 or W.shape[0] < 1:
-        raise ConfigError("wind", W.shape, "an array of shape (n, 3) (m/s, paper frame)")
+        raise ConfigError(field, W.shape, "an array of shape (n, 3) (m/s, paper frame)")
     if not np.all(np.isfinite(W)):
-        raise ConfigError("wind", "non-finite samples", "finite wind velocities")
+        raise ConfigError(field, "non-finite samples", "finite wind velocities")
     check_positive("wind_dt", wind_dt, "s")
     if plant.drag_area <= 0.0:
         raise ConfigError(

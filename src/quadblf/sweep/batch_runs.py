@@ -18,13 +18,14 @@ import pandas as pd
 from .. import _layout as L
 from .._names import STATE_NAMES, TABLE_AXES
 from ..control import Controller
+from ..control.host import HostController
 from ..errors import ConfigError
 from ..model.disturbances import WIND_DT, wind_series
 from ..model.dynamics import PlantSettings
 from ..model.parameters import MAMBO
 from ..results.status import Status
 from ..results.table import missing_row, summary_row, sweep_columns
-from ..sim.batch import BatchInputs, Run, pack_runs, simulate_arrays
+from ..sim.batch import BatchInputs, Run, pack_runs, simulate_arrays, simulate_host_runs
 from .spec import ControllerEntry, SweepSpec
 
 __all__ = ["metrics_for_runs", "metrics_for_scenarios", "METRIC_COLUMNS", "BACKENDS"]
@@ -68,6 +69,14 @@ def _wind(spec: SweepSpec, draw: dict[str, Any]) -> np.ndarray:
         gust_duration=w.gust_duration,
         seed=int(draw["wind_seed"]),
     )
+
+
+def _run_wind(series: np.ndarray | None, d: int, plant: PlantSettings | None) -> np.ndarray | None:
+    """Draw ``d``'s wind series of a scenario (None in still air or without drag, where a
+    compiled run's wind does nothing either)."""
+    if series is None or plant is None or plant.drag_area <= 0.0:
+        return None
+    return series[d]
 
 
 def chunk_winds(spec: SweepSpec, draws: Sequence[dict[str, Any]]) -> np.ndarray | None:
@@ -168,7 +177,26 @@ def metrics_for_scenarios(
                 )
                 keys.append((c, s, d))
     rows: list[dict[str, Any] | None] = [None] * len(runs)
-    todo = list(range(len(runs)))
+    on_host = [j for j, r in enumerate(runs) if isinstance(r.controller, HostController)]
+    if on_host:
+        if backend != "cpu":
+            name = runs[on_host[0]].controller.name
+            raise ConfigError(
+                "backend", backend, f"cpu: the {name} controller runs on the host, not on a GPU"
+            )
+        host_winds = [_run_wind(series[keys[j][1]], keys[j][2], runs[j].plant) for j in on_host]
+        hb = simulate_host_runs(
+            [runs[j] for j in on_host],
+            winds=host_winds,
+            settings=base.settings,
+            tol=base.convergence_tol,
+            threads=threads,
+            constraints=base.constraints,
+        )
+        for k, j in enumerate(on_host):
+            rows[j] = _row(hb.metrics(k))
+    host_set = set(on_host)
+    todo = [j for j in range(len(runs)) if j not in host_set]
     while todo:  # a BLF start outside a barrier is a row of its own, not a failed chunk
         try:
             packed = pack_runs([runs[j] for j in todo], constraints=base.constraints)

@@ -254,7 +254,6 @@ def _controller(i: int, table: Any) -> ControllerEntry:
     t = dict(table)
     kind = t.pop("type", None)
     cls = registry.get(kind, field=f"{prefix}.type")
-    registry.require_compiled(cls, "sweeps and certify", field=f"{prefix}.type")
     name = t.pop("name", kind)
     if not isinstance(name, str) or not name or not name.isprintable() or len(name) > 64:
         raise ConfigError(
@@ -311,7 +310,24 @@ def _controller(i: int, table: Any) -> ControllerEntry:
         )
     kwargs.update(cls.settings_from_dict(t, prefix=prefix))
     kwargs["nominal"] = MAMBO
+    inner = kwargs.get("inner")
+    if inner is not None:  # a filter's inner controller is designed on Table I too
+        from dataclasses import replace
+
+        kwargs["inner"] = replace(inner, nominal=MAMBO)
     return ControllerEntry(name, cls(**kwargs))
+
+
+def _check_rates(controllers: tuple[ControllerEntry, ...], settings: SimSettings) -> None:
+    """A host controller's rate against the scenario's step, named as the file writes it."""
+    for i, entry in enumerate(controllers):
+        period = getattr(entry.controller, "period", None)
+        if period is None:
+            continue
+        try:
+            period(settings.dt)
+        except ConfigError as exc:
+            raise ConfigError(f"controllers[{i}].rate", exc.value, exc.allowed) from None
 
 
 def parse_sweep(
@@ -339,6 +355,7 @@ def parse_sweep(
     name, n_runs, n_seed, chunk, max_steps = _sweep_table(_table(data, "sweep"), runs, seed)
     controllers = _controllers(data)
     reference, plant, settings = _scenario(_table(data, "scenario"))
+    _check_rates(controllers, settings)
     _check_work(n_runs, len(controllers), settings, max_steps, bands=bands)
     uncertainty = _uncertainty(_table(data, "uncertainty"))
     initial = _initial_state(_table(data, "initial_state"), settings)

@@ -427,7 +427,7 @@ def parse_tune(
         raise ConfigError("tune.controllers", names, "a non-empty list of controller names")
     for i, n in enumerate(names):
         where = f"tune.controllers[{i}]" if controller is None else "--controller"
-        registry.require_compiled(registry.get(n, field=where), "quadblf tune", field=where)
+        registry.get(n, field=where)
     if len(set(names)) != len(names):
         raise ConfigError("tune.controllers", names, "distinct controller names")
     optimizer = check_choice("tune.optimizer", tn.get("optimizer", "cma"), OPTIMIZERS)

@@ -196,3 +196,44 @@ def test_simulate_host_runs_refuses_what_it_cannot_fly_naming_the_field() -> Non
             settings=short,
         )
     assert info.value.field == "winds[0]"
+
+
+def test_the_bounds_sections_tuned_presets_come_from_one_budget() -> None:
+    """The two tune files differ only in their name, controllers and the filter's inner
+    controller; every method's package preset loads as its controller's gains, was
+    written by that tuning (its header's optimiser, evaluations and seed) and moved
+    away from the default preset."""
+    import re
+    import tomllib
+    from importlib import resources
+    from pathlib import Path
+
+    from quadblf.config import load_preset_file
+    from quadblf.control import registry
+    from quadblf.experiments.bounds_study import METHODS, tuned_file_name, tuned_gains
+
+    examples = Path(__file__).parent.parent / "examples"
+    a = tomllib.loads((examples / "tune_bounds.toml").read_text())
+    b = tomllib.loads((examples / "tune_bounds_cbf_pid.toml").read_text())
+    assert {k: v for k, v in a.items() if k not in ("tune", "controllers")} == {
+        k: v for k, v in b.items() if k not in ("tune", "controllers")
+    }
+    drop = ("name", "controllers")
+    assert {k: v for k, v in a["tune"].items() if k not in drop} == {
+        k: v for k, v in b["tune"].items() if k not in drop
+    }
+    assert a["controllers"]["cbf"]["settings"]["inner"] == "backstepping"
+    assert b["controllers"]["cbf"] == {"settings": {"inner": "pid"}}
+    budget = (a["tune"]["optimizer"], str(a["tune"]["budget"]), str(a["tune"]["seed"]))
+    for method in METHODS:
+        name = "cbf" if method.startswith("cbf") else method
+        cls = registry.get(name)
+        f = resources.files("quadblf.experiments") / "bounds_tuned" / tuned_file_name(method)
+        text = f.read_text(encoding="utf-8")
+        assert tomllib.loads(text)["controller"] == name
+        m = re.search(r"\('bounds(?:-cbf-pid)?'\): (\w+), (\d+) evaluations, seed (\d+)", text)
+        assert m is not None and m.groups() == budget, (method, text.splitlines()[0])
+        with resources.as_file(f) as path:
+            assert load_preset_file(path, cls) == tuned_gains(method)
+        start = a["controllers"].get(name, {}).get("preset", cls.default_preset)
+        assert tuned_gains(method) != registry.preset_gains(cls, start), method

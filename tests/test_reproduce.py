@@ -639,11 +639,17 @@ def test_the_bounds_section_measures_mpc_and_the_cbf_filter_on_the_mambo(compact
     assert nominal[("mambo", "cbf (pid)")]["axes_left"] == "phi"
     assert float(nominal[("mambo", "mpc")]["period_ms"]) == 20.0
     assert float(nominal[("mambo", "mpc")]["median_ms"]) > 0.0
-    draws = [r for r in rows if r["case"] != "nominal"]
+    tuned = {r["method"]: r for r in rows if r["case"] == "tuned"}
+    assert set(tuned) == {m for v, m in nominal if v == "mambo"}
+    assert {r["variant"] for r in tuned.values()} == {"mambo"}
+    for m, r in tuned.items():  # the tuned gains flew: not the default preset's run
+        assert r["rmse_x"] != nominal[("mambo", m)]["rmse_x"], m
+    draws = [r for r in rows if r["case"] not in ("nominal", "tuned")]
     assert len(draws) == 4 * 6
     for case in {r["case"] for r in draws}:  # the same draw for every method
         masses = {r["mass_error"] for r in draws if r["case"] == case}
         assert len(masses) == 1, case
     page = (compact_study / "report.html").read_text(encoding="utf-8")
     assert "<h2 id='bounds'>Keeping inside the bounds</h2>" in page
+    assert "Every method with its gains tuned by quadblf tune with the same budget (cma, 24" in page
     assert "measured 20" in page  # when and where its compute times were measured

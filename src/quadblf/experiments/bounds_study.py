@@ -69,11 +69,61 @@ DRAG_AREA = 0.008
 """C_D A of the Mambo (m^2), an assumption (as in ``examples/sweep_robustness.toml``)."""
 
 
-def _controller(method: str, variant: str, designed_on_table_i: bool) -> Any:
+TUNED = "tuned"
+"""The case of the section's methods flown with their equal-budget presets (the real Mambo
+with rotor limits, nominal): :data:`TUNED_FILE`."""
+
+TUNED_FILE = "examples/tune_bounds.toml"
+"""Where the tuned presets come from (``quadblf/experiments/bounds_tuned/*.toml``, one per
+method; the CBF filter over PID from ``examples/tune_bounds_cbf_pid.toml``):
+``tools/install_bounds_presets.py`` copies them in."""
+
+
+def tuned_file_name(method: str) -> str:
+    """The package-data file of ``method``'s tuned preset: ``blf.toml``,
+    ``cbf-backstepping.toml``, ..."""
+    return method.replace(" (", "-").rstrip(")") + ".toml"
+
+
+def tuned_gains(method: str) -> Any:
+    """``method``'s gains tuned with the section's budget (package data).
+
+    For a CBF filter, the filter's gains (its inner controller keeps its default
+    preset, as in the tuning).
+    """
+    from importlib import resources
+
+    from ..config import load_preset_file
+    from ..control import registry
+
+    name = "cbf" if method.startswith("cbf") else method
+    f = resources.files("quadblf.experiments") / "bounds_tuned" / tuned_file_name(method)
+    with resources.as_file(f) as path:
+        return load_preset_file(path, registry.get(name), field=f"bounds_tuned/{f.name}")
+
+
+def tuned_budget(method: str) -> str:
+    """The budget line of ``method``'s tuned preset file (``cma, 24 evaluations, seed 1``)."""
+    from importlib import resources
+
+    f = resources.files("quadblf.experiments") / "bounds_tuned" / tuned_file_name(method)
+    first = f.read_text(encoding="utf-8").splitlines()[0]
+    return first.split(": ", 1)[1] if ": " in first else first
+
+
+def _controller(method: str, variant: str, designed_on_table_i: bool, tuned: bool = False) -> Any:
     from ..control import BLF, BLF_MAMBO_GAINS, CBF, MPC, PID, Backstepping
     from ..model.parameters import MAMBO
 
     nominal = MAMBO if designed_on_table_i else None
+    if tuned:  # the equal-budget presets, designed on Table I like the tuning's
+        g = tuned_gains(method)
+        if method == "cbf (backstepping)":
+            return CBF(gains=g, inner=Backstepping(nominal=MAMBO), nominal=MAMBO)
+        if method == "cbf (pid)":
+            return CBF(gains=g, inner=PID(nominal=MAMBO), nominal=MAMBO)
+        cls = {"blf": BLF, "mpc": MPC, "backstepping": Backstepping, "pid": PID}[method]
+        return cls(gains=g, nominal=MAMBO)
     if method == "blf":
         gains: Any = "paper" if variant == "paper" else BLF_MAMBO_GAINS
         return BLF(gains=gains, nominal=nominal)
@@ -114,6 +164,8 @@ def bounds_tasks(
         for m in METHODS:
             tasks.append((v, "nominal", m, None))
     if "mambo" in variants:
+        for m in METHODS:
+            tasks.append(("mambo", TUNED, m, None))
         for i in range(draws):
             d = _draw(i, duration)
             for m in METHODS:
@@ -147,7 +199,9 @@ def _fly(task: tuple[str, str, str, dict[str, Any] | None], duration: float) -> 
             gust_start=15.0,
             seed=draw["wind_seed"],
         )
-    controller = _controller(method, variant, designed_on_table_i=draw is not None)
+    controller = _controller(
+        method, variant, designed_on_table_i=draw is not None, tuned=case == TUNED
+    )
     result = simulate(
         controller, vehicle=vehicle, plant=plant, settings=SimSettings(duration=duration), wind=wind
     )
@@ -190,7 +244,7 @@ def _fly(task: tuple[str, str, str, dict[str, Any] | None], duration: float) -> 
         row.update(period_ms=1e3 * (1.0 / rate if rate else sim["dt"]))
     if draw is not None:
         row.update({k: v for k, v in draw.items() if k != "duration"})
-    if case == "nominal":  # the largest |e|/bound over time, for the figure
+    if case in ("nominal", TUNED):  # the largest |e|/bound over time, for the figure
         from .._names import AXES
         from ..model.constraints import bound_fraction
 
@@ -288,13 +342,14 @@ def run_bounds_study(
         mine = [r for r in rows if r["variant"] == v]
         folder = Path(out) / "bounds" / v
         folder.mkdir(parents=True, exist_ok=True)
-        series = {r["method"]: r.pop("_series") for r in mine if "_series" in r}
+        series = {(r["case"], r["method"]): r.pop("_series") for r in mine if "_series" in r}
         df = pd.DataFrame(mine)
         df["order"] = df["method"].map(METHODS.index)
         df = df.sort_values(["case", "order"], key=_case_key).drop(columns="order")
         write_text_atomic(folder / "runs.csv", df.to_csv(index=False))
-        margins = {"method": [], "t": [], "ratio": []}  # type: dict[str, list[Any]]
-        for m, (t, frac) in series.items():
+        margins = {"case": [], "method": [], "t": [], "ratio": []}  # type: dict[str, list[Any]]
+        for (c, m), (t, frac) in series.items():
+            margins["case"] += [c] * t.size
             margins["method"] += [m] * t.size
             margins["t"] += t.tolist()
             margins["ratio"] += frac.tolist()
@@ -340,6 +395,7 @@ def _study_key(variants: Sequence[str], draws: int, duration: float) -> dict[str
         "draws": int(draws),
         "duration": float(duration),
         "methods": list(METHODS),
+        "tuned": {m: tuned_budget(m) + " " + repr(tuned_gains(m)) for m in METHODS},
         "machine": _machine(),
     }
 
@@ -393,8 +449,8 @@ def measured_when(out: Path) -> str:
 
 
 def _case_key(col: pd.Series) -> pd.Series:
-    if col.name == "case":  # nominal first, then draw 1, 2, ... in number order
-        return col.map(lambda c: -1 if c == "nominal" else int(str(c).split()[-1]))
+    if col.name == "case":  # nominal first, tuned, then draw 1, 2, ... in number order
+        return col.map(lambda c: {"nominal": -2, TUNED: -1}.get(c) or int(str(c).split()[-1]))
     return col
 
 
@@ -504,10 +560,12 @@ def bounds_section(out: Path, tables: Path) -> tuple[str, str] | None:
     if rows.empty:
         return None
     nominal = rows[rows["case"] == "nominal"]
-    draws = rows[rows["case"] != "nominal"]
+    tuned = rows[rows["case"] == TUNED]
+    draws = rows[~rows["case"].isin(["nominal", TUNED])]
     n_cells = [
         _nominal_cells({str(k): v for k, v in r.items()}) for r in nominal.to_dict("records")
     ]
+    t_cells = [_nominal_cells({str(k): v for k, v in r.items()}) for r in tuned.to_dict("records")]
     d_cells = _draw_cells(draws) if not draws.empty else []
     write_text_atomic(tables / "bounds.csv", rows.to_csv(index=False))
     when = measured_when(out)
@@ -526,5 +584,25 @@ def bounds_section(out: Path, tables: Path) -> tuple[str, str] | None:
         )
         md += f"\n## Under perturbations\n\n{words}\n\n" + markdown_table(DRAW_HEADERS, d_cells)
         body += f"<p class='note'>{html.escape(words)}</p>" + html_table(DRAW_HEADERS, d_cells)
+    if t_cells:
+        words = _tuned_words()
+        md += f"\n## Tuned with the same budget\n\n{words}\n\n" + markdown_table(
+            NOMINAL_HEADERS, t_cells
+        )
+        body += f"<p class='note'>{html.escape(words)}</p>" + html_table(NOMINAL_HEADERS, t_cells)
     write_text_atomic(tables / "bounds.md", md)
     return TITLE, body
+
+
+def _tuned_words() -> str:
+    budgets = sorted({tuned_budget(m) for m in METHODS})
+    return (
+        "Every method with its gains tuned by quadblf tune with the same budget ("
+        + "; ".join(budgets)
+        + f", {TUNED_FILE} and examples/tune_bounds_cbf_pid.toml): CMA-ES from each "
+        "method's default preset, 2 draws of the perturbed Mambo per candidate (mass +-30 %, "
+        "wind up to 3 m/s with a gust, noise), a candidate whose run leaves a bound ranked "
+        "below every one without. Flown here on the real Mambo with rotor limits, nominal. "
+        "The budget is the MPC's: the compiled controllers' shipped 'tuned' presets had 300 "
+        "evaluations of 18 runs each, about 19 CPU-hours for the MPC on this machine."
+    )

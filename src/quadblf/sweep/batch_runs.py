@@ -114,6 +114,32 @@ BACKENDS = ("cpu", "cuda")
 lacks)."""
 
 
+def _host_rows(
+    base: SweepSpec,
+    runs: list[Run],
+    keys: list[tuple[int, int, int]],
+    on_host: list[int],
+    series: list[np.ndarray | None],
+    threads: int | None,
+    backend: str,
+) -> list[dict[str, Any]]:
+    """The rows of the host-controller runs ``on_host``, each in its draw's wind."""
+    if backend != "cpu":
+        name = runs[on_host[0]].controller.name
+        raise ConfigError(
+            "backend", backend, f"cpu: the {name} controller runs on the host, not on a GPU"
+        )
+    batch = simulate_host_runs(
+        [runs[j] for j in on_host],
+        winds=[_run_wind(series[keys[j][1]], keys[j][2], runs[j].plant) for j in on_host],
+        settings=base.settings,
+        tol=base.convergence_tol,
+        threads=threads,
+        constraints=base.constraints,
+    )
+    return [_row(batch.metrics(k)) for k in range(len(on_host))]
+
+
 def metrics_for_scenarios(
     specs: Sequence[SweepSpec],
     controllers: Sequence[Controller],
@@ -179,22 +205,9 @@ def metrics_for_scenarios(
     rows: list[dict[str, Any] | None] = [None] * len(runs)
     on_host = [j for j, r in enumerate(runs) if isinstance(r.controller, HostController)]
     if on_host:
-        if backend != "cpu":
-            name = runs[on_host[0]].controller.name
-            raise ConfigError(
-                "backend", backend, f"cpu: the {name} controller runs on the host, not on a GPU"
-            )
-        host_winds = [_run_wind(series[keys[j][1]], keys[j][2], runs[j].plant) for j in on_host]
-        hb = simulate_host_runs(
-            [runs[j] for j in on_host],
-            winds=host_winds,
-            settings=base.settings,
-            tol=base.convergence_tol,
-            threads=threads,
-            constraints=base.constraints,
-        )
-        for k, j in enumerate(on_host):
-            rows[j] = _row(hb.metrics(k))
+        host_rows = _host_rows(base, runs, keys, on_host, series, threads, backend)
+        for j, row in zip(on_host, host_rows, strict=True):
+            rows[j] = row
     host_set = set(on_host)
     todo = [j for j in range(len(runs)) if j not in host_set]
     while todo:  # a BLF start outside a barrier is a row of its own, not a failed chunk

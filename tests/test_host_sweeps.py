@@ -237,3 +237,20 @@ def test_the_bounds_sections_tuned_presets_come_from_one_budget() -> None:
             assert load_preset_file(path, cls) == tuned_gains(method)
         start = a["controllers"].get(name, {}).get("preset", cls.default_preset)
         assert tuned_gains(method) != registry.preset_gains(cls, start), method
+
+
+@pytest.mark.parametrize(
+    ("controllers", "field"),
+    [
+        ({"cbf": {"settings": {"inner": "mpc"}}}, "controllers.cbf.settings.inner"),
+        ({"mpc": {"settings": {"horizon": 2}}}, "controllers.mpc.settings.horizon"),
+        ({"mpc": {"settings": {"rate": 70.0}}}, "controllers.mpc.settings.rate"),
+        ({"cbf": {"preset": "nope"}}, "controllers.cbf.preset"),
+    ],
+)
+def test_a_tune_files_host_settings_are_named_as_written(controllers, field) -> None:
+    from quadblf.tune.spec import parse_tune
+
+    with pytest.raises(ConfigError) as info:
+        parse_tune({"tune": {"controllers": list(controllers)}, "controllers": controllers})
+    assert info.value.field == field

@@ -276,7 +276,11 @@ def _search(name: str, table: dict[str, Any], prefix: str) -> ControllerSearch:
     for k in ("type", "name", "preset", "gain_set", "gains"):
         if k in settings:
             raise ConfigError(f"{prefix}.settings.{k}", settings[k], "a setting of the controller")
-    entry = _controller(0, {"type": name, "preset": start, **settings})
+    # named as the tune file writes them: controllers.cbf.settings.inner, not controllers[0]
+    with fields_as_written(
+        {"controllers[0].preset": f"{prefix}.{key}", "controllers[0].": f"{prefix}.settings."}
+    ):
+        entry = _controller(0, {"type": name, "preset": start, **settings})
     base = entry.controller
     gains_cls = cls.gains_class()
     all_names = gains_cls.names()
@@ -468,6 +472,11 @@ def parse_tune(
     _check_generation("tune.runs", runs, population, len(refs), "population x runs x references")
     scenarios = _scenarios(data, sc, refs, runs, n_seed, name)
     _check_generation_steps("tune.runs", runs, population, scenarios)
+    for search in searches:  # a host controller's rate against the scenario's step
+        period = getattr(search.base, "period", None)
+        if period is not None:
+            with fields_as_written({"rate": f"controllers.{search.name}.settings.rate"}):
+                period(scenarios[0].settings.dt)
 
     validation = _validation(data, sc, _table(data, "validation"), scenarios, n_seed, name)
     return TuneSpec(

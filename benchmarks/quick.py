@@ -81,11 +81,14 @@ def _python(code: str, env: dict[str, str] | None = None) -> tuple[float, float,
 
 
 def _warm_runs(repeats: int = 5) -> dict[str, float]:
-    """Median wall seconds of a warm 30-s paper run per built-in controller (its preset)."""
+    """Median wall seconds of a warm 30-s paper run per built-in compiled controller (its
+    preset). The host controllers (MPC, CBF filters: 13 s and 1 s a run here, six runs
+    each) would take the quick bench past its minute; ``benchmarks/bounds_compute.py``
+    measures them, per control call."""
     from quadblf import PaperTrajectory, simulate
     from quadblf.control import registry
 
-    ctrls = {name: registry.make(registry.get(name)) for name in registry.names()}
+    ctrls = {name: registry.make(registry.get(name)) for name in registry.names("compiled")}
     for c in ctrls.values():  # compile or load first: not timed
         simulate(c, PaperTrajectory())
     times: dict[str, list[float]] = {n: [] for n in ctrls}

@@ -11,8 +11,9 @@ The standard ways to track while keeping inside stated bounds, on the same bound
 * backstepping and PID alone, which promise nothing, for reference.
 
 Each flies the paper scenario (no rotor limits) and the real Mambo with rotor limits
-(``nominal`` runs), and, on the Mambo, ``draws`` perturbed scenarios with the same draws
-for every method: a mass error of up to +-30 % (the controllers keep Table I's mass),
+(``nominal`` runs), the Mambo again with its gains tuned with the section's budget
+(``tuned``: :data:`TUNED_FILE`), and, on the Mambo, ``draws`` perturbed scenarios with
+the same draws for every method: a mass error of up to +-30 % (the controllers keep Table I's mass),
 Dryden wind with a gust, and measurement noise. :func:`run_bounds_study` writes the rows
 into ``OUT/bounds/<variant>/runs.csv`` (and each nominal run's largest |e|/bound over
 time, every 20 ms, into ``margins.csv``); :func:`bounds_section` reads them back (so

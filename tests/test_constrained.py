@@ -167,3 +167,56 @@ def test_the_environments_refuse_a_host_controller_naming_the_field() -> None:
     with pytest.raises(ConfigError) as info:
         EnvSettings(controller=MPC(), action="residual")
     assert info.value.field == "env.controller"
+
+
+def test_the_margins_figure_draws_margins_csv_and_is_kept_while_unchanged(
+    tmp_path, monkeypatch
+) -> None:
+    """Each line is a (case, method) series of margins.csv as written, with the bound at 1;
+    the figure is drawn again only when a margins.csv or one of its files changed."""
+    import pandas as pd
+
+    from quadblf.experiments import bounds_study as bs
+
+    t = np.arange(0.0, 6.0, 0.02)
+    pairs = [("nominal", "mpc"), ("nominal", "cbf (pid)"), ("tuned", "mpc")]
+    df = pd.concat(
+        [
+            pd.DataFrame(
+                {"case": c, "method": m, "t": t, "ratio": (k + 1) * 0.3 * np.abs(np.sin(t))}
+            )
+            for k, (c, m) in enumerate(pairs)
+        ],
+        ignore_index=True,
+    )
+    folder = tmp_path / "bounds" / "mambo"
+    folder.mkdir(parents=True)
+    df.to_csv(folder / "margins.csv", index=False)
+    fig = bs._margins_plot({"mambo": (folder / "margins.csv").read_bytes()})
+    ax, zoom = fig.axes[:2]
+    lines = {ln.get_label(): ln for ln in ax.lines if not ln.get_label().startswith("_")}
+    assert set(lines) == {"mpc", "cbf (pid)", "mpc (tuned)"}
+    for k, (c, m) in enumerate(pairs):
+        label = m + (" (tuned)" if c == "tuned" else "")
+        np.testing.assert_allclose(lines[label].get_xdata(), t, rtol=1e-15)
+        np.testing.assert_allclose(
+            lines[label].get_ydata(), (k + 1) * 0.3 * np.abs(np.sin(t)), rtol=1e-15
+        )
+    assert (
+        lines["mpc (tuned)"].get_linestyle() == ":" and lines["cbf (pid)"].get_linestyle() == "--"
+    )
+    assert any(np.all(np.asarray(ln.get_ydata()) == 1.0) for ln in ax.lines)  # the bound
+    assert zoom.get_xlim() == bs.MARGINS_ZOOM
+
+    drawn = []
+    real = bs._margins_plot
+    monkeypatch.setattr(bs, "_margins_plot", lambda found: drawn.append(1) or real(found))
+    first = bs.margins_figure(tmp_path)
+    assert bs.margins_figure(tmp_path) == first and drawn == [1]  # kept
+    df.loc[3, "ratio"] = 1.7
+    df.to_csv(folder / "margins.csv", index=False)
+    assert bs.margins_figure(tmp_path) != first and drawn == [1, 1]  # the data changed
+    (tmp_path / "bounds" / "figures" / "margins.png").write_bytes(b"edited")
+    bs.margins_figure(tmp_path)
+    assert drawn == [1, 1, 1]  # a file of it was edited
+    assert bs.margins_figure(tmp_path / "elsewhere") is None

@@ -244,7 +244,9 @@ def test_a_second_reproduce_copies_the_unchanged_figures_and_draws_none(
     # the same files (a figure drawn again would differ: each SVG holds its date)
     assert _figure_files(out) == before
     page = (out / "report.html").read_text()
-    assert page.count("data:image/svg+xml;base64,") == len(_all_figures(out)) - 3
+    bounds = len(list((out / "bounds" / "figures").glob("*.png")))  # the margins figure
+    assert bounds == 1
+    assert page.count("data:image/svg+xml;base64,") == len(_all_figures(out)) - 3 + bounds
     # runs changed by other settings: every figure is drawn, in drawing processes again
     argv[argv.index("--duration") + 1] = "1.5"
     assert main([*argv, "--certify-runs", "0", "--out", str(out)]) == 0

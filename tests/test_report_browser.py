@@ -195,7 +195,9 @@ def test_report_fits_renders_and_prints_every_column(report, browser):
     images = drv.execute_script(IMAGES_JS)
     n_png, n_gif = _n_files(report, "figures/*.png"), _n_files(report, "animations/*.gif")
     assert n_png > 30 and n_gif == 3  # one animation per controller of the paper's three
-    assert len(images) == n_png + n_gif
+    n_bounds = len(list((report / "bounds" / "figures").glob("*.png")))  # the margins figure
+    assert n_bounds == 1
+    assert len(images) == n_png + n_gif + n_bounds
     bad = [i["alt"] for i in images if not i["ok"]]
     assert not bad, bad
 

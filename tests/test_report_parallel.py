@@ -92,7 +92,9 @@ def test_two_processes_write_the_same_report_as_one(study, tmp_path, monkeypatch
     fa, fb = _files(one), _files(two)
     assert list(fa) == list(fb)
     assert sum(k.endswith(".gif") for k in fa) == 3
-    assert sum(k.endswith(".png") for k in fa) == n_jobs - 3 >= 20
+    # the figure jobs' PNGs, and the bounds section's margins figure (drawn by the section)
+    assert sum(k.endswith(".png") for k in fa) == n_jobs - 3 + 1 >= 20
+    assert "bounds/figures/margins.png" in fa
     for name, pa in fa.items():
         pb = fb[name]
         if name.endswith((".png", ".gif")):

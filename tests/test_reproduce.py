@@ -652,4 +652,7 @@ def test_the_bounds_section_measures_mpc_and_the_cbf_filter_on_the_mambo(compact
     page = (compact_study / "report.html").read_text(encoding="utf-8")
     assert "<h2 id='bounds'>Keeping inside the bounds</h2>" in page
     assert "Every method with its gains tuned by quadblf tune with the same budget (cma, 24" in page
+    assert "<figure id='fig-bounds-margins'><img alt='Largest |e|/bound over time" in page
+    for suffix in ("svg", "png"):
+        assert (compact_study / "bounds" / "figures" / f"margins.{suffix}").stat().st_size > 5000
     assert "measured 20" in page  # when and where its compute times were measured

@@ -22,6 +22,7 @@ time, every 20 ms, into ``margins.csv``); :func:`bounds_section` reads them back
 
 from __future__ import annotations
 
+import base64
 import html
 import math
 from collections.abc import Callable, Sequence
@@ -573,6 +574,15 @@ def bounds_section(out: Path, tables: Path) -> tuple[str, str] | None:
     note = NOTE + (f" Compute {when}." if when else "")
     md = f"# {TITLE}\n\n{note}\n\n" + markdown_table(NOMINAL_HEADERS, n_cells)
     body = f"<p class='note'>{html.escape(note)}</p>" + html_table(NOMINAL_HEADERS, n_cells)
+    svg = margins_figure(out)
+    if svg is not None:
+        md += f"\n![{MARGINS_TITLE}](../bounds/figures/margins.svg)\n"
+        body += (
+            f"<figure id='fig-bounds-margins'><img alt='{html.escape(MARGINS_TITLE)}' "
+            f"width='900' src='data:image/svg+xml;base64,{base64.b64encode(svg).decode()}'>"
+            f"<figcaption>{html.escape(MARGINS_CAPTION)} <span class='file'>"
+            "bounds/figures/margins.svg|png</span></figcaption></figure>"
+        )
     if d_cells:
         first = draws.iloc[0]
         words = (
@@ -593,6 +603,78 @@ def bounds_section(out: Path, tables: Path) -> tuple[str, str] | None:
         body += f"<p class='note'>{html.escape(words)}</p>" + html_table(NOMINAL_HEADERS, t_cells)
     write_text_atomic(tables / "bounds.md", md)
     return TITLE, body
+
+
+MARGINS_TITLE = "Largest |e|/bound over time, each method's nominal run"
+MARGINS_ZOOM = (2.5, 4.5)
+"""The zoomed time window (s): the paper reference's step at t = 3 s."""
+MARGINS_CAPTION = (
+    "At each time (every 20 ms), the largest of the six |e|/bound ratios of each method's "
+    "nominal run (the paper's bounds): a line at or above 1 has left a bound. Solid: the "
+    "default presets; on the Mambo, dotted: the gains tuned with the same budget."
+)
+
+
+def margins_figure(out: Path) -> bytes | None:
+    """Draw ``out/bounds/figures/margins.{svg,png}`` from the section's ``margins.csv``
+    files (kept as they are where those and the code are unchanged, as the report's
+    figures are) and return the SVG's bytes; None without any ``margins.csv``."""
+    from ..files import ensure_dir, write_figure
+    from . import figure_cache as fc
+    from .paper import VARIANTS
+
+    found = {}
+    for v in VARIANTS:
+        data = fc._regular_bytes(Path(out) / "bounds" / v / "margins.csv")
+        if data is not None:
+            found[v] = data
+    if not found:
+        return None
+    folder = ensure_dir(Path(out) / "bounds" / "figures", root=out)
+    svg, png = folder / "margins.svg", folder / "margins.png"
+    value = fc.digest(fc.code_fingerprint(), ["bounds margins", found], [], [])
+    kept = fc.kept(svg, value, [svg, png])
+    if kept is not None:
+        return kept[1][svg]
+    fig = _margins_plot(found)
+    data = write_figure(fig, svg)
+    write_figure(fig, png, dpi=110)
+    fc.write_sidecar(svg, value, [svg, png], {"title": MARGINS_TITLE})
+    return data
+
+
+def _margins_plot(found: dict[str, bytes]) -> Any:
+    """The margins figure of the ``margins.csv`` bytes of each variant (a Matplotlib
+    ``Figure``, no pyplot): a row per variant, the whole run and the step zoomed."""
+    import io
+
+    from matplotlib.figure import Figure
+
+    from ..control import registry
+
+    fig = Figure(figsize=(11.0, 3.4 * len(found)), layout="constrained")
+    grid = fig.subplots(len(found), 2, squeeze=False, width_ratios=[2.2, 1.0])
+    for (ax, zoom), (v, data) in zip(grid, found.items(), strict=True):
+        df = pd.read_csv(io.BytesIO(data))
+        cases = df["case"] if "case" in df else pd.Series("nominal", index=df.index)
+        for (case, method), d in df.groupby([cases, df["method"]], sort=False):
+            name = "cbf" if str(method).startswith("cbf") else str(method)
+            style = ":" if case == TUNED else ("--" if method == "cbf (pid)" else "-")
+            label = f"{method}" + (" (tuned)" if case == TUNED else "")
+            for a in (ax, zoom):
+                a.plot(d["t"], d["ratio"], style, lw=1.1, color=registry.colour(name), label=label)
+        for a in (ax, zoom):
+            a.axhline(1.0, color="k", lw=0.8)
+        ax.set_ylabel("largest |e| / bound")
+        ax.set_title(f"{v} variant")
+        zoom.set_xlim(*MARGINS_ZOOM)
+        zoom.set_title(f"{v}: around the reference's step")
+        ax.legend(fontsize=7, ncol=2, loc="upper right")
+    for a in grid[-1]:
+        a.set_xlabel("t (s)")
+    fig.suptitle(MARGINS_TITLE)
+    fig.suptitle(MARGINS_TITLE)
+    return fig
 
 
 def _tuned_words() -> str:

@@ -153,6 +153,36 @@ def test_a_worker_started_in_the_block_never_sees_sigint_and_this_process_does()
             job.result(60)
 
 
+def _nap(seconds: float, value: int) -> int:
+    time.sleep(seconds)
+    return value
+
+
+def test_spawned_map_keeps_the_order_and_a_ctrl_c_ends_its_deaf_workers_at_once(capfd) -> None:
+    """What a sweep's host runs and the bounds section fly in: results in the calls'
+    order; a Ctrl-C (to this process and, as a terminal sends it, to the workers) is
+    raised here, and the workers, which ignore it, are ended at once without a word."""
+    import threading
+
+    assert interrupts.spawned_map(_nap, [(0.4, 1), (0.0, 2), (0.2, 3)], 2) == [1, 2, 3]
+
+    def ctrl_c() -> None:
+        for delay, me in ((0.5, False), (2.5, True)):  # while the workers import, then nap
+            time.sleep(delay)
+            for child in multiprocessing.active_children():
+                os.kill(child.pid, signal.SIGINT)
+            if me:
+                os.kill(os.getpid(), signal.SIGINT)
+
+    threading.Thread(target=ctrl_c, daemon=True).start()
+    tic = time.perf_counter()
+    with pytest.raises(KeyboardInterrupt):
+        interrupts.spawned_map(_nap, [(60.0, k) for k in range(4)], 2)
+    assert time.perf_counter() - tic < 20.0  # not after the naps
+    assert multiprocessing.active_children() == []
+    assert "Traceback" not in capfd.readouterr().err  # no worker printed one
+
+
 # -- plot rewrites the folder as a whole -------------------------------------------------
 
 

@@ -29,7 +29,7 @@ import os
 import signal
 import sys
 import threading
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from contextlib import contextmanager
 from types import FrameType
@@ -43,6 +43,7 @@ __all__ = [
     "follow_parent",
     "terminate",
     "exit_with",
+    "spawned_map",
 ]
 
 _received = 0
@@ -172,3 +173,29 @@ def terminate(pool: ProcessPoolExecutor) -> None:
         for proc in list((getattr(pool, "_processes", None) or {}).values()):
             proc.terminate()
     pool.shutdown(wait=True, cancel_futures=True)
+
+
+def spawned_map(
+    fn: Callable[..., Any], calls: Sequence[tuple[Any, ...]], workers: int
+) -> list[Any]:
+    """``[fn(*c) for c in calls]``, in ``workers`` spawned processes, deaf to Ctrl-C.
+
+    The workers start with SIGINT blocked (:func:`processes_starting`) and then ignore
+    it (:func:`follow_parent`): a Ctrl-C, which reaches the whole process group, is
+    raised here only, and the workers are ended at once (:func:`terminate`), so no
+    worker prints the traceback of an interrupted import or solve.
+    """
+    pool = ProcessPoolExecutor(
+        max_workers=workers,
+        mp_context=multiprocessing.get_context("spawn"),
+        initializer=follow_parent,
+    )
+    try:
+        with processes_starting():
+            futures = [pool.submit(fn, *c) for c in calls]
+        return [f.result() for f in futures]
+    except BaseException:  # Ctrl-C or a failed call: the workers end now, not after theirs
+        terminate(pool)
+        raise
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)

@@ -258,30 +258,11 @@ def _fly(task: tuple[str, str, str, dict[str, Any] | None], duration: float) -> 
 
 def _fly_all(tasks: list[Any], duration: float, workers: int) -> list[dict[str, Any]]:
     """The rows of ``tasks``, in their order, flown in ``workers`` spawned processes."""
-    from concurrent.futures import ProcessPoolExecutor
-    from multiprocessing import get_context
+    from ..interrupts import spawned_map
 
-    from ..interrupts import follow_parent, processes_starting, terminate
-
-    rows: list[dict[str, Any]] = []
     if workers <= 1:
-        for t in tasks:
-            rows.append(_fly(t, duration))
-        return rows
-    pool = ProcessPoolExecutor(
-        max_workers=workers, mp_context=get_context("spawn"), initializer=follow_parent
-    )
-    try:
-        with processes_starting():  # the workers start deaf to a Ctrl-C meant for this one
-            futures = [pool.submit(_fly, t, duration) for t in tasks]
-        for f in futures:
-            rows.append(f.result())
-    except BaseException:  # Ctrl-C or a failed run: the workers end now, not after their run
-        terminate(pool)
-        raise
-    finally:
-        pool.shutdown(wait=True, cancel_futures=True)
-    return rows
+        return [_fly(t, duration) for t in tasks]
+    return spawned_map(_fly, [(t, duration) for t in tasks], workers)
 
 
 def run_bounds_study(

@@ -110,9 +110,9 @@ def host_batch(
     """
     import multiprocessing
     import pickle
-    from concurrent.futures import ProcessPoolExecutor
 
     from ..errors import ConfigError
+    from ..interrupts import spawned_map
     from ..results import table as MT
 
     tol, steady_last = measured
@@ -139,9 +139,7 @@ def host_batch(
                     "a picklable policy (a module-level function or class) to run in worker "
                     "processes, or threads=1",
                 ) from None
-        spawn = multiprocessing.get_context("spawn")
-        with ProcessPoolExecutor(max_workers=n, mp_context=spawn) as pool:
-            outs = list(pool.map(host_batch_row, *zip(*args, strict=True)))
+        outs = spawned_map(host_batch_row, args, n)
     else:
         outs = [host_batch_row(*a) for a in args]
     for j, (i, (row, result)) in enumerate(zip(index, outs, strict=True)):

@@ -262,20 +262,11 @@ def start_states(
                 controller.inner, reference, errors, base=base, vehicle=vehicle, t0=t0
             )
         return _host_start_states(controller, reference, errors, base, vehicle, t0)
-    errors = np.atleast_2d(np.asarray(errors, dtype=float))
+    errors, x0, r = _positioned(reference, errors, base, t0)
     n = errors.shape[0]
-    x0 = np.zeros((n, L.NX))
-    if base is not None:
-        x0[:] = np.asarray(base, dtype=float)
-    r = np.empty(L.NREF)
     ctrl = _attitude_free(controller)
     C = ctrl.pack(vehicle)
     R = reference.pack()
-    from .references import reference_kernel
-
-    reference_kernel(R, float(t0), r)
-    for a, ref_slot in (("psi", L.REF_PSI), ("z", L.REF_Z), ("x", L.REF_X), ("y", L.REF_Y)):
-        x0[:, STATE_OF_AXIS[a]] = r[ref_slot] + errors[:, AXES.index(a)]
     start = type(ctrl).kernels().start
     extra = ctrl.extra_initial_state(vehicle)
     nxc = ctrl.n_filter_states + extra.size
@@ -303,6 +294,24 @@ def start_states(
     return x0, converged
 
 
+def _positioned(
+    reference: Reference, errors: np.ndarray, base: np.ndarray | None, t0: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The errors as an ``(n, 6)`` array, the start states with position and yaw set (the
+    reference's at ``t0`` plus the error; the rest ``base``), and the reference sample."""
+    from .references import reference_kernel
+
+    errors = np.atleast_2d(np.asarray(errors, dtype=float))
+    x0 = np.zeros((errors.shape[0], L.NX))
+    if base is not None:
+        x0[:] = np.asarray(base, dtype=float)
+    r = np.empty(L.NREF)
+    reference_kernel(reference.pack(), float(t0), r)
+    for a, ref_slot in (("psi", L.REF_PSI), ("z", L.REF_Z), ("x", L.REF_X), ("y", L.REF_Y)):
+        x0[:, STATE_OF_AXIS[a]] = r[ref_slot] + errors[:, AXES.index(a)]
+    return errors, x0, r
+
+
 def _host_start_states(
     controller: HostController,
     reference: Reference,
@@ -314,16 +323,7 @@ def _host_start_states(
     """:func:`start_states` of a host controller without an inner one: roll and pitch
     about its :meth:`~quadblf.control.host.HostController.start_attitude`, which does
     not depend on the tilt (no fixed point to solve)."""
-    from .references import reference_kernel
-
-    errors = np.atleast_2d(np.asarray(errors, dtype=float))
-    x0 = np.zeros((errors.shape[0], L.NX))
-    if base is not None:
-        x0[:] = np.asarray(base, dtype=float)
-    r = np.empty(L.NREF)
-    reference_kernel(reference.pack(), float(t0), r)
-    for a, ref_slot in (("psi", L.REF_PSI), ("z", L.REF_Z), ("x", L.REF_X), ("y", L.REF_Y)):
-        x0[:, STATE_OF_AXIS[a]] = r[ref_slot] + errors[:, AXES.index(a)]
+    errors, x0, _ = _positioned(reference, errors, base, t0)
     phi_d, theta_d = controller.start_attitude(reference, vehicle, t0)
     x0[:, STATE_OF_AXIS["phi"]] = phi_d + errors[:, AXES.index("phi")]
     x0[:, STATE_OF_AXIS["theta"]] = theta_d + errors[:, AXES.index("theta")]

@@ -220,11 +220,12 @@ class HostController(Controller):
     def start_attitude(
         self, reference: Any, vehicle: VehicleParams = MAMBO, t0: float = 0.0
     ) -> tuple[float, float]:
-        """The desired roll and pitch (rad) at the start of a run, which the attitude
-        errors are measured against: those of the inner controller where there is one
-        (``quadblf.certify`` solves them as for a compiled controller), else level, as
-        the diagnostics stand until a policy writes ``phi_d``, ``theta_d``. A policy
-        that reports its own desired attitude overrides this (:class:`~quadblf.control.MPC`)."""
+        """The desired roll and pitch (rad) at the start of a run without an inner
+        controller, which the attitude errors are measured against: level, as the
+        diagnostics stand until a policy writes ``phi_d``, ``theta_d``. A controller
+        whose policy reports its own desired attitude overrides this
+        (:class:`~quadblf.control.MPC`); with an inner controller, ``quadblf.certify``
+        solves the inner one's instead."""
         return 0.0, 0.0
 
     def period(self, dt: float) -> tuple[float, int]:

@@ -87,6 +87,12 @@ def tuned_file_name(method: str) -> str:
     return method.replace(" (", "-").rstrip(")") + ".toml"
 
 
+def _tuned_resource(method: str) -> Any:
+    from importlib import resources
+
+    return resources.files("quadblf.experiments") / "bounds_tuned" / tuned_file_name(method)
+
+
 def tuned_gains(method: str) -> Any:
     """``method``'s gains tuned with the section's budget (package data).
 
@@ -99,17 +105,14 @@ def tuned_gains(method: str) -> Any:
     from ..control import registry
 
     name = "cbf" if method.startswith("cbf") else method
-    f = resources.files("quadblf.experiments") / "bounds_tuned" / tuned_file_name(method)
+    f = _tuned_resource(method)
     with resources.as_file(f) as path:
         return load_preset_file(path, registry.get(name), field=f"bounds_tuned/{f.name}")
 
 
 def tuned_budget(method: str) -> str:
     """The budget line of ``method``'s tuned preset file (``cma, 24 evaluations, seed 1``)."""
-    from importlib import resources
-
-    f = resources.files("quadblf.experiments") / "bounds_tuned" / tuned_file_name(method)
-    first = f.read_text(encoding="utf-8").splitlines()[0]
+    first = _tuned_resource(method).read_text(encoding="utf-8").splitlines()[0]
     return first.split(": ", 1)[1] if ": " in first else first
 
 

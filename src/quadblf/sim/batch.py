@@ -995,6 +995,7 @@ def simulate_host_runs(
     tol: float = 0.05,
     steady_last: float = 1.0,
     constraints: Constraints | None = None,
+    backend: str = "cpu",
 ) -> BatchResult:
     """A batch of host-controller runs, each in its own wind: what sweeps, ``certify``
     and ``quadblf tune`` fly for a controller that runs on the host.
@@ -1008,8 +1009,8 @@ def simulate_host_runs(
     Raises
     ------
     ConfigError
-        If a run's controller is compiled (:func:`simulate_arrays` flies those), or
-        ``winds`` does not give one entry per run.
+        If a run's controller is compiled (:func:`simulate_arrays` flies those),
+        ``winds`` does not give one entry per run, or ``backend`` is not ``"cpu"``.
     """
     runs = list(runs)
     for i, r in enumerate(runs):
@@ -1032,7 +1033,7 @@ def simulate_host_runs(
         runs, list(range(len(runs))), settings=settings, record=record,
         record_every=record_every, threads=threads, chunk_size=None, tol=tol,
         steady_last=steady_last, constraints=constraints, max_record_bytes=4e9,
-        backend="cpu", winds=winds,
+        backend=backend, winds=winds,
     )  # fmt: skip
 
 

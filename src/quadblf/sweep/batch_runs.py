@@ -124,11 +124,6 @@ def _host_rows(
     backend: str,
 ) -> list[dict[str, Any]]:
     """The rows of the host-controller runs ``on_host``, each in its draw's wind."""
-    if backend != "cpu":
-        name = runs[on_host[0]].controller.name
-        raise ConfigError(
-            "backend", backend, f"cpu: the {name} controller runs on the host, not on a GPU"
-        )
     batch = simulate_host_runs(
         [runs[j] for j in on_host],
         winds=[_run_wind(series[keys[j][1]], keys[j][2], runs[j].plant) for j in on_host],
@@ -136,6 +131,7 @@ def _host_rows(
         tol=base.convergence_tol,
         threads=threads,
         constraints=base.constraints,
+        backend=backend,
     )
     return [_row(batch.metrics(k)) for k in range(len(on_host))]
 

@@ -318,16 +318,18 @@ def _controller(i: int, table: Any) -> ControllerEntry:
     return ControllerEntry(name, cls(**kwargs))
 
 
+def check_rate(controller: Any, dt: float, field: str) -> None:
+    """A host controller's rate against the scenario's step ``dt``, named ``field`` (as the
+    sweep or tune file writes it); nothing for a compiled controller."""
+    period = getattr(controller, "period", None)
+    if period is not None:
+        with fields_as_written({"rate": field}):
+            period(dt)
+
+
 def _check_rates(controllers: tuple[ControllerEntry, ...], settings: SimSettings) -> None:
-    """A host controller's rate against the scenario's step, named as the file writes it."""
     for i, entry in enumerate(controllers):
-        period = getattr(entry.controller, "period", None)
-        if period is None:
-            continue
-        try:
-            period(settings.dt)
-        except ConfigError as exc:
-            raise ConfigError(f"controllers[{i}].rate", exc.value, exc.allowed) from None
+        check_rate(entry.controller, settings.dt, f"controllers[{i}].rate")
 
 
 def parse_sweep(

@@ -73,7 +73,7 @@ from ..errors import (
     fields_as_written,
 )
 from ..files import to_jsonable
-from ..sweep.spec import MAX_TOTAL_STEPS, SweepSpec, _controller, parse_sweep
+from ..sweep.spec import MAX_TOTAL_STEPS, SweepSpec, _controller, check_rate, parse_sweep
 
 __all__ = [
     "TuneSpec",
@@ -473,10 +473,8 @@ def parse_tune(
     scenarios = _scenarios(data, sc, refs, runs, n_seed, name)
     _check_generation_steps("tune.runs", runs, population, scenarios)
     for search in searches:  # a host controller's rate against the scenario's step
-        period = getattr(search.base, "period", None)
-        if period is not None:
-            with fields_as_written({"rate": f"controllers.{search.name}.settings.rate"}):
-                period(scenarios[0].settings.dt)
+        where = f"controllers.{search.name}.settings.rate"
+        check_rate(search.base, scenarios[0].settings.dt, where)
 
     validation = _validation(data, sc, _table(data, "validation"), scenarios, n_seed, name)
     return TuneSpec(

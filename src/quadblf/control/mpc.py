@@ -470,9 +470,13 @@ def _build_problem(context: HostContext, weights: MPCWeights, settings: MPCSetti
         "ipopt.acceptable_tol": max(settings.tol * 100.0, 1e-4),
         "ipopt.acceptable_iter": 5,
         # the program is scaled by construction (w = 1 at hover, errors over their
-        # bounds): MUMPS' own scaling costs more than it saves (7.7 vs 12 ms a solve)
+        # bounds): MUMPS' own scaling costs more than it saves (7.7 vs 12 ms a solve),
+        # and so does IPOPT's gradient-based scaling, which divides the cost by 100
+        # (its slack weight's gradient, 1e4, over nlp_scaling_max_gradient): 3.42 ->
+        # 1.69 iterations a warm solve with mu_init 1e-5 below (docs/constraints.md)
         "ipopt.mumps_permuting_scaling": 0,
         "ipopt.mumps_scaling": 0,
+        "ipopt.nlp_scaling_method": "none",
     }
     if settings.warm_start_duals:
         opts.update(
@@ -481,7 +485,7 @@ def _build_problem(context: HostContext, weights: MPCWeights, settings: MPCSetti
                 "ipopt.warm_start_bound_push": 1e-6,
                 "ipopt.warm_start_mult_bound_push": 1e-6,
                 "ipopt.warm_start_slack_bound_push": 1e-6,
-                "ipopt.mu_init": 1e-4,
+                "ipopt.mu_init": 1e-5,
             }
         )
     opts.update({f"ipopt.{k}": v for k, v in settings.ipopt_options})
@@ -534,10 +538,10 @@ class MPCPolicy:
     Notes
     -----
     ``reset(context)`` builds the program (a few hundred ms); each call then
-    solves it once. Measured on a shared 2-core AMD EPYC (load 1.8), paper
-    reference, saturated rotors: at 50 Hz, N = 25 takes 12.9 ms a call
-    (median of 200 warm solves; 99th percentile 26 ms, 3.8 IPOPT iterations),
-    N = 15 takes 6.2 ms (99th percentile 13 ms); a cold first solve 20-110 ms.
+    solves it once. Measured on a shared 2-core AMD EPYC (load 0.8-1.0), paper
+    reference, the Mambo with rotor limits, N = 15 at 50 Hz: 4.3 ms a call at the
+    median of a 30-s run (1.2 IPOPT iterations on average), 6.9 CPU-s for the run
+    (``benchmarks/mpc_solver_options.py``); a cold first solve 20-110 ms.
     After a call, :attr:`last_status`, :attr:`last_cost` and
     :meth:`plan` describe the solve.
     """

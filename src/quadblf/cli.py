@@ -118,7 +118,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     cfg.controller.initial_state(kwargs["x0"], kwargs["reference"], kwargs["vehicle"])
     from ._compile.progress import compiling
 
-    with compiling([type(cfg.controller)], reference=type(kwargs["reference"])):
+    with compiling([cfg.controller], reference=type(kwargs["reference"])):
         result = simulate(cfg.controller, **kwargs)
     metrics = result.metrics(constraints=cfg.constraints)
     metrics["gains_source"] = cfg.gains_source
@@ -236,7 +236,12 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
     # everything is written into a fresh folder beside --out that replaces it at once
     # when complete: an interruption at any point leaves the previous output or the new one
     with committed_folder(out) as stage:
-        classes = list({type(r.controller): None for r in runs})
+        from .experiments.bounds_study import host_controllers
+
+        # the section "Keeping inside the bounds" flies host controllers in worker
+        # processes: their run kernels compile here, once, beside the controllers', not
+        # in each of those workers at once
+        classes = [*{type(r.controller): None for r in runs}, *host_controllers()]
         # the figure workers start (a second or two each) as soon as a core is free: while
         # the last controllers compile, or else while this process simulates
         early: list[DrawingWorkers] = []
@@ -407,7 +412,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     from ._compile.warmup import warm_announced
 
     # compiled before the sweep starts, so that its rates and ETA exclude the compile
-    warm_announced([type(c.controller) for c in spec.controllers], batch=True, backend=args.backend)
+    warm_announced([c.controller for c in spec.controllers], batch=True, backend=args.backend)
     tic = time.perf_counter()
     try:
         table = run_sweep(spec, out, scheduler=scheduler, resume=args.resume, backend=args.backend)
@@ -469,9 +474,7 @@ def _cmd_certify(args: argparse.Namespace) -> int:
     )
     from ._compile.warmup import warm_announced
 
-    warm_announced(
-        [type(c.controller) for c in spec.sweep.controllers], batch=True, backend=args.backend
-    )
+    warm_announced([c.controller for c in spec.sweep.controllers], batch=True, backend=args.backend)
     tic = time.perf_counter()
     try:
         result = certify(

@@ -24,7 +24,15 @@ from typing import Any, TextIO
 from ..control.base import Controller
 from .specialize import is_cached
 
-__all__ = ["compiling", "uncached", "record_file", "last_compile", "estimate_text"]
+__all__ = [
+    "compiling",
+    "compile_name",
+    "uncached",
+    "record_file",
+    "last_compile",
+    "estimate_text",
+    "HOST_KERNELS",
+]
 
 RECORD_NAME = "quadblf-compile-times.json"
 """The record's file name in the cache folder (:func:`record_file`); numba's cache
@@ -88,7 +96,8 @@ def last_compile(kernel: str, n: int, path: Path | None = None) -> dict[str, Any
     ----------
     kernel : str
         The compiled kernel's name: ``"_run_loop"``, the one copy per controller that
-        serves its single runs and its batches.
+        serves its single runs and its batches; ``"_run_loop+host"`` for a compile that
+        includes a host controller's run kernels (:func:`compiling`).
     n : int
         Controllers compiled.
     path : Path, optional
@@ -119,7 +128,7 @@ def estimate_text(kernel: str, n: int, workers: int = 1, path: Path | None = Non
     Parameters
     ----------
     kernel : str
-        The compiled kernel's name (``"_run_loop"``).
+        The compiled kernel's name (``"_run_loop"``, or ``"_run_loop+host"``).
     n : int
         Controllers to compile.
     workers : int
@@ -198,23 +207,67 @@ def _load() -> float:
         return float("nan")
 
 
+HOST_KERNELS = ("_host_sample", "_host_advance", "_host_finish")
+"""The kernels of a host controller's runs (:mod:`quadblf.sim.host`), one copy per inner
+controller (or per class, with the null law): what "compiled" means for a host
+controller, which has no ``_run_loop`` copy of its own."""
+
+
+def compile_name(item: type[Controller] | Controller) -> str:
+    """How compile notices name a controller class or instance: its registry name, and for
+    a host controller with an inner one, that one's too (``"cbf (pid)"``: one compile each)."""
+    inner = getattr(item, "inner", None) if not isinstance(item, type) else None
+    return f"{item.name} ({inner.name})" if isinstance(inner, Controller) else item.name
+
+
+def _host_tag(item: type[Controller] | Controller, reference: Any) -> str | None:
+    """The tag of a host controller's run kernels (a class: its default instance's); None
+    for a compiled controller, "" for a host class that cannot be made without arguments."""
+    from ..control.host import HostController
+
+    cls = item if isinstance(item, type) else type(item)
+    if not issubclass(cls, HostController):
+        return None
+    inst = item
+    if isinstance(item, type):
+        try:
+            inst = item()
+        except Exception:  # noqa: BLE001 - a policy to give: nothing to look up
+            return ""
+    assert isinstance(inst, HostController)
+    return f"host__{inst.run_kernels(reference).tag}"
+
+
 def uncached(
-    controllers: Iterable[type[Controller]], kernel: str = "_run_loop", reference: Any = None
+    controllers: Iterable[type[Controller] | Controller],
+    kernel: str = "_run_loop",
+    reference: Any = None,
 ) -> list[str]:
-    """Names of the controller classes whose ``kernel`` copy is not in numba's disk cache
-    (their copy bound to ``reference``, a reference class from outside the package, if
-    given: ``Controller.kernels``)."""
+    """Names (:func:`compile_name`) of the controllers whose ``kernel`` copy is not in
+    numba's disk cache (their copy bound to ``reference``, a reference class from outside
+    the package, if given: ``Controller.kernels``).
+
+    ``controllers`` are classes or instances. A host controller (``mpc``, ``cbf``) has no
+    ``kernel`` copy: it counts as cached when its run kernels (:data:`HOST_KERNELS`, for
+    its inner controller) are; an instance names its inner controller, a class stands
+    for its default instance.
+    """
     seen: dict[str, None] = {}
-    for cls in controllers:
-        tag = cls.kernels(reference).tag
-        if not is_cached(tag, kernel):
-            seen[cls.name] = None
+    for item in controllers:
+        host = _host_tag(item, reference)
+        if host is None:
+            cls = item if isinstance(item, type) else type(item)
+            missing = not is_cached(cls.kernels(reference).tag, kernel)
+        else:
+            missing = not host or not all(is_cached(host, k) for k in HOST_KERNELS)
+        if missing:
+            seen[compile_name(item)] = None
     return list(seen)
 
 
 @contextmanager
 def compiling(
-    controllers: Iterable[type[Controller]],
+    controllers: Iterable[type[Controller] | Controller],
     *,
     stream: TextIO | None = None,
     every: float = 4.0,
@@ -239,9 +292,12 @@ def compiling(
     n = len(names)
     w = max(1, min(workers, n))
     path = record_file()
+    # a host controller's run kernels compile in another time than a compiled loop: a set
+    # with one is recorded, and estimated, apart
+    key = kernel + ("+host" if any(_host_tag(c, reference) is not None for c in classes) else "")
     print(
         f"compiling the {what} of {', '.join(names)} (once per install and controller "
-        f"version; {estimate_text(kernel, n, w, path)}) ...",
+        f"version; {estimate_text(key, n, w, path)}) ...",
         file=out,
         flush=True,
     )
@@ -266,4 +322,4 @@ def compiling(
         # an interrupted or failed compile says nothing of the next one, nor a block that
         # left the kernels uncached (no cache to write to; a stand-in for the simulator)
         if finished and not uncached(classes, kernel, reference):
-            _record_compile(path, kernel, names, w, wall, _cpu_seconds() - cpu0, load)
+            _record_compile(path, key, names, w, wall, _cpu_seconds() - cpu0, load)

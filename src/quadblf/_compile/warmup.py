@@ -24,31 +24,45 @@ from __future__ import annotations
 import os
 import sys
 from collections.abc import Callable, Iterable
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from multiprocessing import get_context
 from typing import Any, TextIO
 
 from ..control.base import Controller
 from . import jit as _jit
-from .progress import compiling, uncached
+from .progress import compile_name, compiling, uncached
 
 __all__ = ["warm", "warm_announced", "warm_one", "warm_workers"]
 
 
-def warm_one(cls: type[Controller], *, batch: bool = False) -> None:
-    """Compile (or load from the cache) ``cls``'s simulator with a run of two steps.
+Item = type[Controller] | Controller
+"""What is warmed: a controller class (its default instance), or an instance (a host
+controller names its inner controller: ``CBF(inner=PID())``)."""
 
-    With ``batch``, a batch of one run too (the same compiled loop: nothing more to compile).
+
+def _is_host(item: Item) -> bool:
+    from ..control.host import HostController
+
+    return issubclass(item if isinstance(item, type) else type(item), HostController)
+
+
+def warm_one(item: Item, *, batch: bool = False) -> None:
+    """Compile (or load from the cache) ``item``'s simulator with a run of two steps.
+
+    With ``batch``, a batch of one run too (the same compiled loop: nothing more to
+    compile). A host controller's run compiles its run kernels for its inner controller
+    (:data:`quadblf._compile.progress.HOST_KERNELS`); its batches fly the same runs in
+    worker processes, so ``batch`` adds nothing for it.
     """
     from ..control import registry
     from ..references import Hover
     from ..sim.settings import SimSettings
     from ..sim.single import simulate
 
-    ctrl = registry.make(cls)
+    ctrl = registry.make(item) if isinstance(item, type) else item
     settings = SimSettings(duration=2e-3, dt=1e-3)
     simulate(ctrl, Hover(position=(0.0, 0.0, 0.0)), settings=settings)
-    if batch:
+    if batch and not _is_host(ctrl):
         from ..sim.batch import Run, simulate_batch
 
         simulate_batch([Run(ctrl, Hover(position=(0.0, 0.0, 0.0)))], settings=settings)
@@ -122,11 +136,37 @@ def _warm_named(name: str, batch: bool) -> str:
     return name
 
 
-def _importable(cls: type[Controller]) -> bool:
-    """True if a fresh process finds ``cls`` by its registered name (a built-in)."""
+def _warm_instance(item: Controller, batch: bool) -> str:
+    """Worker: compile a controller instance's simulator (a host controller's run kernels
+    for its inner controller) into numba's disk cache."""
+    warm_one(item, batch=batch)
+    return compile_name(item)
+
+
+def _importable(item: Item) -> bool:
+    """True if a fresh process finds ``item``'s class by its registered name (a built-in),
+    and an instance's inner controller's too."""
     from ..control import registry
 
-    return cls.__module__.startswith("quadblf.") and registry.REGISTERED.get(cls.name) is cls
+    cls = item if isinstance(item, type) else type(item)
+    inner = None if isinstance(item, type) else getattr(item, "inner", None)
+    return (
+        cls.__module__.startswith("quadblf.")
+        and registry.REGISTERED.get(cls.name) is cls
+        and (inner is None or _importable(inner))
+    )
+
+
+def _unique(controllers: Iterable[Item]) -> list[Item]:
+    """``controllers`` once each by :func:`~quadblf._compile.progress.compile_name` (the
+    same compile), in their order; an instance of a compiled controller stands for its
+    class (its gains do not change what is compiled)."""
+    out: dict[str, Item] = {}
+    for item in controllers:
+        if not isinstance(item, type) and not _is_host(item):
+            item = type(item)
+        out.setdefault(compile_name(item), item)
+    return list(out.values())
 
 
 def _cores() -> int:
@@ -136,15 +176,15 @@ def _cores() -> int:
         return os.cpu_count() or 1
 
 
-def warm_workers(controllers: Iterable[type[Controller]], workers: int | None = None) -> int:
+def warm_workers(controllers: Iterable[Item], workers: int | None = None) -> int:
     """How many of ``controllers`` :func:`warm` compiles at once (1: one after another)."""
-    parallel = [c for c in dict.fromkeys(controllers) if _importable(c)]
+    parallel = [c for c in _unique(controllers) if _importable(c)]
     n = min(workers if workers is not None else _cores(), len(parallel))
     return n if n >= 2 and _jit.CACHE else 1
 
 
 def warm_announced(
-    controllers: Iterable[type[Controller]],
+    controllers: Iterable[Item],
     *,
     batch: bool = False,
     backend: str = "cpu",
@@ -157,14 +197,14 @@ def warm_announced(
     (the GPU kernels compile at their first launch and are not cached on disk).
     ``on_idle``: as :func:`warm`'s."""
     out = sys.stderr if stream is None else stream
-    classes = list(dict.fromkeys(controllers))
+    items = _unique(controllers)
     if backend == "cuda":
-        print(f"compiling the GPU batch kernels of {len(classes)} controller(s) on first use")
+        print(f"compiling the GPU batch kernels of {len(items)} controller(s) on first use")
         return
     what = "batch simulator" if batch else "simulator"  # the same compiled loop
-    with compiling(classes, stream=out, what=what, workers=warm_workers(classes)):
+    with compiling(items, stream=out, what=what, workers=warm_workers(items)):
         warm(
-            classes,
+            items,
             batch=batch,
             report=lambda line: print(line, file=out, flush=True),
             on_idle=on_idle,
@@ -172,7 +212,7 @@ def warm_announced(
 
 
 def warm(
-    controllers: Iterable[type[Controller]],
+    controllers: Iterable[Item],
     *,
     batch: bool = False,
     workers: int | None = None,
@@ -183,8 +223,12 @@ def warm(
 
     Parameters
     ----------
-    controllers : iterable of Controller classes
-        Duplicates are compiled once.
+    controllers : iterable of Controller classes or instances
+        Each compile is done once (:func:`_unique`). A host controller (``mpc``,
+        ``cbf``) compiles its run kernels for its inner controller, after that one's
+        own compile when it is in the list (they call its compiled pieces); it is not
+        loaded into this process, which does not fly it (its runs load it where they
+        fly), unless it is compiled here.
     batch : bool
         Also run a batch of one run (:func:`quadblf.simulate_batch`), which calls the
         loop the single run compiled.
@@ -199,11 +243,11 @@ def warm(
     """
     from ..control import registry
 
-    classes = list(dict.fromkeys(controllers))
-    todo = set(uncached(classes))
-    parallel = [c for c in classes if c.name in todo and _importable(c)]
+    items = _unique(controllers)
+    todo = set(uncached(items))
+    parallel = [c for c in items if compile_name(c) in todo and _importable(c)]
     n = warm_workers(parallel, workers)
-    loaded: set[type[Controller]] = set()
+    loaded: set[str] = set()
     if n >= 2:
         from ..interrupts import follow_parent, processes_starting, terminate
 
@@ -211,34 +255,62 @@ def warm(
             max_workers=n, mp_context=get_context("spawn"), initializer=follow_parent
         )
         try:
+            compiled_classes = [c for c in parallel if not _is_host(c)]
+            hosts = [c for c in parallel if _is_host(c)]
+            # a host controller waits for its inner controller's compile, if there is one
+            waiting: dict[str, list[Item]] = {}
+            ready: list[Item] = []
+            for h in hosts:
+                inner = getattr(h, "inner", None)
+                key = inner.name if isinstance(inner, Controller) else None
+                if key is not None and any(c.name == key for c in compiled_classes):
+                    waiting.setdefault(key, []).append(h)
+                else:
+                    ready.append(h)
+
+            def submit(item: Item) -> Any:
+                if isinstance(item, type):
+                    return pool.submit(_warm_named, item.name, batch)
+                return pool.submit(_warm_instance, item, batch)
+
             # first what every controller shares, in one worker, while another compiles the
             # first half of the laws (about as long); the other laws compile in their own
             # controllers' jobs, each in one worker
-            first = [c.name for c in parallel[: (len(parallel) + 1) // 2]]
+            first = [c.name for c in compiled_classes[: (len(compiled_classes) + 1) // 2]]
             with processes_starting():  # the workers start deaf to a Ctrl-C meant for this one
                 groups = {g: pool.submit(_compile_group, g, first) for g in ("shared", "laws")}
-                futures = {pool.submit(_warm_named, c.name, batch): c for c in parallel}
+                futures = {submit(c): c for c in compiled_classes + ready}
             pending = set(futures)
             idle = False
-            for f in as_completed(futures):
-                pending.discard(f)
-                try:
-                    line = f"  compiled {f.result()}"
-                    ok = True
-                except Exception as exc:  # noqa: BLE001 - compiled again below, where it raises
-                    line = f"  a compiling worker failed ({type(exc).__name__}): compiling here"
-                    ok = False
-                if report:
-                    report(line)
-                if ok:  # loaded from the cache now, while the workers compile the others
-                    warm_one(futures[f], batch=batch)
-                    loaded.add(futures[f])
-                if not idle and len(pending) < n:  # a worker has nothing left: a core is free
-                    idle = True
-                    if on_idle is not None:
-                        on_idle()
-                    for g in pending:  # what does not compile (an LQR design, its imports)
-                        registry.make(futures[g]).pack()
+            while pending:
+                done, _ = wait(pending, return_when=FIRST_COMPLETED)
+                for f in done:
+                    pending.discard(f)
+                    item = futures[f]
+                    try:
+                        line = f"  compiled {f.result()}"
+                        ok = True
+                    except Exception as exc:  # noqa: BLE001 - compiled again below, where it raises
+                        line = f"  a compiling worker failed ({type(exc).__name__}): compiling here"
+                        ok = False
+                    if report:
+                        report(line)
+                    later = waiting.pop(item.name, []) if isinstance(item, type) else []
+                    for h in later:  # its inner controller is compiled now
+                        g = submit(h)
+                        futures[g] = h
+                        pending.add(g)
+                    if ok:
+                        loaded.add(compile_name(item))
+                        if not _is_host(item):  # loaded from the cache now, while the workers
+                            warm_one(item, batch=batch)  # compile the others
+                    if not idle and len(pending) < n:  # a worker has nothing left: a core is free
+                        idle = True
+                        if on_idle is not None:
+                            on_idle()
+                        for g in pending:  # what does not compile (an LQR design, its imports)
+                            if isinstance(futures[g], type):
+                                registry.make(futures[g]).pack()
             for group, g in groups.items():  # done by now; the controllers compiled their parts
                 failure = g.exception()
                 if failure is not None and report:
@@ -248,6 +320,8 @@ def warm(
             raise
         # the workers end on their own (a second, tearing down numba), not waited for
         pool.shutdown(wait=False)
-    for cls in classes:  # the others: cached already, not importable, or a failed worker's
-        if cls not in loaded:
-            warm_one(cls, batch=batch)
+    for item in items:  # the others: cached already, not importable, or a failed worker's
+        name = compile_name(item)
+        if name in loaded or (_is_host(item) and name not in todo):
+            continue  # a cached host controller loads where its runs fly
+        warm_one(item, batch=batch)

@@ -145,6 +145,20 @@ def _controller(method: str, variant: str, designed_on_table_i: bool, tuned: boo
     raise ValueError(method)  # pragma: no cover - METHODS only
 
 
+def host_controllers() -> list[Any]:
+    """The section's controllers that run on the host (MPC, the CBF filters), one of each
+    compile (their run kernels, per inner controller): ``quadblf reproduce`` compiles them
+    with the paper's controllers, before the section's worker processes need them."""
+    from .._compile.progress import compile_name
+
+    hosts: dict[str, Any] = {}
+    for m in METHODS:
+        ctrl = _controller(m, "mambo", False)
+        if getattr(ctrl, "runs_on", "compiled") == "host":
+            hosts.setdefault(compile_name(ctrl), ctrl)
+    return list(hosts.values())
+
+
 def _draw(i: int, duration: float) -> dict[str, Any]:
     """The perturbation of draw ``i``: the same for every method."""
     rng = np.random.default_rng(DRAW_SEED + i)

@@ -76,7 +76,7 @@ def cmd_tune(args: argparse.Namespace) -> int:
         f"{spec.optimizer}, {spec.generations} generations x {spec.population} candidates x "
         f"{n_runs} runs each, seed {spec.seed}, on {where} -> {out}"
     )
-    warm_announced([type(s.base) for s in spec.searches], batch=True, backend=args.backend)
+    warm_announced([s.base for s in spec.searches], batch=True, backend=args.backend)
     tic = time.perf_counter()
     try:
         results = run_tune(

@@ -17,6 +17,7 @@ with the table.
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
 import json
 import os
@@ -37,13 +38,12 @@ def main(argv: list[str]) -> int:
     import quadblf.control.mpc as mpc
     from quadblf.experiments import bounds_study as study
 
-    out_json = None
-    if "--json" in argv:
-        i = argv.index("--json")
-        out_json = argv[i + 1]
-        argv = argv[:i] + argv[i + 2 :]
-    repeats = int(argv[0]) if argv else 3
-    duration = float(argv[1]) if len(argv) > 1 else 30.0
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("repeats", nargs="?", type=int, default=3, help="runs per case and options")
+    ap.add_argument("duration", nargs="?", type=float, default=30.0, help="s per run")
+    ap.add_argument("--json", default=None, help="also write the results here")
+    args = ap.parse_args(argv)
+    repeats, duration, out_json = args.repeats, args.duration, args.json
 
     build = mpc._build_problem
     extra: dict[str, Any] = {}

@@ -166,8 +166,7 @@ def test_a_host_controller_s_compile_waits_for_its_inner_controller_s(monkeypatc
             super().__init__(max_workers=max_workers)
 
     monkeypatch.setattr(warmup, "ProcessPoolExecutor", Threads)
-    monkeypatch.setattr(warmup, "_warm_named", lambda name, batch: job(name))
-    monkeypatch.setattr(warmup, "_warm_instance", lambda item, batch: job(compile_name(item)))
+    monkeypatch.setattr(warmup, "_warm_item", lambda item, batch: job(compile_name(item)))
     monkeypatch.setattr(warmup, "_compile_group", lambda group, names: group)
     monkeypatch.setattr(warmup, "uncached", lambda items, *a, **k: [compile_name(i) for i in items])
     monkeypatch.setattr(warmup, "warm_one", lambda item, batch=False: None)

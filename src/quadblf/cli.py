@@ -241,13 +241,13 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
         # the section "Keeping inside the bounds" flies host controllers in worker
         # processes: their run kernels compile here, once, beside the controllers', not
         # in each of those workers at once
-        classes = [*{type(r.controller): None for r in runs}, *host_controllers()]
+        controllers = [r.controller for r in runs] + host_controllers()
         # the figure workers start (a second or two each) as soon as a core is free: while
         # the last controllers compile, or else while this process simulates
         early: list[DrawingWorkers] = []
         try:
-            warm_announced(  # compile first (on every core), then run
-                classes,
+            warm_announced(  # compile first (on every core), then run; each compile once
+                controllers,
                 stream=sys.stdout,
                 on_idle=lambda: early.append(DrawingWorkers(stage, previous=out)),
             )

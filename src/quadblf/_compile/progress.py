@@ -220,19 +220,17 @@ def compile_name(item: type[Controller] | Controller) -> str:
     return f"{item.name} ({inner.name})" if isinstance(inner, Controller) else item.name
 
 
-def _host_tag(item: type[Controller] | Controller, reference: Any) -> str | None:
-    """The tag of a host controller's run kernels (a class: its default instance's); None
-    for a compiled controller, "" for a host class that cannot be made without arguments."""
+def _host_tag(item: type[Controller] | Controller, reference: Any) -> str:
+    """The tag of a host controller's run kernels (a class: its default instance's); ""
+    for a host class that cannot be made without arguments (a policy to give)."""
     from ..control.host import HostController
+    from ..errors import ConfigError
 
-    cls = item if isinstance(item, type) else type(item)
-    if not issubclass(cls, HostController):
-        return None
     inst = item
     if isinstance(item, type):
         try:
             inst = item()
-        except Exception:  # noqa: BLE001 - a policy to give: nothing to look up
+        except (ConfigError, TypeError):  # HostController itself: its policy is required
             return ""
     assert isinstance(inst, HostController)
     return f"host__{inst.run_kernels(reference).tag}"
@@ -254,12 +252,12 @@ def uncached(
     """
     seen: dict[str, None] = {}
     for item in controllers:
-        host = _host_tag(item, reference)
-        if host is None:
+        if item.runs_on == "host":
+            host = _host_tag(item, reference)
+            missing = not host or not all(is_cached(host, k) for k in HOST_KERNELS)
+        else:
             cls = item if isinstance(item, type) else type(item)
             missing = not is_cached(cls.kernels(reference).tag, kernel)
-        else:
-            missing = not host or not all(is_cached(host, k) for k in HOST_KERNELS)
         if missing:
             seen[compile_name(item)] = None
     return list(seen)
@@ -294,7 +292,7 @@ def compiling(
     path = record_file()
     # a host controller's run kernels compile in another time than a compiled loop: a set
     # with one is recorded, and estimated, apart
-    key = kernel + ("+host" if any(_host_tag(c, reference) is not None for c in classes) else "")
+    key = kernel + ("+host" if any(c.runs_on == "host" for c in classes) else "")
     print(
         f"compiling the {what} of {', '.join(names)} (once per install and controller "
         f"version; {estimate_text(key, n, w, path)}) ...",

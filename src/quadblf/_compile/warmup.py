@@ -40,12 +40,6 @@ Item = type[Controller] | Controller
 controller names its inner controller: ``CBF(inner=PID())``)."""
 
 
-def _is_host(item: Item) -> bool:
-    from ..control.host import HostController
-
-    return issubclass(item if isinstance(item, type) else type(item), HostController)
-
-
 def warm_one(item: Item, *, batch: bool = False) -> None:
     """Compile (or load from the cache) ``item``'s simulator with a run of two steps.
 
@@ -62,7 +56,7 @@ def warm_one(item: Item, *, batch: bool = False) -> None:
     ctrl = registry.make(item) if isinstance(item, type) else item
     settings = SimSettings(duration=2e-3, dt=1e-3)
     simulate(ctrl, Hover(position=(0.0, 0.0, 0.0)), settings=settings)
-    if batch and not _is_host(ctrl):
+    if batch and not ctrl.runs_on == "host":
         from ..sim.batch import Run, simulate_batch
 
         simulate_batch([Run(ctrl, Hover(position=(0.0, 0.0, 0.0)))], settings=settings)
@@ -128,17 +122,10 @@ def _compile_group(group: str, names: list[str]) -> str:
     return group
 
 
-def _warm_named(name: str, batch: bool) -> str:
-    """Worker: compile the registered controller ``name`` into numba's disk cache."""
-    from ..control import registry
-
-    warm_one(registry.get(name), batch=batch)
-    return name
-
-
-def _warm_instance(item: Controller, batch: bool) -> str:
-    """Worker: compile a controller instance's simulator (a host controller's run kernels
-    for its inner controller) into numba's disk cache."""
+def _warm_item(item: Item, batch: bool) -> str:
+    """Worker: compile a built-in controller class's simulator, or a host controller
+    instance's run kernels for its inner controller, into numba's disk cache (both reach
+    the worker pickled: a class by its importable name)."""
     warm_one(item, batch=batch)
     return compile_name(item)
 
@@ -163,7 +150,7 @@ def _unique(controllers: Iterable[Item]) -> list[Item]:
     class (its gains do not change what is compiled)."""
     out: dict[str, Item] = {}
     for item in controllers:
-        if not isinstance(item, type) and not _is_host(item):
+        if not isinstance(item, type) and item.runs_on != "host":
             item = type(item)
         out.setdefault(compile_name(item), item)
     return list(out.values())
@@ -255,8 +242,8 @@ def warm(
             max_workers=n, mp_context=get_context("spawn"), initializer=follow_parent
         )
         try:
-            compiled_classes = [c for c in parallel if not _is_host(c)]
-            hosts = [c for c in parallel if _is_host(c)]
+            compiled_classes = [c for c in parallel if c.runs_on != "host"]
+            hosts = [c for c in parallel if c.runs_on == "host"]
             # a host controller waits for its inner controller's compile, if there is one
             waiting: dict[str, list[Item]] = {}
             ready: list[Item] = []
@@ -268,18 +255,13 @@ def warm(
                 else:
                     ready.append(h)
 
-            def submit(item: Item) -> Any:
-                if isinstance(item, type):
-                    return pool.submit(_warm_named, item.name, batch)
-                return pool.submit(_warm_instance, item, batch)
-
             # first what every controller shares, in one worker, while another compiles the
             # first half of the laws (about as long); the other laws compile in their own
             # controllers' jobs, each in one worker
             first = [c.name for c in compiled_classes[: (len(compiled_classes) + 1) // 2]]
             with processes_starting():  # the workers start deaf to a Ctrl-C meant for this one
                 groups = {g: pool.submit(_compile_group, g, first) for g in ("shared", "laws")}
-                futures = {submit(c): c for c in compiled_classes + ready}
+                futures = {pool.submit(_warm_item, c, batch): c for c in compiled_classes + ready}
             pending = set(futures)
             idle = False
             while pending:
@@ -297,12 +279,12 @@ def warm(
                         report(line)
                     later = waiting.pop(item.name, []) if isinstance(item, type) else []
                     for h in later:  # its inner controller is compiled now
-                        g = submit(h)
+                        g = pool.submit(_warm_item, h, batch)
                         futures[g] = h
                         pending.add(g)
                     if ok:
                         loaded.add(compile_name(item))
-                        if not _is_host(item):  # loaded from the cache now, while the workers
+                        if item.runs_on != "host":  # loaded from the cache now, while the workers
                             warm_one(item, batch=batch)  # compile the others
                     if not idle and len(pending) < n:  # a worker has nothing left: a core is free
                         idle = True
@@ -322,6 +304,6 @@ def warm(
         pool.shutdown(wait=False)
     for item in items:  # the others: cached already, not importable, or a failed worker's
         name = compile_name(item)
-        if name in loaded or (_is_host(item) and name not in todo):
+        if name in loaded or (item.runs_on == "host" and name not in todo):
             continue  # a cached host controller loads where its runs fly
         warm_one(item, batch=batch)

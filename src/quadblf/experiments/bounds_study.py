@@ -146,17 +146,11 @@ def _controller(method: str, variant: str, designed_on_table_i: bool, tuned: boo
 
 
 def host_controllers() -> list[Any]:
-    """The section's controllers that run on the host (MPC, the CBF filters), one of each
-    compile (their run kernels, per inner controller): ``quadblf reproduce`` compiles them
-    with the paper's controllers, before the section's worker processes need them."""
-    from .._compile.progress import compile_name
-
-    hosts: dict[str, Any] = {}
-    for m in METHODS:
-        ctrl = _controller(m, "mambo", False)
-        if getattr(ctrl, "runs_on", "compiled") == "host":
-            hosts.setdefault(compile_name(ctrl), ctrl)
-    return list(hosts.values())
+    """The section's controllers that run on the host (MPC, the CBF filters): ``quadblf
+    reproduce`` compiles their run kernels (one compile per inner controller) with the
+    paper's controllers, before the section's worker processes need them."""
+    ctrls = [_controller(m, "mambo", False) for m in METHODS]
+    return [c for c in ctrls if c.runs_on == "host"]
 
 
 def _draw(i: int, duration: float) -> dict[str, Any]:
